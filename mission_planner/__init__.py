@@ -1,0 +1,1 @@
+"""The planner: formation engine, MAVLink mission client, planner daemon and operator CLI."""

@@ -1,0 +1,106 @@
+"""Range-dependent acoustic noise and the information one range carries.
+
+Every function is elementwise over an array of slant ranges ``range_m`` (metres, > 0) and takes the
+same trailing keyword arguments.
+
+References
+----------
+MATH.md, "Range noise (acoustic)" and "Fisher information and the evaluation function".
+Paper eq. (3) and (9).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "TAPER_FRACTION",
+    "NoiseModel",
+    "information_weight",
+    "range_std",
+    "range_taper",
+]
+
+TAPER_FRACTION = 0.05
+"""Information fades to zero over the last 5 % of ``max_range``, so that F stays differentiable."""
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """s(r) = sigma * (1 + eta * r^gamma): the standard deviation of a range, metres (MATH.md)."""
+
+    sigma: float = 0.1
+    eta: float = 0.05
+    gamma: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.sigma) and self.sigma > 0.0):
+            raise ValueError(f"sigma must be finite and > 0, got {self.sigma!r}")
+        if not (np.isfinite(self.eta) and self.eta >= 0.0):
+            raise ValueError(f"eta must be finite and >= 0, got {self.eta!r}")
+        if not (np.isfinite(self.gamma) and self.gamma >= 0.0):
+            raise ValueError(f"gamma must be finite and >= 0, got {self.gamma!r}")
+
+
+def range_std(range_m: np.ndarray, noise: NoiseModel) -> np.ndarray:
+    """s(r) = sigma (1 + eta r^gamma), metres (MATH.md; paper eq. 3 read as a std)."""
+    r = np.asarray(range_m, dtype=float)
+    return noise.sigma * (1.0 + noise.eta * r**noise.gamma)
+
+
+def _std_derivatives(r: np.ndarray, noise: NoiseModel) -> tuple[np.ndarray, ...]:
+    # s, ds/dr, d2s/dr2
+    power = r**noise.gamma
+    s = noise.sigma * (1.0 + noise.eta * power)
+    k = noise.sigma * noise.eta * noise.gamma
+    ds = k * power / r
+    d2s = k * (noise.gamma - 1.0) * power / (r * r)
+    return s, ds, d2s
+
+
+def range_taper(range_m: np.ndarray, max_range: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """(tau, dtau/dr): 1 within range, 0 beyond ``max_range``, a C1 smoothstep between.
+
+    tau = 3u^2 - 2u^3 with u = clip((R - r) / (TAPER_FRACTION R), 0, 1) (MATH.md, modem range limit).
+    """
+    r = np.asarray(range_m, dtype=float)
+    if max_range is None:
+        return np.ones_like(r), np.zeros_like(r)
+    width = TAPER_FRACTION * max_range
+    u = np.clip((max_range - r) / width, 0.0, 1.0)
+    tau = u * u * (3.0 - 2.0 * u)
+    dtau = -6.0 * u * (1.0 - u) / width
+    return tau, dtau
+
+
+def information_weight(
+    range_m: np.ndarray,
+    noise: NoiseModel,
+    *,
+    full_gaussian: bool = False,
+    max_range: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(c, dc/dr): the Fisher information per unit squared gradient that one range carries.
+
+    Paper form (default), paper eq. (8)-(9): c = 1 / s^2.
+    Full Gaussian (MATH.md): c = 1 / s^2 + 2 (ds/dr)^2 / s^2, the second term being the information
+    in the range-dependence of the variance itself.
+    Both are multiplied by the modem taper of :func:`range_taper` when ``max_range`` is given.
+    """
+    r = np.asarray(range_m, dtype=float)
+    s, ds, d2s = _std_derivatives(r, noise)
+    inv_s2 = 1.0 / (s * s)
+    if full_gaussian:
+        numerator = 1.0 + 2.0 * ds * ds
+        c = numerator * inv_s2
+        # d/dr [(1 + 2 s'^2) / s^2] = 4 s' s'' / s^2 - 2 (1 + 2 s'^2) s' / s^3
+        dc = 4.0 * ds * d2s * inv_s2 - 2.0 * numerator * ds * inv_s2 / s
+    else:
+        c = inv_s2
+        dc = -2.0 * ds * inv_s2 / s  # d/dr s^-2 = -2 s' / s^3
+    if max_range is not None:
+        tau, dtau = range_taper(r, max_range)
+        c, dc = c * tau, dc * tau + c * dtau
+    return c, dc

@@ -1,0 +1,139 @@
+"""The evaluation function F of a formation and its analytic gradient with respect to every vessel.
+
+Criteria (all maximised), with w_j the target weights:
+- ``"D"`` (default, paper eq. 10): F = sum_j w_j ln det FIM_j.
+- ``"A"``: F = -sum_j w_j trace CRLB_j, in m^2.
+- ``"E"``: F = sum_j w_j lambda_min(FIM_j).
+
+A singular FIM_j (fewer than two informative vessels, or all of them collinear with the target)
+makes F = -inf for the D and A criteria; such a target adds nothing to the gradient, which stays
+finite (never NaN), so that the other targets still guide an optimiser.
+
+The gradient uses dF = sum_j tr(W_j dFIM_j) with W_j = dF/dFIM_j held fixed, and the derivative of
+one pair's term h = c(r) u^T W u / r^2 with respect to the vessel position p (u = q - p):
+    dh/dp = -[(c'(r)/r^3 - 2 c(r)/r^4) (u^T W u) u + (c(r)/r^2) 2 W u].
+
+References
+----------
+MATH.md, "Fisher information and the evaluation function". Paper eq. (8)-(10).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+
+from mission_planner.formation.fim import outer_sums, pair_geometry, singular
+from mission_planner.formation.noise import NoiseModel, information_weight
+
+__all__ = ["CRITERIA", "Criterion", "evaluate", "objective_and_gradient"]
+
+Criterion = Literal["D", "A", "E"]
+CRITERIA: tuple[str, ...] = ("D", "A", "E")
+
+
+def _weights(weights: np.ndarray | None, m: int) -> np.ndarray:
+    if weights is None:
+        return np.ones(m)
+    w = np.asarray(weights, dtype=float)
+    if w.shape != (m,):
+        raise ValueError(f"weights must have shape ({m},), got {w.shape}")
+    if np.any(~np.isfinite(w)) or np.any(w <= 0.0):
+        raise ValueError("weights must be finite and > 0")
+    return w
+
+
+def _criterion_terms(
+    a: np.ndarray, b: np.ndarray, e: np.ndarray, w: np.ndarray, criterion: str
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """F and its partials (dF/da, dF/db, dF/de) per target; also the singular mask."""
+    bad = singular(a, b, e)
+    det = np.where(bad, 1.0, a * e - b * b)
+    if criterion == "D":
+        # d ln det = (e da - 2 b db + a de) / det
+        value = np.where(bad, -np.inf, np.log(det))
+        fa, fb, fe = e / det, -2.0 * b / det, a / det
+    elif criterion == "A":
+        # trace M^-1 = (a + e) / det; d(-trace M^-1) = tr(M^-2 dM)
+        value = np.where(bad, -np.inf, -(a + e) / det)
+        det2 = det * det
+        fa, fb, fe = (e * e + b * b) / det2, -2.0 * b * (a + e) / det2, (a * a + b * b) / det2
+    elif criterion == "E":
+        half_gap = np.sqrt(0.25 * (a - e) ** 2 + b * b)
+        value = 0.5 * (a + e) - half_gap
+        safe = np.where(half_gap > 0.0, half_gap, 1.0)
+        # At a double eigenvalue lambda_min is not differentiable; take the mean of the two branches.
+        fa = np.where(half_gap > 0.0, 0.5 - 0.25 * (a - e) / safe, 0.5)
+        fe = np.where(half_gap > 0.0, 0.5 + 0.25 * (a - e) / safe, 0.5)
+        fb = np.where(half_gap > 0.0, -b / safe, 0.0)
+        bad = np.zeros_like(bad)
+    else:
+        raise ValueError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
+    total = float(np.sum(w * value)) if not np.any(bad) else -np.inf
+    zero = np.where(bad, 0.0, 1.0) * w
+    return total, fa * zero, fb * zero, fe * zero, bad
+
+
+def evaluate(
+    vessels: np.ndarray,
+    targets: np.ndarray,
+    depth_m: np.ndarray,
+    noise: NoiseModel,
+    *,
+    criterion: Criterion = "D",
+    weights: np.ndarray | None = None,
+    full_gaussian: bool = False,
+    max_range: float | None = None,
+) -> float:
+    """F of the formation ``vessels`` (n, 2) for ``targets`` (m, 2) at ``depth_m`` (MATH.md)."""
+    value, _ = objective_and_gradient(
+        vessels,
+        targets,
+        depth_m,
+        noise,
+        criterion=criterion,
+        weights=weights,
+        full_gaussian=full_gaussian,
+        max_range=max_range,
+        gradient=False,
+    )
+    return value
+
+
+def objective_and_gradient(
+    vessels: np.ndarray,
+    targets: np.ndarray,
+    depth_m: np.ndarray,
+    noise: NoiseModel,
+    *,
+    criterion: Criterion = "D",
+    weights: np.ndarray | None = None,
+    full_gaussian: bool = False,
+    max_range: float | None = None,
+    gradient: bool = True,
+) -> tuple[float, np.ndarray]:
+    """(F, dF/dvessels): F as :func:`evaluate` and its gradient, shape (n, 2), per metre.
+
+    With ``gradient=False`` the gradient returned is an array of zeros (no work is spent on it).
+    """
+    geometry = pair_geometry(vessels, targets, depth_m)
+    u, r = geometry.u, geometry.r
+    w = _weights(weights, u.shape[1])
+    c, dc = information_weight(r, noise, full_gaussian=full_gaussian, max_range=max_range)
+    inv_r2 = 1.0 / (r * r)
+    ux, uy = u[..., 0], u[..., 1]
+    scale = c * inv_r2
+    a, b, e = outer_sums(geometry, scale)
+    value, fa, fb, fe, _ = _criterion_terms(a, b, e, w, criterion)
+    if not gradient:
+        return value, np.zeros_like(u[:, 0, :])
+    # W u with W = [[fa, fb/2], [fb/2, fe]] per target; k = u^T W u.
+    wux = fa * ux + 0.5 * fb * uy
+    wuy = 0.5 * fb * ux + fe * uy
+    k = ux * wux + uy * wuy
+    radial = (dc / r - 2.0 * c * inv_r2) * inv_r2 * k
+    grad = np.empty((u.shape[0], 2))
+    grad[:, 0] = -np.einsum("ij->i", radial * ux + 2.0 * scale * wux)
+    grad[:, 1] = -np.einsum("ij->i", radial * uy + 2.0 * scale * wuy)
+    return value, grad

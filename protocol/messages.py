@@ -1,0 +1,292 @@
+"""Typed messages between the processes: JSON on the wire, with a schema version.
+
+Every message is a frozen pydantic model. ``encode`` turns one into UTF-8 JSON bytes (field ``schema``
+carries :data:`SCHEMA_VERSION`); ``decode`` turns bytes back into the expected model or raises
+:class:`DecodeError`, whose ``cause`` names the kind of fault, so that a receiver can count rejected
+input per cause. Numbers must be finite; covariances must be symmetric positive definite.
+
+References
+----------
+DESIGN.md, "zenoh contract".
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Annotated, Any, Literal, TypeVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+__all__ = [
+    "ENCODING",
+    "MAX_PAYLOAD_BYTES",
+    "SCHEMA_VERSION",
+    "DecodeError",
+    "FormationPlan",
+    "Message",
+    "PlannerStatus",
+    "RangeMeasurement",
+    "RejectedCounts",
+    "ReplanError",
+    "ReplanRequest",
+    "SimClock",
+    "SlotAssignment",
+    "TargetBound",
+    "TargetEstimate",
+    "TargetStatus",
+    "TargetTruth",
+    "VesselState",
+    "VesselStatus",
+    "decode",
+    "encode",
+]
+
+SCHEMA_VERSION = 1
+ENCODING = "application/json"
+MAX_PAYLOAD_BYTES = 64 * 1024
+
+Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=64)]
+Cov2 = tuple[tuple[float, float], tuple[float, float]]
+
+
+class Message(BaseModel):
+    """Base of every message: frozen, no unknown fields, finite numbers, a schema version."""
+
+    model_config = ConfigDict(
+        frozen=True, extra="forbid", allow_inf_nan=False, populate_by_name=True
+    )
+
+    schema_version: Literal[1] = Field(default=SCHEMA_VERSION, alias="schema")
+
+
+def _check_covariance(value: Cov2) -> Cov2:
+    matrix = np.asarray(value, dtype=float)
+    if not np.allclose(matrix, matrix.T, rtol=1e-9, atol=1e-12):
+        raise ValueError("covariance is not symmetric")
+    if np.linalg.eigvalsh(matrix).min() <= 0.0:
+        raise ValueError("covariance is not positive definite")
+    return value
+
+
+class TargetEstimate(Message):
+    """A tracker's estimate of one AUV: ENU metres, depth positive down, 2x2 covariance in m^2."""
+
+    target: Id
+    time: float
+    east: float
+    north: float
+    depth: float = Field(gt=0.0)
+    covariance: Cov2
+    ve: float | None = None
+    vn: float | None = None
+    velocity_covariance: Cov2 | None = None
+
+    @field_validator("covariance", "velocity_covariance")
+    @classmethod
+    def _positive_definite(cls, value: Cov2 | None) -> Cov2 | None:
+        return None if value is None else _check_covariance(value)
+
+
+class TargetTruth(Message):
+    """The simulator's ground truth of one AUV (``{ns}/sim/truth/targets/{id}``), for tests only."""
+
+    target: Id
+    time: float
+    east: float
+    north: float
+    depth: float
+    ve: float = 0.0
+    vn: float = 0.0
+
+
+class RangeMeasurement(Message):
+    """One acoustic range: sent from the vessel at ``sent_time``, received at ``time``.
+
+    ``vessel_east``/``vessel_north`` are the vessel's GPS position when the ping was sent.
+    """
+
+    vessel: Id
+    target: Id
+    time: float
+    sent_time: float
+    vessel_east: float
+    vessel_north: float
+    range_m: float = Field(gt=0.0)
+    std_m: float = Field(gt=0.0)
+
+
+class VesselState(Message):
+    """A vessel's reported state: ENU metres and WGS84 degrees, speed in m/s, heading in degrees."""
+
+    vessel: Id
+    time: float
+    east: float
+    north: float
+    lat: float = Field(ge=-90.0, le=90.0)
+    lon: float = Field(ge=-180.0, le=180.0)
+    speed: float = Field(ge=0.0)
+    heading: float = 0.0
+    mode: str
+    armed: bool = False
+    mission_current: int | None = None
+
+
+class SimClock(Message):
+    """The simulator's time in seconds since its start."""
+
+    time: float
+
+
+class SlotAssignment(Message):
+    """One vessel's place in a formation and how far it has to go to reach it (metres)."""
+
+    vessel: Id
+    east: float
+    north: float
+    lat: float
+    lon: float
+    travel: float = Field(ge=0.0)
+
+
+class TargetBound(Message):
+    """The Cramer-Rao bound of one target at a formation: sqrt(trace CRLB), metres."""
+
+    id: Id
+    east: float
+    north: float
+    depth: float
+    crlb_rmse: float | None
+
+
+class FormationPlan(Message):
+    """A formation chosen by the planner, with the inputs' time and what it promises."""
+
+    plan_id: str
+    time: float
+    objective: float | None
+    objective_before: float | None = None
+    method: str
+    criterion: str = "D"
+    reason: str = ""
+    slots: list[SlotAssignment]
+    targets: list[TargetBound]
+
+
+class ReplanRequest(Message):
+    """Ask the planner to replan now; ``dry_run`` plans without uploading anything."""
+
+    reason: str = Field(default="operator", max_length=200)
+    dry_run: bool = False
+
+
+class ReplanError(Message):
+    """The planner's answer when it cannot replan."""
+
+    error: str
+
+
+class RejectedCounts(Message):
+    """Input rejected by a receiver: the total and a count per cause."""
+
+    total: int = 0
+    by_cause: dict[str, int] = Field(default_factory=dict)
+
+
+class VesselStatus(Message):
+    """One vessel as the planner sees it."""
+
+    vessel: Id
+    online: str
+    mode: str | None = None
+    east: float | None = None
+    north: float | None = None
+    slot_east: float | None = None
+    slot_north: float | None = None
+    distance_to_slot: float | None = None
+    mission: str = "none"
+    last_error: str | None = None
+
+
+class TargetStatus(Message):
+    """One target as the planner sees it: its latest estimate's age (s) and its CRLB (m)."""
+
+    target: Id
+    age_s: float | None = None
+    east: float | None = None
+    north: float | None = None
+    crlb_rmse: float | None = None
+
+
+class PlannerStatus(Message):
+    """The planner daemon's state, published and answered on ``{ns}/planner/status``."""
+
+    time: float
+    state: str
+    vessels: list[VesselStatus] = Field(default_factory=list)
+    targets: list[TargetStatus] = Field(default_factory=list)
+    plan: FormationPlan | None = None
+    rejected: RejectedCounts = Field(default_factory=RejectedCounts)
+    replans: int = 0
+    uploads: int = 0
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message; ``cause`` is a short name for the kind of fault.
+
+    Causes: ``oversize``, ``not_json``, ``schema`` (missing or other schema version),
+    ``non_finite``, ``not_positive_definite``, ``invalid`` (anything else the model refuses).
+    """
+
+    def __init__(self, cause: str, detail: str) -> None:
+        super().__init__(f"{cause}: {detail}")
+        self.cause = cause
+        self.detail = detail
+
+
+M = TypeVar("M", bound=Message)
+
+
+def encode(message: Message) -> bytes:
+    """The message as UTF-8 JSON bytes, with its ``schema`` version."""
+    return message.model_dump_json(by_alias=True).encode()
+
+
+def _has_non_finite(value: Any) -> bool:
+    if isinstance(value, float):
+        return not math.isfinite(value)
+    if isinstance(value, dict):
+        return any(_has_non_finite(item) for item in value.values())
+    if isinstance(value, list):
+        return any(_has_non_finite(item) for item in value)
+    return False
+
+
+def _reject_constant(name: str) -> float:
+    return float(name)  # NaN, Infinity, -Infinity: kept, then refused as non_finite
+
+
+def decode(kind: type[M], payload: bytes | bytearray | memoryview | str) -> M:
+    """Parse ``payload`` as a ``kind`` message or raise DecodeError naming the cause."""
+    raw = payload.encode() if isinstance(payload, str) else bytes(payload)
+    if len(raw) > MAX_PAYLOAD_BYTES:
+        raise DecodeError("oversize", f"{len(raw)} bytes > {MAX_PAYLOAD_BYTES}")
+    try:
+        data = json.loads(raw, parse_constant=_reject_constant)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DecodeError("not_json", str(exc)) from None
+    if not isinstance(data, dict):
+        raise DecodeError("not_json", "payload is not a JSON object")
+    if data.get("schema") != SCHEMA_VERSION:
+        raise DecodeError("schema", f"schema {data.get('schema')!r}, expected {SCHEMA_VERSION}")
+    if _has_non_finite(data):
+        raise DecodeError("non_finite", "a number is NaN or infinite")
+    try:
+        return kind.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(part) for part in first["loc"])
+        message = first["msg"]
+        cause = "not_positive_definite" if "positive definite" in message else "invalid"
+        raise DecodeError(cause, f"{where}: {message}") from None

@@ -1,0 +1,316 @@
+"""The scenario file (TOML): the fields every tool reads, checked whole before anything runs.
+
+A scenario names the datum, the acoustic noise model, the AUVs ("targets"), the surface vessels, and
+optional tables for the planner, the simulator, its EKF and the zenoh session. Every table is
+closed: an unknown key, a missing field, a wrong type, a non-finite number or a value out of range is
+an error that names the file and the key. All errors of a file are reported together, and a file
+with any error yields no scenario at all.
+
+References
+----------
+DESIGN.md, "Scenario file"; README.md, "Scenario format".
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from shapely.geometry import LinearRing, Point, Polygon
+
+from protocol.geo import Datum as GeoDatum
+from protocol.keys import DEFAULT_NAMESPACE
+
+__all__ = [
+    "Datum",
+    "Ekf",
+    "Noise",
+    "Planner",
+    "Scenario",
+    "ScenarioError",
+    "Sim",
+    "Target",
+    "Vessel",
+    "ZenohTable",
+    "load_scenario",
+    "parse_scenario",
+]
+
+Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=64)]
+Point2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+PositiveFloat = Annotated[float, Field(gt=0.0)]
+NonNegativeFloat = Annotated[float, Field(ge=0.0)]
+Probability = Annotated[float, Field(ge=0.0, lt=1.0)]
+
+
+class _Table(BaseModel):
+    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class Datum(_Table):
+    """[datum]: the origin of the ENU frame, degrees (and metres for ``alt``)."""
+
+    lat: float = Field(ge=-90.0, le=90.0)
+    lon: float = Field(ge=-180.0, le=180.0)
+    alt: float = 0.0
+
+    def geo(self) -> GeoDatum:
+        """This datum for protocol.geo."""
+        return GeoDatum(self.lat, self.lon, self.alt)
+
+
+class Noise(_Table):
+    """[noise]: range noise std s(r) = sigma * (1 + eta * r^gamma), metres (MATH.md)."""
+
+    sigma: PositiveFloat = 0.1
+    eta: NonNegativeFloat = 0.05
+    gamma: NonNegativeFloat = 1.0
+
+
+class Target(_Table):
+    """[[targets]]: an AUV at depth; static, constant velocity (ve, vn), or along waypoints."""
+
+    id: Id
+    east: float
+    north: float
+    depth: PositiveFloat
+    ve: float = 0.0
+    vn: float = 0.0
+    weight: PositiveFloat = 1.0
+    waypoints: list[Point2] | None = None
+    speed: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _motion(self) -> Target:
+        if self.waypoints is not None:
+            if not self.waypoints:
+                raise ValueError("waypoints is empty")
+            if self.speed is None:
+                raise ValueError("waypoints need a speed (m/s)")
+            if self.ve or self.vn:
+                raise ValueError("give either waypoints or a velocity (ve, vn), not both")
+        elif self.speed is not None:
+            raise ValueError("speed is only used with waypoints")
+        return self
+
+
+class Vessel(_Table):
+    """[[vessels]]: a surface vessel, its MAVLink ids and its start position (ENU metres)."""
+
+    id: Id
+    sysid: int = Field(ge=1, le=254)
+    compid: int = Field(default=1, ge=1, le=255)
+    east: float
+    north: float
+    heading: float = 0.0
+    max_speed: PositiveFloat = 2.0
+    max_accel: PositiveFloat = 0.5
+    max_turn_rate: PositiveFloat = 30.0
+    mavlink: str | None = Field(default=None, min_length=1)
+
+
+class Planner(_Table):
+    """[planner]: how the formation is chosen and what constrains it."""
+
+    method: Literal["global", "paper"] = "global"
+    criterion: Literal["D", "A", "E"] = "D"
+    full_gaussian: bool = False
+    min_separation: NonNegativeFloat = 0.0
+    area: list[Point2] | None = None
+    max_range: PositiveFloat | None = None
+    starts: int = Field(default=16, ge=1, le=10_000)
+    seed: int = Field(default=0, ge=0)
+    mu: float = Field(default=0.999, gt=0.0, lt=1.0)
+    hops: int | None = Field(default=None, ge=0, le=10_000)
+    acceptance_radius: PositiveFloat = 2.0
+    loiter_radius: PositiveFloat = 5.0
+
+
+class Sim(_Table):
+    """[sim]: the simulator's acoustics, environment and clock."""
+
+    ping_interval: PositiveFloat = 1.0
+    sound_speed: PositiveFloat = 1500.0
+    dropout: Probability = 0.0
+    outlier_probability: Probability = 0.0
+    outlier_std: PositiveFloat = 10.0
+    gps_std: NonNegativeFloat = 0.0
+    current_east: float = 0.0
+    current_north: float = 0.0
+    seed: int = Field(default=0, ge=0)
+
+
+class Ekf(_Table):
+    """[ekf]: the simulator's range-only tracker."""
+
+    process_noise: NonNegativeFloat = 1e-4
+    gate_probability: float = Field(default=0.999, gt=0.0, lt=1.0)
+    initial_velocity_std: NonNegativeFloat = 0.5
+
+
+class ZenohTable(_Table):
+    """[zenoh]: the session the tools open: namespace prefix and endpoints."""
+
+    namespace: str = Field(
+        default=DEFAULT_NAMESPACE, pattern=r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$"
+    )
+    listen: list[str] = Field(default_factory=list)
+    connect: list[str] = Field(default_factory=list)
+
+
+class Scenario(_Table):
+    """A whole scenario file."""
+
+    datum: Datum
+    noise: Noise = Field(default_factory=Noise)
+    targets: list[Target] = Field(min_length=1)
+    vessels: list[Vessel] = Field(min_length=2)
+    planner: Planner = Field(default_factory=Planner)
+    sim: Sim = Field(default_factory=Sim)
+    ekf: Ekf = Field(default_factory=Ekf)
+    zenoh: ZenohTable = Field(default_factory=ZenohTable)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        _check_unique([t.id for t in self.targets], "targets", "id")
+        _check_unique([v.id for v in self.vessels], "vessels", "id")
+        _check_unique([v.sysid for v in self.vessels], "vessels", "sysid")
+        shared = {t.id for t in self.targets} & {v.id for v in self.vessels}
+        if shared:
+            raise _KeyedError(
+                "targets", f"ids used by both a target and a vessel: {sorted(shared)}"
+            )
+        polygon = _check_area(self.planner.area) if self.planner.area is not None else None
+        _check_fit(self, polygon)
+        return self
+
+    @property
+    def area_polygon(self) -> Polygon | None:
+        """The planner's area as a shapely Polygon, or None when unbounded."""
+        return None if self.planner.area is None else Polygon(self.planner.area)
+
+
+class _KeyedError(ValueError):
+    """A cross-field error that belongs to a known key."""
+
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(f"{key}: {message}")
+        self.key = key
+        self.message = message
+
+
+def _check_unique(values: list[Any], table: str, field: str) -> None:
+    seen: dict[Any, int] = {}
+    for index, value in enumerate(values):
+        if value in seen:
+            raise _KeyedError(
+                f"{table}[{index}].{field}",
+                f"duplicate {field} {value!r} (also {table}[{seen[value]}])",
+            )
+        seen[value] = index
+
+
+def _check_area(vertices: list[list[float]]) -> Polygon:
+    if len(vertices) < 3:
+        raise _KeyedError(
+            "planner.area", f"a polygon needs at least 3 vertices, got {len(vertices)}"
+        )
+    ring = LinearRing(vertices)
+    if not ring.is_simple:
+        raise _KeyedError("planner.area", "the polygon intersects itself")
+    polygon = Polygon(vertices)
+    if polygon.area <= 0.0:
+        raise _KeyedError("planner.area", "the polygon has no area")
+    return polygon
+
+
+def _check_fit(scenario: Scenario, polygon: Polygon | None) -> None:
+    planner = scenario.planner
+    separation = planner.min_separation
+    n_vessels = len(scenario.vessels)
+    if polygon is not None and separation > 0.0:
+        # Disks of radius s/2 around the vessels are disjoint and lie in the area grown by s/2.
+        room = polygon.buffer(separation / 2.0).area
+        needed = n_vessels * math.pi * (separation / 2.0) ** 2
+        if needed > room:
+            raise _KeyedError(
+                "planner.min_separation",
+                f"{n_vessels} vessels {separation:g} m apart cannot fit in planner.area",
+            )
+    if planner.max_range is not None:
+        for index, target in enumerate(scenario.targets):
+            if target.depth >= planner.max_range:
+                raise _KeyedError(
+                    f"targets[{index}].depth",
+                    f"target {target.id!r} at depth {target.depth:g} m is beyond "
+                    f"planner.max_range {planner.max_range:g} m of every surface position",
+                )
+            if polygon is not None:
+                reach = math.sqrt(planner.max_range**2 - target.depth**2)
+                if polygon.distance(Point(target.east, target.north)) > reach:
+                    raise _KeyedError(
+                        f"targets[{index}]",
+                        f"target {target.id!r} is out of planner.max_range from all of planner.area",
+                    )
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used: every problem, each naming the file and the key."""
+
+    def __init__(self, source: str, problems: list[tuple[str, str]]) -> None:
+        self.source = source
+        self.problems = problems
+        super().__init__("\n".join(f"{source}: {key}: {message}" for key, message in problems))
+
+
+def _loc_to_key(loc: tuple[int | str, ...]) -> str:
+    key = ""
+    for part in loc:
+        if isinstance(part, int):
+            key += f"[{part}]"
+        else:
+            key += ("." if key else "") + part
+    return key or "(file)"
+
+
+def _problems(exc: ValidationError) -> list[tuple[str, str]]:
+    problems = []
+    for error in exc.errors():
+        loc = tuple(part for part in error["loc"] if part not in ("function-after",))
+        context = error.get("ctx", {}).get("error")
+        if isinstance(context, _KeyedError):
+            problems.append((context.key, context.message))
+            continue
+        message = error["msg"].removeprefix("Value error, ")
+        if error["type"] == "extra_forbidden":
+            message = "unknown key"
+        elif error["type"] == "missing":
+            message = "missing field"
+        problems.append((_loc_to_key(loc), message))
+    return problems
+
+
+def parse_scenario(data: dict[str, Any], *, source: str = "<scenario>") -> Scenario:
+    """Validate a scenario already read from TOML; raise ScenarioError naming every problem."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(source, _problems(exc)) from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file; raise ScenarioError naming the file and the keys."""
+    path = Path(path)
+    try:
+        with path.open("rb") as handle:
+            data = tomllib.load(handle)
+    except FileNotFoundError:
+        raise ScenarioError(str(path), [("(file)", "no such file")]) from None
+    except OSError as exc:
+        raise ScenarioError(str(path), [("(file)", f"cannot read: {exc.strerror}")]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(str(path), [("(file)", f"not valid TOML: {exc}")]) from None
+    return parse_scenario(data, source=str(path))
