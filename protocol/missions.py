@@ -56,7 +56,7 @@ class MissionFileError(ValueError):
 
 def deg_to_e7(degrees: float) -> int:
     """Degrees -> integer degrees x 1e7 (MISSION_ITEM_INT x/y), rounded to nearest."""
-    return int(round(degrees * 1e7))
+    return round(degrees * 1e7)
 
 
 def e7_to_deg(value_e7: int) -> float:
