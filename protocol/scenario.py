@@ -23,6 +23,7 @@ from shapely.geometry import LinearRing, Point, Polygon
 
 from protocol.geo import Datum as GeoDatum
 from protocol.keys import DEFAULT_NAMESPACE
+from protocol.noise import NoiseModel
 
 __all__ = [
     "Datum",
@@ -68,6 +69,10 @@ class Noise(_Table):
     sigma: PositiveFloat = 0.1
     eta: NonNegativeFloat = 0.05
     gamma: NonNegativeFloat = 1.0
+
+    def model(self) -> NoiseModel:
+        """This table as the shared noise model."""
+        return NoiseModel(self.sigma, self.eta, self.gamma)
 
 
 class Target(_Table):

@@ -1,4 +1,4 @@
-"""Range-dependent acoustic noise and the information one range carries.
+"""The information one range carries, under the shared noise model of protocol.noise.
 
 Every function is elementwise over an array of slant ranges ``range_m`` (metres, > 0) and takes the
 same trailing keyword arguments.
@@ -11,9 +11,9 @@ Paper eq. (3) and (9).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+
+from protocol.noise import NoiseModel, range_std
 
 __all__ = [
     "TAPER_FRACTION",
@@ -25,29 +25,6 @@ __all__ = [
 
 TAPER_FRACTION = 0.05
 """Information fades to zero over the last 5 % of ``max_range``, so that F stays differentiable."""
-
-
-@dataclass(frozen=True)
-class NoiseModel:
-    """s(r) = sigma * (1 + eta * r^gamma): the standard deviation of a range, metres (MATH.md)."""
-
-    sigma: float = 0.1
-    eta: float = 0.05
-    gamma: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.sigma) and self.sigma > 0.0):
-            raise ValueError(f"sigma must be finite and > 0, got {self.sigma!r}")
-        if not (np.isfinite(self.eta) and self.eta >= 0.0):
-            raise ValueError(f"eta must be finite and >= 0, got {self.eta!r}")
-        if not (np.isfinite(self.gamma) and self.gamma >= 0.0):
-            raise ValueError(f"gamma must be finite and >= 0, got {self.gamma!r}")
-
-
-def range_std(range_m: np.ndarray, noise: NoiseModel) -> np.ndarray:
-    """s(r) = sigma (1 + eta r^gamma), metres (MATH.md; paper eq. 3 read as a std)."""
-    r = np.asarray(range_m, dtype=float)
-    return noise.sigma * (1.0 + noise.eta * r**noise.gamma)
 
 
 def _std_derivatives(r: np.ndarray, noise: NoiseModel) -> tuple[np.ndarray, ...]:
