@@ -26,6 +26,7 @@ __all__ = [
     "DecodeError",
     "FormationPlan",
     "Message",
+    "Part",
     "PlannerStatus",
     "RangeMeasurement",
     "RejectedCounts",
@@ -51,12 +52,16 @@ Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_lengt
 Cov2 = tuple[tuple[float, float], tuple[float, float]]
 
 
-class Message(BaseModel):
-    """Base of every message: frozen, no unknown fields, finite numbers, a schema version."""
+class Part(BaseModel):
+    """Base of every message and of the records inside one: frozen, no unknown fields, finite."""
 
     model_config = ConfigDict(
         frozen=True, extra="forbid", allow_inf_nan=False, populate_by_name=True
     )
+
+
+class Message(Part):
+    """Base of every top-level message: a Part with a schema version."""
 
     schema_version: Literal[1] = Field(default=SCHEMA_VERSION, alias="schema")
 
@@ -139,7 +144,7 @@ class SimClock(Message):
     time: float
 
 
-class SlotAssignment(Message):
+class SlotAssignment(Part):
     """One vessel's place in a formation and how far it has to go to reach it (metres)."""
 
     vessel: Id
@@ -150,7 +155,7 @@ class SlotAssignment(Message):
     travel: float = Field(ge=0.0)
 
 
-class TargetBound(Message):
+class TargetBound(Part):
     """The Cramer-Rao bound of one target at a formation: sqrt(trace CRLB), metres."""
 
     id: Id
@@ -187,14 +192,14 @@ class ReplanError(Message):
     error: str
 
 
-class RejectedCounts(Message):
+class RejectedCounts(Part):
     """Input rejected by a receiver: the total and a count per cause."""
 
     total: int = 0
     by_cause: dict[str, int] = Field(default_factory=dict)
 
 
-class VesselStatus(Message):
+class VesselStatus(Part):
     """One vessel as the planner sees it."""
 
     vessel: Id
@@ -209,7 +214,7 @@ class VesselStatus(Message):
     last_error: str | None = None
 
 
-class TargetStatus(Message):
+class TargetStatus(Part):
     """One target as the planner sees it: its latest estimate's age (s) and its CRLB (m)."""
 
     target: Id

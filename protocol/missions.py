@@ -127,7 +127,8 @@ def slot_mission(
     """The mission that takes a vessel to its slot and keeps it there.
 
     NAV_WAYPOINT (param2: acceptance radius, m) then NAV_LOITER_UNLIM (param3: loiter radius, m;
-    positive is clockwise). Yaw (param4) is NaN: the vessel keeps its own heading logic.
+    positive is clockwise). Yaw (param4) is 0, which a boat ignores; NaN ("unchanged" in the spec)
+    is avoided because not every ground station reads it back from a file.
     """
     x, y = deg_to_e7(lat_deg), deg_to_e7(lon_deg)
     return [
@@ -136,14 +137,12 @@ def slot_mission(
             x=x,
             y=y,
             param2=acceptance_radius_m,
-            param4=math.nan,
         ),
         MissionItem(
             command=mavlink.MAV_CMD_NAV_LOITER_UNLIM,
             x=x,
             y=y,
             param3=loiter_radius_m,
-            param4=math.nan,
         ),
     ]
 

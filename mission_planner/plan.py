@@ -1,0 +1,156 @@
+"""From a scenario (or live estimates) to a formation, a FormationPlan message and mission files.
+
+The thin layer between the pure formation engine and its users (the `plan` command, the planner
+daemon): it maps the scenario's [planner] table onto :func:`optimize_formation`'s keywords, turns
+the result into the protocol's FormationPlan, and writes one mission file per vessel.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mission_planner.formation import FormationResult, NoiseModel, optimize_formation
+from protocol.geo import Datum, enu2geodetic
+from protocol.messages import FormationPlan, SlotAssignment, TargetBound
+from protocol.missions import slot_mission, write_qgc_plan, write_wpl
+from protocol.scenario import Planner, Scenario
+
+__all__ = [
+    "formation_plan",
+    "plan_scenario",
+    "solve",
+    "write_mission_files",
+]
+
+
+def solve(
+    planner: Planner,
+    noise: NoiseModel,
+    vessels: np.ndarray,
+    targets: np.ndarray,
+    depth_m: np.ndarray,
+    *,
+    weights: np.ndarray | None = None,
+    method: str | None = None,
+) -> FormationResult:
+    """The formation for ``targets`` (m, 2) at ``depth_m`` with the vessels now at ``vessels``."""
+    return optimize_formation(
+        vessels,
+        targets,
+        depth_m,
+        noise,
+        method=method or planner.method,  # type: ignore[arg-type]
+        criterion=planner.criterion,
+        weights=weights,
+        full_gaussian=planner.full_gaussian,
+        max_range=planner.max_range,
+        area=planner.area,
+        min_separation=planner.min_separation,
+        starts=planner.starts,
+        hops=planner.hops,
+        seed=planner.seed,
+        mu=planner.mu,
+    )
+
+
+def plan_scenario(scenario: Scenario, *, method: str | None = None) -> FormationResult:
+    """The formation for the scenario's targets, the vessels at their start positions."""
+    return solve(
+        scenario.planner,
+        scenario.noise.model(),
+        np.array([[v.east, v.north] for v in scenario.vessels]),
+        np.array([[t.east, t.north] for t in scenario.targets]),
+        np.array([t.depth for t in scenario.targets]),
+        weights=np.array([t.weight for t in scenario.targets]),
+        method=method,
+    )
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if np.isfinite(value) else None
+
+
+def formation_plan(
+    result: FormationResult,
+    *,
+    datum: Datum,
+    vessel_ids: list[str],
+    target_ids: list[str],
+    targets: np.ndarray,
+    depth_m: np.ndarray,
+    plan_id: str,
+    time: float,
+    reason: str = "",
+) -> FormationPlan:
+    """The protocol message for ``result``: slots with WGS84 positions, per-target CRLB."""
+    lat, lon = enu2geodetic(result.slots[:, 0], result.slots[:, 1], datum)
+    slots = [
+        SlotAssignment(
+            vessel=vessel_id,
+            east=float(slot[0]),
+            north=float(slot[1]),
+            lat=float(la),
+            lon=float(lo),
+            travel=float(travel),
+        )
+        for vessel_id, slot, la, lo, travel in zip(
+            vessel_ids, result.slots, lat, lon, result.travel, strict=True
+        )
+    ]
+    bounds = [
+        TargetBound(
+            id=target_id,
+            east=float(position[0]),
+            north=float(position[1]),
+            depth=float(depth),
+            crlb_rmse=_finite_or_none(bound),
+        )
+        for target_id, position, depth, bound in zip(
+            target_ids, targets, depth_m, result.crlb_rmse, strict=True
+        )
+    ]
+    return FormationPlan(
+        plan_id=plan_id,
+        time=time,
+        objective=_finite_or_none(result.objective),
+        objective_before=_finite_or_none(result.start_objective),
+        method=result.method,
+        criterion=result.criterion,
+        reason=reason,
+        slots=slots,
+        targets=bounds,
+    )
+
+
+def write_mission_files(
+    plan: FormationPlan,
+    *,
+    homes: dict[str, tuple[float, float, float]],
+    acceptance_radius_m: float,
+    loiter_radius_m: float,
+    qgc_dir: Path | None = None,
+    wpl_dir: Path | None = None,
+) -> list[Path]:
+    """One mission per vessel (go to the slot, hold it): ``{vessel}.plan`` and/or
+    ``{vessel}.waypoints``; ``homes`` maps each vessel to its (lat, lon, alt). Returns the paths."""
+    written = []
+    for directory in (d for d in (qgc_dir, wpl_dir) if d is not None):
+        directory.mkdir(parents=True, exist_ok=True)
+    for slot in plan.slots:
+        items = slot_mission(
+            slot.lat,
+            slot.lon,
+            acceptance_radius_m=acceptance_radius_m,
+            loiter_radius_m=loiter_radius_m,
+        )
+        if qgc_dir is not None:
+            path = qgc_dir / f"{slot.vessel}.plan"
+            write_qgc_plan(path, items, home=homes[slot.vessel])
+            written.append(path)
+        if wpl_dir is not None:
+            path = wpl_dir / f"{slot.vessel}.waypoints"
+            write_wpl(path, items, home=homes[slot.vessel])
+            written.append(path)
+    return written
