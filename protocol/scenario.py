@@ -18,6 +18,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from shapely.geometry import LinearRing, Point, Polygon
 
@@ -237,10 +238,13 @@ def _check_fit(scenario: Scenario, polygon: Polygon | None) -> None:
     separation = planner.min_separation
     n_vessels = len(scenario.vessels)
     if polygon is not None and separation > 0.0:
-        # Disks of radius s/2 around the vessels are disjoint and lie in the area grown by s/2.
+        # Two necessary conditions: no pair can be farther apart than the area's diameter, and disks
+        # of radius s/2 around the vessels are disjoint and lie in the area grown by s/2.
+        corners = np.asarray(polygon.exterior.coords)
+        diameter = float(np.max(np.linalg.norm(corners[:, None] - corners[None, :], axis=2)))
         room = polygon.buffer(separation / 2.0).area
         needed = n_vessels * math.pi * (separation / 2.0) ** 2
-        if needed > room:
+        if separation > diameter or needed > room:
             raise _KeyedError(
                 "planner.min_separation",
                 f"{n_vessels} vessels {separation:g} m apart cannot fit in planner.area",

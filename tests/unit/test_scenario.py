@@ -1,0 +1,194 @@
+"""Scenario files: the good ones load, every bad one is refused naming the file and the key."""
+
+import copy
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from protocol.scenario import ScenarioError, load_scenario, parse_scenario
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+BASE = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
+
+
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_scenario_loads(path):
+    scenario = load_scenario(path)
+    assert len(scenario.vessels) >= 2 and scenario.targets
+
+
+def test_defaults_fill_the_optional_tables():
+    data = copy.deepcopy(BASE)
+    del data["planner"]
+    del data["noise"]
+    scenario = parse_scenario(data)
+    assert scenario.planner.method == "global"
+    assert (scenario.noise.sigma, scenario.noise.eta, scenario.noise.gamma) == (0.1, 0.05, 1.0)
+
+
+def mutate(change):
+    data = copy.deepcopy(BASE)
+    change(data)
+    return data
+
+
+CASES = [
+    ("unknown-top-key", lambda d: d.update(colour="red"), "colour", "unknown key"),
+    (
+        "unknown-target-key",
+        lambda d: d["targets"][0].update(dept=3.0),
+        "targets[0].dept",
+        "unknown key",
+    ),
+    ("missing-datum", lambda d: d.pop("datum"), "datum", "missing field"),
+    ("missing-depth", lambda d: d["targets"][1].pop("depth"), "targets[1].depth", "missing field"),
+    (
+        "string-for-number",
+        lambda d: d["vessels"][0].update(east="10"),
+        "vessels[0].east",
+        "valid number",
+    ),
+    ("bool-for-number", lambda d: d["noise"].update(sigma=True), "noise.sigma", "valid number"),
+    (
+        "nan",
+        lambda d: d["targets"][0].update(east=float("nan")),
+        "targets[0].east",
+        "finite number",
+    ),
+    ("inf", lambda d: d["datum"].update(lat=float("inf")), "datum.lat", "finite number"),
+    (
+        "depth-zero",
+        lambda d: d["targets"][2].update(depth=0.0),
+        "targets[2].depth",
+        "greater than 0",
+    ),
+    (
+        "negative-depth",
+        lambda d: d["targets"][0].update(depth=-5.0),
+        "targets[0].depth",
+        "greater than 0",
+    ),
+    (
+        "duplicate-target-id",
+        lambda d: d["targets"][1].update(id="auv1"),
+        "targets[1].id",
+        "duplicate id",
+    ),
+    (
+        "duplicate-vessel-id",
+        lambda d: d["vessels"][2].update(id="asv1"),
+        "vessels[2].id",
+        "duplicate id",
+    ),
+    (
+        "duplicate-sysid",
+        lambda d: d["vessels"][1].update(sysid=1),
+        "vessels[1].sysid",
+        "duplicate sysid",
+    ),
+    (
+        "sysid-255",
+        lambda d: d["vessels"][0].update(sysid=255),
+        "vessels[0].sysid",
+        "less than or equal to 254",
+    ),
+    ("one-vessel", lambda d: d.update(vessels=d["vessels"][:1]), "vessels", "at least 2"),
+    ("no-targets", lambda d: d.update(targets=[]), "targets", "at least 1"),
+    (
+        "bad-method",
+        lambda d: d["planner"].update(method="simplex"),
+        "planner.method",
+        "'global' or 'paper'",
+    ),
+    (
+        "self-intersecting-area",
+        lambda d: d["planner"].update(area=[[0, 0], [100, 100], [100, 0], [0, 100]]),
+        "planner.area",
+        "intersects itself",
+    ),
+    (
+        "two-vertex-area",
+        lambda d: d["planner"].update(area=[[0, 0], [1, 1]]),
+        "planner.area",
+        "at least 3",
+    ),
+    (
+        "point-of-three",
+        lambda d: d["planner"].update(area=[[0, 0, 0], [1, 1], [1, 0]]),
+        "planner.area[0]",
+        "at most 2",
+    ),
+    (
+        "vessels-cannot-fit",
+        lambda d: d["planner"].update(min_separation=430.0),
+        "planner.min_separation",
+        "cannot fit",
+    ),
+    (
+        "target-too-deep-for-modem",
+        lambda d: d["planner"].update(max_range=45.0),
+        "targets[0].depth",
+        "beyond planner.max_range",
+    ),
+    (
+        "target-out-of-reach-of-area",
+        lambda d: (d["planner"].update(max_range=80.0), d["targets"][0].update(east=-400.0)),
+        "targets[0]",
+        "out of planner.max_range",
+    ),
+    (
+        "too-many-vessels-for-area",
+        lambda d: d["planner"].update(
+            min_separation=50.0, area=[[0, 0], [60, 0], [60, 60], [0, 60]]
+        ),
+        "planner.min_separation",
+        "cannot fit",
+    ),
+    (
+        "negative-separation",
+        lambda d: d["planner"].update(min_separation=-1.0),
+        "planner.min_separation",
+        "greater than or equal to 0",
+    ),
+    (
+        "zero-starts",
+        lambda d: d["planner"].update(starts=0),
+        "planner.starts",
+        "greater than or equal to 1",
+    ),
+    ("bad-id", lambda d: d["vessels"][0].update(id="asv/1"), "vessels[0].id", "pattern"),
+    (
+        "waypoints-without-speed",
+        lambda d: d["targets"][0].update(waypoints=[[0, 0]]),
+        "targets[0]",
+        "need a speed",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("change", "key", "message"), [c[1:] for c in CASES], ids=[c[0] for c in CASES]
+)
+def test_bad_scenarios_name_the_file_and_the_key(change, key, message):
+    with pytest.raises(ScenarioError) as caught:
+        parse_scenario(mutate(change), source="bad.toml")
+    lines = str(caught.value).splitlines()
+    assert any(line.startswith(f"bad.toml: {key}: ") and message in line for line in lines), lines
+
+
+def test_every_problem_of_a_file_is_reported():
+    data = mutate(lambda d: (d["targets"][0].update(depth=-1.0), d["vessels"][1].update(north="x")))
+    with pytest.raises(ScenarioError) as caught:
+        parse_scenario(data, source="bad.toml")
+    keys = [key for key, _ in caught.value.problems]
+    assert keys == ["targets[0].depth", "vessels[1].north"]
+
+
+def test_files_that_are_not_toml_or_missing(tmp_path):
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[datum\nlat = 1")
+    with pytest.raises(ScenarioError, match=r"broken.toml: \(file\): not valid TOML"):
+        load_scenario(broken)
+    with pytest.raises(ScenarioError, match=r"absent.toml: \(file\): no such file"):
+        load_scenario(tmp_path / "absent.toml")
