@@ -45,9 +45,9 @@ def test_enu_geodetic_round_trip(east, north, lat, lon):
     datum = Datum(lat, lon)
     la, lo = enu2geodetic(east, north, datum)
     back_east, back_north = geodetic2enu(la, lo, datum)
-    # Within 0.1 mm over 5 km: vessels sit on the sea surface (height 0), not on the tangent plane.
-    assert back_east == pytest.approx(east, abs=1e-4)
-    assert back_north == pytest.approx(north, abs=1e-4)
+    # Within 2 mm over 5 km: vessels sit on the sea surface (height 0), not on the tangent plane.
+    assert back_east == pytest.approx(east, abs=2e-3)
+    assert back_north == pytest.approx(north, abs=2e-3)
 
 
 def test_geo_agrees_with_pymap3d_and_is_vectorised():

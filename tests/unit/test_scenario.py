@@ -140,7 +140,7 @@ CASES = [
     (
         "too-many-vessels-for-area",
         lambda d: d["planner"].update(
-            min_separation=50.0, area=[[0, 0], [60, 0], [60, 60], [0, 60]]
+            min_separation=90.0, area=[[0, 0], [60, 0], [60, 60], [0, 60]]
         ),
         "planner.min_separation",
         "cannot fit",
