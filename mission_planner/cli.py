@@ -91,6 +91,17 @@ def plan_command(
         result = plan_scenario(scenario, method=method.value if method else None)
     except FormationError as exc:
         raise fail(f"{scenario_path}: planner: {exc}") from None
+    if not np.isfinite(result.objective):
+        raise fail(
+            f"{scenario_path}: planner.max_range: no formation found that observes every target "
+            "from two or more directions (F = -inf)"
+        )
+    if result.method == "global" and not result.success:
+        raise fail(
+            f"{scenario_path}: planner.min_separation: no formation found that keeps the vessels "
+            f"{scenario.planner.min_separation:g} m apart inside planner.area "
+            f"(the best misses by {result.max_violation:.2f} m)"
+        )
 
     datum = scenario.datum.geo()
     targets = np.array([[t.east, t.north] for t in scenario.targets])

@@ -1,0 +1,192 @@
+"""`mission-planner plan`: the table, --json, --plot, mission files, and every bad input."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from mission_planner.cli import app
+from protocol.geo import Datum, enu2geodetic
+from protocol.missions import read_qgc_plan, read_wpl
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+MULTI = (SCENARIOS / "paper-multi.toml").read_text()
+
+
+def invoke(*arguments):
+    return CliRunner().invoke(app, ["plan", *map(str, arguments)])
+
+
+def test_plan_prints_slots_targets_and_objective():
+    result = invoke(SCENARIOS / "paper-multi.toml")
+    assert result.exit_code == 0, result.stderr
+    for text in ("asv1", "asv2", "asv3", "auv1", "auv3", "CRLB", "F = 7.3654", "method global"):
+        assert text in result.stdout
+    assert result.stderr == ""
+
+
+def test_plan_json_is_one_object_with_the_documented_fields():
+    result = invoke(SCENARIOS / "paper-multi.toml", "--json")
+    assert result.exit_code == 0, result.stderr
+    document = json.loads(result.stdout)
+    assert document["objective"] == pytest.approx(7.3654, abs=1e-3)
+    assert document["method"] == "global"
+    assert [slot["vessel"] for slot in document["slots"]] == ["asv1", "asv2", "asv3"]
+    assert [target["id"] for target in document["targets"]] == ["auv1", "auv2", "auv3"]
+    for slot in document["slots"]:
+        assert set(slot) == {"vessel", "east", "north", "lat", "lon", "travel"}
+        lat, lon = enu2geodetic(slot["east"], slot["north"], Datum(47.0, 8.0))
+        assert (slot["lat"], slot["lon"]) == pytest.approx((float(lat), float(lon)), abs=1e-9)
+    assert all(0.5 < target["crlb_rmse"] < 1.0 for target in document["targets"])
+
+
+def test_plan_method_option_overrides_the_scenario():
+    result = invoke(SCENARIOS / "paper-multi.toml", "--json", "--method", "paper")
+    document = json.loads(result.stdout)
+    assert document["method"] == "paper"
+    assert document["objective_before"] < document["objective"] < 7.293
+
+
+def test_plan_writes_a_plot(tmp_path):
+    png = tmp_path / "formation.png"
+    result = invoke(SCENARIOS / "paper-single.toml", "--plot", png)
+    assert result.exit_code == 0, result.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert png.stat().st_size > 20_000
+
+
+def test_plan_writes_mission_files_that_read_back(tmp_path):
+    result = invoke(
+        SCENARIOS / "paper-multi.toml",
+        "--json",
+        "--qgc-dir",
+        tmp_path / "qgc",
+        "--wpl-dir",
+        tmp_path / "wpl",
+    )
+    slots = {slot["vessel"]: slot for slot in json.loads(result.stdout)["slots"]}
+    starts = {"asv1": (-20.0, -70.0), "asv2": (0.0, -80.0), "asv3": (20.0, -70.0)}
+    for vessel, slot in slots.items():
+        start_lat, start_lon = enu2geodetic(*starts[vessel], Datum(47.0, 8.0))
+        for items, home in (
+            read_qgc_plan(tmp_path / "qgc" / f"{vessel}.plan"),
+            read_wpl(tmp_path / "wpl" / f"{vessel}.waypoints"),
+        ):
+            assert [item.command for item in items] == [16, 17]
+            assert all(item.lat == pytest.approx(slot["lat"], abs=1e-7) for item in items)
+            assert all(item.lon == pytest.approx(slot["lon"], abs=1e-7) for item in items)
+            assert home == pytest.approx((float(start_lat), float(start_lon), 0.0), abs=1e-7)
+
+
+def test_console_script_runs_from_a_fresh_process():
+    completed = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mission_planner",
+            "plan",
+            str(SCENARIOS / "paper-single.toml"),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert completed.returncode == 0, completed.stderr
+    slots = np.array([[s["east"], s["north"]] for s in json.loads(completed.stdout)["slots"]])
+    np.testing.assert_allclose(np.hypot(*slots.T), 56.25, atol=0.3)
+
+
+BAD = [
+    ("unknown-key", ("lat = 47.0", "lat = 47.0\nheight = 3.0"), "datum.height: unknown key"),
+    (
+        "missing-field",
+        ("north = -20.0\ndepth = 50.0", "north = -20.0"),
+        "targets[0].depth: missing field",
+    ),
+    (
+        "wrong-type",
+        ("east = -20.0", 'east = "west"', 1),
+        "targets[0].east: Input should be a valid number",
+    ),
+    (
+        "non-finite",
+        ("east = -20.0", "east = nan", 1),
+        "targets[0].east: Input should be a finite number",
+    ),
+    (
+        "depth-not-positive",
+        ("depth = 50.0", "depth = 0.0", 1),
+        "targets[0].depth: Input should be greater than 0",
+    ),
+    ("duplicate-id", ('id = "auv2"', 'id = "auv1"'), "targets[1].id: duplicate id 'auv1'"),
+    ("duplicate-sysid", ("sysid = 2", "sysid = 1"), "vessels[1].sysid: duplicate sysid 1"),
+    (
+        "fewer-than-2-vessels",
+        (
+            '[[vessels]]\nid = "asv2"\nsysid = 2\neast = 0.0\nnorth = -80.0\n\n[[vessels]]\nid = "asv3"\nsysid = 3\neast = 20.0\nnorth = -70.0\n',
+            "",
+        ),
+        "vessels: List should have at least 2 items",
+    ),
+    (
+        "self-intersecting-area",
+        (
+            "area = [[-150.0, -150.0], [150.0, -150.0], [150.0, 150.0], [-150.0, 150.0]]",
+            "area = [[0, 0], [100, 100], [100, 0], [0, 100]]",
+        ),
+        "planner.area: the polygon intersects itself",
+    ),
+    (
+        "cannot-fit-separation",
+        ('method = "global"', 'method = "global"\nmin_separation = 500.0'),
+        "planner.min_separation: 3 vessels 500 m apart cannot fit",
+    ),
+    (
+        "target-beyond-modem",
+        ('method = "global"', 'method = "global"\nmax_range = 40.0'),
+        "targets[0].depth: target 'auv1' at depth 50 m is beyond planner.max_range",
+    ),
+    (
+        "no-feasible-formation",
+        (
+            "area = [[-150.0, -150.0], [150.0, -150.0], [150.0, 150.0], [-150.0, 150.0]]",
+            "area = [[0.0, 0.0], [60.0, 0.0], [60.0, 60.0], [0.0, 60.0]]\nmin_separation = 70.0\nstarts = 2",
+        ),
+        "planner.min_separation: no formation found that keeps the vessels 70 m apart",
+    ),
+    ("not-toml", ("[datum]", "[datum"), "(file): not valid TOML"),
+]
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"), [case[1:] for case in BAD], ids=[case[0] for case in BAD]
+)
+def test_bad_scenarios_exit_2_naming_file_and_key(tmp_path, edit, message):
+    old, new, *count = edit
+    assert old in MULTI
+    path = tmp_path / "bad.toml"
+    path.write_text(MULTI.replace(old, new, *count))
+    result = invoke(path, "--json")
+    assert result.exit_code == 2
+    assert result.stdout == ""
+    assert f"{path}: {message}" in result.stderr
+
+
+def test_missing_scenario_file_exits_2(tmp_path):
+    result = invoke(tmp_path / "absent.toml")
+    assert result.exit_code == 2
+    assert "absent.toml: (file): no such file" in result.stderr
+
+
+def test_output_directory_that_is_a_file_exits_2_before_planning(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    result = invoke(SCENARIOS / "paper-multi.toml", "--qgc-dir", blocker)
+    assert result.exit_code == 2
+    assert "--qgc-dir" in result.stderr
