@@ -45,9 +45,12 @@ def test_enu_geodetic_round_trip(east, north, lat, lon):
     datum = Datum(lat, lon)
     la, lo = enu2geodetic(east, north, datum)
     back_east, back_north = geodetic2enu(la, lo, datum)
-    # Within 2 mm over 5 km: vessels sit on the sea surface (height 0), not on the tangent plane.
-    assert back_east == pytest.approx(east, abs=2e-3)
-    assert back_north == pytest.approx(north, abs=2e-3)
+    # Vessels sit on the sea surface (height 0), which falls below the tangent plane by d^2 / 2R:
+    # the horizontal round trip is exact up to the shift that drop causes, about d^3 / 2R^2.
+    distance = float(np.hypot(east, north))
+    tolerance = distance**3 / 6.3e6**2 + 1e-6
+    assert back_east == pytest.approx(east, abs=tolerance)
+    assert back_north == pytest.approx(north, abs=tolerance)
 
 
 def test_geo_agrees_with_pymap3d_and_is_vectorised():
