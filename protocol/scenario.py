@@ -29,16 +29,21 @@ from protocol.noise import NoiseModel
 __all__ = [
     "Datum",
     "Ekf",
+    "KeyedError",
     "Noise",
     "Planner",
     "Scenario",
     "ScenarioError",
     "Sim",
+    "Table",
     "Target",
     "Vessel",
     "ZenohTable",
+    "check_unique",
     "load_scenario",
     "parse_scenario",
+    "read_toml",
+    "validation_problems",
 ]
 
 Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=64)]
@@ -48,11 +53,13 @@ NonNegativeFloat = Annotated[float, Field(ge=0.0)]
 Probability = Annotated[float, Field(ge=0.0, lt=1.0)]
 
 
-class _Table(BaseModel):
+class Table(BaseModel):
+    """Base of every table: closed (unknown keys are errors), strict types, finite numbers."""
+
     model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, frozen=True)
 
 
-class Datum(_Table):
+class Datum(Table):
     """[datum]: the origin of the ENU frame, degrees (and metres for ``alt``)."""
 
     lat: float = Field(ge=-90.0, le=90.0)
@@ -64,7 +71,7 @@ class Datum(_Table):
         return GeoDatum(self.lat, self.lon, self.alt)
 
 
-class Noise(_Table):
+class Noise(Table):
     """[noise]: range noise std s(r) = sigma * (1 + eta * r^gamma), metres (MATH.md)."""
 
     sigma: PositiveFloat = 0.1
@@ -76,7 +83,7 @@ class Noise(_Table):
         return NoiseModel(self.sigma, self.eta, self.gamma)
 
 
-class Target(_Table):
+class Target(Table):
     """[[targets]]: an AUV at depth; static, constant velocity (ve, vn), or along waypoints."""
 
     id: Id
@@ -103,7 +110,7 @@ class Target(_Table):
         return self
 
 
-class Vessel(_Table):
+class Vessel(Table):
     """[[vessels]]: a surface vessel, its MAVLink ids and its start position (ENU metres)."""
 
     id: Id
@@ -118,7 +125,7 @@ class Vessel(_Table):
     mavlink: str | None = Field(default=None, min_length=1)
 
 
-class Planner(_Table):
+class Planner(Table):
     """[planner]: how the formation is chosen and what constrains it."""
 
     method: Literal["global", "paper"] = "global"
@@ -135,7 +142,7 @@ class Planner(_Table):
     loiter_radius: PositiveFloat = 5.0
 
 
-class Sim(_Table):
+class Sim(Table):
     """[sim]: the simulator's acoustics, environment and clock."""
 
     ping_interval: PositiveFloat = 1.0
@@ -149,7 +156,7 @@ class Sim(_Table):
     seed: int = Field(default=0, ge=0)
 
 
-class Ekf(_Table):
+class Ekf(Table):
     """[ekf]: the simulator's range-only tracker."""
 
     process_noise: NonNegativeFloat = 1e-4
@@ -157,7 +164,7 @@ class Ekf(_Table):
     initial_velocity_std: NonNegativeFloat = 0.5
 
 
-class ZenohTable(_Table):
+class ZenohTable(Table):
     """[zenoh]: the session the tools open: namespace prefix and endpoints."""
 
     namespace: str = Field(
@@ -167,7 +174,7 @@ class ZenohTable(_Table):
     connect: list[str] = Field(default_factory=list)
 
 
-class Scenario(_Table):
+class Scenario(Table):
     """A whole scenario file."""
 
     datum: Datum
@@ -181,14 +188,12 @@ class Scenario(_Table):
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
-        _check_unique([t.id for t in self.targets], "targets", "id")
-        _check_unique([v.id for v in self.vessels], "vessels", "id")
-        _check_unique([v.sysid for v in self.vessels], "vessels", "sysid")
+        check_unique([t.id for t in self.targets], "targets", "id")
+        check_unique([v.id for v in self.vessels], "vessels", "id")
+        check_unique([v.sysid for v in self.vessels], "vessels", "sysid")
         shared = {t.id for t in self.targets} & {v.id for v in self.vessels}
         if shared:
-            raise _KeyedError(
-                "targets", f"ids used by both a target and a vessel: {sorted(shared)}"
-            )
+            raise KeyedError("targets", f"ids used by both a target and a vessel: {sorted(shared)}")
         polygon = _check_area(self.planner.area) if self.planner.area is not None else None
         _check_fit(self, polygon)
         return self
@@ -199,7 +204,7 @@ class Scenario(_Table):
         return None if self.planner.area is None else Polygon(self.planner.area)
 
 
-class _KeyedError(ValueError):
+class KeyedError(ValueError):
     """A cross-field error that belongs to a known key."""
 
     def __init__(self, key: str, message: str) -> None:
@@ -208,11 +213,11 @@ class _KeyedError(ValueError):
         self.message = message
 
 
-def _check_unique(values: list[Any], table: str, field: str) -> None:
+def check_unique(values: list[Any], table: str, field: str) -> None:
     seen: dict[Any, int] = {}
     for index, value in enumerate(values):
         if value in seen:
-            raise _KeyedError(
+            raise KeyedError(
                 f"{table}[{index}].{field}",
                 f"duplicate {field} {value!r} (also {table}[{seen[value]}])",
             )
@@ -221,15 +226,15 @@ def _check_unique(values: list[Any], table: str, field: str) -> None:
 
 def _check_area(vertices: list[list[float]]) -> Polygon:
     if len(vertices) < 3:
-        raise _KeyedError(
+        raise KeyedError(
             "planner.area", f"a polygon needs at least 3 vertices, got {len(vertices)}"
         )
     ring = LinearRing(vertices)
     if not ring.is_simple:
-        raise _KeyedError("planner.area", "the polygon intersects itself")
+        raise KeyedError("planner.area", "the polygon intersects itself")
     polygon = Polygon(vertices)
     if polygon.area <= 0.0:
-        raise _KeyedError("planner.area", "the polygon has no area")
+        raise KeyedError("planner.area", "the polygon has no area")
     return polygon
 
 
@@ -245,14 +250,14 @@ def _check_fit(scenario: Scenario, polygon: Polygon | None) -> None:
         room = polygon.buffer(separation / 2.0).area
         needed = n_vessels * math.pi * (separation / 2.0) ** 2
         if separation > diameter or needed > room:
-            raise _KeyedError(
+            raise KeyedError(
                 "planner.min_separation",
                 f"{n_vessels} vessels {separation:g} m apart cannot fit in planner.area",
             )
     if planner.max_range is not None:
         for index, target in enumerate(scenario.targets):
             if target.depth >= planner.max_range:
-                raise _KeyedError(
+                raise KeyedError(
                     f"targets[{index}].depth",
                     f"target {target.id!r} at depth {target.depth:g} m is beyond "
                     f"planner.max_range {planner.max_range:g} m of every surface position",
@@ -260,7 +265,7 @@ def _check_fit(scenario: Scenario, polygon: Polygon | None) -> None:
             if polygon is not None:
                 reach = math.sqrt(planner.max_range**2 - target.depth**2)
                 if polygon.distance(Point(target.east, target.north)) > reach:
-                    raise _KeyedError(
+                    raise KeyedError(
                         f"targets[{index}]",
                         f"target {target.id!r} is out of planner.max_range from all of planner.area",
                     )
@@ -285,12 +290,12 @@ def _loc_to_key(loc: tuple[int | str, ...]) -> str:
     return key or "(file)"
 
 
-def _problems(exc: ValidationError) -> list[tuple[str, str]]:
+def validation_problems(exc: ValidationError) -> list[tuple[str, str]]:
     problems = []
     for error in exc.errors():
         loc = tuple(part for part in error["loc"] if part not in ("function-after",))
         context = error.get("ctx", {}).get("error")
-        if isinstance(context, _KeyedError):
+        if isinstance(context, KeyedError):
             problems.append((context.key, context.message))
             continue
         message = error["msg"].removeprefix("Value error, ")
@@ -307,19 +312,23 @@ def parse_scenario(data: dict[str, Any], *, source: str = "<scenario>") -> Scena
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        raise ScenarioError(source, _problems(exc)) from None
+        raise ScenarioError(source, validation_problems(exc)) from None
+
+
+def read_toml(path: str | Path, error: type[ScenarioError] = ScenarioError) -> dict[str, Any]:
+    """The TOML document at ``path``; ``error`` (naming the file) if it is missing or not TOML."""
+    path = Path(path)
+    try:
+        with path.open("rb") as handle:
+            return tomllib.load(handle)
+    except FileNotFoundError:
+        raise error(str(path), [("(file)", "no such file")]) from None
+    except OSError as exc:
+        raise error(str(path), [("(file)", f"cannot read: {exc.strerror}")]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(str(path), [("(file)", f"not valid TOML: {exc}")]) from None
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file; raise ScenarioError naming the file and the keys."""
-    path = Path(path)
-    try:
-        with path.open("rb") as handle:
-            data = tomllib.load(handle)
-    except FileNotFoundError:
-        raise ScenarioError(str(path), [("(file)", "no such file")]) from None
-    except OSError as exc:
-        raise ScenarioError(str(path), [("(file)", f"cannot read: {exc.strerror}")]) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(str(path), [("(file)", f"not valid TOML: {exc}")]) from None
-    return parse_scenario(data, source=str(path))
+    return parse_scenario(read_toml(path), source=str(path))

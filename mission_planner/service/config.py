@@ -1,0 +1,176 @@
+"""The planner daemon's configuration file (TOML), validated whole like a scenario file.
+
+It names the vessels the daemon commands (MAVLink ids, and a pymavlink connection string or a zenoh
+prefix for MAVLink over zenoh, an optional signing-key file), the targets it plans for, the zenoh
+session, the formation constraints (the scenario's [planner] table), the replan policy, the
+execution retries and the plan log. Relative file paths are resolved against the config file's
+directory.
+
+References
+----------
+DESIGN.md, "zenoh contract"; README.md, "Planner config".
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, ValidationError, model_validator
+
+from protocol.scenario import (
+    Datum,
+    Id,
+    KeyedError,
+    Noise,
+    Planner,
+    PositiveFloat,
+    ScenarioError,
+    Table,
+    ZenohTable,
+    check_unique,
+    read_toml,
+    validation_problems,
+)
+
+__all__ = [
+    "ConfigError",
+    "Execution",
+    "LogTable",
+    "PlannerConfig",
+    "Policy",
+    "TargetEntry",
+    "VesselEntry",
+    "load_config",
+    "parse_config",
+]
+
+NonNegativeFloat = Annotated[float, Field(ge=0.0)]
+
+
+class ConfigError(ScenarioError):
+    """A planner config that cannot be used: every problem, naming the file and the key."""
+
+
+class VesselEntry(Table):
+    """[[vessels]]: a vessel the daemon commands, and how to reach it.
+
+    Exactly one of ``connection`` (a pymavlink connection string, e.g. ``udpout:127.0.0.1:14561``)
+    and ``zenoh_prefix`` (MAVLink over zenoh under ``{prefix}/mavlink_raw/in|out``).
+    """
+
+    id: Id
+    sysid: int = Field(ge=1, le=254)
+    compid: int = Field(default=1, ge=1, le=255)
+    connection: str | None = Field(default=None, min_length=1)
+    zenoh_prefix: str | None = Field(default=None, min_length=1)
+    signing_key: str | None = Field(default=None, min_length=1)
+    max_speed: PositiveFloat = 2.0
+
+    @model_validator(mode="after")
+    def _one_link(self) -> VesselEntry:
+        if (self.connection is None) == (self.zenoh_prefix is None):
+            raise ValueError("give exactly one of connection and zenoh_prefix")
+        return self
+
+
+class TargetEntry(Table):
+    """[[targets]]: a target the daemon plans for, and its weight w_j in F."""
+
+    id: Id
+    weight: PositiveFloat = 1.0
+
+
+class Policy(Table):
+    """[policy]: when to replan.
+
+    A drift replan happens when the newly optimal F exceeds the current formation's F (both for the
+    latest estimates) by more than ``replan_threshold`` (nats), at most once per
+    ``min_interval_s``; after it, drift must first fall below ``replan_threshold * rearm_fraction``
+    before it can trigger again (hysteresis). Estimates older than ``estimate_timeout_s`` are not
+    used. ``check_interval_s`` bounds how often drift is evaluated.
+    """
+
+    replan_threshold: PositiveFloat = 0.1
+    rearm_fraction: float = Field(default=0.5, ge=0.0, le=1.0)
+    min_interval_s: NonNegativeFloat = 20.0
+    check_interval_s: NonNegativeFloat = 0.25
+    estimate_timeout_s: PositiveFloat = 60.0
+    predict_arrival: bool = True
+    min_online_vessels: int = Field(default=2, ge=2)
+
+
+class Execution(Table):
+    """[execution]: getting missions onto the vessels."""
+
+    upload_timeout_s: PositiveFloat = 10.0
+    heartbeat_timeout_s: PositiveFloat = 5.0
+    retries: int = Field(default=5, ge=0, le=100)
+    backoff_initial_s: PositiveFloat = 1.0
+    backoff_max_s: PositiveFloat = 30.0
+    auto_start: bool = True
+
+
+class LogTable(Table):
+    """[log]: the plan log (SQLite) and the daemon's own log lines."""
+
+    plan_log: str = "planner.sqlite"
+    format: Literal["text", "json"] = "text"
+    level: Literal["debug", "info", "warning", "error"] = "info"
+
+
+class PlannerConfig(Table):
+    """A whole planner config file."""
+
+    datum: Datum
+    noise: Noise = Field(default_factory=Noise)
+    planner: Planner = Field(default_factory=Planner)
+    zenoh: ZenohTable = Field(default_factory=ZenohTable)
+    policy: Policy = Field(default_factory=Policy)
+    execution: Execution = Field(default_factory=Execution)
+    log: LogTable = Field(default_factory=LogTable)
+    targets: list[TargetEntry] = Field(min_length=1)
+    vessels: list[VesselEntry] = Field(min_length=2)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> PlannerConfig:
+        check_unique([t.id for t in self.targets], "targets", "id")
+        check_unique([v.id for v in self.vessels], "vessels", "id")
+        check_unique([v.sysid for v in self.vessels], "vessels", "sysid")
+        if self.policy.min_online_vessels > len(self.vessels):
+            raise KeyedError(
+                "policy.min_online_vessels",
+                f"{self.policy.min_online_vessels} is more than the {len(self.vessels)} vessels",
+            )
+        return self
+
+
+def parse_config(
+    data: dict[str, Any], *, source: str = "<config>", base: Path | None = None
+) -> PlannerConfig:
+    """Validate a config already read from TOML; relative paths are taken from ``base``."""
+    try:
+        config = PlannerConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(source, validation_problems(exc)) from None
+    if base is None:
+        return config
+    problems: list[tuple[str, str]] = []
+    vessels = []
+    for index, vessel in enumerate(config.vessels):
+        if vessel.signing_key is not None:
+            key_path = (base / vessel.signing_key).resolve()
+            if not key_path.is_file():
+                problems.append((f"vessels[{index}].signing_key", f"no such file: {key_path}"))
+            vessel = vessel.model_copy(update={"signing_key": str(key_path)})
+        vessels.append(vessel)
+    if problems:
+        raise ConfigError(source, problems)
+    log = config.log.model_copy(update={"plan_log": str((base / config.log.plan_log).resolve())})
+    return config.model_copy(update={"vessels": vessels, "log": log})
+
+
+def load_config(path: str | Path) -> PlannerConfig:
+    """Read and validate a planner config file; raise ConfigError naming the file and the keys."""
+    path = Path(path)
+    return parse_config(read_toml(path, ConfigError), source=str(path), base=path.parent)
