@@ -1,0 +1,424 @@
+"""Range-only extended Kalman filter of one AUV, as pure functions and as small stateful classes.
+
+State x = [east, north, ve, vn] (m, m/s), covariance P (4 x 4); the depth is known (positive down).
+Motion: constant velocity driven by white acceleration of spectral density q (m^2/s^3). Measurement:
+the slant range from a surface vessel at its GPS position when the ping was sent,
+h(x) = sqrt((x - x_i)^2 + (y - y_i)^2 + d^2), with standard deviation s(h(x)) from the shared noise
+model; one scalar update per range, gated by its NIS, with the Joseph-form covariance update.
+
+Every pure function is vectorised over leading dimensions: ``x`` (..., 4) and ``P`` (..., 4, 4)
+hold one filter or a whole batch of Monte Carlo runs and targets, and the other arguments broadcast
+against ``x[..., 0]``. No function writes into its inputs.
+
+:class:`BatchedRangeEkf` runs a batch of filters that hear the same vessel at the same time (Monte
+Carlo runs, targets) as array operations; :class:`RangeEkf` is the one-filter form the simulator
+uses. Both buffer their first ranges until they can multilaterate (never started from the truth).
+
+References
+----------
+MATH.md, "The EKF (simulator side)" and "Range noise (acoustic)".
+Bar-Shalom, Li, Kirubarajan, *Estimation with Applications to Tracking and Navigation* (2001):
+discretised continuous white-noise acceleration model (sec. 6.2.2), Joseph form (eq. 5.2.3-18),
+NIS gating and consistency tests (sec. 5.4).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from functools import lru_cache
+
+import numpy as np
+from scipy.stats import chi2
+
+from protocol.noise import NoiseModel, range_std
+
+__all__ = [
+    "COLLINEAR_RTOL",
+    "DEFAULT_GATE_PROBABILITY",
+    "BatchedRangeEkf",
+    "RangeEkf",
+    "can_multilaterate",
+    "gate_threshold",
+    "multilaterate",
+    "predict",
+    "process_noise_matrix",
+    "range_jacobian",
+    "range_update",
+]
+
+DEFAULT_GATE_PROBABILITY = 0.999
+"""A range whose NIS exceeds the chi-square(1) quantile at this probability is an outlier."""
+
+COLLINEAR_RTOL = 1e-9
+"""Vessel positions whose spread across their best-fit line is below this fraction of the spread
+along it are on one line: the ranges leave a mirror ambiguity that no estimator can resolve."""
+
+GAUSS_NEWTON_ITERATIONS = 20
+"""Upper bound on the multilateration's Gauss-Newton steps (it converges in a handful)."""
+
+GAUSS_NEWTON_TOLERANCE_M = 1e-9
+"""The multilateration stops when no position moves by more than this, metres."""
+
+_POSITION = slice(0, 2)
+_VELOCITY = slice(2, 4)
+
+
+def process_noise_matrix(dt_s: np.ndarray | float, q: np.ndarray | float) -> np.ndarray:
+    """Q, shape dt.shape + (4, 4): the process noise over ``dt_s`` seconds of density ``q``.
+
+    Per axis Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]] (Bar-Shalom et al. eq. 6.2.2-12), the
+    discretised continuous white-noise acceleration of ``q`` m^2/s^3: m^2, m^2/s and m^2/s^2 in
+    its position, cross and velocity blocks.
+    """
+    dt, q = np.broadcast_arrays(np.asarray(dt_s, dtype=float), np.asarray(q, dtype=float))
+    Q = np.zeros((*dt.shape, 4, 4))
+    position = q * dt**3 / 3.0
+    cross = q * dt**2 / 2.0
+    velocity = q * dt
+    for axis in range(2):
+        Q[..., axis, axis] = position
+        Q[..., axis, axis + 2] = cross
+        Q[..., axis + 2, axis] = cross
+        Q[..., axis + 2, axis + 2] = velocity
+    return Q
+
+
+def predict(
+    x: np.ndarray, P: np.ndarray, dt_s: np.ndarray | float, q: np.ndarray | float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(x, P) predicted ``dt_s`` >= 0 seconds ahead under constant velocity with white acceleration.
+
+    x (..., 4) [m, m, m/s, m/s]; P (..., 4, 4); ``dt_s`` (s) and ``q`` (m^2/s^3) broadcast against
+    x[..., 0]. Returns new arrays.
+    """
+    dt = np.asarray(dt_s, dtype=float)
+    if np.any(dt < 0.0):
+        raise ValueError(f"dt_s must be >= 0 (the filter does not predict backwards), got {dt_s!r}")
+    x = np.asarray(x, dtype=float)
+    P = np.asarray(P, dtype=float)
+    step = dt[..., None]
+    x_new = x.copy()
+    x_new[..., _POSITION] += step * x[..., _VELOCITY]  # x = F x
+    # P = F P F' + Q, by blocks with F = [[I, dt I], [0, I]]:
+    # Ppp = Ppp + dt (Ppv + Pvp) + dt^2 Pvv,  Ppv = Ppv + dt Pvv,  Pvp = Pvp + dt Pvv,  Pvv = Pvv
+    block = step[..., None]
+    Ppv = P[..., _POSITION, _VELOCITY]
+    Pvp = P[..., _VELOCITY, _POSITION]
+    Pvv = P[..., _VELOCITY, _VELOCITY]
+    P_new = P + process_noise_matrix(dt, q)
+    P_new[..., _POSITION, _POSITION] += block * (Ppv + Pvp) + block**2 * Pvv
+    P_new[..., _POSITION, _VELOCITY] += block * Pvv
+    P_new[..., _VELOCITY, _POSITION] += block * Pvv
+    return x_new, P_new
+
+
+def range_jacobian(
+    x: np.ndarray, vessel_en: np.ndarray, depth_m: np.ndarray | float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(h, H): the predicted slant range h(x) (...,) in metres and its Jacobian H = dh/dx (..., 4).
+
+    h(x) = sqrt((x - x_i)^2 + (y - y_i)^2 + d^2) (MATH.md); H = [(x - x_i)/h, (y - y_i)/h, 0, 0].
+    ``vessel_en`` (..., 2) east/north metres and ``depth_m`` (metres, > 0) broadcast against x.
+    """
+    x = np.asarray(x, dtype=float)
+    offset = x[..., _POSITION] - np.asarray(vessel_en, dtype=float)
+    h = np.sqrt(np.sum(offset * offset, axis=-1) + np.asarray(depth_m, dtype=float) ** 2)
+    H = np.zeros(np.broadcast_shapes(x.shape, (*offset.shape[:-1], 4)))
+    H[..., _POSITION] = offset / h[..., None]
+    return h, H
+
+
+@lru_cache(maxsize=64)
+def gate_threshold(gate_probability: float) -> float:
+    """The NIS above which a scalar range is rejected: chi-square(1 dof) quantile, dimensionless."""
+    if not 0.0 < gate_probability <= 1.0:
+        raise ValueError(f"gate_probability must be in (0, 1], got {gate_probability!r}")
+    return float(chi2.ppf(gate_probability, 1))
+
+
+def range_update(
+    x: np.ndarray,
+    P: np.ndarray,
+    vessel_en: np.ndarray,
+    depth_m: np.ndarray | float,
+    range_m: np.ndarray | float,
+    noise: NoiseModel,
+    *,
+    gate_probability: float = DEFAULT_GATE_PROBABILITY,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x, P, nis, accepted) after one measured slant range ``range_m`` (metres).
+
+    The range is accepted when its NIS nu^2 / S is at most the chi-square(1) quantile at
+    ``gate_probability`` (1.0 accepts everything); a rejected range, or a NaN range (none heard),
+    leaves that filter's x and P unchanged. ``nis`` is returned for every range, accepted or not.
+    Shapes: x (..., 4), P (..., 4, 4); the rest broadcast against x[..., 0]. Returns new arrays.
+    """
+    x = np.asarray(x, dtype=float)
+    P = np.asarray(P, dtype=float)
+    h, H = range_jacobian(x, vessel_en, depth_m)  # h(x), H = dh/dx
+    R = range_std(h, noise) ** 2  # R = s(h(x))^2 (MATH.md)
+    PHt = (P @ H[..., None])[..., 0]  # P H'
+    S = np.sum(H * PHt, axis=-1) + R  # S = H P H' + R
+    innovation = np.asarray(range_m, dtype=float) - h  # nu = z - h(x)
+    nis = innovation * innovation / S  # NIS = nu^2 / S
+    accepted = nis <= gate_threshold(gate_probability)
+    K = PHt / S[..., None]  # K = P H' S^-1
+    x_new = x + np.where(accepted[..., None], K * innovation[..., None], 0.0)  # x = x + K nu
+    A = np.eye(4) - np.einsum("...i,...j->...ij", K, H)  # I - K H
+    # Joseph form P = (I - K H) P (I - K H)' + K R K', then symmetrised against rounding.
+    P_new = A @ P @ np.swapaxes(A, -1, -2) + np.einsum("...i,...j->...ij", R[..., None] * K, K)
+    P_new = 0.5 * (P_new + np.swapaxes(P_new, -1, -2))
+    P_new = np.where(accepted[..., None, None], P_new, P)
+    return x_new, P_new, nis, accepted
+
+
+def can_multilaterate(vessel_en: np.ndarray) -> bool:
+    """True when ranges from these positions (k, 2) fix a horizontal position: k >= 3, not on a line.
+
+    With every position on one line, a range-only fix at known depth has a mirror image across that
+    line which fits the ranges exactly as well: nothing in the data can choose between them.
+    """
+    positions = np.asarray(vessel_en, dtype=float)
+    if positions.ndim != 2 or positions.shape[1] != 2:
+        raise ValueError(f"vessel_en must have shape (k, 2), got {positions.shape}")
+    if positions.shape[0] < 3:
+        return False
+    spread = np.linalg.svd(positions - positions.mean(axis=0), compute_uv=False)
+    return bool(spread[0] > 0.0 and spread[1] > COLLINEAR_RTOL * spread[0])
+
+
+def _gauss_newton(
+    position: np.ndarray,
+    vessel_en: np.ndarray,
+    range_m: np.ndarray,
+    depth: np.ndarray,
+    weight: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted least squares on the horizontal position: (position (..., 2), cost (...,))."""
+    for _ in range(GAUSS_NEWTON_ITERATIONS):
+        offset = position[..., None, :] - vessel_en  # (..., k, 2)
+        h = np.sqrt(np.sum(offset * offset, axis=-1) + depth[..., None] ** 2)
+        J = offset / h[..., None]  # dh_i/dq
+        residual = range_m - h
+        JtW = np.swapaxes(J * weight[..., None], -1, -2)  # J' W
+        # Gauss-Newton step: (J' W J) dq = J' W (z - h)
+        step = np.linalg.solve(JtW @ J, (JtW @ residual[..., None]))[..., 0]
+        position = position + step
+        if np.max(np.abs(step)) <= GAUSS_NEWTON_TOLERANCE_M:
+            break
+    offset = position[..., None, :] - vessel_en
+    residual = range_m - np.sqrt(np.sum(offset * offset, axis=-1) + depth[..., None] ** 2)
+    return position, np.sum(weight * residual * residual, axis=-1)
+
+
+def multilaterate(
+    vessel_en: np.ndarray,
+    range_m: np.ndarray,
+    depth_m: np.ndarray | float,
+    noise: NoiseModel,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(position, covariance): the maximum-likelihood horizontal fix from slant ranges, known depth.
+
+    ``vessel_en`` (k, 2) east/north metres of the vessels when they pinged, shared by the batch;
+    ``range_m`` (..., k) metres; ``depth_m`` (...,) metres, positive down. Returns position
+    (..., 2) metres and its covariance (J' W J)^-1 (..., 2, 2) m^2 at the fix, with
+    W = diag(1 / s(h_i)^2).
+
+    Method: the linear least-squares solution of the range equations differenced against their mean
+    (exact for noise-free ranges), then Gauss-Newton on sum_i (z_i - h_i)^2 / s(z_i)^2. The same is
+    repeated from that fix's mirror image across the vessels' best-fit line, and the fix with the
+    lower cost is kept: with nearly collinear vessels the two are both local minima, and the start is
+    the more likely of them, never a guess from the truth.
+    Raises ValueError when the positions cannot fix a position (:func:`can_multilaterate`).
+    """
+    vessel_en = np.asarray(vessel_en, dtype=float)
+    range_m = np.asarray(range_m, dtype=float)
+    if not can_multilaterate(vessel_en):
+        raise ValueError(
+            "multilaterate needs ranges from at least 3 vessel positions not all on one line, "
+            f"got {vessel_en.shape[0]} position(s): {vessel_en.tolist()}"
+        )
+    if range_m.shape[-1] != vessel_en.shape[0]:
+        raise ValueError(
+            f"range_m has {range_m.shape[-1]} ranges for {vessel_en.shape[0]} vessel positions"
+        )
+    depth = np.broadcast_to(np.asarray(depth_m, dtype=float), range_m.shape[:-1])
+    if np.any(depth <= 0.0):
+        raise ValueError("depth_m must be > 0 (metres, positive down)")
+    # |q - p_i|^2 = z_i^2 - d^2, differenced against the mean equation, is linear in q:
+    # -2 (p_i - mean p)' q = (rho_i^2 - mean rho^2) - (|p_i|^2 - mean |p|^2)
+    rho2 = np.maximum(range_m**2 - depth[..., None] ** 2, 0.0)
+    norm2 = np.sum(vessel_en * vessel_en, axis=-1)
+    A = -2.0 * (vessel_en - vessel_en.mean(axis=0))
+    b = (rho2 - rho2.mean(axis=-1, keepdims=True)) - (norm2 - norm2.mean())
+    linear = (np.linalg.pinv(A) @ b[..., None])[..., 0]
+    weight = 1.0 / range_std(range_m, noise) ** 2
+    fix, cost = _gauss_newton(linear, vessel_en, range_m, depth, weight)
+    centre = vessel_en.mean(axis=0)
+    direction = np.linalg.svd(vessel_en - centre)[2][0]  # the best-fit line's direction
+    along = (fix - centre) @ direction
+    mirror = 2.0 * (centre + along[..., None] * direction) - fix
+    mirror_fix, mirror_cost = _gauss_newton(mirror, vessel_en, range_m, depth, weight)
+    fix = np.where((mirror_cost < cost)[..., None], mirror_fix, fix)
+    offset = fix[..., None, :] - vessel_en
+    h = np.sqrt(np.sum(offset * offset, axis=-1) + depth[..., None] ** 2)
+    J = offset / h[..., None]
+    information = np.swapaxes(J, -1, -2) @ (J / range_std(h, noise)[..., None] ** 2)  # J' W J
+    return fix, np.linalg.inv(information)
+
+
+class BatchedRangeEkf:
+    """A batch of range-only EKFs that hear the same vessel at the same times (runs x targets).
+
+    Each :meth:`update` carries one range per filter of the batch, all from one vessel position.
+    Until the buffered positions can multilaterate (:func:`can_multilaterate`), ranges are buffered
+    (the newest ``start_buffer_size``); then every filter starts at its own fix with velocity 0 and
+    covariance blockdiag(fix covariance, ``initial_velocity_std``^2 I). After that, each update
+    predicts to its time and applies :func:`range_update`. Ranges must come in time order.
+
+    ``depth_m`` broadcasts against ``batch_shape``; ``process_noise`` q is in m^2/s^3,
+    ``initial_velocity_std`` in m/s (the scenario's [ekf] table).
+    """
+
+    def __init__(
+        self,
+        depth_m: np.ndarray | float,
+        noise: NoiseModel,
+        *,
+        batch_shape: tuple[int, ...],
+        process_noise: float = 1e-4,
+        gate_probability: float = DEFAULT_GATE_PROBABILITY,
+        initial_velocity_std: float = 0.5,
+        start_buffer_size: int = 16,
+    ) -> None:
+        self.batch_shape = tuple(batch_shape)
+        self.depth_m = np.broadcast_to(np.asarray(depth_m, dtype=float), self.batch_shape)
+        if np.any(self.depth_m <= 0.0):
+            raise ValueError("depth_m must be > 0 (metres, positive down)")
+        if not (np.isfinite(process_noise) and process_noise >= 0.0):
+            raise ValueError(f"process_noise must be finite and >= 0, got {process_noise!r}")
+        if not (np.isfinite(initial_velocity_std) and initial_velocity_std >= 0.0):
+            raise ValueError(
+                f"initial_velocity_std must be finite and >= 0, got {initial_velocity_std!r}"
+            )
+        if start_buffer_size < 3:
+            raise ValueError(f"start_buffer_size must be >= 3, got {start_buffer_size!r}")
+        gate_threshold(gate_probability)
+        self.noise = noise
+        self.process_noise = float(process_noise)
+        self.gate_probability = float(gate_probability)
+        self.initial_velocity_std = float(initial_velocity_std)
+        self._buffer: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=start_buffer_size)
+        self.time_s: float | None = None
+        self.x: np.ndarray | None = None
+        self.P: np.ndarray | None = None
+        self.nis = np.full(self.batch_shape, np.nan)
+
+    @property
+    def initialised(self) -> bool:
+        """True once the filters have started from a multilateration fix."""
+        return self.x is not None
+
+    def update(
+        self, time_s: float, vessel_en: np.ndarray, range_m: np.ndarray | float
+    ) -> np.ndarray:
+        """Take one range per filter from the vessel at ``vessel_en`` (2,) m, sent at ``time_s`` s.
+
+        Returns ``accepted`` (batch_shape bool): False where the NIS gate rejected the range.
+        Buffered ranges are accepted (there is no estimate yet to gate them against); ``nis`` is
+        NaN for them.
+        """
+        vessel = np.asarray(vessel_en, dtype=float)
+        ranges = np.broadcast_to(np.asarray(range_m, dtype=float), self.batch_shape)
+        if vessel.shape != (2,):
+            raise ValueError(f"vessel_en must have shape (2,), got {vessel.shape}")
+        if self.time_s is not None and time_s < self.time_s:
+            raise ValueError(
+                f"range at t = {time_s} s is older than the filter's time {self.time_s} s"
+            )
+        if self.x is None:
+            self._buffer.append((vessel, ranges.copy()))
+            self.time_s = float(time_s)
+            self.nis = np.full(self.batch_shape, np.nan)
+            positions = np.stack([p for p, _ in self._buffer])
+            if can_multilaterate(positions):
+                self._start(positions, np.stack([r for _, r in self._buffer], axis=-1))
+            return np.ones(self.batch_shape, dtype=bool)
+        if time_s > self.time_s:
+            self.x, self.P = predict(self.x, self.P, time_s - self.time_s, self.process_noise)
+            self.time_s = float(time_s)
+        self.x, self.P, self.nis, accepted = range_update(
+            self.x,
+            self.P,
+            vessel,
+            self.depth_m,
+            ranges,
+            self.noise,
+            gate_probability=self.gate_probability,
+        )
+        return accepted
+
+    def _start(self, positions: np.ndarray, ranges: np.ndarray) -> None:
+        fix, covariance = multilaterate(positions, ranges, self.depth_m, self.noise)
+        self.x = np.concatenate([fix, np.zeros_like(fix)], axis=-1)
+        self.P = np.zeros((*self.batch_shape, 4, 4))
+        self.P[..., _POSITION, _POSITION] = covariance
+        self.P[..., _VELOCITY, _VELOCITY] = self.initial_velocity_std**2 * np.eye(2)
+        self._buffer.clear()
+
+
+class RangeEkf:
+    """One AUV's range-only EKF: buffer the first ranges, start from multilateration, then track.
+
+    ``depth_m`` metres (positive down); ``process_noise`` q in m^2/s^3; ``gate_probability`` of the
+    NIS gate; ``initial_velocity_std`` in m/s. Ranges must come in time order (:meth:`update`).
+    """
+
+    def __init__(
+        self,
+        depth_m: float,
+        noise: NoiseModel,
+        *,
+        process_noise: float = 1e-4,
+        gate_probability: float = DEFAULT_GATE_PROBABILITY,
+        initial_velocity_std: float = 0.5,
+        start_buffer_size: int = 16,
+    ) -> None:
+        self._filter = BatchedRangeEkf(
+            depth_m,
+            noise,
+            batch_shape=(),
+            process_noise=process_noise,
+            gate_probability=gate_probability,
+            initial_velocity_std=initial_velocity_std,
+            start_buffer_size=start_buffer_size,
+        )
+
+    @property
+    def initialised(self) -> bool:
+        """True once the filter has started from a multilateration fix."""
+        return self._filter.initialised
+
+    @property
+    def time_s(self) -> float | None:
+        """The time of the estimate (the last range's send time), seconds; None before any range."""
+        return self._filter.time_s
+
+    @property
+    def nis(self) -> float:
+        """The NIS of the last range, dimensionless; NaN while the filter buffers its start."""
+        return float(self._filter.nis)
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x (4,), P (4, 4)) at :attr:`time_s`, copies; raises RuntimeError before the start."""
+        if self._filter.x is None or self._filter.P is None:
+            raise RuntimeError("the filter has not started yet: it needs more ranges")
+        return self._filter.x.copy(), self._filter.P.copy()
+
+    def update(self, time_s: float, vessel_en: np.ndarray, range_m: float) -> bool:
+        """Take one range (metres) from the vessel at ``vessel_en`` (east, north m) at ``time_s`` s.
+
+        Returns False when the NIS gate rejected it as an outlier, True otherwise (ranges buffered
+        for the start included).
+        """
+        return bool(self._filter.update(time_s, vessel_en, range_m))
