@@ -319,6 +319,12 @@ class BatchedRangeEkf:
         """True once the filters have started from a multilateration fix."""
         return self.x is not None
 
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x (..., 4), P (..., 4, 4)) at :attr:`time_s`, copies; RuntimeError before the start."""
+        if self.x is None or self.P is None:
+            raise RuntimeError("the filter has not started yet: it needs more ranges")
+        return self.x.copy(), self.P.copy()
+
     def update(
         self, time_s: float, vessel_en: np.ndarray, range_m: np.ndarray | float
     ) -> np.ndarray:
@@ -411,9 +417,7 @@ class RangeEkf:
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """(x (4,), P (4, 4)) at :attr:`time_s`, copies; raises RuntimeError before the start."""
-        if self._filter.x is None or self._filter.P is None:
-            raise RuntimeError("the filter has not started yet: it needs more ranges")
-        return self._filter.x.copy(), self._filter.P.copy()
+        return self._filter.estimate()
 
     def update(self, time_s: float, vessel_en: np.ndarray, range_m: float) -> bool:
         """Take one range (metres) from the vessel at ``vessel_en`` (east, north m) at ``time_s`` s.
