@@ -1,0 +1,384 @@
+"""The vehicle side of the MAVLink mission protocol, as a pure object.
+
+Feed :meth:`MissionServer.handle` a mission-protocol message, the peer it came from and the link
+time; it returns the messages to send. :meth:`MissionServer.poll` returns what the passage of time
+asks for (a request sent again, a transfer given up). No sockets, no clock of its own.
+
+Behaviour (the MAVLink mission microservice; where the spec leaves room, ArduPilot's choice):
+- One store per mission type (mission, fence, rally), each changed only by a transfer that
+  completes: an upload that fails or is cancelled leaves the old items in place.
+- Upload: MISSION_COUNT (or MISSION_WRITE_PARTIAL_LIST for a contiguous range of existing items)
+  -> MISSION_REQUEST_INT per item -> MISSION_ACK. A request not answered within
+  ITEM_TIMEOUT_S is sent again, at most MAX_RETRIES times; then the upload is cancelled
+  (MAV_MISSION_OPERATION_CANCELLED). A repeated earlier item is answered by requesting the expected
+  one again; a later one by MAV_MISSION_INVALID_SEQUENCE, and the upload goes on. The last item
+  arriving again after the ACK gets the ACK again (the first one was lost).
+- Count 0 clears the store. Too many items: MAV_MISSION_NO_SPACE. Another peer starting or
+  feeding an upload of a type being uploaded: MAV_MISSION_DENIED. An unsupported mission type:
+  MAV_MISSION_UNSUPPORTED. Items are checked as they arrive (command, frame, latitude, longitude).
+- Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT and the legacy
+  MISSION_REQUEST are both answered with MISSION_ITEM_INT; a sequence number out of range gets
+  MAV_MISSION_INVALID_SEQUENCE; a download of a type being uploaded gets MAV_MISSION_DENIED.
+- ArduPilot keeps the home position as mission item 0: once :attr:`home` is set, item 0 of the
+  mission reads back as home whatever was uploaded there, and an empty mission holds home alone.
+
+References
+----------
+mavlink.io, "Mission Protocol" (operations, timeouts and retries, errors); DESIGN.md, "MAVLink
+behaviour"; ArduPilot libraries/GCS_MAVLink/MissionItemProtocol.cpp (behaviour, not code).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Hashable
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from protocol.missions import MissionItem, deg_to_e7
+
+__all__ = [
+    "GLOBAL_FRAMES",
+    "ITEM_TIMEOUT_S",
+    "MAX_RETRIES",
+    "MISSION_COMMANDS",
+    "MissionServer",
+    "Outgoing",
+    "Peer",
+    "check_item",
+]
+
+ITEM_TIMEOUT_S = 0.25
+"""How long the vehicle waits for a requested item before asking again (spec: mission items)."""
+MAX_RETRIES = 5
+"""How often a request is sent again before the upload is given up (spec)."""
+DEFAULT_CAPACITY = 500
+
+MISSION_TYPES = (
+    mavlink.MAV_MISSION_TYPE_MISSION,
+    mavlink.MAV_MISSION_TYPE_FENCE,
+    mavlink.MAV_MISSION_TYPE_RALLY,
+)
+GLOBAL_FRAMES = frozenset(
+    {
+        mavlink.MAV_FRAME_GLOBAL,
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        mavlink.MAV_FRAME_GLOBAL_INT,
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    }
+)
+MISSION_COMMANDS = frozenset({mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM})
+"""The mission items this vehicle executes; any other command is refused at upload."""
+_COMMANDS_BY_TYPE = {
+    mavlink.MAV_MISSION_TYPE_MISSION: MISSION_COMMANDS,
+    mavlink.MAV_MISSION_TYPE_FENCE: frozenset(
+        {
+            mavlink.MAV_CMD_NAV_FENCE_RETURN_POINT,
+            mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+            mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+            mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+            mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+        }
+    ),
+    mavlink.MAV_MISSION_TYPE_RALLY: frozenset({mavlink.MAV_CMD_NAV_RALLY_POINT}),
+}
+
+
+class Peer(NamedTuple):
+    """Who a message came from: the link it arrived on and the sender's system and component."""
+
+    link: Hashable
+    sysid: int
+    compid: int
+
+
+class Outgoing(NamedTuple):
+    """A message to send: on ``link``, or on every link when ``link`` is None."""
+
+    link: Hashable | None
+    message: Any
+
+
+def check_item(item: MissionItem, seq: int, mission_type: int) -> int:
+    """The MAV_MISSION_RESULT for storing ``item`` at ``seq``: ACCEPTED or why not.
+
+    Mission item 0 is the home placeholder and is not checked.
+    """
+    if mission_type == mavlink.MAV_MISSION_TYPE_MISSION and seq == 0:
+        return mavlink.MAV_MISSION_ACCEPTED
+    if item.command not in _COMMANDS_BY_TYPE[mission_type]:
+        return mavlink.MAV_MISSION_UNSUPPORTED
+    if item.frame not in GLOBAL_FRAMES:
+        return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+    if not -90.0 <= item.lat <= 90.0:
+        return mavlink.MAV_MISSION_INVALID_PARAM5_X
+    if not -180.0 <= item.lon <= 180.0:
+        return mavlink.MAV_MISSION_INVALID_PARAM6_Y
+    return mavlink.MAV_MISSION_ACCEPTED
+
+
+def _item_from_message(msg: Any) -> MissionItem:
+    """A MISSION_ITEM_INT, or a legacy MISSION_ITEM (degrees as floats), as a MissionItem."""
+    if msg.get_type() == "MISSION_ITEM" and msg.frame in GLOBAL_FRAMES:
+        x, y = deg_to_e7(msg.x), deg_to_e7(msg.y)
+    else:
+        x, y = round(msg.x), round(msg.y)
+    return MissionItem(
+        command=msg.command,
+        x=x,
+        y=y,
+        z=msg.z,
+        frame=msg.frame,
+        param1=msg.param1,
+        param2=msg.param2,
+        param3=msg.param3,
+        param4=msg.param4,
+        autocontinue=bool(msg.autocontinue),
+        mission_type=msg.mission_type,
+    )
+
+
+@dataclass
+class _Upload:
+    """One upload in progress: who sends it, which items it replaces, what is asked for next."""
+
+    peer: Peer
+    mission_type: int
+    first_seq: int
+    last_seq: int
+    staged: list[MissionItem | None]
+    next_seq: int
+    requested_at_s: float
+    retries: int = 0
+
+
+@dataclass
+class _Store:
+    items: list[MissionItem] = field(default_factory=list)
+    upload: _Upload | None = None
+    last_ack: tuple[Peer, int] | None = None
+    """(peer, last seq) of the upload acknowledged last, to acknowledge a repeat of its end."""
+
+
+class MissionServer:
+    """The mission stores of one vehicle and the vehicle side of their transfers.
+
+    Parameters
+    ----------
+    sysid, compid : int
+        This vehicle's MAVLink ids (the source of what it sends).
+    capacity : int
+        The most items a store holds.
+    """
+
+    def __init__(self, sysid: int, compid: int, *, capacity: int = DEFAULT_CAPACITY) -> None:
+        self.sysid = sysid
+        self.compid = compid
+        self.capacity = capacity
+        self.home: MissionItem | None = None
+        """Mission item 0 as ArduPilot reports it; None until the vehicle has a home."""
+        self.current_seq = 0
+        """The item flagged ``current`` in a download."""
+        self.revision = 0
+        """Counts the changes of the mission store (not fence or rally)."""
+        self._stores = {kind: _Store() for kind in MISSION_TYPES}
+
+    def items(self, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> list[MissionItem]:
+        """The stored items as a download returns them (mission item 0 is home once set)."""
+        items = list(self._stores[mission_type].items)
+        if items and mission_type == mavlink.MAV_MISSION_TYPE_MISSION and self.home is not None:
+            items[0] = self.home
+        return items
+
+    def set_home(self, home: MissionItem) -> None:
+        """Set the home position (mission item 0); an empty mission then holds home alone."""
+        self.home = home
+        mission = self._stores[mavlink.MAV_MISSION_TYPE_MISSION]
+        if not mission.items:
+            mission.items = [home]
+            self.revision += 1
+
+    def uploading(self, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> bool:
+        """True while an upload of ``mission_type`` is in progress."""
+        return self._stores[mission_type].upload is not None
+
+    def clear(self, mission_type: int) -> bool:
+        """Empty one store (or all, MAV_MISSION_TYPE_ALL); False if one of them is uploading."""
+        kinds = MISSION_TYPES if mission_type == mavlink.MAV_MISSION_TYPE_ALL else (mission_type,)
+        if any(self._stores[kind].upload is not None for kind in kinds):
+            return False
+        for kind in kinds:
+            self._set_items(kind, [])
+        return True
+
+    def handle(self, msg: Any, peer: Peer, now_s: float) -> list[Outgoing]:
+        """The replies to one mission-protocol message from ``peer`` at link time ``now_s``."""
+        kind = msg.get_type()
+        mission_type = getattr(msg, "mission_type", mavlink.MAV_MISSION_TYPE_MISSION)
+        if kind == "MISSION_CLEAR_ALL":
+            if mission_type not in (*MISSION_TYPES, mavlink.MAV_MISSION_TYPE_ALL):
+                return [self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)]
+            cleared = self.clear(mission_type)
+            result = mavlink.MAV_MISSION_ACCEPTED if cleared else mavlink.MAV_MISSION_ERROR
+            return [self._ack(peer, result, mission_type)]
+        if mission_type not in MISSION_TYPES:
+            return [self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)]
+        store = self._stores[mission_type]
+        if kind == "MISSION_COUNT":
+            return self._start_upload(store, peer, mission_type, 0, msg.count - 1, now_s)
+        if kind == "MISSION_WRITE_PARTIAL_LIST":
+            if not 0 <= msg.start_index <= msg.end_index <= len(store.items):
+                return [self._ack(peer, mavlink.MAV_MISSION_ERROR, mission_type)]
+            return self._start_upload(
+                store, peer, mission_type, msg.start_index, msg.end_index, now_s, partial=True
+            )
+        if kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            return self._receive_item(store, _item_from_message(msg), msg.seq, peer, now_s)
+        if kind == "MISSION_REQUEST_LIST":
+            if store.upload is not None:
+                return [self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)]
+            count = len(self.items(mission_type))
+            return [
+                Outgoing(
+                    peer.link,
+                    mavlink.MAVLink_mission_count_message(
+                        peer.sysid, peer.compid, count, mission_type
+                    ),
+                )
+            ]
+        if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            return self._send_item(store, msg.seq, peer, mission_type)
+        if kind == "MISSION_ACK":
+            upload = store.upload
+            if upload is not None and upload.peer == peer and msg.type != 0:
+                store.upload = None
+        return []
+
+    def poll(self, now_s: float) -> list[Outgoing]:
+        """Requests sent again, and uploads given up, because ``now_s`` has come."""
+        out = []
+        for store in self._stores.values():
+            upload = store.upload
+            if upload is None or now_s - upload.requested_at_s < ITEM_TIMEOUT_S:
+                continue
+            if upload.retries >= MAX_RETRIES:
+                store.upload = None
+                out.append(
+                    self._ack(
+                        upload.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, upload.mission_type
+                    )
+                )
+                continue
+            upload.retries += 1
+            out.append(self._request(upload, now_s))
+        return out
+
+    def _set_items(self, mission_type: int, items: list[MissionItem]) -> None:
+        self._stores[mission_type].items = items
+        if mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+            self.revision += 1
+
+    def _ack(self, peer: Peer, result: int, mission_type: int) -> Outgoing:
+        return Outgoing(
+            peer.link,
+            mavlink.MAVLink_mission_ack_message(peer.sysid, peer.compid, result, mission_type),
+        )
+
+    def _request(self, upload: _Upload, now_s: float) -> Outgoing:
+        upload.requested_at_s = now_s
+        peer = upload.peer
+        return Outgoing(
+            peer.link,
+            mavlink.MAVLink_mission_request_int_message(
+                peer.sysid, peer.compid, upload.next_seq, upload.mission_type
+            ),
+        )
+
+    def _start_upload(
+        self,
+        store: _Store,
+        peer: Peer,
+        mission_type: int,
+        first_seq: int,
+        last_seq: int,
+        now_s: float,
+        *,
+        partial: bool = False,
+    ) -> list[Outgoing]:
+        """Start receiving items first_seq..last_seq: a whole new list, or a partial rewrite."""
+        if store.upload is not None and store.upload.peer != peer:
+            return [self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)]
+        store.upload = None
+        size = max(len(store.items), last_seq + 1) if partial else last_seq + 1
+        if size > self.capacity:
+            return [self._ack(peer, mavlink.MAV_MISSION_NO_SPACE, mission_type)]
+        if last_seq < first_seq:
+            self._set_items(mission_type, [])
+            store.last_ack = None
+            return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mission_type)]
+        staged: list[MissionItem | None] = (
+            list(store.items) + [None] * (size - len(store.items)) if partial else [None] * size
+        )
+        store.upload = _Upload(peer, mission_type, first_seq, last_seq, staged, first_seq, now_s)
+        return [self._request(store.upload, now_s)]
+
+    def _receive_item(
+        self, store: _Store, item: MissionItem, seq: int, peer: Peer, now_s: float
+    ) -> list[Outgoing]:
+        upload = store.upload
+        mission_type = item.mission_type
+        if upload is None:
+            if store.last_ack == (peer, seq):
+                return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mission_type)]
+            return [self._ack(peer, mavlink.MAV_MISSION_ERROR, mission_type)]
+        if upload.peer != peer:
+            return [self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)]
+        if seq < upload.next_seq:
+            return [self._request(upload, now_s)]
+        if seq > upload.next_seq:
+            return [self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, upload.mission_type)]
+        result = check_item(item, seq, upload.mission_type)
+        if result != mavlink.MAV_MISSION_ACCEPTED:
+            store.upload = None
+            return [self._ack(peer, result, upload.mission_type)]
+        upload.staged[seq] = item
+        upload.retries = 0
+        if seq < upload.last_seq:
+            upload.next_seq = seq + 1
+            return [self._request(upload, now_s)]
+        store.upload = None
+        store.last_ack = (peer, seq)
+        self._set_items(upload.mission_type, [item for item in upload.staged if item is not None])
+        return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, upload.mission_type)]
+
+    def _send_item(self, store: _Store, seq: int, peer: Peer, mission_type: int) -> list[Outgoing]:
+        if store.upload is not None:
+            return [self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)]
+        items = self.items(mission_type)
+        if not 0 <= seq < len(items):
+            return [self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, mission_type)]
+        item = items[seq]
+        current = mission_type == mavlink.MAV_MISSION_TYPE_MISSION and seq == self.current_seq
+        return [
+            Outgoing(
+                peer.link,
+                mavlink.MAVLink_mission_item_int_message(
+                    peer.sysid,
+                    peer.compid,
+                    seq,
+                    item.frame,
+                    item.command,
+                    int(current),
+                    int(item.autocontinue),
+                    item.param1,
+                    item.param2,
+                    item.param3,
+                    item.param4,
+                    item.x,
+                    item.y,
+                    item.z,
+                    mission_type,
+                ),
+            )
+        ]

@@ -1,0 +1,129 @@
+"""Every target's range-only EKF, fed as ranges arrive, as array operations across the targets.
+
+Each target has its own filter (sim.ekf): it starts from multilateration of its own first ranges
+(an :class:`sim.ekf.RangeEkf` buffers them and makes the fix, never the truth), then takes each of
+its ranges in time order: predict to the range's time, update (sim.ekf.predict, range_update).
+The ranges of one batch reach different targets at different times and in different numbers, so
+the batch is taken in rounds: round k updates every target with its k-th earliest range at once,
+with NaN (no range) for a target that has fewer. The result is that of one RangeEkf per target
+fed the same ranges, at a fraction of the cost.
+
+References
+----------
+sim/ekf.py; MATH.md, "The EKF (simulator side)".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol.noise import NoiseModel
+from sim.ekf import RangeEkf, predict, range_update
+
+__all__ = ["RangeBatch", "TargetTracker"]
+
+
+@dataclass(frozen=True)
+class RangeBatch:
+    """Ranges to apply, one entry each: target index, time (s), vessel (east, north) m, range m."""
+
+    target: np.ndarray
+    time_s: np.ndarray
+    vessel_en: np.ndarray
+    range_m: np.ndarray
+
+
+class TargetTracker:
+    """The EKFs of n targets at known depths (m), with the scenario's [ekf] settings."""
+
+    def __init__(
+        self,
+        depth_m: np.ndarray,
+        noise: NoiseModel,
+        *,
+        process_noise: float,
+        gate_probability: float,
+        initial_velocity_std: float,
+    ) -> None:
+        self.depth_m = np.asarray(depth_m, dtype=float)
+        n = self.depth_m.size
+        self.noise = noise
+        self.process_noise = process_noise
+        self.gate_probability = gate_probability
+        self._starters: list[RangeEkf | None] = [
+            RangeEkf(
+                float(depth),
+                noise,
+                process_noise=process_noise,
+                gate_probability=gate_probability,
+                initial_velocity_std=initial_velocity_std,
+            )
+            for depth in self.depth_m
+        ]
+        self.initialised = np.zeros(n, dtype=bool)
+        self.time_s = np.zeros(n)
+        self.x = np.zeros((n, 4))
+        self.P = np.tile(np.eye(4), (n, 1, 1))
+        self.rejected = np.zeros(n, dtype=int)
+
+    def apply(self, batch: RangeBatch) -> np.ndarray:
+        """Apply a batch of ranges; returns the indices of the targets whose estimate changed.
+
+        Within a target the ranges are taken in time order (ties by their order in the batch);
+        each must be no older than the target's filter.
+        """
+        n = self.depth_m.size
+        order = np.lexsort((batch.time_s, batch.target))
+        targets = batch.target[order]
+        counts = np.bincount(targets, minlength=n)
+        starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+        rank = np.arange(targets.size) - starts[targets]
+        touched = np.zeros(n, dtype=bool)
+        for k in range(int(counts.max(initial=0))):
+            entries = order[rank == k]
+            round_targets = batch.target[entries]
+            vectorised = self.initialised[round_targets]
+            for entry, target in zip(entries[~vectorised], round_targets[~vectorised], strict=True):
+                self._start(target, batch, entry)
+                touched[target] |= self.initialised[target]
+            entries, round_targets = entries[vectorised], round_targets[vectorised]
+            if entries.size:
+                self._update(round_targets, batch, entries)
+                touched[round_targets] = True
+        return np.flatnonzero(touched)
+
+    def _start(self, target: int, batch: RangeBatch, entry: int) -> None:
+        starter = self._starters[target]
+        assert starter is not None
+        starter.update(float(batch.time_s[entry]), batch.vessel_en[entry], batch.range_m[entry])
+        if starter.initialised:
+            self.x[target], self.P[target] = starter.estimate()
+            assert starter.time_s is not None
+            self.time_s[target] = starter.time_s
+            self.initialised[target] = True
+            self._starters[target] = None
+
+    def _update(self, targets: np.ndarray, batch: RangeBatch, entries: np.ndarray) -> None:
+        n = self.depth_m.size
+        time_s = self.time_s.copy()
+        time_s[targets] = batch.time_s[entries]
+        if np.any(time_s < self.time_s):
+            raise ValueError("a range is older than its target's estimate")
+        vessel_en = np.zeros((n, 2))
+        vessel_en[targets] = batch.vessel_en[entries]
+        range_m = np.full(n, np.nan)  # NaN: no range for this target in this round
+        range_m[targets] = batch.range_m[entries]
+        x, P = predict(self.x, self.P, time_s - self.time_s, self.process_noise)
+        self.x, self.P, _nis, accepted = range_update(
+            x,
+            P,
+            vessel_en,
+            self.depth_m,
+            range_m,
+            self.noise,
+            gate_probability=self.gate_probability,
+        )
+        self.time_s = time_s
+        self.rejected[targets] += ~accepted[targets]

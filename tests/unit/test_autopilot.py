@@ -1,0 +1,350 @@
+"""The simulated ArduPilot Rover boat's autopilot (sim.autopilot), in sim time, without sockets."""
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from protocol.geo import Datum, enu2geodetic
+from protocol.missions import MissionItem, deg_to_e7, slot_mission
+from sim import vessel
+from sim.autopilot import AutopilotConfig, Fix, RoverAutopilot, RoverMode
+from sim.mission_server import Peer
+from tests.unit.mavlink_helpers import command_long, item_message, sent_by, types
+
+DATUM = Datum(47.0, 8.0)
+DT = 0.25
+GCS = Peer("gcs", 255, 190)
+PLACEHOLDER = MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, x=0, y=0)
+
+
+def lat_lon(east, north):
+    lat, lon = enu2geodetic(east, north, DATUM)
+    return float(lat), float(lon)
+
+
+def fix_at(east=0.0, north=0.0, heading=0.0):
+    return Fix(east, north, None, None, 0.0, 0.0, heading)
+
+
+class Boat:
+    """An autopilot on the kinematic hull, its fix the true position (no GPS noise)."""
+
+    def __init__(self, east=0.0, north=0.0, current=(0.0, 0.0)):
+        self.autopilot = RoverAutopilot(AutopilotConfig(sysid=1), DATUM, fix_at(east, north))
+        self.states = vessel.VesselStates(
+            np.array([east]), np.array([north]), np.zeros(1), np.zeros(1)
+        )
+        self.limits = vessel.VesselLimits(np.full(1, 2.0), np.full(1, 0.5), np.full(1, 30.0))
+        self.current = current
+        self.t = 0.0
+        self.sent = []
+
+    def send(self, msg):
+        out = self.autopilot.handle(sent_by(msg), GCS.link, self.t, self.t)
+        self.sent += out
+        return out
+
+    def run(self, seconds):
+        for _ in range(round(seconds / DT)):
+            g = self.autopilot.guidance
+            heading, speed = vessel.steer(
+                self.states.east,
+                self.states.north,
+                self.states.heading_deg,
+                np.array([g.kind]),
+                np.array([g.east]),
+                np.array([g.north]),
+                np.array([g.radius_m]),
+                self.limits.max_speed,
+                self.limits.max_accel,
+            )
+            self.states = vessel.step(self.states, heading, speed, self.limits, self.current, DT)
+            self.t += DT
+            velocity = vessel.ground_velocity(self.states, self.current)[0]
+            fix = Fix(
+                float(self.states.east[0]),
+                float(self.states.north[0]),
+                None,
+                None,
+                float(velocity[0]),
+                float(velocity[1]),
+                float(self.states.heading_deg[0]),
+            )
+            self.sent += self.autopilot.update(fix, self.t, self.t)
+        return self
+
+    @property
+    def position(self):
+        return float(self.states.east[0]), float(self.states.north[0])
+
+    def of_type(self, kind):
+        return [out.message for out in self.sent if out.message.get_type() == kind]
+
+    def upload(self, items):
+        out = self.send(mavlink.MAVLink_mission_count_message(1, 1, len(items), 0))
+        for seq, item in enumerate(items):
+            out = self.send(item_message(item, seq))
+        assert types(out) == ["MISSION_ACK"] and out[0].message.type == 0
+
+    def command(self, command, *params):
+        out = self.send(command_long(command, *params))
+        assert types(out)[0] == "COMMAND_ACK" and out[0].message.command == command
+        return out[0].message.result
+
+    def arm(self):
+        assert self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == 0
+
+    def set_mode(self, mode):
+        return self.command(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, float(mode)
+        )
+
+
+def slot(east, north, **kwargs):
+    return [PLACEHOLDER, *slot_mission(*lat_lon(east, north), **kwargs)]
+
+
+def test_it_says_it_is_an_ardupilot_boat_in_its_custom_mode():
+    boat = Boat().run(1.0)
+    heartbeat = boat.of_type("HEARTBEAT")[-1]
+    assert heartbeat.type == mavlink.MAV_TYPE_SURFACE_BOAT
+    assert heartbeat.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert heartbeat.custom_mode == RoverMode.MANUAL
+    assert heartbeat.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    boat.arm()
+    assert boat.set_mode(RoverMode.HOLD) == mavlink.MAV_RESULT_ACCEPTED
+    heartbeat = boat.run(1.0).of_type("HEARTBEAT")[-1]
+    assert heartbeat.custom_mode == RoverMode.HOLD
+    assert heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert heartbeat.system_status == mavlink.MAV_STATE_ACTIVE
+
+
+def test_telemetry_comes_at_its_rates_in_sim_time_and_set_message_interval_changes_them():
+    boat = Boat().run(1.0)
+    boat.sent.clear()
+    boat.run(10.0)
+    counts = {
+        kind: len(boat.of_type(kind))
+        for kind in ("HEARTBEAT", "GLOBAL_POSITION_INT", "SYS_STATUS", "MISSION_CURRENT")
+    }
+    assert counts == {
+        "HEARTBEAT": 10,
+        "GLOBAL_POSITION_INT": 20,
+        "SYS_STATUS": 10,
+        "MISSION_CURRENT": 10,
+    }
+    assert boat.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 33.0, 250000.0) == 0
+    assert boat.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0.0, -1.0) == 0
+    boat.sent.clear()
+    boat.run(10.0)
+    assert len(boat.of_type("GLOBAL_POSITION_INT")) == 40 and boat.of_type("HEARTBEAT") == []
+    assert (
+        boat.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 24.0, 1e6) == mavlink.MAV_RESULT_DENIED
+    )
+
+
+def test_position_telemetry_is_the_fix_in_wgs84_with_sim_time():
+    boat = Boat(east=30.0, north=-40.0).run(2.0)
+    position = boat.of_type("GLOBAL_POSITION_INT")[-1]
+    lat, lon = lat_lon(30.0, -40.0)
+    assert (position.lat, position.lon) == (deg_to_e7(lat), deg_to_e7(lon))
+    assert position.time_boot_ms == 2000
+
+
+@pytest.mark.parametrize(
+    ("msg_id", "reply"),
+    [
+        (148, "AUTOPILOT_VERSION"),
+        (242, "HOME_POSITION"),
+        (33, "GLOBAL_POSITION_INT"),
+        (0, "HEARTBEAT"),
+    ],
+    ids=["version", "home", "position", "heartbeat"],
+)
+def test_request_message_is_acked_then_answered(msg_id, reply):
+    boat = Boat()
+    out = boat.send(command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, float(msg_id)))
+    assert types(out) == ["COMMAND_ACK", reply]
+    assert out[0].message.result == mavlink.MAV_RESULT_ACCEPTED
+    assert out[0].message.target_system == 255 and out[0].link == "gcs"
+
+
+def test_the_version_claims_mission_int_and_mavlink2():
+    boat = Boat()
+    version = boat.send(command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, 148.0))[1].message
+    assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+
+
+def test_unknown_commands_are_unsupported_and_other_systems_messages_ignored():
+    boat = Boat()
+    assert boat.command(mavlink.MAV_CMD_NAV_TAKEOFF) == mavlink.MAV_RESULT_UNSUPPORTED
+    assert boat.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 999.0) == mavlink.MAV_RESULT_DENIED
+    assert boat.send(command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, target=(2, 1))) == []
+    assert boat.send(command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, target=(1, 5))) == []
+    assert not boat.autopilot.armed
+
+
+def test_auto_needs_a_mission():
+    boat = Boat()
+    assert boat.set_mode(RoverMode.AUTO) == mavlink.MAV_RESULT_FAILED
+    assert boat.of_type("STATUSTEXT")[-1].text == "No Mission. Can't set AUTO."
+    assert boat.command(mavlink.MAV_CMD_MISSION_START) == mavlink.MAV_RESULT_FAILED
+    assert boat.autopilot.mode == RoverMode.MANUAL
+
+
+def test_a_mission_drives_to_the_slot_reaches_the_waypoint_and_keeps_station():
+    boat = Boat(current=(0.1, 0.0))
+    boat.upload(slot(0.0, 60.0, loiter_radius_m=4.0))
+    boat.arm()
+    assert boat.set_mode(RoverMode.AUTO) == 0
+    assert boat.command(mavlink.MAV_CMD_MISSION_START) == 0
+    boat.run(60.0)
+    reached = [msg.seq for msg in boat.of_type("MISSION_ITEM_REACHED")]
+    assert reached == [1]  # NAV_LOITER_UNLIM never completes (ArduPilot)
+    texts = [msg.text for msg in boat.of_type("STATUSTEXT")]
+    assert "Reached waypoint #1" in texts and "Reached waypoint #2" in texts
+    assert boat.autopilot.mission_seq == 2
+    guidance = boat.autopilot.guidance
+    assert guidance.kind == vessel.GuidanceKind.LOITER and guidance.radius_m == 4.0
+    distances = []
+    for _ in range(40):
+        boat.run(5.0)
+        distances.append(np.hypot(boat.position[0], boat.position[1] - 60.0))
+    assert max(distances) < 4.0 + 1.0
+    assert boat.of_type("MISSION_CURRENT")[-1].mission_state == mavlink.MISSION_STATE_ACTIVE
+
+
+def test_a_disarmed_boat_runs_its_mission_logic_but_does_not_drive():
+    boat = Boat()
+    boat.upload(slot(0.0, 60.0))
+    boat.set_mode(RoverMode.AUTO)
+    boat.run(20.0)
+    assert boat.position == (0.0, 0.0)
+    assert boat.autopilot.guidance.kind == vessel.GuidanceKind.STOP
+
+
+def test_a_waypoint_holds_for_param1_seconds_before_it_is_complete():
+    boat = Boat()
+    hold = MissionItem(
+        command=mavlink.MAV_CMD_NAV_WAYPOINT,
+        x=deg_to_e7(lat_lon(0, 20)[0]),
+        y=deg_to_e7(lat_lon(0, 20)[1]),
+        param1=30.0,
+    )
+    last = MissionItem(
+        command=mavlink.MAV_CMD_NAV_WAYPOINT,
+        x=deg_to_e7(lat_lon(0, 30)[0]),
+        y=deg_to_e7(lat_lon(0, 30)[1]),
+    )
+    boat.upload([PLACEHOLDER, hold, last])
+    boat.arm()
+    boat.set_mode(RoverMode.AUTO)
+    boat.run(20.0)
+    reached_at = boat.t
+    assert boat.of_type("MISSION_ITEM_REACHED") == []
+    while not boat.of_type("MISSION_ITEM_REACHED"):
+        boat.run(DT)
+        assert boat.t < reached_at + 60.0
+    assert boat.t >= reached_at + 30.0 - 20.0  # reached within the first 20 s, then held 30 s
+    boat.run(30.0)
+    assert [m.seq for m in boat.of_type("MISSION_ITEM_REACHED")] == [1, 2]
+    assert boat.of_type("STATUSTEXT")[-1].text == "Mission Complete"
+    assert boat.of_type("MISSION_CURRENT")[-1].mission_state == mavlink.MISSION_STATE_COMPLETE
+    assert boat.autopilot.guidance.kind == vessel.GuidanceKind.STOP
+
+
+def test_set_current_restarts_the_mission_and_a_bad_item_is_denied():
+    boat = Boat()
+    boat.upload(slot(0.0, 40.0))
+    boat.arm()
+    boat.set_mode(RoverMode.AUTO)
+    boat.run(40.0)
+    assert boat.autopilot.mission_seq == 2
+    assert boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 5.0) == mavlink.MAV_RESULT_DENIED
+    assert boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 1.0) == 0
+    assert boat.of_type("MISSION_CURRENT")[-1].seq == 1
+    boat.run(15.0)
+    assert [m.seq for m in boat.of_type("MISSION_ITEM_REACHED")] == [1, 1]
+
+
+def test_a_new_mission_restarts_the_item_being_driven_to_but_not_a_station_being_kept():
+    boat = Boat()
+    boat.upload(slot(0.0, 100.0))
+    boat.arm()
+    boat.set_mode(RoverMode.AUTO)
+    boat.run(10.0)
+    boat.upload(slot(100.0, 0.0))
+    assert boat.autopilot.guidance.east == pytest.approx(100.0, abs=0.01)
+    boat.run(90.0)
+    assert np.hypot(boat.position[0] - 100.0, boat.position[1]) < 3.0
+    boat.upload(slot(-50.0, 0.0))
+    boat.run(30.0)
+    assert np.hypot(boat.position[0] - 100.0, boat.position[1]) < 3.0  # still where it was
+    boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 1.0)
+    boat.run(100.0)
+    assert np.hypot(boat.position[0] + 50.0, boat.position[1]) < 3.0
+
+
+def test_a_running_mission_cannot_be_cleared():
+    boat = Boat()
+    boat.upload(slot(0.0, 40.0))
+    boat.set_mode(RoverMode.AUTO)
+    out = boat.send(mavlink.MAVLink_mission_clear_all_message(1, 1, 0))
+    assert types(out) == ["MISSION_ACK"] and out[0].message.type == mavlink.MAV_MISSION_ERROR
+    boat.set_mode(RoverMode.HOLD)
+    out = boat.send(mavlink.MAVLink_mission_clear_all_message(1, 1, 0))
+    assert out[0].message.type == mavlink.MAV_MISSION_ACCEPTED
+
+
+def test_guided_goes_to_the_position_target_and_keeps_station_there():
+    boat = Boat()
+    lat, lon = lat_lon(-30.0, 20.0)
+    target = mavlink.MAVLink_set_position_target_global_int_message(
+        0,
+        1,
+        1,
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        0b110111111000,
+        deg_to_e7(lat),
+        deg_to_e7(lon),
+        0.0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+    boat.arm()
+    boat.send(target)
+    assert boat.autopilot.guidance.kind == vessel.GuidanceKind.STOP  # ignored outside GUIDED
+    assert boat.set_mode(RoverMode.GUIDED) == 0
+    boat.send(target)
+    assert boat.autopilot.guidance.kind == vessel.GuidanceKind.GOTO_STOP
+    boat.run(60.0)
+    assert np.hypot(boat.position[0] + 30.0, boat.position[1] - 20.0) < 2.5
+    assert boat.autopilot.guidance.kind == vessel.GuidanceKind.LOITER
+
+
+def test_hold_drifts_and_loiter_keeps_station_where_it_was_entered():
+    boat = Boat(current=(0.2, 0.0))
+    boat.arm()
+    boat.set_mode(RoverMode.HOLD)
+    boat.run(50.0)
+    assert boat.position[0] == pytest.approx(10.0)
+    boat.set_mode(RoverMode.LOITER)
+    boat.run(200.0)
+    assert np.hypot(boat.position[0] - 10.0, boat.position[1]) < 2.0 + 1.0
+
+
+def test_arming_moves_home_to_where_the_boat_is():
+    boat = Boat(current=(0.5, 0.0))
+    boat.run(20.0)
+    boat.arm()
+    home = boat.send(command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, 242.0))[1].message
+    lat, lon = lat_lon(10.0, 0.0)
+    assert abs(home.latitude - deg_to_e7(lat)) <= 1 and abs(home.longitude - deg_to_e7(lon)) <= 1

@@ -1,0 +1,359 @@
+"""The vehicle side of the mission protocol (sim.mission_server), in fake time, without sockets."""
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from protocol.missions import MissionItem, deg_to_e7, slot_mission
+from sim.mission_server import ITEM_TIMEOUT_S, MAX_RETRIES, MissionServer, Peer
+from tests.unit.mavlink_helpers import item_from_message, item_message, sent_by, types
+
+GCS = Peer("link", 255, 190)
+OTHER_GCS = Peer("link", 254, 190)
+HOME = MissionItem(
+    command=mavlink.MAV_CMD_NAV_WAYPOINT, x=deg_to_e7(47.0), y=deg_to_e7(8.0), frame=0
+)
+PLACEHOLDER = MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, x=0, y=0)
+MISSION = [PLACEHOLDER, *slot_mission(47.0005, 8.0005)]
+FENCE = mavlink.MAV_MISSION_TYPE_FENCE
+
+
+def server(capacity=50):
+    mission_server = MissionServer(1, 1, capacity=capacity)
+    mission_server.set_home(HOME)
+    return mission_server
+
+
+def handle(mission_server, msg, now=0.0, peer=GCS):
+    return mission_server.handle(sent_by(msg, peer.sysid, peer.compid), peer, now)
+
+
+def count(n, mission_type=0):
+    return mavlink.MAVLink_mission_count_message(1, 1, n, mission_type)
+
+
+def request(seq, mission_type=0, legacy=False):
+    kind = (
+        mavlink.MAVLink_mission_request_message
+        if legacy
+        else mavlink.MAVLink_mission_request_int_message
+    )
+    return kind(1, 1, seq, mission_type)
+
+
+def upload(mission_server, items, now=0.0, peer=GCS, mission_type=0):
+    """Upload ``items`` as a ground station does; returns the final reply."""
+    out = handle(mission_server, count(len(items), mission_type), now, peer)
+    for seq, item in enumerate(items):
+        assert types(out) == ["MISSION_REQUEST_INT"] and out[0].message.seq == seq
+        out = handle(mission_server, item_message(item, seq), now, peer)
+    return out
+
+
+def download(mission_server, mission_type=0, peer=GCS):
+    out = handle(
+        mission_server, mavlink.MAVLink_mission_request_list_message(1, 1, mission_type), peer=peer
+    )
+    assert types(out) == ["MISSION_COUNT"]
+    items = []
+    for seq in range(out[0].message.count):
+        reply = handle(mission_server, request(seq, mission_type), peer=peer)
+        assert types(reply) == ["MISSION_ITEM_INT"] and reply[0].message.seq == seq
+        items.append(item_from_message(reply[0].message))
+    return items
+
+
+def ack_type(out):
+    assert types(out) == ["MISSION_ACK"], types(out)
+    return out[0].message.type
+
+
+def test_upload_then_download_gives_the_mission_back_with_home_as_item_0():
+    mission_server = server()
+    out = upload(mission_server, MISSION)
+    assert ack_type(out) == mavlink.MAV_MISSION_ACCEPTED
+    assert out[0].link == "link" and out[0].message.target_system == 255
+    items = download(mission_server)
+    assert items[0] == HOME
+    assert all(a.same_as(b) for a, b in zip(items[1:], MISSION[1:], strict=True))
+
+
+def test_a_fresh_vehicle_holds_home_alone_and_clear_empties_the_mission():
+    mission_server = server()
+    assert download(mission_server) == [HOME]
+    upload(mission_server, MISSION)
+    out = handle(mission_server, mavlink.MAVLink_mission_clear_all_message(1, 1, 0))
+    assert ack_type(out) == mavlink.MAV_MISSION_ACCEPTED
+    assert download(mission_server) == []
+
+
+def test_uploading_an_empty_mission_clears_it():
+    mission_server = server()
+    upload(mission_server, MISSION)
+    revision = mission_server.revision
+    assert ack_type(upload(mission_server, [])) == mavlink.MAV_MISSION_ACCEPTED
+    assert mission_server.items() == [] and mission_server.revision > revision
+
+
+def test_a_repeated_item_is_answered_by_asking_for_the_expected_one_again():
+    mission_server = server()
+    handle(mission_server, count(3))
+    handle(mission_server, item_message(MISSION[0], 0))
+    out = handle(mission_server, item_message(MISSION[0], 0))
+    assert types(out) == ["MISSION_REQUEST_INT"] and out[0].message.seq == 1
+
+
+def test_an_item_ahead_of_its_turn_is_an_invalid_sequence_and_the_upload_goes_on():
+    mission_server = server()
+    handle(mission_server, count(3))
+    assert (
+        ack_type(handle(mission_server, item_message(MISSION[2], 2)))
+        == mavlink.MAV_MISSION_INVALID_SEQUENCE
+    )
+    out = handle(mission_server, item_message(MISSION[0], 0))
+    assert out[0].message.seq == 1
+
+
+def test_requests_are_sent_again_then_the_upload_is_given_up_and_the_old_mission_kept():
+    mission_server = server()
+    upload(mission_server, MISSION)
+    before = mission_server.items()
+    handle(mission_server, count(2), now=10.0)
+    assert mission_server.poll(10.0 + ITEM_TIMEOUT_S / 2) == []
+    now = 10.0
+    for retry in range(MAX_RETRIES):
+        now += ITEM_TIMEOUT_S
+        out = mission_server.poll(now)
+        assert types(out) == ["MISSION_REQUEST_INT"], retry
+        assert out[0].message.seq == 0
+    out = mission_server.poll(now + ITEM_TIMEOUT_S)
+    assert ack_type(out) == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert not mission_server.uploading() and mission_server.items() == before
+    assert mission_server.poll(now + 10.0) == []
+
+
+def test_an_item_resets_the_retry_count():
+    mission_server = server()
+    handle(mission_server, count(3), now=0.0)
+    now = 0.0
+    for seq in range(3):
+        for _ in range(MAX_RETRIES):
+            now += ITEM_TIMEOUT_S
+            assert types(mission_server.poll(now)) == ["MISSION_REQUEST_INT"]
+        out = handle(mission_server, item_message(MISSION[seq], seq), now=now)
+    assert ack_type(out) == mavlink.MAV_MISSION_ACCEPTED
+
+
+def test_too_many_items_is_no_space():
+    mission_server = server(capacity=5)
+    assert ack_type(handle(mission_server, count(6))) == mavlink.MAV_MISSION_NO_SPACE
+    assert not mission_server.uploading()
+
+
+def test_a_second_ground_station_is_denied_while_one_uploads_and_the_first_may_restart():
+    mission_server = server()
+    handle(mission_server, count(3))
+    assert ack_type(handle(mission_server, count(2), peer=OTHER_GCS)) == mavlink.MAV_MISSION_DENIED
+    out = handle(mission_server, item_message(MISSION[0], 0), peer=OTHER_GCS)
+    assert ack_type(out) == mavlink.MAV_MISSION_DENIED
+    out = handle(mission_server, count(2))
+    assert out[0].message.seq == 0
+    assert ack_type(upload(mission_server, MISSION[:2])) == mavlink.MAV_MISSION_ACCEPTED
+
+
+def test_no_download_while_uploading():
+    mission_server = server()
+    handle(mission_server, count(3))
+    out = handle(mission_server, mavlink.MAVLink_mission_request_list_message(1, 1, 0))
+    assert ack_type(out) == mavlink.MAV_MISSION_DENIED
+    assert ack_type(handle(mission_server, request(0))) == mavlink.MAV_MISSION_DENIED
+    clear = mavlink.MAVLink_mission_clear_all_message(1, 1, 0)
+    assert ack_type(handle(mission_server, clear)) == mavlink.MAV_MISSION_ERROR
+
+
+@pytest.mark.parametrize(
+    ("item", "result"),
+    [
+        (MissionItem(command=mavlink.MAV_CMD_NAV_LAND, x=0, y=0), mavlink.MAV_MISSION_UNSUPPORTED),
+        (
+            MissionItem(
+                command=mavlink.MAV_CMD_NAV_WAYPOINT, x=0, y=0, frame=mavlink.MAV_FRAME_LOCAL_NED
+            ),
+            mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
+        ),
+        (
+            MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, x=deg_to_e7(91.0), y=0),
+            mavlink.MAV_MISSION_INVALID_PARAM5_X,
+        ),
+        (
+            MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, x=0, y=deg_to_e7(-181.0)),
+            mavlink.MAV_MISSION_INVALID_PARAM6_Y,
+        ),
+    ],
+    ids=["command", "frame", "latitude", "longitude"],
+)
+def test_a_bad_item_ends_the_upload_with_its_reason_and_keeps_the_old_mission(item, result):
+    mission_server = server()
+    upload(mission_server, MISSION)
+    before = mission_server.items()
+    handle(mission_server, count(2))
+    handle(mission_server, item_message(PLACEHOLDER, 0))
+    out = handle(mission_server, item_message(item, 1))
+    assert ack_type(out) == result
+    assert mission_server.items() == before and not mission_server.uploading()
+
+
+def test_the_home_placeholder_is_not_checked():
+    mission_server = server()
+    odd_home = MissionItem(
+        command=mavlink.MAV_CMD_NAV_LAND, x=0, y=0, frame=mavlink.MAV_FRAME_LOCAL_NED
+    )
+    assert (
+        ack_type(upload(mission_server, [odd_home, *MISSION[1:]])) == mavlink.MAV_MISSION_ACCEPTED
+    )
+
+
+def test_a_request_out_of_range_is_an_invalid_sequence():
+    mission_server = server()
+    upload(mission_server, MISSION)
+    assert ack_type(handle(mission_server, request(3))) == mavlink.MAV_MISSION_INVALID_SEQUENCE
+
+
+def test_the_legacy_request_is_answered_with_mission_item_int():
+    mission_server = server()
+    upload(mission_server, MISSION)
+    out = handle(mission_server, request(1, legacy=True))
+    assert types(out) == ["MISSION_ITEM_INT"]
+    assert item_from_message(out[0].message).same_as(MISSION[1])
+
+
+def test_the_current_item_is_flagged_in_a_download():
+    mission_server = server()
+    upload(mission_server, MISSION)
+    mission_server.current_seq = 2
+    flags = [handle(mission_server, request(seq))[0].message.current for seq in range(3)]
+    assert flags == [0, 0, 1]
+
+
+def test_the_last_item_sent_again_after_the_ack_gets_the_ack_again():
+    mission_server = server()
+    upload(mission_server, MISSION)
+    out = handle(mission_server, item_message(MISSION[2], 2))
+    assert ack_type(out) == mavlink.MAV_MISSION_ACCEPTED
+    assert (
+        ack_type(handle(mission_server, item_message(MISSION[1], 1))) == mavlink.MAV_MISSION_ERROR
+    )
+
+
+def test_a_ground_station_can_cancel_an_upload():
+    mission_server = server()
+    handle(mission_server, count(3))
+    cancel = mavlink.MAVLink_mission_ack_message(1, 1, mavlink.MAV_MISSION_OPERATION_CANCELLED, 0)
+    assert handle(mission_server, cancel) == []
+    assert not mission_server.uploading()
+    assert (
+        ack_type(handle(mission_server, item_message(MISSION[0], 0))) == mavlink.MAV_MISSION_ERROR
+    )
+
+
+def test_a_partial_write_replaces_only_its_items():
+    mission_server = server()
+    upload(mission_server, MISSION)
+    moved = slot_mission(47.001, 8.001)[0]
+    out = handle(mission_server, mavlink.MAVLink_mission_write_partial_list_message(1, 1, 1, 1, 0))
+    assert out[0].message.seq == 1
+    assert ack_type(handle(mission_server, item_message(moved, 1))) == mavlink.MAV_MISSION_ACCEPTED
+    items = mission_server.items()
+    assert len(items) == 3 and items[1].same_as(moved) and items[2].same_as(MISSION[2])
+
+
+@pytest.mark.parametrize(
+    ("start", "end"), [(2, 1), (1, 4), (-1, 1)], ids=["reversed", "past-end", "negative"]
+)
+def test_a_partial_write_out_of_range_is_an_error(start, end):
+    mission_server = server()
+    upload(mission_server, MISSION)
+    out = handle(
+        mission_server, mavlink.MAVLink_mission_write_partial_list_message(1, 1, start, end, 0)
+    )
+    assert ack_type(out) == mavlink.MAV_MISSION_ERROR
+
+
+def test_fence_and_mission_are_stored_apart():
+    mission_server = server()
+    upload(mission_server, MISSION)
+    vertex = MissionItem(
+        command=mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+        x=deg_to_e7(47.0),
+        y=deg_to_e7(8.0),
+        param1=100.0,
+        mission_type=FENCE,
+    )
+    revision = mission_server.revision
+    assert (
+        ack_type(upload(mission_server, [vertex], mission_type=FENCE))
+        == mavlink.MAV_MISSION_ACCEPTED
+    )
+    assert mission_server.items(FENCE) == [vertex] and len(mission_server.items()) == 3
+    assert mission_server.revision == revision  # the mission itself did not change
+    all_types = mavlink.MAVLink_mission_clear_all_message(1, 1, mavlink.MAV_MISSION_TYPE_ALL)
+    assert ack_type(handle(mission_server, all_types)) == mavlink.MAV_MISSION_ACCEPTED
+    assert mission_server.items(FENCE) == [] and mission_server.items() == []
+
+
+def test_an_unknown_mission_type_is_unsupported():
+    mission_server = server()
+    assert (
+        ack_type(handle(mission_server, count(2, mission_type=7)))
+        == mavlink.MAV_MISSION_UNSUPPORTED
+    )
+
+
+MESSAGES = st.one_of(
+    st.builds(count, st.integers(0, 60), st.sampled_from([0, 1, 2, 9])),
+    st.builds(
+        lambda seq, index: item_message(MISSION[index], seq),
+        st.integers(0, 60),
+        st.integers(0, 2),
+    ),
+    st.builds(request, st.integers(0, 60), st.sampled_from([0, 1, 2]), st.booleans()),
+    st.builds(
+        lambda start, end: mavlink.MAVLink_mission_write_partial_list_message(1, 1, start, end, 0),
+        st.integers(-2, 5),
+        st.integers(-2, 5),
+    ),
+    st.builds(
+        lambda kind: mavlink.MAVLink_mission_clear_all_message(1, 1, kind),
+        st.sampled_from([0, 1, 255]),
+    ),
+    st.builds(
+        lambda kind: mavlink.MAVLink_mission_request_list_message(1, 1, kind),
+        st.sampled_from([0, 2, 9]),
+    ),
+    st.builds(
+        lambda result: mavlink.MAVLink_mission_ack_message(1, 1, result, 0), st.integers(0, 15)
+    ),
+)
+
+
+@given(st.lists(st.tuples(MESSAGES, st.booleans(), st.floats(0.0, 1.0)), max_size=40))
+def test_does_not_crash_on_random_messages_and_stores_only_whole_checked_missions(script):
+    mission_server = server()
+    now = 0.0
+    for msg, other, advance in script:
+        now += advance
+        for out in handle(
+            mission_server, msg, now, OTHER_GCS if other else GCS
+        ) + mission_server.poll(now):
+            assert out.link == "link"
+        items = mission_server.items()
+        assert len(items) <= mission_server.capacity
+        assert all(
+            item.command in (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM)
+            for item in items
+        )
+        assert not items or items[0] == HOME
+        assert all(not math.isnan(item.z) for item in items)

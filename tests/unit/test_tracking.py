@@ -1,0 +1,77 @@
+"""Every target's EKF fed in rounds across the targets (sim.tracking) against one RangeEkf each."""
+
+import numpy as np
+
+from protocol.noise import NoiseModel
+from sim.ekf import RangeEkf
+from sim.tracking import RangeBatch, TargetTracker
+
+NOISE = NoiseModel(0.1, 0.05, 1.0)
+SETTINGS = {"process_noise": 1e-3, "gate_probability": 0.999, "initial_velocity_std": 0.5}
+
+
+def stream(seed, n_targets=4, n_vessels=3, pings=40):
+    """Ping cycles of ranges with travel-time jitter, dropouts and outliers, per cycle a batch."""
+    rng = np.random.default_rng(seed)
+    vessels = np.array([[0.0, 60.0], [52.0, -30.0], [-52.0, -30.0]])[:n_vessels]
+    start = rng.uniform(-40, 40, (n_targets, 2))
+    velocity = rng.uniform(-0.3, 0.3, (n_targets, 2))
+    depth = rng.uniform(30, 80, n_targets)
+    batches = []
+    for k in range(pings):
+        rows = []
+        for i in range(n_vessels):
+            for j in range(n_targets):
+                if rng.random() < 0.15:
+                    continue
+                time_s = k + rng.uniform(0.02, 0.15)
+                position = start[j] + velocity[j] * time_s
+                true = np.sqrt(np.sum((position - vessels[i]) ** 2) + depth[j] ** 2)
+                noise = rng.normal(0, 0.3) + (rng.normal(0, 15) if rng.random() < 0.05 else 0.0)
+                rows.append((j, time_s, *vessels[i], true + noise))
+        order = rng.permutation(len(rows))
+        table = np.array(rows)[order]
+        batches.append(
+            RangeBatch(
+                target=table[:, 0].astype(int),
+                time_s=table[:, 1],
+                vessel_en=table[:, 2:4],
+                range_m=table[:, 4],
+            )
+        )
+    return depth, batches
+
+
+def test_rounds_across_targets_equal_one_range_ekf_per_target():
+    depth, batches = stream(seed=7)
+    tracker = TargetTracker(depth, NOISE, **SETTINGS)
+    singles = [RangeEkf(float(d), NOISE, **SETTINGS) for d in depth]
+    for batch in batches:
+        changed = tracker.apply(batch)
+        expected_changed = set()
+        for k in np.lexsort((batch.time_s, batch.target)):
+            j = batch.target[k]
+            singles[j].update(batch.time_s[k], batch.vessel_en[k], batch.range_m[k])
+            if singles[j].initialised:
+                expected_changed.add(int(j))
+        assert set(changed.tolist()) == expected_changed
+        for j, single in enumerate(singles):
+            assert tracker.initialised[j] == single.initialised
+            if single.initialised:
+                x, P = single.estimate()
+                np.testing.assert_allclose(tracker.x[j], x, rtol=1e-9, atol=1e-12)
+                np.testing.assert_allclose(tracker.P[j], P, rtol=1e-9, atol=1e-15)
+                assert tracker.time_s[j] == single.time_s
+    assert tracker.rejected.sum() > 0  # the outliers met the gate
+
+
+def test_no_estimate_before_the_ranges_can_fix_a_position():
+    depth = np.array([50.0])
+    tracker = TargetTracker(depth, NOISE, **SETTINGS)
+    one_vessel = RangeBatch(
+        target=np.zeros(5, dtype=int),
+        time_s=np.arange(5.0),
+        vessel_en=np.tile([10.0, 0.0], (5, 1)),
+        range_m=np.full(5, 52.0),
+    )
+    assert tracker.apply(one_vessel).size == 0 and not tracker.initialised[0]
