@@ -16,7 +16,6 @@ import json
 import math
 from typing import Annotated, Any, Literal, TypeVar
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 __all__ = [
@@ -67,10 +66,12 @@ class Message(Part):
 
 
 def _check_covariance(value: Cov2) -> Cov2:
-    matrix = np.asarray(value, dtype=float)
-    if not np.allclose(matrix, matrix.T, rtol=1e-9, atol=1e-12):
+    (a, b), (c, d) = value
+    if not math.isclose(b, c, rel_tol=1e-9, abs_tol=1e-12):
         raise ValueError("covariance is not symmetric")
-    if np.linalg.eigvalsh(matrix).min() <= 0.0:
+    # A symmetric 2x2 matrix is positive definite iff its leading minors are positive (Sylvester);
+    # written out because this runs for every estimate a tracker publishes.
+    if not (a > 0.0 and a * d - b * c > 0.0):
         raise ValueError("covariance is not positive definite")
     return value
 
