@@ -1,0 +1,199 @@
+"""MAVLink transports of a simulated vessel: a pymavlink connection, and MAVLink over zenoh.
+
+Thin adapters: bytes in and out, framing and signing by pymavlink. A link parses what has arrived
+(:meth:`receive`, never blocking), sends messages (:meth:`send`) and hands its buffered output over
+(:meth:`flush`). What the messages mean is the autopilot's business (sim.autopilot).
+
+MAVLink over zenoh follows the BlueOS mavlink-server convention: raw MAVLink frames towards the
+vessel on ``{prefix}/mavlink_raw/in`` and from it on ``{prefix}/mavlink_raw/out``; one zenoh
+sample carries the bytes of one or more whole frames. A link sends what one simulator tick
+produced as one sample.
+
+With a signing key, a link signs every frame it sends (MAVLink 2 signing) and drops every frame
+that is not signed with that key.
+
+References
+----------
+DESIGN.md, "zenoh contract" and "Known pitfalls"; mavlink.io, "Message Signing".
+"""
+
+from __future__ import annotations
+
+import itertools
+import queue
+import time
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import zenoh
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from protocol import keys
+
+__all__ = ["SIGNING_EPOCH_S", "MavlinkLink", "UdpLink", "ZenohMavlinkLink", "enable_signing"]
+
+SIGNING_EPOCH_S = 1420070400
+"""MAVLink signing timestamps count 10 us units from 2015-01-01T00:00:00Z."""
+
+_link_ids = itertools.count(1)
+
+
+def enable_signing(mav: Any, key: bytes) -> None:
+    """Sign what ``mav`` (a pymavlink MAVLink) sends and accept only frames signed with ``key``."""
+    mav.signing.secret_key = key
+    mav.signing.sign_outgoing = True
+    mav.signing.allow_unsigned_callback = None
+    mav.signing.link_id = next(_link_ids) % 256
+    mav.signing.timestamp = int((max(time.time(), SIGNING_EPOCH_S) - SIGNING_EPOCH_S) * 1e5)
+
+
+class MavlinkLink(Protocol):
+    """What the simulator needs of a transport."""
+
+    name: str
+
+    def fileno(self) -> int | None:
+        """A descriptor that becomes readable when input arrives, or None."""
+
+    def receive(self) -> list[Any]:
+        """The messages that have arrived, without blocking (frames that fail checks dropped)."""
+
+    def send(self, msg: Any) -> None:
+        """Send (or buffer) one message."""
+
+    def flush(self) -> None:
+        """Hand buffered output to the transport."""
+
+    def close(self) -> None:
+        """Release the transport."""
+
+
+class UdpLink:
+    """A pymavlink connection string (``udpin:127.0.0.1:14561``, ``tcpin:...``, a serial port)."""
+
+    def __init__(
+        self, connection: str, sysid: int, compid: int, *, signing_key: bytes | None = None
+    ) -> None:
+        self.name = connection
+        self.connection = mavutil.mavlink_connection(
+            connection, source_system=sysid, source_component=compid
+        )
+        if signing_key is not None:
+            enable_signing(self.connection.mav, signing_key)
+        self.rejected = 0
+
+    def fileno(self) -> int | None:
+        """The socket's descriptor."""
+        fd = getattr(self.connection, "fd", None)
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
+    def _has_peer(self) -> bool:
+        # A udpin socket knows where to send only once a ground station has sent to it.
+        connection = self.connection
+        return not (
+            isinstance(connection, mavutil.mavudp)
+            and connection.udp_server
+            and not connection.clients
+        )
+
+    def receive(self) -> list[Any]:
+        """Every message that has arrived (bad CRC, bad or missing signature: counted, dropped)."""
+        messages = []
+        while (msg := self.connection.recv_msg()) is not None:
+            if msg.get_type() == "BAD_DATA":
+                self.rejected += 1
+            else:
+                messages.append(msg)
+        return messages
+
+    def send(self, msg: Any) -> None:
+        """Send one message now (nothing while no ground station has been heard on udpin)."""
+        if self._has_peer():
+            self.connection.mav.send(msg)
+
+    def flush(self) -> None:
+        """Nothing to flush: every message went out as it was sent."""
+
+    def close(self) -> None:
+        """Close the connection."""
+        self.connection.close()
+
+
+class _Buffer:
+    """The file pymavlink writes frames to: collects them for one zenoh sample."""
+
+    def __init__(self) -> None:
+        self.data = bytearray()
+
+    def write(self, frame: bytes) -> None:
+        self.data += frame
+
+
+class ZenohMavlinkLink:
+    """MAVLink over zenoh under a vessel's key prefix (BlueOS mavlink-server convention).
+
+    The subscriber's callback only queues the payload and calls ``wakeup`` (it must not block);
+    frames are parsed by :meth:`receive` on the caller's thread.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        prefix: str,
+        sysid: int,
+        compid: int,
+        *,
+        signing_key: bytes | None = None,
+        wakeup: Callable[[], None] = lambda: None,
+    ) -> None:
+        self.name = f"zenoh:{prefix}"
+        self._buffer = _Buffer()
+        self.mav = mavlink.MAVLink(self._buffer, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        if signing_key is not None:
+            enable_signing(self.mav, signing_key)
+        self._inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self._wakeup = wakeup
+        self._publisher = session.declare_publisher(
+            keys.mavlink_raw_out(prefix), congestion_control=zenoh.CongestionControl.DROP
+        )
+        self._subscriber = session.declare_subscriber(keys.mavlink_raw_in(prefix), self._on_sample)
+        self.rejected = 0
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self._inbox.put(sample.payload.to_bytes())
+        self._wakeup()
+
+    def fileno(self) -> int | None:
+        """None: input is signalled through ``wakeup``."""
+        return None
+
+    def receive(self) -> list[Any]:
+        """Every whole frame that has arrived (frames that fail checks counted and dropped)."""
+        messages = []
+        while True:
+            try:
+                payload = self._inbox.get_nowait()
+            except queue.Empty:
+                return messages
+            for msg in self.mav.parse_buffer(payload) or ():
+                if msg.get_type() == "BAD_DATA":
+                    self.rejected += 1
+                else:
+                    messages.append(msg)
+
+    def send(self, msg: Any) -> None:
+        """Frame ``msg`` into the sample being built."""
+        self.mav.send(msg)
+
+    def flush(self) -> None:
+        """Publish the frames sent since the last flush as one sample."""
+        if self._buffer.data:
+            self._publisher.put(bytes(self._buffer.data))
+            self._buffer.data.clear()
+
+    def close(self) -> None:
+        """Undeclare the subscriber and the publisher."""
+        self._subscriber.undeclare()
+        self._publisher.undeclare()

@@ -1,0 +1,279 @@
+"""Running a World against the wall clock: its MAVLink links, its zenoh output, its pace.
+
+The app part of the simulator (MOOS-IvP's split, STYLE.md): the only code that touches sockets,
+zenoh and the wall clock. :func:`run_world` steps the world, hands what a tick produced to a
+:class:`TickSink` and to the vessels' MAVLink links, and between ticks serves incoming MAVLink
+until the next tick is due: at ``speed`` K a tick of dt sim seconds takes dt / K wall seconds; at
+``speed`` None the next tick follows at once (lock step, as fast as it goes). Incoming messages are
+handed to the world between ticks, so that a run's ranges and estimates depend on the seed and on
+what was received before which tick, never on how fast the ticks came.
+
+References
+----------
+DESIGN.md, "zenoh contract"; zenoh-python's examples (STYLE.md): a ready session is passed in, the
+caller scopes it, subscriber callbacks never block.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import selectors
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import zenoh
+
+from protocol import keys
+from protocol.messages import ENCODING, Message, encode
+from protocol.scenario import Scenario, read_signing_key
+from sim.links import MavlinkLink, UdpLink, ZenohMavlinkLink
+from sim.mission_server import Outgoing
+from sim.world import Tick, World, WorldStatus
+
+__all__ = [
+    "RunOptions",
+    "TickSink",
+    "Wakeup",
+    "ZenohPublisher",
+    "open_links",
+    "run_world",
+]
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How to run: ``speed`` (sim seconds per wall second; None: as fast as possible),
+    ``duration_s`` (sim seconds; None: until stopped), how often to report status (wall s)."""
+
+    speed: float | None = 1.0
+    duration_s: float | None = None
+    status_interval_s: float = 0.25
+
+
+class TickSink(Protocol):
+    """Where a tick's ranges, estimates, truth and clock go."""
+
+    def publish(self, tick: Tick) -> None:
+        """Take one tick's output."""
+
+
+class Wakeup:
+    """A self-pipe: set() from any thread or signal handler ends the runner's wait at once."""
+
+    def __init__(self) -> None:
+        self._read, self._write = os.pipe()
+        os.set_blocking(self._read, False)
+        os.set_blocking(self._write, False)
+
+    def fileno(self) -> int:
+        """The descriptor to wait on."""
+        return self._read
+
+    def set(self) -> None:
+        """Wake the waiter (never blocks)."""
+        with contextlib.suppress(BlockingIOError):  # a full pipe: a wakeup is pending already
+            os.write(self._write, b"\0")
+
+    def drain(self) -> None:
+        """Forget the wakeups so far."""
+        with contextlib.suppress(BlockingIOError):
+            while os.read(self._read, 4096):
+                pass
+
+    def close(self) -> None:
+        """Close both ends."""
+        os.close(self._read)
+        os.close(self._write)
+
+
+class ZenohPublisher:
+    """Publishes ticks on the zenoh contract's keys (JSON, application/json).
+
+    Ranges, estimates and truth are published with CongestionControl.BLOCK, so that none is lost
+    to a congested subscriber; the clock with DROP, since the next one supersedes it.
+    """
+
+    def __init__(self, session: zenoh.Session, namespace: str, world: World) -> None:
+        self.session = session
+        self.namespace = namespace
+        block = zenoh.CongestionControl.BLOCK
+        ns = namespace
+        self._ranges = {
+            (v, t): self._declare(keys.range_measurement(ns, v, t), block)
+            for v in world.vessel_ids
+            for t in world.tracks.ids
+        }
+        self._estimates = {
+            t: self._declare(keys.target_estimate(ns, t), block) for t in world.tracks.ids
+        }
+        self._target_truth = {
+            t: self._declare(keys.sim_truth(ns, "targets", t), block) for t in world.tracks.ids
+        }
+        self._vessel_truth = {
+            v: self._declare(keys.sim_truth(ns, "vessels", v), block) for v in world.vessel_ids
+        }
+        self._clock = self._declare(keys.sim_clock(ns), zenoh.CongestionControl.DROP)
+
+    def _declare(self, key: str, congestion: zenoh.CongestionControl) -> zenoh.Publisher:
+        return self.session.declare_publisher(
+            key, encoding=zenoh.Encoding(ENCODING), congestion_control=congestion
+        )
+
+    @staticmethod
+    def _put(publisher: zenoh.Publisher, message: Message) -> None:
+        publisher.put(encode(message))
+
+    def publish(self, tick: Tick) -> None:
+        """Put every message of the tick on its key."""
+        for measurement in tick.ranges:
+            self._put(self._ranges[measurement.vessel, measurement.target], measurement)
+        for estimate in tick.estimates:
+            self._put(self._estimates[estimate.target], estimate)
+        for truth in tick.target_truth:
+            self._put(self._target_truth[truth.target], truth)
+        for state in tick.vessel_truth:
+            self._put(self._vessel_truth[state.vessel], state)
+        self._put(self._clock, tick.clock)
+
+
+def open_links(
+    scenario: Scenario,
+    session: zenoh.Session | None,
+    wakeup: Wakeup,
+    *,
+    opened: Callable[[MavlinkLink], None],
+) -> list[list[MavlinkLink]]:
+    """Each vessel's MAVLink links: its ``mavlink`` connection and, if asked, MAVLink over zenoh.
+
+    ``opened`` is called with every link as soon as it is open (so that the caller can close it
+    whatever happens next). Raises OSError naming the vessel when an endpoint cannot be opened.
+    """
+    links: list[list[MavlinkLink]] = []
+    for index, vessel in enumerate(scenario.vessels):
+        key = None if vessel.signing_key is None else read_signing_key(vessel.signing_key)
+        vessel_links: list[MavlinkLink] = []
+        if vessel.mavlink is not None:
+            try:
+                link: MavlinkLink = UdpLink(
+                    vessel.mavlink, vessel.sysid, vessel.compid, signing_key=key
+                )
+            except OSError as exc:
+                raise OSError(
+                    f"vessels[{index}].mavlink: cannot open {vessel.mavlink!r}: {exc.strerror or exc}"
+                ) from None
+            opened(link)
+            vessel_links.append(link)
+        if vessel.mavlink_zenoh and session is not None:
+            link = ZenohMavlinkLink(
+                session,
+                keys.vessel_prefix(scenario.zenoh.namespace, vessel.id),
+                vessel.sysid,
+                vessel.compid,
+                signing_key=key,
+                wakeup=wakeup.set,
+            )
+            opened(link)
+            vessel_links.append(link)
+        links.append(vessel_links)
+    return links
+
+
+def run_world(
+    world: World,
+    links: Sequence[Sequence[MavlinkLink]],
+    sink: TickSink,
+    options: RunOptions,
+    *,
+    stop: threading.Event,
+    wakeup: Wakeup,
+    on_status: Callable[[WorldStatus], None] | None = None,
+    clock: Callable[[], float] = time.monotonic,
+) -> WorldStatus:
+    """Run until ``stop`` is set or ``options.duration_s`` of sim time has passed.
+
+    ``links[i]`` are vessel i's links. Returns the final status.
+    """
+    loop = _Loop(world, links, clock)
+    try:
+        loop.selector.register(wakeup.fileno(), selectors.EVENT_READ, None)
+        started = clock()
+        next_status = started
+        while not stop.is_set():
+            if options.duration_s is not None and world.time_s >= options.duration_s - 1e-9:
+                break
+            tick = world.step(clock())
+            sink.publish(tick)
+            for vessel_index, out in tick.mavlink:
+                loop.route(vessel_index, out)
+            loop.flush()
+            deadline = None if options.speed is None else started + world.time_s / options.speed
+            loop.serve(deadline, stop, wakeup)
+            if on_status is not None and clock() >= next_status:
+                on_status(world.status())
+                next_status = clock() + options.status_interval_s
+    finally:
+        loop.selector.close()
+    status = world.status()
+    if on_status is not None:
+        on_status(status)
+    return status
+
+
+class _Loop:
+    """The runner's I/O between ticks: waiting for input, handing it over, routing replies."""
+
+    def __init__(
+        self,
+        world: World,
+        links: Sequence[Sequence[MavlinkLink]],
+        clock: Callable[[], float],
+    ) -> None:
+        self.world = world
+        self.links = links
+        self.clock = clock
+        self.selector = selectors.DefaultSelector()
+        self.polled: list[tuple[int, MavlinkLink]] = []
+        for vessel_index, vessel_links in enumerate(links):
+            for link in vessel_links:
+                fd = link.fileno()
+                if fd is None:
+                    self.polled.append((vessel_index, link))
+                else:
+                    self.selector.register(fd, selectors.EVENT_READ, (vessel_index, link))
+
+    def route(self, vessel_index: int, out: Outgoing) -> None:
+        """Send one message on its link, or on all of the vessel's links (link None)."""
+        for link in self.links[vessel_index]:
+            if out.link is None or out.link == link.name:
+                link.send(out.message)
+
+    def flush(self) -> None:
+        """Hand every link's buffered output over."""
+        for vessel_links in self.links:
+            for link in vessel_links:
+                link.flush()
+
+    def _hand_over(self, vessel_index: int, link: MavlinkLink, messages: list[Any]) -> None:
+        for msg in messages:
+            for out in self.world.handle_mavlink(vessel_index, msg, link.name, self.clock()):
+                self.route(vessel_index, out)
+
+    def serve(self, deadline: float | None, stop: threading.Event, wakeup: Wakeup) -> None:
+        """Hand over whatever arrives until ``deadline`` (wall clock; None: what is there now)."""
+        while True:
+            timeout = 0.0 if deadline is None else max(0.0, deadline - self.clock())
+            for key, _ in self.selector.select(timeout):
+                if key.data is None:
+                    wakeup.drain()
+                else:
+                    vessel_index, link = key.data
+                    self._hand_over(vessel_index, link, link.receive())
+            for vessel_index, link in self.polled:
+                self._hand_over(vessel_index, link, link.receive())
+            self.flush()
+            if deadline is None or stop.is_set() or self.clock() >= deadline:
+                return

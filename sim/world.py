@@ -1,0 +1,429 @@
+"""The simulated world: vessels, autopilots, AUVs, acoustics and EKFs on one seeded clock.
+
+:class:`World` advances in ticks of a fixed sim-time step; each :meth:`World.step` returns what
+happened (:class:`Tick`): ranges, estimates, ground truth, the clock, and the MAVLink messages the
+autopilots send. It does no I/O and reads no wall clock: the caller decides how fast ticks follow
+each other and hands MAVLink messages in between ticks (:meth:`World.handle_mavlink`), so that a
+command takes effect from the next tick on. The same scenario and seed give the same trajectories,
+ranges and estimates however fast the ticks come.
+
+One tick, from t to t + dt:
+1. at a ping time (every ``ping_interval``): every vessel ranges every target (sim.acoustics) from
+   its true position, and reports the GPS fix it had then; ground truth is recorded;
+2. every hull moves by dt towards what its autopilot asks (sim.vessel), with the water current;
+3. the GPS fixes at t + dt are drawn; the ranges of every ping cycle whose last sound has arrived
+   by t + dt are applied to the EKFs (sim.tracking), each at its own arrival time, and reported
+   with the estimates they changed (a cycle is taken whole, so that its ranges are applied
+   together: at most the longest travel time later than the first of them arrived);
+4. every autopilot runs with its new fix (mission progress, telemetry).
+
+Randomness: one numpy Generator per concern and name, seeded from (seed, concern, names): each
+vessel's GPS noise, and each vessel-target pair's ranging noise, so that adding a vessel or a
+target leaves the draws of every other one unchanged.
+
+References
+----------
+DESIGN.md, "Layout" (sim/) and MOOS-IvP uSimMarine's split of model and app (STYLE.md).
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from collections.abc import Hashable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from protocol.geo import enu2geodetic
+from protocol.messages import (
+    RangeMeasurement,
+    SimClock,
+    TargetEstimate,
+    TargetTruth,
+    VesselState,
+)
+from protocol.scenario import Scenario
+from sim import acoustics, targets, vessel
+from sim.autopilot import AutopilotConfig, Fix, RoverAutopilot
+from sim.mission_server import Outgoing
+from sim.tracking import RangeBatch, TargetTracker
+
+__all__ = ["MAX_TICK_S", "Tick", "World", "WorldStatus", "concern_rng"]
+
+MAX_TICK_S = 0.25
+"""The longest sim-time step (a 4 Hz GPS, guidance and physics loop; a 2 m/s boat moves 0.5 m);
+the step divides the ping interval exactly."""
+
+_GPS = 1
+_ACOUSTICS = 2
+
+
+def concern_rng(seed: int, concern: int, *names: str) -> np.random.Generator:
+    """The Generator of one concern (an int) for the named things, derived from ``seed`` alone."""
+    words = [zlib.crc32(name.encode()) for name in names]
+    return np.random.default_rng(np.random.SeedSequence([seed, concern, *words]))
+
+
+@dataclass(frozen=True)
+class Tick:
+    """What one step produced, at sim time ``time_s`` (its end)."""
+
+    time_s: float
+    clock: SimClock
+    ranges: list[RangeMeasurement]
+    estimates: list[TargetEstimate]
+    target_truth: list[TargetTruth]
+    vessel_truth: list[VesselState]
+    mavlink: list[tuple[int, Outgoing]]
+    """(vessel index, message) for every MAVLink message the autopilots send."""
+
+
+@dataclass(frozen=True)
+class WorldStatus:
+    """A summary for a status line: sim time (s), vessels' modes, EKF errors against truth (m)."""
+
+    time_s: float
+    modes: dict[str, str]
+    armed: dict[str, bool]
+    estimate_errors_m: dict[str, float]
+    ranges_delivered: int
+    ranges_lost: int
+    ranges_rejected: int
+
+    @property
+    def mean_error_m(self) -> float | None:
+        """The mean horizontal error of the targets that have an estimate, or None."""
+        errors = list(self.estimate_errors_m.values())
+        return float(np.mean(errors)) if errors else None
+
+
+class World:
+    """A scenario brought to life (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Vessels, targets, noise, [sim] and [ekf] settings.
+    seed : int, optional
+        Overrides ``[sim] seed``.
+    """
+
+    def __init__(self, scenario: Scenario, *, seed: int | None = None) -> None:
+        self.scenario = scenario
+        self.seed = scenario.sim.seed if seed is None else seed
+        sim = scenario.sim
+        self.datum = scenario.datum.geo()
+        self.ping_every = max(1, math.ceil(sim.ping_interval / MAX_TICK_S - 1e-9))
+        self.dt_s = sim.ping_interval / self.ping_every
+        self._ticks = 0
+        self.vessel_ids = [v.id for v in scenario.vessels]
+        self.tracks = targets.tracks_from_scenario(scenario.targets)
+        self.current_en = (sim.current_east, sim.current_north)
+        self.gps_std_m = sim.gps_std
+        self.channel = acoustics.AcousticChannel(
+            noise=scenario.noise.model(),
+            sound_speed_m_s=sim.sound_speed,
+            max_range_m=scenario.planner.max_range,
+            dropout=sim.dropout,
+            outlier_probability=sim.outlier_probability,
+            outlier_std_m=sim.outlier_std,
+        )
+        vessels = scenario.vessels
+        self.limits = vessel.VesselLimits(
+            max_speed=np.array([v.max_speed for v in vessels]),
+            max_accel=np.array([v.max_accel for v in vessels]),
+            max_turn_rate=np.array([v.max_turn_rate for v in vessels]),
+        )
+        self.states = vessel.VesselStates(
+            east=np.array([v.east for v in vessels], dtype=float),
+            north=np.array([v.north for v in vessels], dtype=float),
+            heading_deg=np.array([v.heading for v in vessels], dtype=float) % 360.0,
+            speed=np.zeros(len(vessels)),
+        )
+        self._gps_rngs = [concern_rng(self.seed, _GPS, v.id) for v in vessels]
+        self._ping_rngs = [
+            [concern_rng(self.seed, _ACOUSTICS, v.id, t.id) for t in scenario.targets]
+            for v in vessels
+        ]
+        self.fix_en = self._draw_fixes()
+        fixes = self._fixes(geodetic=True)
+        self.autopilots = [
+            RoverAutopilot(
+                AutopilotConfig(
+                    sysid=v.sysid,
+                    compid=v.compid,
+                    cruise_speed=v.max_speed,
+                    loiter_radius_m=v.loiter_radius,
+                    waypoint_radius_m=v.waypoint_radius,
+                ),
+                self.datum,
+                fix,
+            )
+            for v, fix in zip(vessels, fixes, strict=True)
+        ]
+        ekf = scenario.ekf
+        self.tracker = TargetTracker(
+            self.tracks.depth_m,
+            self.channel.noise,
+            process_noise=ekf.process_noise,
+            gate_probability=ekf.gate_probability,
+            initial_velocity_std=ekf.initial_velocity_std,
+        )
+        self._pending = _PendingRanges()
+        self._errors_m: dict[str, float] = {}
+        self._delivered = 0
+        self._lost = 0
+
+    @property
+    def time_s(self) -> float:
+        """Sim time, seconds since the start."""
+        return self._ticks * self.dt_s
+
+    def handle_mavlink(
+        self, vessel_index: int, msg: Any, link: Hashable, link_time_s: float
+    ) -> list[Outgoing]:
+        """Hand one MAVLink message to a vessel's autopilot now; returns its replies."""
+        return self.autopilots[vessel_index].handle(msg, link, self.time_s, link_time_s)
+
+    def step(self, link_time_s: float) -> Tick:
+        """Advance one tick (module docstring); ``link_time_s`` drives MAVLink protocol timeouts."""
+        t0 = self.time_s
+        target_truth: list[TargetTruth] = []
+        vessel_truth: list[VesselState] = []
+        if self._ticks % self.ping_every == 0:
+            self._ping(t0)
+            target_truth = self._target_truth(t0)
+            vessel_truth = self._vessel_truth(t0)
+        self.states = vessel.step(
+            self.states, *self._steer(), self.limits, self.current_en, self.dt_s
+        )
+        self._ticks += 1
+        t1 = self.time_s
+        self.fix_en = self._draw_fixes()
+        ranges, estimates = self._deliver(t1)
+        fixes = self._fixes(geodetic=any(a.position_due(t1) for a in self.autopilots))
+        mavlink = [
+            (index, out)
+            for index, (autopilot, fix) in enumerate(zip(self.autopilots, fixes, strict=True))
+            for out in autopilot.update(fix, t1, link_time_s)
+        ]
+        return Tick(
+            time_s=t1,
+            clock=SimClock(time=t1),
+            ranges=ranges,
+            estimates=estimates,
+            target_truth=target_truth,
+            vessel_truth=vessel_truth,
+            mavlink=mavlink,
+        )
+
+    def status(self) -> WorldStatus:
+        """The present state in brief."""
+        return WorldStatus(
+            time_s=self.time_s,
+            modes={i: a.mode.name for i, a in zip(self.vessel_ids, self.autopilots, strict=True)},
+            armed={i: a.armed for i, a in zip(self.vessel_ids, self.autopilots, strict=True)},
+            estimate_errors_m=dict(self._errors_m),
+            ranges_delivered=self._delivered,
+            ranges_lost=self._lost,
+            ranges_rejected=int(self.tracker.rejected.sum()),
+        )
+
+    # -- the parts of a tick --------------------------------------------------------------------
+
+    def _draw_fixes(self) -> np.ndarray:
+        if self.gps_std_m == 0.0:
+            return vessel.gps_fix(self.states, 0.0, np.zeros((len(self.vessel_ids), 2)))
+        draws = np.stack([rng.standard_normal(2) for rng in self._gps_rngs])
+        return vessel.gps_fix(self.states, self.gps_std_m, draws)
+
+    def _fixes(self, *, geodetic: bool) -> list[Fix]:
+        """Each autopilot's view of its boat; WGS84 only when some autopilot reports it."""
+        velocity = vessel.ground_velocity(self.states, self.current_en).tolist()
+        position = self.fix_en.tolist()
+        heading = self.states.heading_deg.tolist()
+        if geodetic:
+            lat, lon = (a.tolist() for a in enu2geodetic(*self.fix_en.T, self.datum))
+        else:
+            lat = lon = [None] * len(position)
+        return [
+            Fix(*position[i], lat[i], lon[i], *velocity[i], heading[i])
+            for i in range(len(position))
+        ]
+
+    def _steer(self) -> tuple[np.ndarray, np.ndarray]:
+        guidance = [autopilot.guidance for autopilot in self.autopilots]
+        return vessel.steer(
+            self.fix_en[:, 0],
+            self.fix_en[:, 1],
+            self.states.heading_deg,
+            np.array([g.kind for g in guidance]),
+            np.array([g.east for g in guidance]),
+            np.array([g.north for g in guidance]),
+            np.array([g.radius_m for g in guidance]),
+            self.limits.max_speed,
+            self.limits.max_accel,
+        )
+
+    def _ping(self, t_s: float) -> None:
+        n_targets = len(self.tracks.ids)
+        uniform = np.empty((len(self.vessel_ids), n_targets, 2))
+        normal = np.empty_like(uniform)
+        for i, row in enumerate(self._ping_rngs):
+            for j, rng in enumerate(row):
+                uniform[i, j] = rng.random(2)
+                normal[i, j] = rng.standard_normal(2)
+        pings = acoustics.ping(
+            np.stack((self.states.east, self.states.north), axis=-1),
+            targets.positions(self.tracks, t_s),
+            targets.velocities(self.tracks, t_s),
+            self.tracks.depth_m,
+            self.channel,
+            uniform,
+            normal,
+        )
+        vessel_index, target_index = np.nonzero(pings.received)
+        self._lost += pings.received.size - vessel_index.size
+        self._pending.add(
+            receive_time_s=t_s + pings.travel_time_s[vessel_index, target_index],
+            sent_time_s=np.full(vessel_index.size, t_s),
+            vessel=vessel_index,
+            target=target_index,
+            vessel_en=self.fix_en[vessel_index],
+            range_m=pings.range_m[vessel_index, target_index],
+            std_m=pings.std_m[vessel_index, target_index],
+        )
+
+    def _deliver(self, t_s: float) -> tuple[list[RangeMeasurement], list[TargetEstimate]]:
+        arrived = self._pending.pop_until(t_s)
+        if arrived is None:
+            return [], []
+        self._delivered += arrived.target.size
+        ranges = [
+            RangeMeasurement(
+                vessel=self.vessel_ids[arrived.vessel[k]],
+                target=self.tracks.ids[arrived.target[k]],
+                time=float(arrived.receive_time_s[k]),
+                sent_time=float(arrived.sent_time_s[k]),
+                vessel_east=float(arrived.vessel_en[k, 0]),
+                vessel_north=float(arrived.vessel_en[k, 1]),
+                range_m=float(arrived.range_m[k]),
+                std_m=float(arrived.std_m[k]),
+            )
+            for k in range(arrived.target.size)
+        ]
+        changed = self.tracker.apply(
+            RangeBatch(
+                target=arrived.target,
+                time_s=arrived.receive_time_s,
+                vessel_en=arrived.vessel_en,
+                range_m=arrived.range_m,
+            )
+        )
+        return ranges, [self._estimate(int(j)) for j in changed]
+
+    def _estimate(self, j: int) -> TargetEstimate:
+        x, P = self.tracker.x[j], self.tracker.P[j]
+        time_s = float(self.tracker.time_s[j])
+        truth = targets.positions(self.tracks, time_s)[j]
+        target_id = self.tracks.ids[j]
+        self._errors_m[target_id] = float(np.hypot(*(x[:2] - truth)))
+        return TargetEstimate(
+            target=target_id,
+            time=time_s,
+            east=float(x[0]),
+            north=float(x[1]),
+            depth=float(self.tracks.depth_m[j]),
+            covariance=_pair(P[:2, :2]),
+            ve=float(x[2]),
+            vn=float(x[3]),
+            velocity_covariance=_pair(P[2:, 2:]),
+        )
+
+    def _target_truth(self, t_s: float) -> list[TargetTruth]:
+        position = targets.positions(self.tracks, t_s)
+        velocity = targets.velocities(self.tracks, t_s)
+        return [
+            TargetTruth(
+                target=target_id,
+                time=t_s,
+                east=float(position[j, 0]),
+                north=float(position[j, 1]),
+                depth=float(self.tracks.depth_m[j]),
+                ve=float(velocity[j, 0]),
+                vn=float(velocity[j, 1]),
+            )
+            for j, target_id in enumerate(self.tracks.ids)
+        ]
+
+    def _vessel_truth(self, t_s: float) -> list[VesselState]:
+        states = self.states
+        lat, lon = enu2geodetic(states.east, states.north, self.datum)
+        velocity = vessel.ground_velocity(states, self.current_en)
+        return [
+            VesselState(
+                vessel=vessel_id,
+                time=t_s,
+                east=float(states.east[i]),
+                north=float(states.north[i]),
+                lat=float(lat[i]),
+                lon=float(lon[i]),
+                speed=float(np.hypot(*velocity[i])),
+                heading=float(states.heading_deg[i]),
+                mode=autopilot.mode.name,
+                armed=autopilot.armed,
+                mission_current=autopilot.mission_seq,
+            )
+            for i, (vessel_id, autopilot) in enumerate(
+                zip(self.vessel_ids, self.autopilots, strict=True)
+            )
+        ]
+
+
+def _pair(matrix: np.ndarray) -> tuple[tuple[float, float], tuple[float, float]]:
+    return (
+        (float(matrix[0, 0]), float(matrix[0, 1])),
+        (float(matrix[1, 0]), float(matrix[1, 1])),
+    )
+
+
+@dataclass(frozen=True)
+class _Ranges:
+    receive_time_s: np.ndarray
+    sent_time_s: np.ndarray
+    vessel: np.ndarray
+    target: np.ndarray
+    vessel_en: np.ndarray
+    range_m: np.ndarray
+    std_m: np.ndarray
+
+
+class _PendingRanges:
+    """The ranges of each ping cycle, held until the last of them has arrived."""
+
+    def __init__(self) -> None:
+        self._pings: list[_Ranges] = []
+
+    def add(self, **fields: np.ndarray) -> None:
+        """One ping cycle's ranges."""
+        if fields["target"].size:
+            self._pings.append(_Ranges(**fields))
+
+    def pop_until(self, t_s: float) -> _Ranges | None:
+        """The ping cycles complete by ``t_s``, their ranges by arrival time (then vessel, target)."""
+        complete = [ping for ping in self._pings if ping.receive_time_s.max() <= t_s]
+        if not complete:
+            return None
+        self._pings = [ping for ping in self._pings if ping.receive_time_s.max() > t_s]
+        merged = _Ranges(
+            **{
+                name: np.concatenate([getattr(ping, name) for ping in complete])
+                for name in _Ranges.__dataclass_fields__
+            }
+        )
+        order = np.lexsort((merged.target, merged.vessel, merged.receive_time_s))
+        return _Ranges(
+            **{name: getattr(merged, name)[order] for name in _Ranges.__dataclass_fields__}
+        )

@@ -1,0 +1,123 @@
+"""The simulated world (sim.world): one seeded clock, ranges, estimates, truth, no I/O."""
+
+import copy
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from protocol.messages import decode, encode
+from protocol.noise import range_std
+from protocol.scenario import parse_scenario
+from sim.world import World
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+PAPER = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
+
+
+def scenario(**sim):
+    data = copy.deepcopy(PAPER)
+    data["sim"] = {"gps_std": 0.0, **sim}
+    return parse_scenario(data)
+
+
+def run(world, seconds):
+    ticks = []
+    while world.time_s < seconds - 1e-9:
+        ticks.append(world.step(0.0))
+    return ticks
+
+
+def streams(ticks):
+    return (
+        [encode(r) for t in ticks for r in t.ranges],
+        [encode(e) for t in ticks for e in t.estimates],
+    )
+
+
+def test_the_same_seed_gives_the_same_streams_and_another_seed_other_ones():
+    settings = {"gps_std": 0.5, "dropout": 0.1, "outlier_probability": 0.05}
+    first = streams(run(World(scenario(**settings)), 30.0))
+    again = streams(run(World(scenario(**settings)), 30.0))
+    other = streams(run(World(scenario(**settings), seed=1), 30.0))
+    assert first == again
+    assert first[0] != other[0] and first[1] != other[1]
+    assert len(first[0]) > 200 and len(first[1]) > 50
+
+
+def test_adding_a_vessel_leaves_the_other_pairs_noise_alone():
+    data = copy.deepcopy(PAPER)
+    data["sim"] = {"dropout": 0.2, "outlier_probability": 0.1}
+    three = World(parse_scenario(data))
+    data["vessels"].append({"id": "asv4", "sysid": 4, "east": 80.0, "north": 80.0})
+    four = World(parse_scenario(data))
+    key = lambda r: (r.vessel, r.target, r.sent_time)  # noqa: E731
+    ranges_three = {key(r): r for t in run(three, 20.0) for r in t.ranges}
+    ranges_four = {key(r): r for t in run(four, 20.0) for r in t.ranges if r.vessel != "asv4"}
+    assert ranges_three == ranges_four
+
+
+def test_a_range_is_sent_from_the_gps_fix_and_arrives_after_its_travel_time():
+    world = World(scenario(sound_speed=1500.0))
+    ranges = [r for t in run(world, 5.0) for r in t.ranges]
+    vessels = {v.id: v for v in world.scenario.vessels}
+    for r in ranges:
+        assert (r.vessel_east, r.vessel_north) == (vessels[r.vessel].east, vessels[r.vessel].north)
+        assert r.sent_time == round(r.sent_time)  # pings at whole seconds
+        travel = r.time - r.sent_time
+        assert travel == pytest.approx(r.range_m / 1500.0, abs=5 * r.std_m / 1500.0)
+        assert r.std_m == pytest.approx(float(range_std(r.range_m, world.channel.noise)))
+
+
+def test_nothing_comes_back_beyond_the_modem_range():
+    data = copy.deepcopy(PAPER)
+    data["planner"]["max_range"] = 90.0
+    world = World(parse_scenario(data))
+    ranges = [r for t in run(world, 5.0) for r in t.ranges]
+    assert ranges and all(r.range_m < 90.0 + 2.0 for r in ranges)
+    assert world.status().ranges_lost > 0
+
+
+def test_estimates_start_from_the_ranges_and_converge_on_the_truth():
+    world = World(scenario())
+    ticks = run(world, 120.0)
+    first = {}
+    for tick in ticks:
+        for estimate in tick.estimates:
+            first.setdefault(estimate.target, estimate)
+    assert set(first) == {"auv1", "auv2", "auv3"}
+    assert all(e.time <= 1.0 for e in first.values())  # one ping cycle from three vessels
+    errors = world.status().estimate_errors_m
+    assert max(errors.values()) < 1.0
+    truth = {t.target: t for tick in ticks[-4:] for t in tick.target_truth}
+    last = {e.target: e for tick in ticks[-8:] for e in tick.estimates}
+    for target, estimate in last.items():
+        spread = np.sqrt(np.trace(np.array(estimate.covariance)))
+        error = np.hypot(estimate.east - truth[target].east, estimate.north - truth[target].north)
+        assert error < 5 * spread + 0.05
+
+
+def test_every_published_message_decodes():
+    world = World(scenario(gps_std=0.5, outlier_probability=0.05))
+    for tick in run(world, 10.0):
+        for message in (*tick.ranges, *tick.estimates, *tick.target_truth, *tick.vessel_truth):
+            assert decode(type(message), encode(message)) == message
+        assert tick.clock.time == tick.time_s
+
+
+def test_a_disarmed_fleet_drifts_with_the_current():
+    world = World(scenario(current_east=0.1, current_north=-0.2))
+    ticks = run(world, 10.0)
+    start = {v.id: (v.east, v.north) for v in world.scenario.vessels}
+    for state in ticks[-4].vessel_truth:  # the truth recorded at t = 9 s
+        assert state.time == 9.0 and state.mode == "MANUAL" and not state.armed
+        assert state.east == pytest.approx(start[state.vessel][0] + 0.9)
+        assert state.north == pytest.approx(start[state.vessel][1] - 1.8)
+
+
+def test_the_tick_divides_the_ping_interval():
+    world = World(scenario(ping_interval=0.6))
+    assert world.ping_every * world.dt_s == pytest.approx(0.6) and world.dt_s <= 0.25
+    sent = sorted({r.sent_time for t in run(world, 6.0) for r in t.ranges})
+    np.testing.assert_allclose(np.diff(sent), 0.6)
