@@ -109,17 +109,18 @@ def step(
     ``max_accel * dt`` and stays in [0, max_speed]; the position moves by the new velocity plus the
     current (east, north, m/s) times ``dt`` (semi-implicit Euler).
     """
+    # np.minimum/np.maximum rather than np.clip: this runs every tick on a few elements.
     max_turn = limits.max_turn_rate * dt_s
-    turn = np.clip(_wrap_deg(desired_heading_deg - states.heading_deg), -max_turn, max_turn)
-    heading = np.mod(states.heading_deg + turn, 360.0)
+    turn = _wrap_deg(desired_heading_deg - states.heading_deg)
+    heading = np.mod(states.heading_deg + np.minimum(np.maximum(turn, -max_turn), max_turn), 360.0)
     max_dv = limits.max_accel * dt_s
-    target_speed = np.clip(desired_speed, 0.0, limits.max_speed)
-    speed = states.speed + np.clip(target_speed - states.speed, -max_dv, max_dv)
-    moved = VesselStates(states.east, states.north, heading, speed)
-    velocity = ground_velocity(moved, current_en)
+    target_speed = np.minimum(np.maximum(desired_speed, 0.0), limits.max_speed)
+    change = np.minimum(np.maximum(target_speed - states.speed, -max_dv), max_dv)
+    speed = states.speed + change
+    radians = np.radians(heading)
     return VesselStates(
-        east=states.east + velocity[:, 0] * dt_s,
-        north=states.north + velocity[:, 1] * dt_s,
+        east=states.east + (speed * np.sin(radians) + current_en[0]) * dt_s,
+        north=states.north + (speed * np.cos(radians) + current_en[1]) * dt_s,
         heading_deg=heading,
         speed=speed,
     )

@@ -9,13 +9,14 @@ ranges and estimates however fast the ticks come.
 
 One tick, from t to t + dt:
 1. at a ping time (every ``ping_interval``): every vessel ranges every target (sim.acoustics) from
-   its true position, and reports the GPS fix it had then; ground truth is recorded;
+   its true position, and reports the GPS fix it had then;
 2. every hull moves by dt towards what its autopilot asks (sim.vessel), with the water current;
 3. the GPS fixes at t + dt are drawn; the ranges of every ping cycle whose last sound has arrived
    by t + dt are applied to the EKFs (sim.tracking), each at its own arrival time, and reported
    with the estimates they changed (a cycle is taken whole, so that its ranges are applied
    together: at most the longest travel time later than the first of them arrived);
-4. every autopilot runs with its new fix (mission progress, telemetry).
+4. when t + dt is a ping time, ground truth is recorded;
+5. every autopilot runs with its new fix (mission progress, telemetry).
 
 Randomness: one numpy Generator per concern and name, seeded from (seed, concern, names): each
 vessel's GPS noise, and each vessel-target pair's ranging noise, so that adding a vessel or a
@@ -35,6 +36,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.special import ndtr
 
 from protocol.geo import enu2geodetic
 from protocol.messages import (
@@ -148,7 +150,7 @@ class World:
             for v in vessels
         ]
         self.fix_en = self._draw_fixes()
-        fixes = self._fixes(geodetic=True)
+        fixes = self._fixes(self._geodetic(fix=True, truth=False)[0])
         self.autopilots = [
             RoverAutopilot(
                 AutopilotConfig(
@@ -189,13 +191,8 @@ class World:
 
     def step(self, link_time_s: float) -> Tick:
         """Advance one tick (module docstring); ``link_time_s`` drives MAVLink protocol timeouts."""
-        t0 = self.time_s
-        target_truth: list[TargetTruth] = []
-        vessel_truth: list[VesselState] = []
         if self._ticks % self.ping_every == 0:
-            self._ping(t0)
-            target_truth = self._target_truth(t0)
-            vessel_truth = self._vessel_truth(t0)
+            self._ping(self.time_s)
         self.states = vessel.step(
             self.states, *self._steer(), self.limits, self.current_en, self.dt_s
         )
@@ -203,7 +200,13 @@ class World:
         t1 = self.time_s
         self.fix_en = self._draw_fixes()
         ranges, estimates = self._deliver(t1)
-        fixes = self._fixes(geodetic=any(a.position_due(t1) for a in self.autopilots))
+        truth_due = self._ticks % self.ping_every == 0
+        fix_geodetic, true_geodetic = self._geodetic(
+            fix=any(a.position_due(t1) for a in self.autopilots), truth=truth_due
+        )
+        fixes = self._fixes(fix_geodetic)
+        target_truth = self._target_truth(t1) if truth_due else []
+        vessel_truth = self._vessel_truth(t1, true_geodetic) if truth_due else []
         mavlink = [
             (index, out)
             for index, (autopilot, fix) in enumerate(zip(self.autopilots, fixes, strict=True))
@@ -239,15 +242,35 @@ class World:
         draws = np.stack([rng.standard_normal(2) for rng in self._gps_rngs])
         return vessel.gps_fix(self.states, self.gps_std_m, draws)
 
-    def _fixes(self, *, geodetic: bool) -> list[Fix]:
-        """Each autopilot's view of its boat; WGS84 only when some autopilot reports it."""
+    def _geodetic(self, *, fix: bool, truth: bool) -> tuple[list[Any] | None, list[Any] | None]:
+        """(lat, lon) lists of the GPS fixes and of the true positions, each only if asked for.
+
+        One conversion for both: pymap3d's cost is mostly per call, not per point.
+        """
+        points = []
+        if fix:
+            points.append(self.fix_en)
+        if truth:
+            points.append(np.stack((self.states.east, self.states.north), axis=-1))
+        if not points:
+            return None, None
+        stacked = np.concatenate(points)
+        lat, lon = enu2geodetic(stacked[:, 0], stacked[:, 1], self.datum)
+        pairs = np.stack((lat, lon), axis=-1).tolist()
+        n = len(self.vessel_ids)
+        fix_pairs = pairs[:n] if fix else None
+        true_pairs = pairs[-n:] if truth else None
+        return fix_pairs, true_pairs
+
+    def _fixes(self, geodetic: list[Any] | None) -> list[Fix]:
+        """Each autopilot's view of its boat, with WGS84 (lat, lon) pairs if given."""
         velocity = vessel.ground_velocity(self.states, self.current_en).tolist()
         position = self.fix_en.tolist()
         heading = self.states.heading_deg.tolist()
-        if geodetic:
-            lat, lon = (a.tolist() for a in enu2geodetic(*self.fix_en.T, self.datum))
+        if geodetic is not None:
+            lat, lon = zip(*geodetic, strict=True)
         else:
-            lat = lon = [None] * len(position)
+            lat = lon = (None,) * len(position)
         return [
             Fix(*position[i], lat[i], lon[i], *velocity[i], heading[i])
             for i in range(len(position))
@@ -268,13 +291,10 @@ class World:
         )
 
     def _ping(self, t_s: float) -> None:
-        n_targets = len(self.tracks.ids)
-        uniform = np.empty((len(self.vessel_ids), n_targets, 2))
-        normal = np.empty_like(uniform)
-        for i, row in enumerate(self._ping_rngs):
-            for j, rng in enumerate(row):
-                uniform[i, j] = rng.random(2)
-                normal[i, j] = rng.standard_normal(2)
+        # Four standard normal draws per pair; two become U[0, 1) through the normal CDF.
+        draws = np.array([[rng.standard_normal(4) for rng in row] for row in self._ping_rngs])
+        uniform = ndtr(draws[..., 2:])
+        normal = draws[..., :2]
         pings = acoustics.ping(
             np.stack((self.states.east, self.states.north), axis=-1),
             targets.positions(self.tracks, t_s),
@@ -358,9 +378,10 @@ class World:
             for j, target_id in enumerate(self.tracks.ids)
         ]
 
-    def _vessel_truth(self, t_s: float) -> list[VesselState]:
+    def _vessel_truth(self, t_s: float, geodetic: list[Any] | None) -> list[VesselState]:
+        assert geodetic is not None
         states = self.states
-        lat, lon = enu2geodetic(states.east, states.north, self.datum)
+        lat, lon = zip(*geodetic, strict=True)
         velocity = vessel.ground_velocity(states, self.current_en)
         return [
             VesselState(

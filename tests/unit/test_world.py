@@ -110,8 +110,10 @@ def test_a_disarmed_fleet_drifts_with_the_current():
     world = World(scenario(current_east=0.1, current_north=-0.2))
     ticks = run(world, 10.0)
     start = {v.id: (v.east, v.north) for v in world.scenario.vessels}
-    for state in ticks[-4].vessel_truth:  # the truth recorded at t = 9 s
-        assert state.time == 9.0 and state.mode == "MANUAL" and not state.armed
+    truth = [state for tick in ticks for state in tick.vessel_truth if state.time == 9.0]
+    assert len(truth) == 3
+    for state in truth:
+        assert state.mode == "MANUAL" and not state.armed
         assert state.east == pytest.approx(start[state.vessel][0] + 0.9)
         assert state.north == pytest.approx(start[state.vessel][1] - 1.8)
 
