@@ -1,9 +1,4 @@
-"""`mission-sim`: the software-in-the-loop simulator's command line.
-
-Exit codes: 0 success (also when stopped by Ctrl-C or SIGTERM), 1 a failure of the run itself (an
-endpoint that cannot be opened), 2 bad input (a scenario or an option), with one line per problem
-on stderr.
-"""
+"""`mission-sim`: the simulator's command line."""
 
 from __future__ import annotations
 
@@ -25,28 +20,39 @@ if TYPE_CHECKING:
 
 app = typer.Typer(
     name="mission-sim",
-    help="Simulated ArduPilot boats, AUVs, acoustic ranging and EKFs, on MAVLink and zenoh.",
+    help="Simulate surface vessels, acoustic ranging and the AUV tracker, with no hardware.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
 
-BAD_INPUT = 2
+
+@app.callback()
+def _commands() -> None:
+    """Simulate surface vessels, acoustic ranging and the AUV tracker, with no hardware."""
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+# --- mission-sim run ----------------------------------------------------------------------------
+# Exit codes: 0 success (also when stopped by Ctrl-C or SIGTERM), 1 a failure of the run itself (an
+# endpoint or the zenoh session that cannot be opened), 2 bad input (a scenario or an option), with
+# one line per problem on stderr.
+
+RUN_BAD_INPUT = 2
 RUN_FAILED = 1
 
 
-@app.callback()
-def _root() -> None:
-    """Simulated ArduPilot boats, AUVs, acoustic ranging and EKFs, on MAVLink and zenoh."""
-
-
-def fail(message: str, code: int = BAD_INPUT) -> typer.Exit:
+def _fail(message: str, code: int = RUN_BAD_INPUT) -> typer.Exit:
     """Print ``message`` (one line per problem) on stderr; the Exit to raise with ``code``."""
     Console(stderr=True, highlight=False, soft_wrap=True).print(message, markup=False)
     return typer.Exit(code)
 
 
-def parse_speed(value: str) -> float | None:
+def _parse_speed(value: str) -> float | None:
     """``--speed``: a positive factor over real time, or ``max`` (None: as fast as it goes)."""
     if value == "max":
         return None
@@ -59,7 +65,7 @@ def parse_speed(value: str) -> float | None:
     return speed
 
 
-def status_line(status: WorldStatus, speed: float | None) -> Text:
+def _status_line(status: WorldStatus, speed: float | None) -> Text:
     """One line: sim time, each vessel's mode (armed marked), mean EKF error, ranges."""
     pace = "max" if speed is None else f"x{speed:g}"
     vessels = "  ".join(
@@ -110,11 +116,11 @@ def run_command(
     from sim.runner import RunOptions, Wakeup, ZenohPublisher, open_links, run_world
     from sim.world import World
 
-    pace = parse_speed(speed)
+    pace = _parse_speed(speed)
     try:
         scenario = load_scenario(scenario_path)
     except ScenarioError as exc:
-        raise fail(str(exc)) from None
+        raise _fail(str(exc)) from None
     connect_endpoints = connect or scenario.zenoh.connect
     listen_endpoints = listen or scenario.zenoh.listen
     if not listen_endpoints and not connect_endpoints:
@@ -122,7 +128,7 @@ def run_command(
     try:
         conf = zenoh_config(mode="peer", listen=listen_endpoints, connect=connect_endpoints)
     except ValueError as exc:
-        raise fail(f"--listen/--connect: {exc}") from None
+        raise _fail(f"--listen/--connect: {exc}") from None
     world = World(scenario, seed=seed)
     namespace = scenario.zenoh.namespace
     stop = threading.Event()
@@ -140,7 +146,7 @@ def run_command(
             try:
                 session = stack.enter_context(zenoh.open(conf))
             except zenoh.ZError as exc:
-                raise fail(f"zenoh: cannot open the session: {exc}", RUN_FAILED) from None
+                raise _fail(f"zenoh: cannot open the session: {exc}", RUN_FAILED) from None
             stack.enter_context(
                 session.liveliness().declare_token(keys.alive(namespace, "sim", "mission-sim"))
             )
@@ -152,7 +158,7 @@ def run_command(
                     opened=lambda link: stack.callback(link.close),
                 )
             except OSError as exc:
-                raise fail(str(exc), RUN_FAILED) from None
+                raise _fail(str(exc), RUN_FAILED) from None
             live = stack.enter_context(Live(console=console, refresh_per_second=4))
             run_world(
                 world,
@@ -161,13 +167,8 @@ def run_command(
                 RunOptions(speed=pace, duration_s=duration),
                 stop=stop,
                 wakeup=wakeup,
-                on_status=lambda status: live.update(status_line(status, pace)),
+                on_status=lambda status: live.update(_status_line(status, pace)),
             )
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-
-
-def main() -> None:
-    """Console-script entry point."""
-    app()
