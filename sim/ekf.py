@@ -12,7 +12,8 @@ against ``x[..., 0]``. No function writes into its inputs.
 
 :class:`BatchedRangeEkf` runs a batch of filters that hear the same vessel at the same time (Monte
 Carlo runs, targets) as array operations; :class:`RangeEkf` is the one-filter form the simulator
-uses. Both buffer their first ranges until they can multilaterate (never started from the truth).
+uses. Both buffer their first ranges until they give an unambiguous multilateration fix, and
+start from it (never from the truth).
 
 References
 ----------
@@ -35,10 +36,12 @@ from protocol.noise import NoiseModel, range_std
 __all__ = [
     "COLLINEAR_RTOL",
     "DEFAULT_GATE_PROBABILITY",
+    "DEFAULT_START_BUFFER_SIZE",
     "BatchedRangeEkf",
     "RangeEkf",
     "can_multilaterate",
     "gate_threshold",
+    "mirror_ambiguity",
     "multilaterate",
     "predict",
     "process_noise_matrix",
@@ -53,8 +56,18 @@ COLLINEAR_RTOL = 1e-9
 """Vessel positions whose spread across their best-fit line is below this fraction of the spread
 along it are on one line: the ranges leave a mirror ambiguity that no estimator can resolve."""
 
-GAUSS_NEWTON_ITERATIONS = 20
+DEFAULT_START_BUFFER_SIZE = 64
+"""Ranges a filter keeps while it waits for an unambiguous start; when they are all ambiguous it
+starts from their most likely fix (a random formation of the paper's example needs up to ~60)."""
+
+GAUSS_NEWTON_ITERATIONS = 50
 """Upper bound on the multilateration's Gauss-Newton steps (it converges in a handful)."""
+
+BACKTRACKING_STEPS = 16
+"""Step fractions 1, 1/2, ..., 2^-15 tried along each Gauss-Newton direction."""
+
+COST_RTOL = 1e-9
+"""A step that raises the fit's cost by less than this fraction still counts as a descent."""
 
 GAUSS_NEWTON_TOLERANCE_M = 1e-9
 """The multilateration stops when no position moves by more than this, metres."""
@@ -165,8 +178,9 @@ def range_update(
     K = PHt / S[..., None]  # K = P H' S^-1
     x_new = x + np.where(accepted[..., None], K * innovation[..., None], 0.0)  # x = x + K nu
     A = np.eye(4) - np.einsum("...i,...j->...ij", K, H)  # I - K H
+    At = np.ascontiguousarray(np.swapaxes(A, -1, -2))  # stacked matmul is faster on a copy
     # Joseph form P = (I - K H) P (I - K H)' + K R K', then symmetrised against rounding.
-    P_new = A @ P @ np.swapaxes(A, -1, -2) + np.einsum("...i,...j->...ij", R[..., None] * K, K)
+    P_new = A @ P @ At + np.einsum("...i,...j->...ij", R[..., None] * K, K)
     P_new = 0.5 * (P_new + np.swapaxes(P_new, -1, -2))
     P_new = np.where(accepted[..., None, None], P_new, P)
     return x_new, P_new, nis, accepted
@@ -187,6 +201,19 @@ def can_multilaterate(vessel_en: np.ndarray) -> bool:
     return bool(spread[0] > 0.0 and spread[1] > COLLINEAR_RTOL * spread[0])
 
 
+def _fit_cost(
+    position: np.ndarray,
+    vessel_en: np.ndarray,
+    range_m: np.ndarray,
+    depth: np.ndarray,
+    weight: np.ndarray,
+) -> np.ndarray:
+    """sum_i w_i (z_i - h_i(q))^2 over the last axis of the ranges, at ``position`` (..., 2)."""
+    offset = position[..., None, :] - vessel_en
+    residual = range_m - np.sqrt(np.sum(offset * offset, axis=-1) + depth[..., None] ** 2)
+    return np.sum(weight * residual * residual, axis=-1)
+
+
 def _gauss_newton(
     position: np.ndarray,
     vessel_en: np.ndarray,
@@ -194,43 +221,53 @@ def _gauss_newton(
     depth: np.ndarray,
     weight: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted least squares on the horizontal position: (position (..., 2), cost (...,))."""
+    """Weighted least squares on the horizontal position: (position (..., 2), cost (...,)).
+
+    Gauss-Newton with backtracking: of the steps 1, 1/2, 1/4, ... of the Gauss-Newton direction the
+    longest that lowers the cost is taken (a full step can overshoot far when the start is poor).
+    """
+    cost = _fit_cost(position, vessel_en, range_m, depth, weight)
+    fractions = 0.5 ** np.arange(BACKTRACKING_STEPS).reshape((-1,) + (1,) * cost.ndim)
+    # Each fit stops on its own, so that a fit in a batch takes the same steps as alone.
+    active = np.ones(cost.shape, dtype=bool)
     for _ in range(GAUSS_NEWTON_ITERATIONS):
         offset = position[..., None, :] - vessel_en  # (..., k, 2)
         h = np.sqrt(np.sum(offset * offset, axis=-1) + depth[..., None] ** 2)
         J = offset / h[..., None]  # dh_i/dq
-        residual = range_m - h
         JtW = np.swapaxes(J * weight[..., None], -1, -2)  # J' W
-        # Gauss-Newton step: (J' W J) dq = J' W (z - h)
-        step = np.linalg.solve(JtW @ J, (JtW @ residual[..., None]))[..., 0]
+        # Gauss-Newton direction: (J' W J) dq = J' W (z - h)
+        direction = np.linalg.solve(JtW @ J, JtW @ (range_m - h)[..., None])[..., 0]
+        trials = position + fractions[..., None] * direction  # (steps, ..., 2)
+        trial_costs = _fit_cost(trials, vessel_en, range_m, depth, weight)
+        # At the minimum rounding blurs the cost: a step that raises it by less is no overshoot.
+        lower = trial_costs <= cost * (1.0 + COST_RTOL)
+        moves = active & lower.any(axis=0)
+        longest = np.argmax(lower, axis=0)[None]
+        fraction = np.take_along_axis(np.broadcast_to(fractions, lower.shape), longest, axis=0)[0]
+        step = np.where(moves[..., None], fraction[..., None] * direction, 0.0)
         position = position + step
-        if np.max(np.abs(step)) <= GAUSS_NEWTON_TOLERANCE_M:
+        cost = np.where(moves, np.take_along_axis(trial_costs, longest, axis=0)[0], cost)
+        active = moves & (np.max(np.abs(step), axis=-1) > GAUSS_NEWTON_TOLERANCE_M)
+        if not active.any():
             break
-    offset = position[..., None, :] - vessel_en
-    residual = range_m - np.sqrt(np.sum(offset * offset, axis=-1) + depth[..., None] ** 2)
-    return position, np.sum(weight * residual * residual, axis=-1)
+    return position, cost
 
 
-def multilaterate(
-    vessel_en: np.ndarray,
-    range_m: np.ndarray,
-    depth_m: np.ndarray | float,
-    noise: NoiseModel,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(position, covariance): the maximum-likelihood horizontal fix from slant ranges, known depth.
+def _fit_information(
+    fix: np.ndarray, vessel_en: np.ndarray, depth: np.ndarray, noise: NoiseModel
+) -> np.ndarray:
+    """J' W J (..., 2, 2) at a fix, W = diag(1 / s(h_i)^2): the information of its ranges."""
+    offset = fix[..., None, :] - vessel_en
+    h = np.sqrt(np.sum(offset * offset, axis=-1) + depth[..., None] ** 2)
+    J = offset / h[..., None]
+    return np.swapaxes(J, -1, -2) @ (J / range_std(h, noise)[..., None] ** 2)
 
-    ``vessel_en`` (k, 2) east/north metres of the vessels when they pinged, shared by the batch;
-    ``range_m`` (..., k) metres; ``depth_m`` (...,) metres, positive down. Returns position
-    (..., 2) metres and its covariance (J' W J)^-1 (..., 2, 2) m^2 at the fix, with
-    W = diag(1 / s(h_i)^2).
 
-    Method: the linear least-squares solution of the range equations differenced against their mean
-    (exact for noise-free ranges), then Gauss-Newton on sum_i (z_i - h_i)^2 / s(z_i)^2. The same is
-    repeated from that fix's mirror image across the vessels' best-fit line, and the fix with the
-    lower cost is kept: with nearly collinear vessels the two are both local minima, and the start is
-    the more likely of them, never a guess from the truth.
-    Raises ValueError when the positions cannot fix a position (:func:`can_multilaterate`).
-    """
+def _multilaterate(
+    vessel_en: np.ndarray, range_m: np.ndarray, depth_m: np.ndarray | float, noise: NoiseModel
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(fix, information, ambiguity, cost) of :func:`multilaterate` and :func:`mirror_ambiguity`;
+    ``cost`` is the fit's sum_i (z_i - h_i)^2 / s(z_i)^2, chi-square(k - 2) for a consistent fit."""
     vessel_en = np.asarray(vessel_en, dtype=float)
     range_m = np.asarray(range_m, dtype=float)
     if not can_multilaterate(vessel_en):
@@ -258,23 +295,72 @@ def multilaterate(
     direction = np.linalg.svd(vessel_en - centre)[2][0]  # the best-fit line's direction
     along = (fix - centre) @ direction
     mirror = 2.0 * (centre + along[..., None] * direction) - fix
-    mirror_fix, mirror_cost = _gauss_newton(mirror, vessel_en, range_m, depth, weight)
-    fix = np.where((mirror_cost < cost)[..., None], mirror_fix, fix)
-    offset = fix[..., None, :] - vessel_en
-    h = np.sqrt(np.sum(offset * offset, axis=-1) + depth[..., None] ** 2)
-    J = offset / h[..., None]
-    information = np.swapaxes(J, -1, -2) @ (J / range_std(h, noise)[..., None] ** 2)  # J' W J
+    other, other_cost = _gauss_newton(mirror, vessel_en, range_m, depth, weight)
+    swap = other_cost < cost
+    fix, other = np.where(swap[..., None], other, fix), np.where(swap[..., None], fix, other)
+    cost, other_cost = np.where(swap, other_cost, cost), np.where(swap, cost, other_cost)
+    information = _fit_information(fix, vessel_en, depth, noise)
+    # Two minima less than one standard deviation apart are one estimate.
+    apart = other - fix
+    distinct = np.einsum("...i,...ij,...j->...", apart, information, apart) > 1.0
+    ambiguity = np.where(distinct & np.isfinite(other_cost), other_cost - cost, np.inf)
+    return fix, information, ambiguity, cost
+
+
+def multilaterate(
+    vessel_en: np.ndarray,
+    range_m: np.ndarray,
+    depth_m: np.ndarray | float,
+    noise: NoiseModel,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(position, covariance): the maximum-likelihood horizontal fix from slant ranges, known depth.
+
+    ``vessel_en`` (k, 2) east/north metres of the vessels when they pinged, shared by the batch;
+    ``range_m`` (..., k) metres; ``depth_m`` (...,) metres, positive down. Returns position
+    (..., 2) metres and its covariance (J' W J)^-1 (..., 2, 2) m^2 at the fix, with
+    W = diag(1 / s(h_i)^2).
+
+    Method: the linear least-squares solution of the range equations differenced against their mean
+    (exact for noise-free ranges), then Gauss-Newton on sum_i (z_i - h_i)^2 / s(z_i)^2. The same is
+    repeated from that fix's mirror image across the vessels' best-fit line, and the fix with the
+    lower cost is kept: the two can both be local minima (:func:`mirror_ambiguity`).
+    Raises ValueError when the positions cannot fix a position (:func:`can_multilaterate`).
+    """
+    fix, information, _, _ = _multilaterate(vessel_en, range_m, depth_m, noise)
     return fix, np.linalg.inv(information)
+
+
+def mirror_ambiguity(
+    vessel_en: np.ndarray,
+    range_m: np.ndarray,
+    depth_m: np.ndarray | float,
+    noise: NoiseModel,
+) -> np.ndarray:
+    """How much worse the second local minimum of :func:`multilaterate`'s fit is, (...,).
+
+    The weighted least-squares cost of the other fix minus that of the best one, chi-square units
+    (twice the log-likelihood ratio of the two); inf when the fit has one minimum only (the two
+    searches meet within one standard deviation). Small values mean the ranges cannot yet tell the
+    target from its mirror image; with vessels that stay put it grows with every round of ranges.
+    Same arguments as :func:`multilaterate`.
+    """
+    return _multilaterate(vessel_en, range_m, depth_m, noise)[2]
 
 
 class BatchedRangeEkf:
     """A batch of range-only EKFs that hear the same vessel at the same times (runs x targets).
 
     Each :meth:`update` carries one range per filter of the batch, all from one vessel position.
-    Until the buffered positions can multilaterate (:func:`can_multilaterate`), ranges are buffered
-    (the newest ``start_buffer_size``); then every filter starts at its own fix with velocity 0 and
-    covariance blockdiag(fix covariance, ``initial_velocity_std``^2 I). After that, each update
-    predicts to its time and applies :func:`range_update`. Ranges must come in time order.
+    Ranges are buffered (the newest ``start_buffer_size``) until a filter can start: when the
+    buffered positions can multilaterate (:func:`can_multilaterate`) and its fix both explains its
+    ranges (cost within the chi-square(k - 2) quantile at ``gate_probability``: no outlier in them)
+    and is unambiguous (its :func:`mirror_ambiguity` is at least the gate's chi-square(1) threshold:
+    the mirror image is as unlikely as a gated outlier), or else when the buffer is full, from the
+    most likely fix of the ranges it holds.
+    A filter starts at its fix with velocity 0 and covariance blockdiag(fix covariance,
+    ``initial_velocity_std``^2 I); from then on each update predicts to its time and applies
+    :func:`range_update`. Filters of a batch may start at different times; :attr:`started` says
+    which have, and their x and P are NaN until then. Ranges must come in time order.
 
     ``depth_m`` broadcasts against ``batch_shape``; ``process_noise`` q is in m^2/s^3,
     ``initial_velocity_std`` in m/s (the scenario's [ekf] table).
@@ -289,7 +375,7 @@ class BatchedRangeEkf:
         process_noise: float = 1e-4,
         gate_probability: float = DEFAULT_GATE_PROBABILITY,
         initial_velocity_std: float = 0.5,
-        start_buffer_size: int = 16,
+        start_buffer_size: int = DEFAULT_START_BUFFER_SIZE,
     ) -> None:
         self.batch_shape = tuple(batch_shape)
         self.depth_m = np.broadcast_to(np.asarray(depth_m, dtype=float), self.batch_shape)
@@ -303,26 +389,25 @@ class BatchedRangeEkf:
             )
         if start_buffer_size < 3:
             raise ValueError(f"start_buffer_size must be >= 3, got {start_buffer_size!r}")
-        gate_threshold(gate_probability)
         self.noise = noise
         self.process_noise = float(process_noise)
         self.gate_probability = float(gate_probability)
+        self.start_threshold = gate_threshold(gate_probability)
         self.initial_velocity_std = float(initial_velocity_std)
         self._buffer: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=start_buffer_size)
         self.time_s: float | None = None
-        self.x: np.ndarray | None = None
-        self.P: np.ndarray | None = None
+        self.started = np.zeros(self.batch_shape, dtype=bool)
+        self.x = np.full((*self.batch_shape, 4), np.nan)
+        self.P = np.full((*self.batch_shape, 4, 4), np.nan)
         self.nis = np.full(self.batch_shape, np.nan)
 
     @property
     def initialised(self) -> bool:
-        """True once the filters have started from a multilateration fix."""
-        return self.x is not None
+        """True once every filter of the batch has started from a multilateration fix."""
+        return bool(self.started.all())
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        """(x (..., 4), P (..., 4, 4)) at :attr:`time_s`, copies; RuntimeError before the start."""
-        if self.x is None or self.P is None:
-            raise RuntimeError("the filter has not started yet: it needs more ranges")
+        """(x (..., 4), P (..., 4, 4)) at :attr:`time_s`, copies; NaN where not started."""
         return self.x.copy(), self.P.copy()
 
     def update(
@@ -332,7 +417,7 @@ class BatchedRangeEkf:
 
         Returns ``accepted`` (batch_shape bool): False where the NIS gate rejected the range.
         Buffered ranges are accepted (there is no estimate yet to gate them against); ``nis`` is
-        NaN for them.
+        NaN for them. A NaN range is no measurement.
         """
         vessel = np.asarray(vessel_en, dtype=float)
         ranges = np.broadcast_to(np.asarray(range_m, dtype=float), self.batch_shape)
@@ -342,42 +427,60 @@ class BatchedRangeEkf:
             raise ValueError(
                 f"range at t = {time_s} s is older than the filter's time {self.time_s} s"
             )
-        if self.x is None:
+        accepted = np.ones(self.batch_shape, dtype=bool)
+        self.nis = np.full(self.batch_shape, np.nan)
+        if self.started.any():
+            # Filters that have not started hold NaN, which predict and range_update carry along.
+            if time_s > self.time_s:
+                self.x, self.P = predict(self.x, self.P, time_s - self.time_s, self.process_noise)
+            self.x, self.P, self.nis, gated = range_update(
+                self.x,
+                self.P,
+                vessel,
+                self.depth_m,
+                ranges,
+                self.noise,
+                gate_probability=self.gate_probability,
+            )
+            accepted = np.where(self.started, gated, True)
+        self.time_s = float(time_s)
+        if not self.started.all():
             self._buffer.append((vessel, ranges.copy()))
-            self.time_s = float(time_s)
-            self.nis = np.full(self.batch_shape, np.nan)
-            positions = np.stack([p for p, _ in self._buffer])
-            if can_multilaterate(positions):
-                self._start(positions, np.stack([r for _, r in self._buffer], axis=-1))
-            return np.ones(self.batch_shape, dtype=bool)
-        if time_s > self.time_s:
-            self.x, self.P = predict(self.x, self.P, time_s - self.time_s, self.process_noise)
-            self.time_s = float(time_s)
-        self.x, self.P, self.nis, accepted = range_update(
-            self.x,
-            self.P,
-            vessel,
-            self.depth_m,
-            ranges,
-            self.noise,
-            gate_probability=self.gate_probability,
-        )
+            self._start()
         return accepted
 
-    def _start(self, positions: np.ndarray, ranges: np.ndarray) -> None:
-        fix, covariance = multilaterate(positions, ranges, self.depth_m, self.noise)
-        self.x = np.concatenate([fix, np.zeros_like(fix)], axis=-1)
-        self.P = np.zeros((*self.batch_shape, 4, 4))
-        self.P[..., _POSITION, _POSITION] = covariance
-        self.P[..., _VELOCITY, _VELOCITY] = self.initial_velocity_std**2 * np.eye(2)
-        self._buffer.clear()
+    def _start(self) -> None:
+        """Start every waiting filter whose buffered ranges give an unambiguous fix."""
+        positions = np.stack([p for p, _ in self._buffer])
+        if not can_multilaterate(positions):
+            return
+        waiting = ~self.started  # fit those only: after the first rounds they are few
+        ranges = np.stack([r for _, r in self._buffer], axis=-1)[waiting]
+        fix, information, ambiguity, cost = _multilaterate(
+            positions, ranges, self.depth_m[waiting], self.noise
+        )
+        consistent = cost <= chi2.ppf(self.gate_probability, ranges.shape[-1] - 2)
+        full = len(self._buffer) == self._buffer.maxlen
+        ready = (consistent & (ambiguity >= self.start_threshold)) | full
+        if not ready.any():
+            return
+        x = np.concatenate([fix, np.zeros_like(fix)], axis=-1)
+        P = np.zeros((len(fix), 4, 4))
+        P[:, _POSITION, _POSITION] = np.linalg.inv(information)
+        P[:, _VELOCITY, _VELOCITY] = self.initial_velocity_std**2 * np.eye(2)
+        self.x[waiting] = np.where(ready[:, None], x, self.x[waiting])
+        self.P[waiting] = np.where(ready[:, None, None], P, self.P[waiting])
+        self.started[waiting] = ready
+        if self.started.all():
+            self._buffer.clear()
 
 
 class RangeEkf:
     """One AUV's range-only EKF: buffer the first ranges, start from multilateration, then track.
 
     ``depth_m`` metres (positive down); ``process_noise`` q in m^2/s^3; ``gate_probability`` of the
-    NIS gate; ``initial_velocity_std`` in m/s. Ranges must come in time order (:meth:`update`).
+    NIS gate; ``initial_velocity_std`` in m/s. When it starts and how: :class:`BatchedRangeEkf`.
+    Ranges must come in time order (:meth:`update`).
     """
 
     def __init__(
@@ -388,7 +491,7 @@ class RangeEkf:
         process_noise: float = 1e-4,
         gate_probability: float = DEFAULT_GATE_PROBABILITY,
         initial_velocity_std: float = 0.5,
-        start_buffer_size: int = 16,
+        start_buffer_size: int = DEFAULT_START_BUFFER_SIZE,
     ) -> None:
         self._filter = BatchedRangeEkf(
             depth_m,
@@ -417,6 +520,8 @@ class RangeEkf:
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """(x (4,), P (4, 4)) at :attr:`time_s`, copies; raises RuntimeError before the start."""
+        if not self.initialised:
+            raise RuntimeError("the filter has not started yet: it needs more ranges")
         return self._filter.estimate()
 
     def update(self, time_s: float, vessel_en: np.ndarray, range_m: float) -> bool:

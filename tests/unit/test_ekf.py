@@ -8,10 +8,12 @@ from scipy.stats import chi2
 
 from protocol.noise import NoiseModel, range_std
 from sim.ekf import (
+    DEFAULT_START_BUFFER_SIZE,
     BatchedRangeEkf,
     RangeEkf,
     can_multilaterate,
     gate_threshold,
+    mirror_ambiguity,
     multilaterate,
     predict,
     process_noise_matrix,
@@ -219,10 +221,84 @@ def test_multilaterate_refuses_an_ambiguous_geometry(positions: np.ndarray, matc
         multilaterate(positions, np.full(len(positions), 60.0), DEPTH_M, NOISE)
 
 
+AMBIGUOUS = np.array([[21.1, 43.2], [-115.9, 103.7], [-137.3, 122.8]])
+"""A random formation of the paper's example whose first fix of (5, 25) is often its mirror image."""
+
+
+def test_mirror_ambiguity_is_large_for_a_spread_formation_and_grows_with_every_round() -> None:
+    target = np.array([-20.0, -20.0])
+    exact = slant_ranges(TRIANGLE, target, DEPTH_M)
+    assert mirror_ambiguity(TRIANGLE, exact, DEPTH_M, NOISE) > 100.0 * gate_threshold(0.999)
+    target = np.array([5.0, 25.0])
+    one_round = mirror_ambiguity(
+        AMBIGUOUS, slant_ranges(AMBIGUOUS, target, DEPTH_M), DEPTH_M, NOISE
+    )
+    assert 0.0 < one_round < gate_threshold(0.999)
+    repeated = np.tile(AMBIGUOUS, (5, 1))
+    five_rounds = mirror_ambiguity(
+        repeated, slant_ranges(repeated, target, DEPTH_M), DEPTH_M, NOISE
+    )
+    assert five_rounds == pytest.approx(5.0 * one_round, rel=1e-6)
+
+
+def run_static(
+    vessels: np.ndarray, target: np.ndarray, rounds: int, **settings: float
+) -> tuple[BatchedRangeEkf, list[np.ndarray]]:
+    """200 filters of a static target; returns the filter and which had started after each round."""
+    rng = np.random.default_rng(11)
+    ekf = BatchedRangeEkf(DEPTH_M, NOISE, batch_shape=(200,), process_noise=0.0, **settings)
+    r = slant_ranges(vessels, target, DEPTH_M)
+    started = []
+    for step in range(rounds):
+        for vessel, ranges in zip(vessels, r, strict=True):
+            ekf.update(
+                float(step), vessel, ranges + range_std(ranges, NOISE) * rng.standard_normal(200)
+            )
+        started.append(ekf.started.copy())
+    return ekf, started
+
+
+def test_the_start_waits_out_the_mirror_image() -> None:
+    target = np.array([5.0, 25.0])
+    ekf, started = run_static(AMBIGUOUS, target, 40)
+    assert 0 < started[0].sum() < 200
+    assert ekf.initialised
+    assert np.linalg.norm(ekf.x[:, :2] - target, axis=-1).max() < 1.0
+    hasty, _ = run_static(AMBIGUOUS, target, 40, start_buffer_size=3)  # full at once: no waiting
+    assert np.sum(np.linalg.norm(hasty.x[:, :2] - target, axis=-1) > 5.0) > 10
+
+
+def test_an_outlier_among_the_first_ranges_holds_the_start_until_the_buffer_is_full() -> None:
+    rng = np.random.default_rng(12)
+    target = np.array([10.0, -15.0])
+    ekf = RangeEkf(DEPTH_M, NOISE, process_noise=0.0, start_buffer_size=12)
+    r = slant_ranges(TRIANGLE, target, DEPTH_M)
+    for count in range(300):
+        z = r[count % 3] + range_std(r[count % 3], NOISE) * rng.standard_normal()
+        if count == 0:
+            z += 20.0 * range_std(r[0], NOISE)
+        ekf.update(float(count // 3), TRIANGLE[count % 3], float(z))
+        if count < 12:
+            assert ekf.initialised is (count == 11)
+    assert np.linalg.norm(ekf.estimate()[0][:2] - target) < 0.3
+
+
 def circling_vessel(step: int) -> np.ndarray:
     """One vessel on a circle of 60 m around the origin, 12 degrees per ping."""
     angle = np.radians(12.0 * step)
     return 60.0 * np.array([np.cos(angle), np.sin(angle)])
+
+
+def starts(positions: np.ndarray, ranges: np.ndarray, gate_probability: float) -> bool:
+    """The start rule of BatchedRangeEkf, written out for one filter."""
+    if not can_multilaterate(positions):
+        return False
+    fix, _ = multilaterate(positions, ranges, DEPTH_M, NOISE)
+    residual = ranges - slant_ranges(positions, fix, DEPTH_M)
+    cost = np.sum(residual**2 / range_std(ranges, NOISE) ** 2)
+    consistent = cost <= chi2.ppf(gate_probability, len(ranges) - 2)
+    ambiguity = mirror_ambiguity(positions, ranges, DEPTH_M, NOISE)
+    return bool(consistent and ambiguity >= gate_threshold(gate_probability))
 
 
 def test_class_agrees_with_the_pure_functions_at_every_step() -> None:
@@ -244,10 +320,12 @@ def test_class_agrees_with_the_pure_functions_at_every_step() -> None:
         accepted = ekf.update(time_s, vessel, z)
         if x is None:
             buffered.append((vessel, z))
-            positions = np.array([p for p, _ in buffered])
-            if can_multilaterate(positions):
+            if starts(np.array([p for p, _ in buffered]), np.array([r for _, r in buffered]), 0.99):
                 fix, covariance = multilaterate(
-                    positions, np.array([r for _, r in buffered]), DEPTH_M, NOISE
+                    np.array([p for p, _ in buffered]),
+                    np.array([r for _, r in buffered]),
+                    DEPTH_M,
+                    NOISE,
                 )
                 x = np.concatenate([fix, [0.0, 0.0]])
                 P = np.zeros((4, 4))
@@ -266,35 +344,51 @@ def test_class_agrees_with_the_pure_functions_at_every_step() -> None:
         np.testing.assert_allclose(P_ekf, P, rtol=1e-14, atol=1e-16)
         assert ekf.nis == pytest.approx(float(nis), rel=1e-14)
         assert ekf.time_s == time_s
-    assert len(buffered) == 3
+    assert 3 <= len(buffered) < DEFAULT_START_BUFFER_SIZE
     assert np.linalg.norm(ekf.estimate()[0][:2] - target) < 0.5
 
 
-def test_batched_filter_equals_the_single_filter_run_by_run() -> None:
+@pytest.mark.parametrize(
+    ("vessels", "targets"),
+    [
+        (TRIANGLE, np.array([[-20.0, -20.0], [10.0, -15.0]])),
+        (AMBIGUOUS, np.array([[5.0, 25.0], [-20.0, -20.0]])),
+    ],
+    ids=["triangle", "ambiguous-start"],
+)
+def test_batched_filter_equals_the_single_filter_run_by_run(
+    vessels: np.ndarray, targets: np.ndarray
+) -> None:
     rng = np.random.default_rng(8)
-    runs, targets = 6, np.array([[-20.0, -20.0], [10.0, -15.0]])
+    runs = 8
     depths = np.array([50.0, 35.0])
     settings = {"process_noise": 1e-4, "gate_probability": 0.999, "initial_velocity_std": 0.5}
     batch = BatchedRangeEkf(depths, NOISE, batch_shape=(runs, 2), **settings)
     singles = [[RangeEkf(depths[j], NOISE, **settings) for j in range(2)] for _ in range(runs)]
-    mixed_steps = 0
+    mixed_gates = mixed_starts = 0
     for step in range(300):
-        vessel = TRIANGLE[step % 3]
+        vessel = vessels[step % 3]
         r = np.sqrt(np.sum((targets - vessel) ** 2, axis=-1) + depths**2)
         z = r + range_std(r, NOISE) * rng.standard_normal((runs, 2))
         z[rng.random((runs, 2)) < 0.02] += 10.0  # outliers in some runs only
         accepted = batch.update(float(step // 3), vessel, z)
-        mixed_steps += bool(accepted.any() and not accepted.all())
+        mixed_gates += bool(accepted.any() and not accepted.all())
+        mixed_starts += bool(batch.started.any() and not batch.started.all())
+        x_batch, P_batch = batch.estimate()
         for run, j in np.ndindex(runs, 2):
-            assert (
-                singles[run][j].update(float(step // 3), vessel, float(z[run, j]))
-                == accepted[run, j]
-            )
-            if batch.initialised:
-                x, P = singles[run][j].estimate()
-                np.testing.assert_allclose(batch.x[run, j], x, rtol=1e-12, atol=1e-12)
-                np.testing.assert_allclose(batch.P[run, j], P, rtol=1e-12, atol=1e-15)
-    assert mixed_steps > 0  # the gate rejected a range in some runs and not in others
+            single = singles[run][j]
+            assert single.update(float(step // 3), vessel, float(z[run, j])) == accepted[run, j]
+            assert single.initialised == batch.started[run, j]
+            if single.initialised:
+                x, P = single.estimate()
+                np.testing.assert_allclose(x_batch[run, j], x, rtol=1e-9, atol=1e-9)
+                np.testing.assert_allclose(P_batch[run, j], P, rtol=1e-9, atol=1e-15)
+            else:
+                assert np.isnan(x_batch[run, j]).all()
+    assert batch.initialised
+    assert mixed_gates > 0  # the gate rejected a range in some runs and not in others
+    if vessels is AMBIGUOUS:
+        assert mixed_starts > 0  # some filters waited out their mirror ambiguity longer than others
 
 
 def test_the_filter_refuses_ranges_out_of_time_order_and_has_no_estimate_before_its_start() -> None:
@@ -328,11 +422,14 @@ def test_nees_and_nis_are_inside_their_bounds_when_the_truth_follows_the_filter_
             truth = truth @ transition(1.0).T + rng.standard_normal((runs, 4)) @ Q_root.T
         for vessel in TRIANGLE:
             r = slant_ranges(vessel, truth[:, :2], DEPTH_M)
+            tracking = ekf.initialised
             ekf.update(float(step), vessel, r + range_std(r, NOISE) * rng.standard_normal(runs))
-            if step:
+            if tracking:
                 nis.append(ekf.nis.mean())
-        error = ekf.x - truth
-        nees.append(np.einsum("ri,rij,rj->r", error, np.linalg.inv(ekf.P), error).mean())
+        if ekf.initialised:
+            error = ekf.x - truth
+            nees.append(np.einsum("ri,rij,rj->r", error, np.linalg.inv(ekf.P), error).mean())
+    assert len(nees) > steps - 5  # every filter started within the first rounds
     nees_low, nees_high = nees_bounds(runs, 4)
     assert nees_low < np.mean(nees) < nees_high
     inside = np.mean((nees_low < np.array(nees)) & (np.array(nees) < nees_high))
@@ -356,10 +453,13 @@ def test_position_nees_is_inside_its_bounds_for_a_static_target_without_process_
                 vessel,
                 ranges + range_std(ranges, NOISE) * rng.standard_normal((runs, 3)),
             )
-        error = ekf.x[..., :2] - targets
-        nees.append(
-            np.einsum("rmi,rmij,rmj->m", error, np.linalg.inv(ekf.P[..., :2, :2]), error) / runs
-        )
+        if ekf.initialised:
+            error = ekf.x[..., :2] - targets
+            P_position = ekf.P[..., :2, :2]
+            nees.append(
+                np.einsum("rmi,rmij,rmj->m", error, np.linalg.inv(P_position), error) / runs
+            )
+    assert len(nees) > steps - 5
     low, high = nees_bounds(runs, 2)
     nees = np.array(nees)
     # With q = 0 the errors are nearly frozen in time, so NEES at successive times are strongly
