@@ -37,6 +37,7 @@ __all__ = [
     "COLLINEAR_RTOL",
     "DEFAULT_GATE_PROBABILITY",
     "DEFAULT_START_BUFFER_SIZE",
+    "START_PROBABILITY",
     "BatchedRangeEkf",
     "RangeEkf",
     "can_multilaterate",
@@ -51,6 +52,10 @@ __all__ = [
 
 DEFAULT_GATE_PROBABILITY = 0.999
 """A range whose NIS exceeds the chi-square(1) quantile at this probability is an outlier."""
+
+START_PROBABILITY = 0.999
+"""The confidence of a filter's two start tests: its fix explains its ranges (chi-square(k - 2)),
+and its mirror image fits worse by more than the chi-square(1) quantile."""
 
 COLLINEAR_RTOL = 1e-9
 """Vessel positions whose spread across their best-fit line is below this fraction of the spread
@@ -170,7 +175,7 @@ def range_update(
     P = np.asarray(P, dtype=float)
     h, H = range_jacobian(x, vessel_en, depth_m)  # h(x), H = dh/dx
     R = range_std(h, noise) ** 2  # R = s(h(x))^2 (MATH.md)
-    PHt = (P @ H[..., None])[..., 0]  # P H'
+    PHt = P[..., :, 0] * H[..., None, 0] + P[..., :, 1] * H[..., None, 1]  # P H' (H = [g, 0, 0])
     S = np.sum(H * PHt, axis=-1) + R  # S = H P H' + R
     innovation = np.asarray(range_m, dtype=float) - h  # nu = z - h(x)
     nis = innovation * innovation / S  # NIS = nu^2 / S
@@ -182,7 +187,8 @@ def range_update(
     # Joseph form P = (I - K H) P (I - K H)' + K R K', then symmetrised against rounding.
     P_new = A @ P @ At + np.einsum("...i,...j->...ij", R[..., None] * K, K)
     P_new = 0.5 * (P_new + np.swapaxes(P_new, -1, -2))
-    P_new = np.where(accepted[..., None, None], P_new, P)
+    if not accepted.all():
+        P_new = np.where(accepted[..., None, None], P_new, P)
     return x_new, P_new, nis, accepted
 
 
@@ -353,10 +359,10 @@ class BatchedRangeEkf:
     Each :meth:`update` carries one range per filter of the batch, all from one vessel position.
     Ranges are buffered (the newest ``start_buffer_size``) until a filter can start: when the
     buffered positions can multilaterate (:func:`can_multilaterate`) and its fix both explains its
-    ranges (cost within the chi-square(k - 2) quantile at ``gate_probability``: no outlier in them)
-    and is unambiguous (its :func:`mirror_ambiguity` is at least the gate's chi-square(1) threshold:
-    the mirror image is as unlikely as a gated outlier), or else when the buffer is full, from the
-    most likely fix of the ranges it holds.
+    ranges (cost within the chi-square(k - 2) quantile at ``START_PROBABILITY``: no outlier among
+    them) and is unambiguous (its :func:`mirror_ambiguity` is at least the chi-square(1) quantile:
+    the mirror image is that unlikely), or else when the buffer is full, from the most likely fix of
+    the ranges it holds.
     A filter starts at its fix with velocity 0 and covariance blockdiag(fix covariance,
     ``initial_velocity_std``^2 I); from then on each update predicts to its time and applies
     :func:`range_update`. Filters of a batch may start at different times; :attr:`started` says
@@ -391,8 +397,8 @@ class BatchedRangeEkf:
             raise ValueError(f"start_buffer_size must be >= 3, got {start_buffer_size!r}")
         self.noise = noise
         self.process_noise = float(process_noise)
+        gate_threshold(gate_probability)  # refuses a bad probability now, not at the first range
         self.gate_probability = float(gate_probability)
-        self.start_threshold = gate_threshold(gate_probability)
         self.initial_velocity_std = float(initial_velocity_std)
         self._buffer: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=start_buffer_size)
         self.time_s: float | None = None
@@ -459,9 +465,10 @@ class BatchedRangeEkf:
         fix, information, ambiguity, cost = _multilaterate(
             positions, ranges, self.depth_m[waiting], self.noise
         )
-        consistent = cost <= chi2.ppf(self.gate_probability, ranges.shape[-1] - 2)
+        consistent = cost <= chi2.ppf(START_PROBABILITY, ranges.shape[-1] - 2)
+        unambiguous = ambiguity >= chi2.ppf(START_PROBABILITY, 1)
         full = len(self._buffer) == self._buffer.maxlen
-        ready = (consistent & (ambiguity >= self.start_threshold)) | full
+        ready = (consistent & unambiguous) | full
         if not ready.any():
             return
         x = np.concatenate([fix, np.zeros_like(fix)], axis=-1)

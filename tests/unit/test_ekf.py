@@ -9,6 +9,7 @@ from scipy.stats import chi2
 from protocol.noise import NoiseModel, range_std
 from sim.ekf import (
     DEFAULT_START_BUFFER_SIZE,
+    START_PROBABILITY,
     BatchedRangeEkf,
     RangeEkf,
     can_multilaterate,
@@ -228,12 +229,14 @@ AMBIGUOUS = np.array([[21.1, 43.2], [-115.9, 103.7], [-137.3, 122.8]])
 def test_mirror_ambiguity_is_large_for_a_spread_formation_and_grows_with_every_round() -> None:
     target = np.array([-20.0, -20.0])
     exact = slant_ranges(TRIANGLE, target, DEPTH_M)
-    assert mirror_ambiguity(TRIANGLE, exact, DEPTH_M, NOISE) > 100.0 * gate_threshold(0.999)
+    assert mirror_ambiguity(TRIANGLE, exact, DEPTH_M, NOISE) > 100.0 * chi2.ppf(
+        START_PROBABILITY, 1
+    )
     target = np.array([5.0, 25.0])
     one_round = mirror_ambiguity(
         AMBIGUOUS, slant_ranges(AMBIGUOUS, target, DEPTH_M), DEPTH_M, NOISE
     )
-    assert 0.0 < one_round < gate_threshold(0.999)
+    assert 0.0 < one_round < chi2.ppf(START_PROBABILITY, 1)
     repeated = np.tile(AMBIGUOUS, (5, 1))
     five_rounds = mirror_ambiguity(
         repeated, slant_ranges(repeated, target, DEPTH_M), DEPTH_M, NOISE
@@ -289,16 +292,16 @@ def circling_vessel(step: int) -> np.ndarray:
     return 60.0 * np.array([np.cos(angle), np.sin(angle)])
 
 
-def starts(positions: np.ndarray, ranges: np.ndarray, gate_probability: float) -> bool:
-    """The start rule of BatchedRangeEkf, written out for one filter."""
+def starts(positions: np.ndarray, ranges: np.ndarray) -> bool:
+    """The start rule of BatchedRangeEkf (buffer not full), written out for one filter."""
     if not can_multilaterate(positions):
         return False
     fix, _ = multilaterate(positions, ranges, DEPTH_M, NOISE)
     residual = ranges - slant_ranges(positions, fix, DEPTH_M)
     cost = np.sum(residual**2 / range_std(ranges, NOISE) ** 2)
-    consistent = cost <= chi2.ppf(gate_probability, len(ranges) - 2)
+    consistent = cost <= chi2.ppf(START_PROBABILITY, len(ranges) - 2)
     ambiguity = mirror_ambiguity(positions, ranges, DEPTH_M, NOISE)
-    return bool(consistent and ambiguity >= gate_threshold(gate_probability))
+    return bool(consistent and ambiguity >= chi2.ppf(START_PROBABILITY, 1))
 
 
 def test_class_agrees_with_the_pure_functions_at_every_step() -> None:
@@ -320,7 +323,7 @@ def test_class_agrees_with_the_pure_functions_at_every_step() -> None:
         accepted = ekf.update(time_s, vessel, z)
         if x is None:
             buffered.append((vessel, z))
-            if starts(np.array([p for p, _ in buffered]), np.array([r for _, r in buffered]), 0.99):
+            if starts(np.array([p for p, _ in buffered]), np.array([r for _, r in buffered])):
                 fix, covariance = multilaterate(
                     np.array([p for p, _ in buffered]),
                     np.array([r for _, r in buffered]),
