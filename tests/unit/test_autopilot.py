@@ -348,3 +348,38 @@ def test_arming_moves_home_to_where_the_boat_is():
     home = boat.send(command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, 242.0))[1].message
     lat, lon = lat_lon(10.0, 0.0)
     assert abs(home.latitude - deg_to_e7(lat)) <= 1 and abs(home.longitude - deg_to_e7(lon)) <= 1
+
+
+def test_mission_set_current_answers_by_broadcast_and_set_mode_by_ack():
+    boat = Boat()
+    boat.upload(slot(0.0, 40.0))
+    boat.send(mavlink.MAVLink_mission_set_current_message(1, 1, 2))
+    current = boat.of_type("MISSION_CURRENT")[-1]
+    assert current.seq == 2 and current.mission_state == mavlink.MISSION_STATE_PAUSED
+    boat.send(mavlink.MAVLink_mission_set_current_message(1, 1, 9))
+    assert boat.of_type("STATUSTEXT")[-1].text == "Mission item 9 out of range"
+    boat.arm()
+    out = boat.send(
+        mavlink.MAVLink_set_mode_message(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 10)
+    )
+    assert types(out)[0] == "COMMAND_ACK" and out[0].message.result == mavlink.MAV_RESULT_ACCEPTED
+    assert boat.autopilot.mode == RoverMode.AUTO and boat.autopilot.mission_seq == 2
+    assert boat.autopilot.guidance.north == pytest.approx(40.0, abs=0.01)
+
+
+def test_an_empty_upload_in_auto_stops_the_boat_until_auto_is_entered_again():
+    boat = Boat()
+    boat.upload(slot(0.0, 60.0))
+    boat.arm()
+    boat.set_mode(RoverMode.AUTO)
+    boat.run(5.0)
+    boat.upload([])
+    assert boat.autopilot.guidance.kind == vessel.GuidanceKind.STOP
+    boat.run(1.0)
+    assert boat.of_type("MISSION_CURRENT")[-1].mission_state == mavlink.MISSION_STATE_NO_MISSION
+    boat.upload(slot(0.0, 60.0))
+    boat.run(1.0)
+    assert boat.autopilot.guidance.kind == vessel.GuidanceKind.STOP
+    boat.set_mode(RoverMode.HOLD)
+    boat.set_mode(RoverMode.AUTO)
+    assert boat.autopilot.guidance.kind == vessel.GuidanceKind.GOTO
