@@ -274,7 +274,7 @@ class RoverAutopilot:
         elif kind == "MISSION_SET_CURRENT":
             self._set_current(msg.seq, sim_time_s)
         elif kind == "SET_POSITION_TARGET_GLOBAL_INT":
-            self._guided_target(msg, sim_time_s)
+            self._guided_target(msg)
         if self.server.revision != self._mission_revision:
             self._mission_revision = self.server.revision
             self._mission_changed(sim_time_s)
@@ -529,7 +529,6 @@ class RoverAutopilot:
             return False
         self._seq = max(seq, 1)
         self._complete = False
-        self._destination = None
         if self.mode == RoverMode.AUTO:
             self._start_item(sim_time_s)
         self._mission_current_now(sim_time_s)
@@ -566,7 +565,7 @@ class RoverAutopilot:
             ]
         return self.server.handle(msg, peer, link_time_s)
 
-    def _guided_target(self, msg: Any, sim_time_s: float) -> None:
+    def _guided_target(self, msg: Any) -> None:
         if (
             self.mode != RoverMode.GUIDED
             or msg.coordinate_frame not in _TARGET_FRAMES
@@ -581,10 +580,14 @@ class RoverAutopilot:
     # -- mission --------------------------------------------------------------------------------
 
     def _mission_changed(self, sim_time_s: float) -> None:
-        """A new mission arrived: restart the item being driven to, or start from scratch."""
-        if len(self.server.items()) <= 1 or self.mode != RoverMode.AUTO:
-            self._seq, self._destination = 0, None
-            self._complete = self.mode == RoverMode.AUTO  # in AUTO, nothing is left to run
+        """A new mission arrived: restart the item being driven to, or start from scratch.
+
+        Outside AUTO the next AUTO starts from the first item; in AUTO without items the boat stops.
+        """
+        if self.mode != RoverMode.AUTO:
+            self._seq, self._complete = 0, False
+        elif len(self.server.items()) <= 1:
+            self._seq, self._complete, self._destination = 0, True, None
         elif self._destination is not None and self._destination.reached_at_s is None:
             self._start_item(sim_time_s)
 

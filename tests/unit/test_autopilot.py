@@ -383,3 +383,14 @@ def test_an_empty_upload_in_auto_stops_the_boat_until_auto_is_entered_again():
     boat.set_mode(RoverMode.HOLD)
     boat.set_mode(RoverMode.AUTO)
     assert boat.autopilot.guidance.kind == vessel.GuidanceKind.GOTO
+
+
+def test_a_mission_upload_or_set_current_leaves_loiter_keeping_station():
+    boat = Boat()
+    boat.arm()
+    boat.set_mode(RoverMode.LOITER)
+    boat.upload(slot(0.0, 40.0))
+    boat.send(mavlink.MAVLink_mission_set_current_message(1, 1, 1))
+    guidance = boat.autopilot.guidance
+    assert guidance.kind == vessel.GuidanceKind.LOITER and (guidance.east, guidance.north) == (0, 0)
+    assert boat.autopilot.mission_seq == 1
