@@ -11,10 +11,10 @@ One tick, from t to t + dt:
 1. at a ping time (every ``ping_interval``): every vessel ranges every target (sim.acoustics) from
    its true position, and reports the GPS fix it had then;
 2. every hull moves by dt towards what its autopilot asks (sim.vessel), with the water current;
-3. the GPS fixes at t + dt are drawn; the ranges of every ping cycle whose last sound has arrived
-   by t + dt are applied to the EKFs (sim.tracking), each at its own arrival time, and reported
-   with the estimates they changed (a cycle is taken whole, so that its ranges are applied
-   together: at most the longest travel time later than the first of them arrived);
+3. the GPS fixes at t + dt are drawn; the ranges that have arrived by t + dt are applied to the
+   EKFs (sim.tracking), each at its own arrival time, and reported with the estimates they
+   changed; a ping cycle's ranges are held until all of them have arrived (at most the longest
+   travel time), so that they are applied together, but never out of time order;
 4. when t + dt is a ping time, ground truth is recorded;
 5. every autopilot runs with its new fix (mission progress, telemetry).
 
@@ -422,29 +422,46 @@ class _Ranges:
 
 
 class _PendingRanges:
-    """The ranges of each ping cycle, held until the last of them has arrived."""
+    """Ranges in the water, released in order of arrival and, where order allows, by whole cycles.
+
+    A range is released once it has arrived and every range of its ping cycle (same send time)
+    has too, but never before an earlier-arriving range that is still held: the released ranges
+    are always the earliest ones, so that every EKF gets its ranges in time order.
+    """
 
     def __init__(self) -> None:
-        self._pings: list[_Ranges] = []
+        self._ranges: _Ranges | None = None
 
     def add(self, **fields: np.ndarray) -> None:
         """One ping cycle's ranges."""
-        if fields["target"].size:
-            self._pings.append(_Ranges(**fields))
+        if not fields["target"].size:
+            return
+        new = _Ranges(**fields)
+        self._ranges = new if self._ranges is None else _concatenate(self._ranges, new)
 
     def pop_until(self, t_s: float) -> _Ranges | None:
-        """The ping cycles complete by ``t_s``, their ranges by arrival time (then vessel, target)."""
-        complete = [ping for ping in self._pings if ping.receive_time_s.max() <= t_s]
-        if not complete:
+        """The ranges releasable at ``t_s``, by arrival time (then vessel, target), or None."""
+        ranges = self._ranges
+        if ranges is None:
             return None
-        self._pings = [ping for ping in self._pings if ping.receive_time_s.max() > t_s]
-        merged = _Ranges(
-            **{
-                name: np.concatenate([getattr(ping, name) for ping in complete])
-                for name in _Ranges.__dataclass_fields__
-            }
-        )
-        order = np.lexsort((merged.target, merged.vessel, merged.receive_time_s))
-        return _Ranges(
-            **{name: getattr(merged, name)[order] for name in _Ranges.__dataclass_fields__}
-        )
+        order = np.lexsort((ranges.target, ranges.vessel, ranges.receive_time_s))
+        ranges = _select(ranges, order)
+        arrived = ranges.receive_time_s <= t_s
+        in_the_water = np.isin(ranges.sent_time_s, ranges.sent_time_s[~arrived])
+        releasable = arrived & ~in_the_water
+        count = releasable.size if releasable.all() else int(np.argmin(releasable))
+        self._ranges = _select(ranges, slice(count, None)) if count < releasable.size else None
+        return _select(ranges, slice(0, count)) if count else None
+
+
+def _select(ranges: _Ranges, index: np.ndarray | slice) -> _Ranges:
+    return _Ranges(**{name: getattr(ranges, name)[index] for name in _Ranges.__dataclass_fields__})
+
+
+def _concatenate(first: _Ranges, second: _Ranges) -> _Ranges:
+    return _Ranges(
+        **{
+            name: np.concatenate((getattr(first, name), getattr(second, name)))
+            for name in _Ranges.__dataclass_fields__
+        }
+    )

@@ -123,3 +123,16 @@ def test_the_tick_divides_the_ping_interval():
     assert world.ping_every * world.dt_s == pytest.approx(0.6) and world.dt_s <= 0.25
     sent = sorted({r.sent_time for t in run(world, 6.0) for r in t.ranges})
     np.testing.assert_allclose(np.diff(sent), 0.6)
+
+
+def test_ranges_reach_the_filters_in_time_order_when_sound_takes_longer_than_a_ping_cycle():
+    data = copy.deepcopy(PAPER)
+    data["sim"] = {"ping_interval": 0.5}
+    data["vessels"][2].update(east=2500.0, north=0.0)  # 1.7 s of travel, over three cycles
+    world = World(parse_scenario(data))
+    ticks = run(world, 20.0)
+    for target in ("auv1", "auv2", "auv3"):
+        times = [r.time for t in ticks for r in t.ranges if r.target == target]
+        assert times == sorted(times) and len(times) > 90
+        far = [r for t in ticks for r in t.ranges if r.target == target and r.vessel == "asv3"]
+        assert far and all(r.time - r.sent_time > 1.5 for r in far)
