@@ -437,21 +437,23 @@ class _PendingRanges:
         if not fields["target"].size:
             return
         new = _Ranges(**fields)
-        self._ranges = new if self._ranges is None else _concatenate(self._ranges, new)
+        ranges = new if self._ranges is None else _concatenate(self._ranges, new)
+        order = np.lexsort((ranges.target, ranges.vessel, ranges.receive_time_s))
+        self._ranges = _select(ranges, order)
 
     def pop_until(self, t_s: float) -> _Ranges | None:
         """The ranges releasable at ``t_s``, by arrival time (then vessel, target), or None."""
         ranges = self._ranges
-        if ranges is None:
+        if ranges is None or ranges.receive_time_s[0] > t_s:
             return None
-        order = np.lexsort((ranges.target, ranges.vessel, ranges.receive_time_s))
-        ranges = _select(ranges, order)
         arrived = ranges.receive_time_s <= t_s
         in_the_water = np.isin(ranges.sent_time_s, ranges.sent_time_s[~arrived])
         releasable = arrived & ~in_the_water
         count = releasable.size if releasable.all() else int(np.argmin(releasable))
+        if count == 0:
+            return None
         self._ranges = _select(ranges, slice(count, None)) if count < releasable.size else None
-        return _select(ranges, slice(0, count)) if count else None
+        return _select(ranges, slice(0, count))
 
 
 def _select(ranges: _Ranges, index: np.ndarray | slice) -> _Ranges:
