@@ -3,18 +3,21 @@
 Two runs of scenarios/fleet-10x10.toml, same seed:
 - baseline: the world alone (sim.world.World.step in a loop: vessels, autopilots, acoustics, EKFs;
   no MAVLink, no zenoh);
-- the command: `mission-sim run scenarios/fleet-10x10.toml --speed max --duration 1000` as a
-  process, wall time from start to exit (start-up included): its 10 MAVLink UDP endpoints open
-  (no ground station attached), MAVLink over zenoh for all 10 vessels (every telemetry frame
-  framed and published), ranges, estimates, truth and clock published on zenoh; this process
-  subscribes to everything under the namespace and counts what arrives.
-Prints both, the command's speed-up over real time, and its ratio to the baseline.
+- the command, twice: `mission-sim run scenarios/fleet-10x10.toml --speed max --duration 1000`
+  as a process, with its 10 MAVLink UDP endpoints open (no ground station attached), MAVLink over
+  zenoh for all 10 vessels (every telemetry frame framed and published), ranges, estimates, truth
+  and clock published on zenoh. This process listens as a planner would (estimates and clock),
+  then to everything under the namespace, and counts what arrives. Timed from start to exit
+  (start-up included) and between the first and the last clock sample (the run itself).
+Prints each, the speed-up over real time, and the ratio to the baseline. The machine's load
+average is printed too: the timings are only as good as the machine is quiet.
 
     python bench/sim.py
 """
 
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import sys
@@ -29,6 +32,8 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 import zenoh  # noqa: E402
 
+from protocol import keys  # noqa: E402
+from protocol.messages import SimClock, decode  # noqa: E402
 from protocol.scenario import load_scenario  # noqa: E402
 from protocol.zenoh_config import zenoh_config  # noqa: E402
 from sim.world import World  # noqa: E402
@@ -56,10 +61,12 @@ def baseline() -> tuple[float, int, int]:
     return time.perf_counter() - started, ranges, estimates
 
 
-def command() -> tuple[float, Counter[str], str]:
-    """Wall seconds of `mission-sim run`, the samples received per kind, its status line."""
+def command(keys: list[str]) -> tuple[float, tuple[float, float], Counter[str], str]:
+    """`mission-sim run` with this process subscribed to ``keys``: wall seconds from start to exit;
+    (sim s, wall s) between the first and the last clock sample; samples per kind; status line."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     counts: Counter[str] = Counter()
+    clocks: list[tuple[float, float]] = []
     lock = threading.Lock()
 
     def count(sample: zenoh.Sample) -> None:
@@ -67,10 +74,12 @@ def command() -> tuple[float, Counter[str], str]:
         kind = "mavlink_raw/out" if parts[-2] == "mavlink_raw" else parts[1]
         with lock:
             counts[kind] += 1
+            if parts[-1] == "clock":
+                clocks.append((decode(SimClock, sample.payload.to_bytes()).time, time.monotonic()))
 
     executable = Path(sys.executable).parent / "mission-sim"
     with zenoh.open(zenoh_config(listen=[endpoint])) as session:
-        subscriber = session.declare_subscriber("auvloc/**", count)
+        subscribers = [session.declare_subscriber(key, count) for key in keys]
         started = time.perf_counter()
         result = subprocess.run(
             [
@@ -89,35 +98,44 @@ def command() -> tuple[float, Counter[str], str]:
             check=True,
         )
         wall = time.perf_counter() - started
-        subscriber.undeclare()
+        for subscriber in subscribers:
+            subscriber.undeclare()
     status = " ".join(result.stderr.split())
-    return wall, counts, status
+    (first_sim, first_wall), (last_sim, last_wall) = clocks[0], clocks[-1]
+    return wall, (last_sim - first_sim, last_wall - first_wall), counts, status
 
 
 def main() -> None:
     scenario = load_scenario(SCENARIO)
     print(
         f"simulator bench: {len(scenario.vessels)} vessels x {len(scenario.targets)} targets, "
-        f"pings every {scenario.sim.ping_interval:g} s, {DURATION_S:g} sim s at --speed max"
+        f"pings every {scenario.sim.ping_interval:g} s, {DURATION_S:g} sim s at --speed max; "
+        f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
     )
     base_s, ranges, estimates = baseline()
     print(
-        f"  baseline (World.step alone, no I/O)      : {base_s:7.2f} s wall  "
+        f"  baseline, World.step alone (no MAVLink, no zenoh): {base_s:6.2f} s wall "
         f"({ranges} ranges, {estimates} estimates)"
     )
-    run_s, counts, status = command()
-    print(
-        f"  mission-sim run (UDP endpoints, MAVLink over zenoh, zenoh publishing, start-up): "
-        f"{run_s:7.2f} s wall"
-    )
-    received = ", ".join(f"{kind} {n}" for kind, n in sorted(counts.items()))
-    print(f"    received on zenoh by this process: {received}")
-    print(f"    its last status line: {status}")
-    verdict = "under" if run_s < TARGET_WALL_S else "OVER"
-    print(
-        f"  speed-up over real time: x{DURATION_S / run_s:.0f}; ratio to baseline: "
-        f"{run_s / base_s:.2f}; {verdict} the {TARGET_WALL_S:g} s target"
-    )
+    listeners = {
+        "a planner listening (estimates, clock)": [
+            keys.target_estimates_all("auvloc"),
+            keys.sim_clock("auvloc"),
+        ],
+        "a listener to everything (auvloc/**)": ["auvloc/**"],
+    }
+    status = ""
+    for name, subscribed in listeners.items():
+        run_s, (ticking_sim_s, ticking_s), counts, status = command(subscribed)
+        received = ", ".join(f"{kind} {n}" for kind, n in sorted(counts.items()))
+        verdict = "under" if run_s < TARGET_WALL_S else "OVER"
+        print(
+            f"  mission-sim run, {name}: {run_s:6.2f} s wall from start to exit, {verdict} the "
+            f"{TARGET_WALL_S:g} s target (x{DURATION_S / run_s:.0f} real time, "
+            f"{run_s / base_s:.2f} x baseline); {ticking_sim_s:.0f} sim s in {ticking_s:.2f} s "
+            f"between its first and last clock; received: {received}"
+        )
+    print(f"  its last status line: {status}")
 
 
 if __name__ == "__main__":
