@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol import keys
 
-__all__ = ["SIGNING_EPOCH_S", "MavlinkLink", "UdpLink", "ZenohMavlinkLink", "enable_signing"]
+__all__ = ["SIGNING_EPOCH_S", "MavlinkLink", "PymavlinkLink", "ZenohMavlinkLink", "enable_signing"]
 
 SIGNING_EPOCH_S = 1420070400
 """MAVLink signing timestamps count 10 us units from 2015-01-01T00:00:00Z."""
@@ -69,7 +69,7 @@ class MavlinkLink(Protocol):
         """Release the transport."""
 
 
-class UdpLink:
+class PymavlinkLink:
     """A pymavlink connection string (``udpin:127.0.0.1:14561``, ``tcpin:...``, a serial port)."""
 
     def __init__(

@@ -30,7 +30,7 @@ import zenoh
 from protocol import keys
 from protocol.messages import ENCODING, Message, encode
 from protocol.scenario import Scenario, read_signing_key
-from sim.links import MavlinkLink, UdpLink, ZenohMavlinkLink
+from sim.links import MavlinkLink, PymavlinkLink, ZenohMavlinkLink
 from sim.mission_server import Outgoing
 from sim.world import Tick, World, WorldStatus
 
@@ -158,7 +158,7 @@ def open_links(
         vessel_links: list[MavlinkLink] = []
         if vessel.mavlink is not None:
             try:
-                link: MavlinkLink = UdpLink(
+                link: MavlinkLink = PymavlinkLink(
                     vessel.mavlink, vessel.sysid, vessel.compid, signing_key=key
                 )
             except OSError as exc:

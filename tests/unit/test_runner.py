@@ -18,7 +18,7 @@ from protocol.messages import encode
 from protocol.missions import MissionItem, slot_mission
 from protocol.scenario import parse_scenario
 from protocol.zenoh_config import zenoh_config
-from sim.links import UdpLink, ZenohMavlinkLink, enable_signing
+from sim.links import PymavlinkLink, ZenohMavlinkLink, enable_signing
 from sim.runner import RunOptions, Wakeup, ZenohPublisher, open_links, run_world
 from sim.world import World
 from tests.unit.mavlink_helpers import command_long, item_message
@@ -276,7 +276,7 @@ def test_a_signing_vessel_ignores_unsigned_frames_and_signs_its_own(running_vess
     assert ack.command == mavlink.MAV_CMD_REQUEST_MESSAGE
     # The stranger's ARM came first on the same socket and was dropped, not acted on.
     assert not world.autopilots[0].armed
-    assert isinstance(link, UdpLink) and link.rejected >= 2
+    assert isinstance(link, PymavlinkLink) and link.rejected >= 2
     stranger.close()
     friend.close()
 
