@@ -1,0 +1,638 @@
+"""The planner daemon's core: latest state, replan policy, execution, status. No sockets here.
+
+:class:`PlannerDaemon` is fed raw estimate payloads (``ingest_estimate``, from any thread), reads
+its vessels through :class:`~mission_planner.service.vessels.VesselPort` objects, decides on one
+loop thread when to replan, and hands each vessel's mission to that vessel's worker thread, which
+uploads it, starts it and retries with backoff. The zenoh adapter (service/node.py) only moves bytes
+between the bus and this object.
+
+Threads: the loop thread (policy and planning), one worker per vessel (blocking MAVLink
+transfers), and whoever calls ``ingest_estimate``, ``status`` or ``request_replan``. Shared state
+is guarded by one lock that is never held while calling a vessel, the plan log's writer, or a
+callback.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mission_planner.formation import FormationError
+from mission_planner.plan import formation_plan, solve
+from mission_planner.service.config import PlannerConfig
+from mission_planner.service.planlog import PlanLog
+from mission_planner.service.policy import (
+    PolicyState,
+    arrival_time,
+    decide,
+    drift,
+    predict_positions,
+)
+from mission_planner.service.vessels import LinkState, VesselError, VesselPort, VesselSnapshot
+from protocol import keys
+from protocol.geo import geodetic2enu
+from protocol.messages import (
+    DecodeError,
+    FormationPlan,
+    PlannerStatus,
+    RejectedCounts,
+    ReplanError,
+    ReplanRequest,
+    TargetEstimate,
+    TargetStatus,
+    VesselStatus,
+    decode,
+)
+from protocol.missions import MissionItem, slot_mission
+
+__all__ = ["PlannerDaemon", "RejectionCounter", "VesselWorker"]
+
+log = logging.getLogger("auvloc.planner")
+
+_REJECT_LOG_INTERVAL_S = 10.0
+
+
+class RejectionCounter:
+    """Counts rejected input per cause; logs the first of each cause, then at most once per
+    interval with the count since (so that a flood of bad input cannot flood the log)."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._counts: dict[str, int] = {}
+        self._last_logged: dict[str, tuple[float, int]] = {}
+
+    def reject(self, cause: str, detail: str) -> None:
+        """Count one rejected payload, and maybe log it."""
+        now = self._clock()
+        with self._lock:
+            count = self._counts.get(cause, 0) + 1
+            self._counts[cause] = count
+            logged_at, logged_count = self._last_logged.get(cause, (-np.inf, 0))
+            due = now - logged_at >= _REJECT_LOG_INTERVAL_S
+            if due:
+                self._last_logged[cause] = (now, count)
+        if due:
+            log.warning(
+                "rejected input (%s): %s [%d of this cause so far, %d since last report]",
+                cause,
+                detail,
+                count,
+                count - logged_count,
+            )
+
+    def counts(self) -> RejectedCounts:
+        """The total and the count per cause."""
+        with self._lock:
+            by_cause = dict(self._counts)
+        return RejectedCounts(total=sum(by_cause.values()), by_cause=by_cause)
+
+
+@dataclass
+class _Assignment:
+    plan_id: str
+    items: list[MissionItem]
+    check_held: bool = False
+
+
+class VesselWorker:
+    """One vessel's executor: uploads the latest assigned mission, starts it, retries with backoff.
+
+    A new assignment supersedes an old one between transfers; a transfer in flight is always
+    finished (or timed out) and logged, also at shutdown. After ``retries`` failed retries the
+    vessel shows as failed until it is given another mission.
+    """
+
+    def __init__(
+        self,
+        port: VesselPort,
+        planlog: PlanLog,
+        *,
+        upload_timeout_s: float,
+        retries: int,
+        backoff_initial_s: float,
+        backoff_max_s: float,
+        auto_start: bool,
+        on_change: Callable[[], None] = lambda: None,
+    ) -> None:
+        self.port = port
+        self._planlog = planlog
+        self._upload_timeout_s = upload_timeout_s
+        self._retries = retries
+        self._backoff_initial_s = backoff_initial_s
+        self._backoff_max_s = backoff_max_s
+        self._auto_start = auto_start
+        self._on_change = on_change
+        self._wake = threading.Condition()
+        self._desired: _Assignment | None = None
+        self._held: str | None = None
+        self._given_up: _Assignment | None = None
+        self._stopping = False
+        self.state = "idle"
+        self.last_error: str | None = None
+        self.uploads = 0
+        self._thread = threading.Thread(
+            target=self._run, name=f"vessel-{port.vessel_id}", daemon=True
+        )
+
+    def start(self) -> None:
+        """Start the worker thread."""
+        self._thread.start()
+
+    def assign(self, plan_id: str, items: list[MissionItem], *, check_held: bool = False) -> None:
+        """Make ``items`` this vessel's mission; ``check_held`` downloads first and skips the
+        upload if the vessel already holds them (after a restart)."""
+        with self._wake:
+            self._desired = _Assignment(plan_id, list(items), check_held)
+            self._wake.notify_all()
+
+    def stop(self, timeout_s: float) -> bool:
+        """Stop after the transfer in flight; True if the thread ended within ``timeout_s``."""
+        with self._wake:
+            self._stopping = True
+            self._wake.notify_all()
+        self._thread.join(timeout_s)
+        return not self._thread.is_alive()
+
+    @property
+    def held_plan(self) -> str | None:
+        """The plan id whose mission the vessel is known to hold."""
+        return self._held
+
+    def _set_state(self, state: str, error: str | None = None) -> None:
+        self.state = state
+        self.last_error = error
+        self._on_change()
+
+    def _next(self) -> _Assignment | None:
+        with self._wake:
+            while not self._stopping and (
+                self._desired is None
+                or self._desired.plan_id == self._held
+                or self._desired is self._given_up
+            ):
+                self._wake.wait()
+            return None if self._stopping else self._desired
+
+    def _pause(self, seconds: float, assignment: _Assignment) -> bool:
+        """Wait ``seconds`` unless stopped or superseded; True if the wait ran out."""
+        deadline = time.monotonic() + seconds
+        with self._wake:
+            while not self._stopping and self._desired is assignment:
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    return True
+                self._wake.wait(left)
+        return False
+
+    def _run(self) -> None:
+        while (assignment := self._next()) is not None:
+            self._execute(assignment)
+
+    def _execute(self, assignment: _Assignment) -> None:
+        backoff = self._backoff_initial_s
+        for attempt in range(1, self._retries + 2):
+            while self.port.snapshot().link != LinkState.ONLINE:
+                self._set_state("waiting for link", self.last_error)
+                if not self._pause(0.2, assignment):
+                    return
+            upload_id = self._planlog.start_upload(assignment.plan_id, self.port.vessel_id, attempt)
+            try:
+                if assignment.check_held and self._holds(assignment.items):
+                    self._planlog.end_upload(upload_id, "already_held", "mission matches the plan")
+                    self._held = assignment.plan_id
+                    self._set_state("held")
+                    return
+                self._set_state("uploading")
+                self.port.upload_mission(assignment.items, timeout_s=self._upload_timeout_s)
+                if self._auto_start:
+                    self.port.start_mission(timeout_s=self._upload_timeout_s)
+            except VesselError as exc:
+                self._planlog.end_upload(upload_id, exc.cause, exc.detail)
+                log.warning("%s: attempt %d failed: %s", self.port.vessel_id, attempt, exc)
+                self._set_state(f"retrying in {backoff:.1f} s", str(exc))
+                if not self._pause(backoff, assignment):
+                    return
+                backoff = min(2.0 * backoff, self._backoff_max_s)
+                continue
+            self._planlog.end_upload(upload_id, "ok")
+            self.uploads += 1
+            self._held = assignment.plan_id
+            log.info("%s: mission of plan %s accepted", self.port.vessel_id, assignment.plan_id)
+            self._set_state("started" if self._auto_start else "uploaded")
+            return
+        self._given_up = assignment  # until the next assignment
+        self._set_state("failed", self.last_error)
+
+    def _holds(self, items: list[MissionItem]) -> bool:
+        try:
+            held = self.port.download_mission(timeout_s=self._upload_timeout_s)
+        except VesselError as exc:
+            log.info("%s: could not download its mission (%s); uploading", self.port.vessel_id, exc)
+            return False
+        return len(held) == len(items) and all(
+            a.same_as(b) for a, b in zip(held, items, strict=True)
+        )
+
+
+@dataclass
+class _Replan:
+    request: ReplanRequest
+    answer: Future = field(default_factory=Future)
+
+
+class PlannerDaemon:
+    """The planner (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: PlannerConfig,
+        ports: dict[str, VesselPort],
+        planlog: PlanLog,
+        *,
+        publish_plan: Callable[[FormationPlan], None] = lambda plan: None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        missing = [v.id for v in config.vessels if v.id not in ports]
+        if missing:
+            raise ValueError(f"no vessel port for {missing}")
+        self.config = config
+        self._ports = ports
+        self._planlog = planlog
+        self._publish_plan = publish_plan
+        self._clock = clock
+        self._datum = config.datum.geo()
+        self._noise = config.noise.model()
+        self._target_ids = [t.id for t in config.targets]
+        self._weights = {t.id: t.weight for t in config.targets}
+        self._speeds = {v.id: v.max_speed for v in config.vessels}
+        self.rejected = RejectionCounter(clock)
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._estimates: dict[str, tuple[TargetEstimate, float]] = {}
+        self._plan: FormationPlan | None = None
+        self._policy_state = PolicyState()
+        self._last_gap: float | None = None
+        self._last_check = -np.inf
+        self._dirty = True
+        self._replans = 0
+        self._requests: queue.SimpleQueue[_Replan] = queue.SimpleQueue()
+        execution = config.execution
+        self._workers = {
+            vessel_id: VesselWorker(
+                port,
+                planlog,
+                upload_timeout_s=execution.upload_timeout_s,
+                retries=execution.retries,
+                backoff_initial_s=execution.backoff_initial_s,
+                backoff_max_s=execution.backoff_max_s,
+                auto_start=execution.auto_start,
+                on_change=self._wake.set,
+            )
+            for vessel_id, port in ports.items()
+        }
+        self._thread = threading.Thread(target=self._loop, name="planner-loop", daemon=True)
+
+    # Input -------------------------------------------------------------------------------------
+
+    def ingest_estimate(self, key: str, payload: bytes) -> None:
+        """Take one TargetEstimate payload from ``key``; refuse and count anything invalid."""
+        namespace = self.config.zenoh.namespace
+        try:
+            target = keys.parse_target_estimate(namespace, key)
+        except keys.KeyExprError as exc:
+            self.rejected.reject("bad_key", str(exc))
+            return
+        if target not in self._weights:
+            self.rejected.reject("unknown_target", f"{target!r} is not a configured target")
+            return
+        try:
+            estimate = decode(TargetEstimate, payload)
+        except DecodeError as exc:
+            self.rejected.reject(exc.cause, f"{key}: {exc.detail}")
+            return
+        if estimate.target != target:
+            self.rejected.reject("key_mismatch", f"{key} carries target {estimate.target!r}")
+            return
+        received = self._clock()
+        with self._lock:
+            previous = self._estimates.get(target)
+            if previous is None or estimate.time >= previous[0].time:
+                self._estimates[target] = (estimate, received)
+                self._dirty = True
+        self._wake.set()
+
+    # Lifecycle ---------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Resume the last logged plan (missions the vessels hold are not sent again), start the
+        workers and the loop."""
+        last = self._planlog.last_plan()
+        if last is not None:
+            log.info("resuming plan %s (%s)", last.plan_id, last.reason)
+            with self._lock:
+                self._plan = last
+            self._dispatch(last, check_held=True)
+        for worker in self._workers.values():
+            worker.start()
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 30.0) -> None:
+        """Stop planning, let every transfer in flight finish and be logged, then return."""
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout_s)
+        deadline = time.monotonic() + timeout_s
+        for worker in self._workers.values():
+            if not worker.stop(max(deadline - time.monotonic(), 0.1)):
+                log.error("%s: a transfer did not finish before shutdown", worker.port.vessel_id)
+        while True:
+            try:
+                pending = self._requests.get_nowait()
+            except queue.Empty:
+                break
+            pending.answer.set_result(ReplanError(error="the planner is shutting down"))
+
+    # Operator ----------------------------------------------------------------------------------
+
+    def request_replan(
+        self, request: ReplanRequest, timeout_s: float = 10.0
+    ) -> FormationPlan | ReplanError:
+        """Ask the loop to replan now; the new plan, or why there is none."""
+        if self._stop.is_set():
+            return ReplanError(error="the planner is shutting down")
+        pending = _Replan(request)
+        self._requests.put(pending)
+        self._wake.set()
+        try:
+            return pending.answer.result(timeout_s)
+        except FutureTimeout:
+            return ReplanError(error=f"no plan within {timeout_s:g} s")
+
+    def status(self) -> PlannerStatus:
+        """Everything `mission-planner status` shows."""
+        now = self._clock()
+        snapshots = {vessel_id: port.snapshot() for vessel_id, port in self._ports.items()}
+        with self._lock:
+            plan = self._plan
+            estimates = dict(self._estimates)
+            state = "planning" if plan is not None else "waiting"
+        slots = {} if plan is None else {slot.vessel: slot for slot in plan.slots}
+        bounds = {} if plan is None else {target.id: target.crlb_rmse for target in plan.targets}
+        vessels = []
+        for vessel_id, snapshot in snapshots.items():
+            east, north = self._enu(snapshot)
+            slot = slots.get(vessel_id)
+            distance = None
+            if slot is not None and east is not None:
+                distance = float(np.hypot(slot.east - east, slot.north - north))
+            worker = self._workers[vessel_id]
+            vessels.append(
+                VesselStatus(
+                    vessel=vessel_id,
+                    online=snapshot.link.value,
+                    mode=snapshot.mode,
+                    east=east,
+                    north=north,
+                    slot_east=None if slot is None else slot.east,
+                    slot_north=None if slot is None else slot.north,
+                    distance_to_slot=distance,
+                    mission=self._mission_state(worker, snapshot, plan),
+                    last_error=worker.last_error,
+                )
+            )
+        targets = []
+        for target_id in self._target_ids:
+            entry = estimates.get(target_id)
+            targets.append(
+                TargetStatus(
+                    target=target_id,
+                    age_s=None if entry is None else now - entry[1],
+                    east=None if entry is None else entry[0].east,
+                    north=None if entry is None else entry[0].north,
+                    crlb_rmse=bounds.get(target_id),
+                )
+            )
+        return PlannerStatus(
+            time=time.time(),
+            state=state,
+            vessels=vessels,
+            targets=targets,
+            plan=plan,
+            rejected=self.rejected.counts(),
+            replans=self._replans,
+            uploads=sum(worker.uploads for worker in self._workers.values()),
+        )
+
+    @staticmethod
+    def _mission_state(
+        worker: VesselWorker, snapshot: VesselSnapshot, plan: FormationPlan | None
+    ) -> str:
+        if plan is None or worker.held_plan != plan.plan_id:
+            return worker.state
+        if snapshot.mission_reached is not None and snapshot.mission_reached >= 1:
+            return "on station"
+        return worker.state
+
+    # The loop ----------------------------------------------------------------------------------
+
+    def _loop(self) -> None:
+        interval = max(self.config.policy.check_interval_s, 0.01)
+        while not self._stop.is_set():
+            self._wake.wait(interval)
+            self._wake.clear()
+            if self._stop.is_set():
+                break
+            try:
+                self.step()
+            except Exception:
+                log.exception("planner step failed; carrying on")
+
+    def _enu(self, snapshot: VesselSnapshot) -> tuple[float | None, float | None]:
+        if snapshot.lat is None or snapshot.lon is None:
+            return None, None
+        east, north = geodetic2enu(snapshot.lat, snapshot.lon, self._datum)
+        return float(east), float(north)
+
+    def step(self) -> None:
+        """One turn of the loop: answer operator requests, else apply the replan policy."""
+        policy = self.config.policy
+        wall = self._clock()
+        snapshots = {vessel_id: port.snapshot() for vessel_id, port in self._ports.items()}
+        positions = {vessel_id: self._enu(s) for vessel_id, s in snapshots.items()}
+        online = [
+            vessel_id
+            for vessel_id, s in snapshots.items()
+            if s.link == LinkState.ONLINE and positions[vessel_id][0] is not None
+        ]
+        with self._lock:
+            fresh = {
+                target: estimate
+                for target, (estimate, received) in self._estimates.items()
+                if wall - received <= policy.estimate_timeout_s
+            }
+            plan = self._plan
+            dirty = self._dirty
+        missing = [target for target in self._target_ids if target not in fresh]
+        now = max((e.time for e in fresh.values()), default=0.0)
+
+        while True:
+            try:
+                pending = self._requests.get_nowait()
+            except queue.Empty:
+                break
+            answer = self._replan_now(
+                f"operator: {pending.request.reason}",
+                online,
+                positions,
+                fresh,
+                missing,
+                now,
+                dry_run=pending.request.dry_run,
+            )
+            pending.answer.set_result(answer)
+            plan = self._plan
+
+        if (
+            plan is not None
+            and not missing
+            and dirty
+            and wall - self._last_check >= policy.check_interval_s
+        ):
+            with self._lock:
+                self._dirty = False
+            self._last_check = wall
+            self._last_gap = self._drift(plan, online, fresh, now)
+        decision = decide(
+            now=now,
+            policy=policy,
+            state=self._policy_state,
+            missing_targets=missing,
+            online=online,
+            planned=None if plan is None else [slot.vessel for slot in plan.slots],
+            gap=self._last_gap,
+        )
+        self._policy_state = decision.state
+        if decision.replan:
+            self._replan_now(decision.reason, online, positions, fresh, missing, now, dry_run=False)
+
+    def _estimates_list(self, fresh: dict[str, TargetEstimate]) -> list[TargetEstimate]:
+        return [fresh[target] for target in self._target_ids]
+
+    def _drift(
+        self,
+        plan: FormationPlan,
+        online: list[str],
+        fresh: dict[str, TargetEstimate],
+        now: float,
+    ) -> float | None:
+        slots = np.array([[s.east, s.north] for s in plan.slots if s.vessel in online])
+        if slots.shape[0] < 2:
+            return None
+        estimates = self._estimates_list(fresh)
+        present, adjusted = drift(
+            slots,
+            predict_positions(estimates, now),
+            np.array([e.depth for e in estimates]),
+            self._noise,
+            self.config.planner,
+            weights=np.array([self._weights[e.target] for e in estimates]),
+        )
+        if not np.isfinite(adjusted):
+            return None
+        return float(adjusted - present) if np.isfinite(present) else float("inf")
+
+    def _replan_now(
+        self,
+        reason: str,
+        online: list[str],
+        positions: dict[str, tuple[float | None, float | None]],
+        fresh: dict[str, TargetEstimate],
+        missing: list[str],
+        now: float,
+        *,
+        dry_run: bool,
+    ) -> FormationPlan | ReplanError:
+        if missing:
+            return ReplanError(error=f"no estimate of {', '.join(missing)}")
+        if len(online) < self.config.policy.min_online_vessels:
+            return ReplanError(error=f"only {len(online)} vessel(s) online")
+        estimates = self._estimates_list(fresh)
+        vessels = np.array([positions[vessel_id] for vessel_id in online], dtype=float)
+        depth = np.array([e.depth for e in estimates])
+        weights = np.array([self._weights[e.target] for e in estimates])
+        speeds = np.array([self._speeds[vessel_id] for vessel_id in online])
+        targets = predict_positions(estimates, now)
+        try:
+            result = solve(
+                self.config.planner, self._noise, vessels, targets, depth, weights=weights
+            )
+            moving = any((e.ve or 0.0) or (e.vn or 0.0) for e in estimates)
+            if self.config.policy.predict_arrival and moving:
+                arrival = arrival_time(now, vessels, result.slots, speeds)
+                targets = predict_positions(estimates, arrival)
+                result = solve(
+                    self.config.planner, self._noise, vessels, targets, depth, weights=weights
+                )
+        except FormationError as exc:
+            log.error("replan (%s) failed: %s", reason, exc)
+            return ReplanError(error=str(exc))
+        if not np.isfinite(result.objective):
+            return ReplanError(error="no formation observes every target (F = -inf)")
+        plan = formation_plan(
+            result,
+            datum=self._datum,
+            vessel_ids=online,
+            target_ids=[e.target for e in estimates],
+            targets=targets,
+            depth_m=depth,
+            plan_id=uuid.uuid4().hex[:12],
+            time=now,
+            reason=reason + (" (dry run)" if dry_run else ""),
+        )
+        present = [positions[vessel_id] for vessel_id in online]
+        inputs = {
+            "estimates": [e.model_dump(mode="json", by_alias=True) for e in estimates],
+            "vessels": {vessel_id: list(p) for vessel_id, p in zip(online, present, strict=True)},
+            "dry_run": dry_run,
+        }
+        self._planlog.record_plan(plan, inputs, executed=not dry_run)
+        log.info(
+            "plan %s (%s): F %.4f -> %.4f, %d vessels%s",
+            plan.plan_id,
+            reason,
+            result.start_objective,
+            result.objective,
+            len(online),
+            " (dry run, nothing uploaded)" if dry_run else "",
+        )
+        if dry_run:
+            return plan
+        with self._lock:
+            self._plan = plan
+            self._replans += 1
+        self._last_gap = 0.0
+        self._dispatch(plan, check_held=False)
+        self._publish_plan(plan)
+        return plan
+
+    def _dispatch(self, plan: FormationPlan, *, check_held: bool) -> None:
+        planner = self.config.planner
+        for slot in plan.slots:
+            items = slot_mission(
+                slot.lat,
+                slot.lon,
+                acceptance_radius_m=planner.acceptance_radius,
+                loiter_radius_m=planner.loiter_radius,
+            )
+            self._workers[slot.vessel].assign(plan.plan_id, items, check_held=check_held)

@@ -1,0 +1,75 @@
+"""What the daemon needs from a vessel, whatever carries its MAVLink.
+
+:class:`VesselPort` is the daemon's view of one vessel: a snapshot of its state, and blocking calls
+to upload, download and start a mission. The MAVLink adapter (mission_planner.service.mavlink_port)
+implements it over the mission client; tests implement it with scripted vessels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Protocol
+
+from protocol.missions import MissionItem
+
+__all__ = ["LinkState", "VesselError", "VesselPort", "VesselSnapshot"]
+
+
+class LinkState(StrEnum):
+    """Heartbeat health: online, stale (late), lost (long silent), or never heard."""
+
+    ONLINE = "online"
+    STALE = "stale"
+    LOST = "lost"
+    UNKNOWN = "unknown"
+
+
+@dataclass(frozen=True)
+class VesselSnapshot:
+    """A vessel's last reported state; positions in WGS84 degrees, None until reported."""
+
+    vessel: str
+    link: LinkState
+    lat: float | None = None
+    lon: float | None = None
+    mode: str | None = None
+    armed: bool = False
+    mission_current: int | None = None
+    mission_reached: int | None = None
+
+
+class VesselError(RuntimeError):
+    """A vessel did not do what was asked; ``cause`` names why (e.g. ``MAV_MISSION_DENIED``)."""
+
+    def __init__(self, cause: str, detail: str = "") -> None:
+        super().__init__(f"{cause}: {detail}" if detail else cause)
+        self.cause = cause
+        self.detail = detail
+
+
+class VesselPort(Protocol):
+    """One commanded vessel. Every call is blocking, bounded by its timeout, and thread-safe."""
+
+    vessel_id: str
+
+    def snapshot(self) -> VesselSnapshot:
+        """The vessel's state now (never blocks)."""
+        ...
+
+    def upload_mission(self, items: list[MissionItem], *, timeout_s: float) -> None:
+        """Replace the vessel's mission with ``items`` (slot items, without any home
+        placeholder); raise VesselError naming the cause."""
+        ...
+
+    def download_mission(self, *, timeout_s: float) -> list[MissionItem]:
+        """The vessel's mission as slot items (any home placeholder removed)."""
+        ...
+
+    def start_mission(self, *, timeout_s: float) -> None:
+        """Switch to AUTO and start the mission from its first item; raise VesselError."""
+        ...
+
+    def close(self) -> None:
+        """Release the link (idempotent)."""
+        ...

@@ -1,0 +1,124 @@
+"""Scripted vessels and estimate payloads for the planner daemon's tests (no sockets)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from mission_planner.service.config import parse_config
+from mission_planner.service.vessels import LinkState, VesselError, VesselSnapshot
+from protocol import keys
+from protocol.geo import Datum, enu2geodetic
+from protocol.messages import TargetEstimate, encode
+from protocol.missions import MissionItem
+
+DATUM = Datum(47.0, 8.0)
+TARGETS = {"auv1": (-20.0, -20.0), "auv2": (10.0, -15.0), "auv3": (5.0, 25.0)}
+STARTS = {"asv1": (-20.0, -70.0), "asv2": (0.0, -80.0), "asv3": (20.0, -70.0)}
+
+
+def config_data(**overrides):
+    data = {
+        "datum": {"lat": 47.0, "lon": 8.0},
+        "planner": {"starts": 4},
+        "policy": {
+            "replan_threshold": 0.05,
+            "min_interval_s": 0.0,
+            "check_interval_s": 0.0,
+            "estimate_timeout_s": 60.0,
+        },
+        "execution": {
+            "upload_timeout_s": 1.0,
+            "retries": 3,
+            "backoff_initial_s": 0.05,
+            "backoff_max_s": 0.2,
+        },
+        "targets": [{"id": target} for target in TARGETS],
+        "vessels": [
+            {"id": vessel, "sysid": index + 1, "connection": f"udpout:127.0.0.1:{14561 + index}"}
+            for index, vessel in enumerate(STARTS)
+        ],
+    }
+    for table, values in overrides.items():
+        data[table] = {**data.get(table, {}), **values}
+    return data
+
+
+def make_config(**overrides):
+    return parse_config(config_data(**overrides))
+
+
+class FakeVessel:
+    """A vessel that holds what it is sent; ``failures`` uploads fail first with ``cause``."""
+
+    def __init__(self, vessel_id: str, east: float, north: float) -> None:
+        self.vessel_id = vessel_id
+        self.link = LinkState.ONLINE
+        lat, lon = enu2geodetic(east, north, DATUM)
+        self.lat, self.lon = float(lat), float(lon)
+        self.mission: list[MissionItem] = []
+        self.uploads: list[list[MissionItem]] = []
+        self.downloads = 0
+        self.starts = 0
+        self.failures = 0
+        self.cause = "MAV_MISSION_DENIED"
+        self.upload_delay_s = 0.0
+        self._lock = threading.Lock()
+
+    def snapshot(self) -> VesselSnapshot:
+        return VesselSnapshot(self.vessel_id, self.link, self.lat, self.lon, mode="HOLD")
+
+    def upload_mission(self, items, *, timeout_s):
+        time.sleep(self.upload_delay_s)
+        with self._lock:
+            if self.link != LinkState.ONLINE:
+                raise VesselError("TIMEOUT", "no answer")
+            if self.failures > 0:
+                self.failures -= 1
+                raise VesselError(self.cause, "scripted refusal")
+            self.mission = list(items)
+            self.uploads.append(list(items))
+
+    def download_mission(self, *, timeout_s):
+        with self._lock:
+            self.downloads += 1
+            return list(self.mission)
+
+    def start_mission(self, *, timeout_s):
+        self.starts += 1
+
+    def close(self):
+        pass
+
+
+def fleet():
+    return {vessel: FakeVessel(vessel, *position) for vessel, position in STARTS.items()}
+
+
+def estimate_payload(target, east, north, *, time_s=0.0, ve=None, vn=None, variance=0.25):
+    message = TargetEstimate(
+        target=target,
+        time=time_s,
+        east=east,
+        north=north,
+        depth=50.0,
+        covariance=((variance, 0.0), (0.0, variance)),
+        ve=ve,
+        vn=vn,
+    )
+    return keys.target_estimate("auvloc", target), encode(message)
+
+
+def wait_until(condition, timeout_s=10.0, interval_s=0.01):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(interval_s)
+    return condition()
+
+
+def slots_of(plan):
+    return np.array([[slot.east, slot.north] for slot in plan.slots])
