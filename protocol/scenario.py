@@ -27,6 +27,7 @@ from protocol.keys import DEFAULT_NAMESPACE
 from protocol.noise import NoiseModel
 
 __all__ = [
+    "SIGNING_KEY_BYTES",
     "Datum",
     "Ekf",
     "KeyedError",
@@ -42,9 +43,12 @@ __all__ = [
     "check_unique",
     "load_scenario",
     "parse_scenario",
+    "read_signing_key",
     "read_toml",
     "validation_problems",
 ]
+
+SIGNING_KEY_BYTES = 32
 
 Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=64)]
 Point2 = Annotated[list[float], Field(min_length=2, max_length=2)]
@@ -111,7 +115,17 @@ class Target(Table):
 
 
 class Vessel(Table):
-    """[[vessels]]: a surface vessel, its MAVLink ids and its start position (ENU metres)."""
+    """[[vessels]]: a surface vessel, its MAVLink ids and its start position (ENU metres).
+
+    ``heading`` is in degrees clockwise from north, ``max_speed`` (m/s, also its cruise speed),
+    ``max_accel`` (m/s^2) and ``max_turn_rate`` (deg/s) bound its motion. ``mavlink`` is the
+    pymavlink connection string the simulator opens for it (e.g. ``udpin:127.0.0.1:14561``);
+    ``mavlink_zenoh`` also serves its MAVLink over zenoh under ``{ns}/vessels/{id}/mavlink_raw``.
+    ``signing_key`` is the path of a file holding the 32-byte MAVLink 2 signing key (relative to
+    the scenario file); when set, the vessel signs what it sends and accepts only signed frames.
+    ``loiter_radius`` (ArduPilot LOIT_RADIUS, m) is the station-keeping radius when a loiter does
+    not give one; ``waypoint_radius`` (WP_RADIUS, m) the acceptance radius when a waypoint does not.
+    """
 
     id: Id
     sysid: int = Field(ge=1, le=254)
@@ -123,6 +137,10 @@ class Vessel(Table):
     max_accel: PositiveFloat = 0.5
     max_turn_rate: PositiveFloat = 30.0
     mavlink: str | None = Field(default=None, min_length=1)
+    mavlink_zenoh: bool = False
+    signing_key: str | None = Field(default=None, min_length=1)
+    loiter_radius: PositiveFloat = 2.0
+    waypoint_radius: PositiveFloat = 2.0
 
 
 class Planner(Table):
@@ -191,6 +209,7 @@ class Scenario(Table):
         check_unique([t.id for t in self.targets], "targets", "id")
         check_unique([v.id for v in self.vessels], "vessels", "id")
         check_unique([v.sysid for v in self.vessels], "vessels", "sysid")
+        check_unique([v.mavlink for v in self.vessels], "vessels", "mavlink")
         shared = {t.id for t in self.targets} & {v.id for v in self.vessels}
         if shared:
             raise KeyedError("targets", f"ids used by both a target and a vessel: {sorted(shared)}")
@@ -214,8 +233,11 @@ class KeyedError(ValueError):
 
 
 def check_unique(values: list[Any], table: str, field: str) -> None:
+    """Raise KeyedError at the second occurrence of a value (None, an unset field, may repeat)."""
     seen: dict[Any, int] = {}
     for index, value in enumerate(values):
+        if value is None:
+            continue
         if value in seen:
             raise KeyedError(
                 f"{table}[{index}].{field}",
@@ -329,6 +351,43 @@ def read_toml(path: str | Path, error: type[ScenarioError] = ScenarioError) -> d
         raise error(str(path), [("(file)", f"not valid TOML: {exc}")]) from None
 
 
+def read_signing_key(path: str | Path) -> bytes:
+    """The MAVLink 2 signing key in file ``path``: exactly 32 raw bytes, else ValueError."""
+    try:
+        key = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise ValueError(f"no such file {str(path)!r}") from None
+    except OSError as exc:
+        raise ValueError(f"cannot read {str(path)!r}: {exc.strerror}") from None
+    if len(key) != SIGNING_KEY_BYTES:
+        raise ValueError(
+            f"{str(path)!r} holds {len(key)} bytes, a signing key is {SIGNING_KEY_BYTES}"
+        )
+    return key
+
+
+def _resolve_signing_keys(scenario: Scenario, base: Path, source: str) -> Scenario:
+    problems = []
+    vessels = []
+    for index, vessel in enumerate(scenario.vessels):
+        if vessel.signing_key is not None:
+            key_path = base / vessel.signing_key
+            try:
+                read_signing_key(key_path)
+            except ValueError as exc:
+                problems.append((f"vessels[{index}].signing_key", str(exc)))
+            vessel = vessel.model_copy(update={"signing_key": str(key_path.resolve())})
+        vessels.append(vessel)
+    if problems:
+        raise ScenarioError(source, problems)
+    return scenario.model_copy(update={"vessels": vessels})
+
+
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file; raise ScenarioError naming the file and the keys."""
-    return parse_scenario(read_toml(path), source=str(path))
+    """Read and validate a scenario TOML file; raise ScenarioError naming the file and the keys.
+
+    Signing-key paths are resolved against the file's directory, checked (32 bytes), and come
+    back absolute.
+    """
+    scenario = parse_scenario(read_toml(path), source=str(path))
+    return _resolve_signing_keys(scenario, Path(path).parent, str(path))
