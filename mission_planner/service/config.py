@@ -29,6 +29,7 @@ from protocol.scenario import (
     Table,
     ZenohTable,
     check_unique,
+    read_signing_key,
     read_toml,
     validation_problems,
 )
@@ -160,8 +161,10 @@ def parse_config(
     for index, vessel in enumerate(config.vessels):
         if vessel.signing_key is not None:
             key_path = (base / vessel.signing_key).resolve()
-            if not key_path.is_file():
-                problems.append((f"vessels[{index}].signing_key", f"no such file: {key_path}"))
+            try:
+                read_signing_key(key_path)
+            except ValueError as exc:
+                problems.append((f"vessels[{index}].signing_key", str(exc)))
             vessel = vessel.model_copy(update={"signing_key": str(key_path)})
         vessels.append(vessel)
     if problems:
