@@ -183,8 +183,13 @@ class Ekf(Table):
 
 
 class ZenohTable(Table):
-    """[zenoh]: the session the tools open: namespace prefix and endpoints."""
+    """[zenoh]: the session the tools open: namespace prefix, mode and endpoints.
 
+    A ``peer`` that other processes should reach must listen; a ``client`` reaches everything
+    through the peer or router it connects to.
+    """
+
+    mode: Literal["peer", "client"] = "peer"
     namespace: str = Field(
         default=DEFAULT_NAMESPACE, pattern=r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$"
     )
