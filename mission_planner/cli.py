@@ -16,7 +16,6 @@ from typing import TYPE_CHECKING, Annotated
 import numpy as np
 import typer
 from rich.console import Console
-from rich.table import Table
 
 from protocol.scenario import ScenarioError, load_scenario
 
@@ -171,42 +170,149 @@ def plan_command(
 def _print_plan(
     plan: FormationPlan, result: FormationResult, starts: np.ndarray, written: list[Path]
 ) -> None:
+    from mission_planner.views import plan_view
+
     console = Console(highlight=False)
-    slots = Table(title="Slots", title_justify="left")
-    for column in ("vessel", "from (E, N) m", "slot (E, N) m", "lat", "lon", "travel m"):
-        slots.add_column(column, justify="left" if column == "vessel" else "right")
-    for slot, start in zip(plan.slots, starts, strict=True):
-        slots.add_row(
-            slot.vessel,
-            f"{start[0]:.2f}, {start[1]:.2f}",
-            f"{slot.east:.2f}, {slot.north:.2f}",
-            f"{slot.lat:.7f}",
-            f"{slot.lon:.7f}",
-            f"{slot.travel:.1f}",
-        )
-    console.print(slots)
-    bounds = Table(title="Targets", title_justify="left")
-    for column in ("target", "(E, N, depth) m", "CRLB RMSE m"):
-        bounds.add_column(column, justify="left" if column == "target" else "right")
-    for target in plan.targets:
-        crlb_text = "inf" if target.crlb_rmse is None else f"{target.crlb_rmse:.4f}"
-        bounds.add_row(
-            target.id, f"{target.east:.1f}, {target.north:.1f}, {target.depth:.1f}", crlb_text
-        )
-    console.print(bounds)
-
-    def objective_text(value: float) -> str:
-        return f"{value:.4f}" if np.isfinite(value) else "-inf"
-
     console.print(
-        f"F = {objective_text(result.objective)} (from {objective_text(result.start_objective)} "
-        f"at the start), criterion {result.criterion}, method {result.method}, "
-        f"{result.n_starts} local solve(s), {result.elapsed_s:.3f} s"
+        plan_view(
+            plan,
+            {slot.vessel: tuple(start) for slot, start in zip(plan.slots, starts, strict=True)},
+        )
     )
+    console.print(f"{result.n_starts} local solve(s), {result.elapsed_s:.3f} s")
     if result.max_violation > 0.0:
         console.print(f"constraint violation: {result.max_violation:.3f} m")
     for path in written:
         console.print(f"wrote {path}")
+
+
+ConnectOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--connect", metavar="ENDPOINT", help="zenoh endpoint to connect to (repeatable)."
+    ),
+]
+ListenOption = Annotated[
+    list[str] | None,
+    typer.Option("--listen", metavar="ENDPOINT", help="zenoh endpoint to listen on (repeatable)."),
+]
+NamespaceOption = Annotated[
+    str, typer.Option("--namespace", help="Key namespace prefix of the deployment.")
+]
+
+
+def _operator_session(connect: list[str] | None, listen: list[str] | None):
+    from mission_planner.service.bus import open_session
+
+    # A client reaches the daemon through whatever peer or router it connects to; with --listen
+    # it becomes a peer that the daemon can reach directly.
+    return open_session(
+        mode="peer" if listen else "client", listen=listen or (), connect=connect or ()
+    )
+
+
+@app.command("status")
+def status_command(
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the status as one JSON object.")
+    ] = False,
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    namespace: NamespaceOption = "auvloc",
+    timeout: Annotated[
+        float, typer.Option("--timeout", help="Seconds to wait for the daemon.")
+    ] = 3.0,
+) -> None:
+    """Ask the planner daemon for vessels, targets, the current plan and rejected input."""
+    from mission_planner.service.bus import BusError, ask_status
+    from mission_planner.views import status_view
+
+    try:
+        with _operator_session(connect, listen) as session:
+            status = ask_status(session, namespace, timeout_s=timeout)
+    except BusError as exc:
+        raise fail(str(exc), 1) from None
+    if as_json:
+        sys.stdout.write(status.model_dump_json(by_alias=True) + "\n")
+        return
+    Console(highlight=False).print(status_view(status))
+
+
+@app.command("replan")
+def replan_command(
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the new plan as one JSON object.")
+    ] = False,
+    reason: Annotated[
+        str, typer.Option("--reason", help="Why, for the plan log.")
+    ] = "operator request",
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Plan, but upload nothing.")] = False,
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    namespace: NamespaceOption = "auvloc",
+    timeout: Annotated[
+        float, typer.Option("--timeout", help="Seconds to wait for the plan.")
+    ] = 30.0,
+) -> None:
+    """Ask the planner daemon to replan now and print the new formation."""
+    from pydantic import ValidationError
+
+    from mission_planner.service.bus import BusError, ask_replan
+    from mission_planner.views import plan_view
+    from protocol.messages import ReplanRequest
+
+    try:
+        request = ReplanRequest(reason=reason, dry_run=dry_run)
+    except ValidationError as exc:
+        raise fail(f"--reason: {exc.errors()[0]['msg']}") from None
+    try:
+        with _operator_session(connect, listen) as session:
+            plan = ask_replan(session, namespace, request, timeout_s=timeout)
+    except BusError as exc:
+        raise fail(str(exc), 1) from None
+    if as_json:
+        sys.stdout.write(plan.model_dump_json(by_alias=True) + "\n")
+        return
+    Console(highlight=False).print(plan_view(plan))
+
+
+@app.command("watch")
+def watch_command(
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    namespace: NamespaceOption = "auvloc",
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="Stop after this many seconds.")
+    ] = None,
+    interval: Annotated[float, typer.Option("--interval", help="Seconds between updates.")] = 1.0,
+) -> None:
+    """A live view of the planner's status (Ctrl-C to leave)."""
+    import time
+
+    from rich.live import Live
+    from rich.text import Text
+
+    from mission_planner.service.bus import BusError, ask_status
+    from mission_planner.views import status_view
+
+    deadline = None if duration is None else time.monotonic() + duration
+    try:
+        with (
+            _operator_session(connect, listen) as session,
+            Live(Text("waiting for the planner..."), refresh_per_second=4, transient=False) as live,
+        ):
+            while deadline is None or time.monotonic() < deadline:
+                try:
+                    live.update(
+                        status_view(ask_status(session, namespace, timeout_s=max(interval, 1.0)))
+                    )
+                except BusError as exc:
+                    live.update(Text(str(exc)))
+                time.sleep(interval)
+    except BusError as exc:
+        raise fail(str(exc), 1) from None
+    except KeyboardInterrupt:
+        return
 
 
 def main() -> None:

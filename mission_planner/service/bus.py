@@ -1,0 +1,104 @@
+"""The operator's side of the bus: open a session, ask the daemon for its status or a replan.
+
+Every call is bounded by a timeout and raises :class:`BusError` with a message that says what to
+check, so that the CLI answers within a few seconds when no daemon is there.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+
+import zenoh
+
+from protocol import keys
+from protocol.messages import (
+    ENCODING,
+    DecodeError,
+    FormationPlan,
+    PlannerStatus,
+    ReplanError,
+    ReplanRequest,
+    decode,
+    encode,
+)
+from protocol.zenoh_config import DEFAULT_ENDPOINT, zenoh_config
+
+__all__ = ["BusError", "ask_replan", "ask_status", "open_session"]
+
+
+class BusError(RuntimeError):
+    """The bus or the daemon did not answer as expected; the message says what to check."""
+
+
+@contextmanager
+def open_session(
+    *, mode: str = "client", listen: Sequence[str] = (), connect: Sequence[str] = ()
+) -> Iterator[zenoh.Session]:
+    """A zenoh session (scouting off), closed on exit; BusError if it cannot be opened.
+
+    A client with no endpoint connects to the default one (:data:`DEFAULT_ENDPOINT`).
+    """
+    if mode == "client" and not connect:
+        connect = [DEFAULT_ENDPOINT]
+    try:
+        conf = zenoh_config(mode=mode, listen=listen, connect=connect)  # type: ignore[arg-type]
+        session = zenoh.open(conf)
+    except (ValueError, zenoh.ZError) as exc:
+        where = ", ".join([*connect, *listen]) or "no endpoint"
+        reason = str(exc).split(" at /")[0]  # zenoh appends its Rust source location
+        raise BusError(f"cannot open a zenoh {mode} session at {where}: {reason}") from None
+    with session:
+        yield session
+
+
+def _replies(session: zenoh.Session, key: str, payload: bytes | None, timeout_s: float) -> list:
+    replies = list(
+        session.get(
+            key,
+            payload=payload,
+            encoding=zenoh.Encoding(ENCODING) if payload is not None else None,
+            timeout=timeout_s,
+        )
+    )
+    if not replies:
+        raise BusError(
+            f"no planner daemon answered on {key} within {timeout_s:g} s "
+            "(is `mission-planner serve` running, and reachable through --connect?)"
+        )
+    return replies
+
+
+def ask_status(session: zenoh.Session, namespace: str, *, timeout_s: float = 3.0) -> PlannerStatus:
+    """The daemon's PlannerStatus; BusError when none answers within ``timeout_s``."""
+    key = keys.planner_status(namespace)
+    reply = _replies(session, key, None, timeout_s)[0]
+    if reply.ok is None:
+        raise BusError(f"the planner refused the status query: {reply.err.payload.to_bytes()!r}")
+    try:
+        return decode(PlannerStatus, reply.ok.payload.to_bytes())
+    except DecodeError as exc:
+        raise BusError(f"the planner's status does not decode: {exc}") from None
+
+
+def ask_replan(
+    session: zenoh.Session,
+    namespace: str,
+    request: ReplanRequest,
+    *,
+    timeout_s: float = 30.0,
+) -> FormationPlan:
+    """Ask the daemon to replan now; the new FormationPlan, BusError with the daemon's reason."""
+    key = keys.planner_replan(namespace)
+    reply = _replies(session, key, encode(request), timeout_s)[0]
+    if reply.ok is None:
+        raw = reply.err.payload.to_bytes()
+        try:
+            reason = decode(ReplanError, raw).error
+        except DecodeError:
+            reason = raw.decode(errors="replace")
+        raise BusError(f"the planner did not replan: {reason}")
+    try:
+        return decode(FormationPlan, reply.ok.payload.to_bytes())
+    except DecodeError as exc:
+        raise BusError(f"the planner's plan does not decode: {exc}") from None

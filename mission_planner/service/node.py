@@ -1,0 +1,175 @@
+"""The planner daemon on the zenoh bus: the thin adapter between a session and PlannerDaemon.
+
+- Estimates: a subscriber on ``{ns}/targets/*/estimate`` whose callback only copies the payload into
+  a bounded queue (zenoh's rule: nothing blocks, nothing calls zenoh inside a callback); one ingest
+  thread hands them to the daemon. A full queue counts as rejected input (cause ``overload``).
+- Queryables ``{ns}/planner/status`` and ``{ns}/planner/replan``: their callbacks queue the Query;
+  one thread answers status, another replans (which may take a while), each on the queryable's
+  concrete key, each Query released as soon as it is answered.
+- Publications: every new FormationPlan on ``{ns}/planner/plan``, PlannerStatus on
+  ``{ns}/planner/status`` once per ``status_period_s``; a liveliness token ``{ns}/alive/planner/{name}``.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import zenoh
+
+from mission_planner.service.daemon import PlannerDaemon
+from protocol import keys
+from protocol.messages import (
+    ENCODING,
+    DecodeError,
+    FormationPlan,
+    ReplanError,
+    ReplanRequest,
+    decode,
+    encode,
+)
+
+__all__ = ["REPLAN_TIMEOUT_S", "PlannerNode"]
+
+log = logging.getLogger("auvloc.planner.zenoh")
+
+REPLAN_TIMEOUT_S = 20.0
+_POLL_S = 0.1
+
+
+class PlannerNode:
+    """Serve ``daemon`` on ``session`` until :meth:`close`; use as a context manager."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        daemon: PlannerDaemon,
+        *,
+        namespace: str,
+        name: str = "planner",
+        status_period_s: float = 1.0,
+        inbox_capacity: int = 100_000,
+    ) -> None:
+        self._session = session
+        self._daemon = daemon
+        self._namespace = namespace
+        self._status_period_s = status_period_s
+        self._stop = threading.Event()
+        self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=inbox_capacity)
+        self._status_queries: queue.Queue[zenoh.Query] = queue.Queue()
+        self._replan_queries: queue.Queue[zenoh.Query] = queue.Queue()
+        self._encoding = zenoh.Encoding(ENCODING)
+        self._plan_publisher = session.declare_publisher(keys.planner_plan(namespace))
+        self._status_publisher = session.declare_publisher(keys.planner_status(namespace))
+        self._subscriber = session.declare_subscriber(
+            keys.target_estimates_all(namespace), self._on_estimate
+        )
+        self._status_queryable = session.declare_queryable(
+            keys.planner_status(namespace), self._status_queries.put_nowait
+        )
+        self._replan_queryable = session.declare_queryable(
+            keys.planner_replan(namespace), self._replan_queries.put_nowait
+        )
+        self._token = session.liveliness().declare_token(keys.alive(namespace, "planner", name))
+        self._threads = [
+            threading.Thread(target=self._ingest, name="planner-ingest", daemon=True),
+            threading.Thread(target=self._serve_status, name="planner-status", daemon=True),
+            threading.Thread(target=self._serve_replans, name="planner-replan", daemon=True),
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    def __enter__(self) -> PlannerNode:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def publish_plan(self, plan: FormationPlan) -> None:
+        """Publish a new plan (called by the daemon's loop thread, never from a zenoh callback)."""
+        self._plan_publisher.put(encode(plan), encoding=self._encoding)
+
+    def close(self) -> None:
+        """Stop the threads and undeclare everything (idempotent)."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(REPLAN_TIMEOUT_S + 5.0)
+        for entity in (
+            self._token,
+            self._subscriber,
+            self._status_queryable,
+            self._replan_queryable,
+            self._plan_publisher,
+            self._status_publisher,
+        ):
+            entity.undeclare()
+        for pending in (self._status_queries, self._replan_queries):
+            while not pending.empty():
+                with pending.get_nowait() as query:
+                    query.reply_err(encode(ReplanError(error="the planner is shutting down")))
+
+    # Callbacks: copy and queue, nothing else ---------------------------------------------------
+
+    def _on_estimate(self, sample: zenoh.Sample) -> None:
+        try:
+            self._inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
+        except queue.Full:
+            self._daemon.rejected.reject("overload", "estimate inbox full; payload dropped")
+
+    # Threads -----------------------------------------------------------------------------------
+
+    def _ingest(self) -> None:
+        while not self._stop.is_set():
+            try:
+                key, payload = self._inbox.get(timeout=_POLL_S)
+            except queue.Empty:
+                continue
+            self._daemon.ingest_estimate(key, payload)
+
+    @contextmanager
+    def _next_query(
+        self, pending: queue.Queue[zenoh.Query], timeout_s: float
+    ) -> Iterator[zenoh.Query | None]:
+        try:
+            query = pending.get(timeout=timeout_s)
+        except queue.Empty:
+            yield None
+            return
+        with query:
+            yield query
+
+    def _serve_status(self) -> None:
+        key = keys.planner_status(self._namespace)
+        next_publication = time.monotonic()
+        while not self._stop.is_set():
+            wait_s = min(_POLL_S, max(next_publication - time.monotonic(), 0.0))
+            with self._next_query(self._status_queries, wait_s) as query:
+                if query is not None:
+                    query.reply(key, encode(self._daemon.status()), encoding=self._encoding)
+            if time.monotonic() >= next_publication:
+                self._status_publisher.put(encode(self._daemon.status()), encoding=self._encoding)
+                next_publication = time.monotonic() + self._status_period_s
+
+    def _serve_replans(self) -> None:
+        key = keys.planner_replan(self._namespace)
+        while not self._stop.is_set():
+            with self._next_query(self._replan_queries, _POLL_S) as query:
+                if query is None:
+                    continue
+                try:
+                    raw = b"" if query.payload is None else query.payload.to_bytes()
+                    request = decode(ReplanRequest, raw) if raw else ReplanRequest()
+                except DecodeError as exc:
+                    query.reply_err(encode(ReplanError(error=f"bad replan request: {exc}")))
+                    continue
+                answer = self._daemon.request_replan(request, timeout_s=REPLAN_TIMEOUT_S)
+                if isinstance(answer, ReplanError):
+                    query.reply_err(encode(answer), encoding=self._encoding)
+                else:
+                    query.reply(key, encode(answer), encoding=self._encoding)

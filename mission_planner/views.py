@@ -1,0 +1,118 @@
+"""Terminal views (rich) of plans and of the planner's status, shared by plan, replan, status
+and watch."""
+
+from __future__ import annotations
+
+from rich.console import Group
+from rich.table import Table
+from rich.text import Text
+
+from protocol.messages import FormationPlan, PlannerStatus
+
+__all__ = ["objective_text", "plan_view", "status_view"]
+
+
+def objective_text(value: float | None) -> str:
+    """F to four decimals, or -inf."""
+    return "-inf" if value is None else f"{value:.4f}"
+
+
+def _number(value: float | None, digits: int = 1) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def plan_view(plan: FormationPlan, starts: dict[str, tuple[float, float]] | None = None) -> Group:
+    """The slots and targets of a plan, and its F."""
+    slots = Table(title="Slots", title_justify="left")
+    columns = ["vessel", *(["from (E, N) m"] if starts else []), "slot (E, N) m", "lat", "lon"]
+    for column in [*columns, "travel m"]:
+        slots.add_column(column, justify="left" if column == "vessel" else "right")
+    for slot in plan.slots:
+        start = (
+            [] if not starts else [f"{starts[slot.vessel][0]:.2f}, {starts[slot.vessel][1]:.2f}"]
+        )
+        slots.add_row(
+            slot.vessel,
+            *start,
+            f"{slot.east:.2f}, {slot.north:.2f}",
+            f"{slot.lat:.7f}",
+            f"{slot.lon:.7f}",
+            f"{slot.travel:.1f}",
+        )
+    bounds = Table(title="Targets", title_justify="left")
+    for column in ("target", "(E, N, depth) m", "CRLB RMSE m"):
+        bounds.add_column(column, justify="left" if column == "target" else "right")
+    for target in plan.targets:
+        bounds.add_row(
+            target.id,
+            f"{target.east:.1f}, {target.north:.1f}, {target.depth:.1f}",
+            "inf" if target.crlb_rmse is None else f"{target.crlb_rmse:.4f}",
+        )
+    summary = Text(
+        f"plan {plan.plan_id}: F = {objective_text(plan.objective)} "
+        f"(from {objective_text(plan.objective_before)}), criterion {plan.criterion}, "
+        f"method {plan.method}" + (f", {plan.reason}" if plan.reason else "")
+    )
+    return Group(slots, bounds, summary)
+
+
+def status_view(status: PlannerStatus) -> Group:
+    """Vessels, targets, the current plan and rejected input."""
+    vessels = Table(title=f"Vessels (planner {status.state})", title_justify="left")
+    for column in (
+        "vessel",
+        "link",
+        "mode",
+        "position (E, N) m",
+        "slot (E, N) m",
+        "to slot m",
+        "mission",
+        "last error",
+    ):
+        vessels.add_column(
+            column,
+            justify="left"
+            if column in ("vessel", "link", "mode", "mission", "last error")
+            else "right",
+        )
+    for vessel in status.vessels:
+        position = "-" if vessel.east is None else f"{vessel.east:.1f}, {vessel.north:.1f}"
+        slot = (
+            "-" if vessel.slot_east is None else f"{vessel.slot_east:.1f}, {vessel.slot_north:.1f}"
+        )
+        vessels.add_row(
+            vessel.vessel,
+            vessel.online,
+            vessel.mode or "-",
+            position,
+            slot,
+            _number(vessel.distance_to_slot),
+            vessel.mission,
+            vessel.last_error or "",
+        )
+    targets = Table(title="Targets", title_justify="left")
+    for column in ("target", "estimate (E, N) m", "age s", "CRLB RMSE m"):
+        targets.add_column(column, justify="left" if column == "target" else "right")
+    for target in status.targets:
+        estimate = "-" if target.east is None else f"{target.east:.1f}, {target.north:.1f}"
+        targets.add_row(
+            target.target, estimate, _number(target.age_s), _number(target.crlb_rmse, 3)
+        )
+    plan = status.plan
+    plan_line = (
+        "no plan yet"
+        if plan is None
+        else f"plan {plan.plan_id}: F = {objective_text(plan.objective)}, {plan.reason}"
+    )
+    causes = ", ".join(
+        f"{cause} {count}" for cause, count in sorted(status.rejected.by_cause.items())
+    )
+    return Group(
+        vessels,
+        targets,
+        Text(plan_line),
+        Text(
+            f"replans {status.replans}, uploads {status.uploads}, rejected input "
+            f"{status.rejected.total}" + (f" ({causes})" if causes else "")
+        ),
+    )
