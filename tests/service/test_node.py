@@ -1,0 +1,122 @@
+"""The planner daemon on zenoh (loopback, multicast off) and the operator commands against it."""
+
+import json
+import socket
+import time
+
+import pytest
+import zenoh
+from typer.testing import CliRunner
+
+from mission_planner.cli import app
+from mission_planner.service.daemon import PlannerDaemon
+from mission_planner.service.node import PlannerNode
+from mission_planner.service.planlog import PlanLog
+from protocol import keys
+from protocol.messages import FormationPlan, decode
+from protocol.zenoh_config import zenoh_config
+
+from .fakes import TARGETS, estimate_payload, fleet, make_config, wait_until
+
+
+def free_port():
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.fixture
+def planner_on_bus(tmp_path):
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    vessels = fleet()
+    log = PlanLog(tmp_path / "plans.sqlite")
+    with zenoh.open(zenoh_config(mode="peer", listen=[endpoint])) as session:
+        nodes = []
+        daemon = PlannerDaemon(
+            make_config(), vessels, log, publish_plan=lambda plan: nodes[0].publish_plan(plan)
+        )
+        with PlannerNode(session, daemon, namespace="auvloc", status_period_s=0.2) as node:
+            nodes.append(node)
+            daemon.start()
+            yield endpoint, daemon, vessels
+            daemon.stop(5.0)
+    log.close()
+
+
+def cli(*arguments):
+    return CliRunner().invoke(app, list(arguments))
+
+
+def test_estimates_over_zenoh_give_a_published_plan_and_status(planner_on_bus):
+    endpoint, _, vessels = planner_on_bus
+    plans = []
+    with zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as session:
+        session.declare_subscriber(
+            keys.planner_plan("auvloc"), lambda s: plans.append(s.payload.to_bytes())
+        )
+        tokens = [
+            str(r.ok.key_expr)
+            for r in session.liveliness().get(keys.alive_all("auvloc"), timeout=2.0)
+            if r.ok
+        ]
+        assert tokens == ["auvloc/alive/planner/planner"]
+        time.sleep(0.3)
+        for target, (east, north) in TARGETS.items():
+            session.put(*estimate_payload(target, east, north))
+        session.put("auvloc/targets/auv1/estimate", b"not json")
+        assert wait_until(lambda: plans, timeout_s=15.0)
+    plan = decode(FormationPlan, plans[0])
+    assert plan.reason == "first plan"
+    assert wait_until(lambda: all(v.uploads for v in vessels.values()))
+
+    result = cli("status", "--json", "--connect", endpoint)
+    assert result.exit_code == 0, result.stderr
+    status = json.loads(result.stdout)
+    assert {"vessels", "targets", "plan", "rejected"} <= set(status)
+    assert status["plan"]["plan_id"] == plan.plan_id
+    assert status["rejected"] == {"total": 1, "by_cause": {"not_json": 1}}
+    assert [v["vessel"] for v in status["vessels"]] == ["asv1", "asv2", "asv3"]
+    assert all(v["online"] == "online" and v["slot_east"] is not None for v in status["vessels"])
+
+    table = cli("status", "--connect", endpoint)
+    assert table.exit_code == 0
+    for text in ("asv1", "auv3", plan.plan_id, "not_json 1"):
+        assert text in table.stdout
+
+
+def test_replan_over_zenoh_and_dry_run(planner_on_bus):
+    endpoint, daemon, vessels = planner_on_bus
+    for target, (east, north) in TARGETS.items():
+        daemon.ingest_estimate(*estimate_payload(target, east, north))
+    assert wait_until(lambda: daemon.status().plan is not None)
+    first = daemon.status().plan.plan_id
+    dry = cli("replan", "--json", "--dry-run", "--reason", "what if", "--connect", endpoint)
+    assert dry.exit_code == 0, dry.stderr
+    assert json.loads(dry.stdout)["reason"] == "operator: what if (dry run)"
+    assert daemon.status().plan.plan_id == first
+    real = cli("replan", "--connect", endpoint)
+    assert real.exit_code == 0, real.stderr
+    assert "operator: operator request" in real.stdout
+    assert wait_until(lambda: all(len(v.uploads) == 2 for v in vessels.values()))
+
+
+def test_replan_refused_by_the_daemon_names_the_reason(planner_on_bus):
+    endpoint, _, _ = planner_on_bus
+    result = cli("replan", "--connect", endpoint, "--timeout", "5")
+    assert result.exit_code == 1
+    assert "the planner did not replan: no estimate of auv1, auv2, auv3" in result.stderr
+
+
+def test_status_without_a_daemon_fails_within_seconds():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(zenoh_config(mode="peer", listen=[endpoint])):
+        result = cli("status", "--connect", endpoint, "--timeout", "1")
+    assert result.exit_code == 1
+    assert "no planner daemon answered on auvloc/planner/status within 1 s" in result.stderr
+
+
+def test_status_with_nothing_listening_fails_at_once():
+    result = cli("status", "--connect", f"tcp/127.0.0.1:{free_port()}")
+    assert result.exit_code == 1
+    assert "cannot open a zenoh client session" in result.stderr
