@@ -121,12 +121,15 @@ def run_command(
         scenario = load_scenario(scenario_path)
     except ScenarioError as exc:
         raise _fail(str(exc)) from None
+    mode = scenario.zenoh.mode
     connect_endpoints = connect or scenario.zenoh.connect
     listen_endpoints = listen or scenario.zenoh.listen
-    if not listen_endpoints and not connect_endpoints:
-        listen_endpoints = [DEFAULT_ENDPOINT]
+    if mode == "peer" and not listen_endpoints and not connect_endpoints:
+        listen_endpoints = [DEFAULT_ENDPOINT]  # the embedded session the other tools connect to
+    if mode == "client" and not connect_endpoints:
+        connect_endpoints = [DEFAULT_ENDPOINT]
     try:
-        conf = zenoh_config(mode="peer", listen=listen_endpoints, connect=connect_endpoints)
+        conf = zenoh_config(mode=mode, listen=listen_endpoints, connect=connect_endpoints)
     except ValueError as exc:
         raise _fail(f"--listen/--connect: {exc}") from None
     world = World(scenario, seed=seed)
@@ -146,7 +149,8 @@ def run_command(
             try:
                 session = stack.enter_context(zenoh.open(conf))
             except zenoh.ZError as exc:
-                raise _fail(f"zenoh: cannot open the session: {exc}", RUN_FAILED) from None
+                reason = str(exc).split(" at /")[0]  # zenoh appends its Rust source location
+                raise _fail(f"zenoh: cannot open a {mode} session: {reason}", RUN_FAILED) from None
             stack.enter_context(
                 session.liveliness().declare_token(keys.alive(namespace, "sim", "mission-sim"))
             )
