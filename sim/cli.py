@@ -1,0 +1,327 @@
+"""`mission-sim`: the simulator's command line."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from protocol.scenario import Scenario, ScenarioError, load_scenario
+from sim.montecarlo import (
+    NEES_DOF,
+    Comparison,
+    Formation,
+    FormationStats,
+    Study,
+    compare,
+    random_formations,
+    run_formation,
+    study_from_scenario,
+)
+
+app = typer.Typer(
+    name="mission-sim",
+    help="Simulate surface vessels, acoustic ranging and the AUV tracker, with no hardware.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+@app.callback()
+def _commands() -> None:
+    """Simulate surface vessels, acoustic ranging and the AUV tracker, with no hardware."""
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+# --- mission-sim montecarlo ---------------------------------------------------------------------
+
+PLANNER_TIMEOUT_S = 600.0
+"""How long `mission-planner plan` may take for one formation before the study gives up."""
+
+
+class _Slot(BaseModel):
+    """One vessel's place in a formation, ENU metres (the planner's JSON carries more: ignored)."""
+
+    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
+
+    vessel: str | None = None
+    east: float
+    north: float
+
+
+class _PlannedFormation(BaseModel):
+    """A formation as `mission-planner plan --json` prints it, or as a --formations file lists it."""
+
+    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
+
+    name: str = Field(default="", pattern=r"^[A-Za-z0-9_.\-]*$", max_length=64)
+    slots: list[_Slot] = Field(min_length=1)
+
+    def positions(self) -> np.ndarray:
+        """The slots' (east, north), shape (n, 2), metres."""
+        return np.array([[slot.east, slot.north] for slot in self.slots])
+
+
+class _StudyInputError(Exception):
+    """An input the study cannot use (exit 2), its message naming the file and the key."""
+
+
+def _planner_formation(scenario_path: Path, method: str) -> np.ndarray:
+    """The slots of `mission-planner plan SCENARIO --method METHOD --json`, run as its own program."""
+    command = [sys.executable, "-m", "mission_planner", "plan", str(scenario_path)]
+    command += ["--method", method, "--json"]
+    try:
+        done = subprocess.run(
+            command, capture_output=True, text=True, timeout=PLANNER_TIMEOUT_S, check=False
+        )
+    except subprocess.TimeoutExpired:
+        raise RuntimeError(
+            f"`mission-planner plan --method {method}` took more than {PLANNER_TIMEOUT_S:g} s"
+        ) from None
+    if done.returncode != 0:
+        raise RuntimeError(
+            f"`mission-planner plan --method {method}` failed (exit {done.returncode}): "
+            f"{done.stderr.strip() or done.stdout.strip()}"
+        )
+    try:
+        return _PlannedFormation.model_validate_json(done.stdout).positions()
+    except ValidationError as exc:
+        raise RuntimeError(
+            f"`mission-planner plan --method {method} --json` printed no formation: {exc}"
+        ) from None
+
+
+def _file_formations(path: Path) -> list[tuple[str, np.ndarray]]:
+    """(name, positions) of every formation in a --formations JSON file (a list of formations)."""
+    try:
+        entries = TypeAdapter(list[_PlannedFormation]).validate_json(path.read_bytes())
+    except OSError as exc:
+        raise _StudyInputError(f"{path}: cannot read: {exc.strerror}") from None
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{path}: [{']['.join(str(p) for p in error['loc'])}]: {error['msg']}"
+            for error in exc.errors()
+        )
+        raise _StudyInputError(problems) from None
+    names = [entry.name or f"formation-{index + 1}" for index, entry in enumerate(entries)]
+    for index, name in enumerate(names):
+        if names.index(name) != index:
+            raise _StudyInputError(f"{path}: [{index}].name: duplicate name {name!r}")
+    return [(name, entry.positions()) for name, entry in zip(names, entries, strict=True)]
+
+
+def _stats_json(stats: FormationStats) -> dict[str, Any]:
+    return {
+        "name": stats.name,
+        "objective": stats.objective,
+        "mean_error": stats.mean_error,
+        "rmse": stats.rmse,
+        "crlb_rmse": stats.crlb_rmse,
+        "nees": stats.nees,
+        "nees_bounds": list(stats.nees_bounds),
+        "nis": stats.nis,
+        "nis_bounds": list(stats.nis_bounds),
+        "vessels": stats.vessels_en.tolist(),
+        "elapsed_s": stats.elapsed_s,
+        "per_target": [asdict(target) for target in stats.per_target],
+    }
+
+
+def _json_safe(value: Any) -> Any:
+    """The value with every non-finite float as None (null): JSON has no NaN."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _json_safe(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(item) for item in value]
+    return value
+
+
+def _inside(value: float, bounds: tuple[float, float]) -> str:
+    return f"{value:.3f}" if bounds[0] <= value <= bounds[1] else f"[red]{value:.3f}[/red]"
+
+
+def _print_table(
+    console: Console,
+    results: list[FormationStats],
+    comparison: Comparison | None,
+    elapsed_s: float,
+) -> None:
+    table = Table(title="Monte Carlo EKF study (errors in metres; NEES: 2-dof position)")
+    for column in (
+        "formation",
+        "F",
+        "mean error",
+        "final RMSE",
+        "CRLB",
+        "RMSE/CRLB",
+        "NEES",
+        "NIS",
+    ):
+        table.add_column(column, justify="left" if column == "formation" else "right")
+    for stats in results:
+        table.add_row(
+            stats.name,
+            f"{stats.objective:.4f}",
+            f"{stats.mean_error:.4f}",
+            f"{stats.rmse:.4f}",
+            f"{stats.crlb_rmse:.4f}",
+            f"{stats.rmse / stats.crlb_rmse:.3f}",
+            _inside(stats.nees, stats.nees_bounds),
+            _inside(stats.nis, stats.nis_bounds),
+        )
+    console.print(table)
+    first = results[0]
+    console.print(
+        f"NEES 95 % bounds {first.nees_bounds[0]:.3f}-{first.nees_bounds[1]:.3f}, "
+        f"NIS {first.nis_bounds[0]:.3f}-{first.nis_bounds[1]:.3f}; {elapsed_s:.1f} s in all"
+    )
+    if comparison is not None:
+        paper = (
+            ""
+            if comparison.paper_mean_error is None
+            else f", paper {comparison.paper_mean_error:.4f} m"
+        )
+        console.print(
+            f"mean error: optimal {comparison.optimal_mean_error:.4f} m{paper}, "
+            f"random average {comparison.random_average_error:.4f} m; the optimal formation beats "
+            f"{comparison.optimal_beats} of {comparison.random_count} random formations"
+        )
+
+
+def _formations(
+    scenario_path: Path,
+    scenario: Scenario,
+    study: Study,
+    formations_file: Path | None,
+    random_count: int,
+) -> list[Formation]:
+    """The planner's optimal and paper-method formations (or the file's), then the random ones."""
+    if formations_file is None:
+        named = [
+            (name, _planner_formation(scenario_path, method))
+            for name, method in (("optimal", "global"), ("paper", "paper"))
+        ]
+    else:
+        named = _file_formations(formations_file)
+    formations = []
+    for name, positions in named:
+        try:
+            formations.append(Formation(name, positions))
+        except ValueError as exc:
+            source = "mission-planner" if formations_file is None else str(formations_file)
+            raise _StudyInputError(f"{source}: {exc}") from None
+    return formations + random_formations(
+        random_count,
+        len(scenario.vessels),
+        study,
+        area=scenario.area_polygon,
+        rng=study.generator("formations"),
+    )
+
+
+def _run_with_progress(study: Study, formations: list[Formation]) -> list[FormationStats]:
+    """Every formation in turn, with a progress bar on stderr when it is a terminal."""
+    console = Console(stderr=True)
+    progress = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+        disable=not console.is_terminal,
+    )
+    with progress:
+        task = progress.add_task("montecarlo", total=len(study.times_s) * len(formations))
+        results = []
+        for formation in formations:
+            progress.update(task, description=f"{formation.name} x {study.runs} runs")
+            results.append(run_formation(study, formation, on_round=lambda: progress.advance(task)))
+    return results
+
+
+@app.command("montecarlo")
+def montecarlo(
+    scenario_path: Annotated[Path, typer.Argument(metavar="SCENARIO", help="Scenario TOML file.")],
+    runs: Annotated[int, typer.Option(min=1, help="Monte Carlo runs per formation.")] = 200,
+    duration: Annotated[
+        float, typer.Option(help="Seconds of ranging per run: pings every [sim].ping_interval.")
+    ] = 1000.0,
+    random_count: Annotated[
+        int, typer.Option("--random-formations", min=0, help="Random formations to compare.")
+    ] = 10,
+    seed: Annotated[
+        int, typer.Option(min=0, help="Seed of the noise and the random formations.")
+    ] = 0,
+    formations_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--formations",
+            help="JSON list of named formations ({name, slots: [{east, north}]}) to run instead "
+            "of the planner's optimal and paper-method formations.",
+        ),
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    plot: Annotated[Path | None, typer.Option(help="Write the figures to this PNG.")] = None,
+) -> None:
+    """The paper's Section 5 study: EKF error, CRLB, NEES and NIS of static formations.
+
+    The optimal and paper-method formations come from `mission-planner plan --json`, run as its own
+    program; the random ones are drawn uniformly in [planner].area (or around the targets).
+    """
+    started = time.perf_counter()
+    try:
+        scenario = load_scenario(scenario_path)
+        study = study_from_scenario(
+            scenario, runs=runs, duration_s=duration, seed=seed, source=str(scenario_path)
+        )
+        formations = _formations(scenario_path, scenario, study, formations_file, random_count)
+    except (ScenarioError, _StudyInputError) as exc:
+        typer.echo(str(exc), err=True)
+        raise typer.Exit(2) from None
+    except ValueError as exc:
+        typer.echo(f"montecarlo: {exc}", err=True)
+        raise typer.Exit(2) from None
+    except RuntimeError as exc:
+        typer.echo(str(exc), err=True)
+        raise typer.Exit(1) from None
+    results = _run_with_progress(study, formations)
+    comparison = compare(results)
+    elapsed_s = time.perf_counter() - started
+    if plot is not None:
+        from sim.montecarlo_plot import plot_study  # matplotlib is slow to import: only when asked
+
+        plot_study(results, plot)
+    if as_json:
+        document: dict[str, Any] = {
+            "runs": runs,
+            "duration": duration,
+            "seed": seed,
+            "nees_dof": NEES_DOF,
+            "formations": [_stats_json(stats) for stats in results],
+            "elapsed_s": elapsed_s,
+        }
+        if comparison is not None:
+            document["comparison"] = asdict(comparison)
+        typer.echo(json.dumps(_json_safe(document), allow_nan=False))
+    else:
+        _print_table(Console(), results, comparison, elapsed_s)

@@ -1,0 +1,206 @@
+"""`mission-sim montecarlo`: --json, the table, --plot, the planner's formations, and bad inputs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from sim.cli import app
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+MULTI = SCENARIOS / "paper-multi.toml"
+TABLE_2 = [[-2.18, -67.65], [50.46, 34.82], [52.13, -33.19]]
+FORMATION_KEYS = {"name", "objective", "mean_error", "rmse", "crlb_rmse", "nees", "nees_bounds"}
+TARGET_KEYS = {"id", "mean_error", "rmse", "crlb_rmse", "nees", "nees_bounds", "nis", "nis_bounds"}
+
+
+def invoke(*arguments: object):
+    return CliRunner().invoke(app, ["montecarlo", *map(str, arguments)])
+
+
+@pytest.fixture
+def formations_file(tmp_path: Path) -> Path:
+    path = tmp_path / "formations.json"
+    slots = [{"east": east, "north": north} for east, north in TABLE_2]
+    skewed = [{"vessel": "asv1", "east": -90.0, "north": 60.0}, *slots[1:]]
+    path.write_text(
+        json.dumps([{"name": "table-2", "slots": slots}, {"name": "skewed", "slots": skewed}])
+    )
+    return path
+
+
+def test_json_is_one_object_with_the_documented_fields(formations_file: Path) -> None:
+    result = invoke(
+        MULTI,
+        "--formations",
+        formations_file,
+        "--runs",
+        20,
+        "--duration",
+        30,
+        "--random-formations",
+        2,
+        "--json",
+    )
+    assert result.exit_code == 0, result.stderr
+    document = json.loads(result.stdout)
+    assert {"runs", "duration", "formations", "elapsed_s"} <= set(document)
+    assert (document["runs"], document["duration"]) == (20, 30.0)
+    names = [formation["name"] for formation in document["formations"]]
+    assert names == ["table-2", "skewed", "random-1", "random-2"]
+    for formation in document["formations"]:
+        assert set(formation) >= FORMATION_KEYS
+        low, high = formation["nees_bounds"]
+        assert low < 2.0 < high
+        assert [target["id"] for target in formation["per_target"]] == ["auv1", "auv2", "auv3"]
+        for target in formation["per_target"]:
+            assert set(target) >= TARGET_KEYS
+            assert 0.0 < target["crlb_rmse"] < target["mean_error"]
+    assert document["formations"][0]["objective"] == pytest.approx(7.2929, abs=1e-4)
+    assert "comparison" not in document  # no "optimal" formation to compare
+
+
+def test_table_names_every_formation(formations_file: Path) -> None:
+    result = invoke(
+        MULTI,
+        "--formations",
+        formations_file,
+        "--runs",
+        10,
+        "--duration",
+        10,
+        "--random-formations",
+        1,
+    )
+    assert result.exit_code == 0, result.stderr
+    for text in ("Monte Carlo EKF study", "table-2", "skewed", "random-1", "NEES", "CRLB"):
+        assert text in result.stdout
+
+
+def test_plot_writes_a_png(tmp_path: Path, formations_file: Path) -> None:
+    png = tmp_path / "study.png"
+    result = invoke(
+        MULTI,
+        "--formations",
+        formations_file,
+        "--runs",
+        10,
+        "--duration",
+        20,
+        "--random-formations",
+        3,
+        "--plot",
+        png,
+    )
+    assert result.exit_code == 0, result.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert png.stat().st_size > 50_000
+
+
+def planner_objective(method: str) -> float:
+    command = [
+        sys.executable,
+        "-m",
+        "mission_planner",
+        "plan",
+        str(MULTI),
+        "--method",
+        method,
+        "--json",
+    ]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300, check=True)
+    return json.loads(done.stdout)["objective"]
+
+
+def test_the_planners_formations_through_the_study() -> None:
+    """The issue's "must show" on the paper's example, at its full size: 200 runs of 1000 s."""
+    result = invoke(MULTI, "--runs", 200, "--duration", 1000, "--random-formations", 3, "--json")
+    assert result.exit_code == 0, result.stderr
+    document = json.loads(result.stdout)
+    by_name = {formation["name"]: formation for formation in document["formations"]}
+    optimal, paper = by_name["optimal"], by_name["paper"]
+    # F from the filter's own measurement model is the planner's F.
+    assert optimal["objective"] == pytest.approx(planner_objective("global"), abs=1e-6)
+    assert paper["objective"] == pytest.approx(planner_objective("paper"), abs=1e-6)
+    # Efficient and consistent: final RMSE within 20 % of the posterior CRLB, NEES inside its bounds.
+    assert optimal["rmse"] == pytest.approx(optimal["crlb_rmse"], rel=0.2)
+    assert optimal["nees_bounds"][0] < optimal["nees"] < optimal["nees_bounds"][1]
+    assert optimal["mean_error"] < paper["mean_error"]
+    comparison = document["comparison"]
+    random = [by_name[f"random-{k}"]["mean_error"] for k in range(1, 4)]
+    assert comparison["random_average_error"] == pytest.approx(sum(random) / 3)
+    assert comparison["optimal_beats"] == sum(error > optimal["mean_error"] for error in random)
+
+
+def write(tmp_path: Path, text: str, name: str = "bad.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("edit", "key"),
+    [
+        (lambda text: text.replace("depth = 50.0", "depth = -5.0", 1), "targets[0].depth"),
+        (lambda text: text.replace("[ekf]", "[ekf]\nprocess_nosie = 1.0"), "ekf.process_nosie"),
+        (
+            lambda text: text.replace(
+                'id = "auv1"', 'id = "auv1"\nwaypoints = [[0.0, 0.0]]\nspeed = 1.0'
+            ),
+            "targets[0].waypoints",
+        ),
+    ],
+    ids=["negative-depth", "unknown-key", "waypoints"],
+)
+def test_a_bad_scenario_exits_2_naming_the_file_and_the_key(tmp_path: Path, edit, key: str) -> None:
+    path = write(tmp_path, edit(MULTI.read_text()))
+    result = invoke(path, "--runs", 2, "--duration", 5)
+    assert result.exit_code == 2
+    assert str(path) in result.stderr
+    assert key in result.stderr
+    assert result.stdout == ""
+
+
+def test_a_missing_scenario_exits_2(tmp_path: Path) -> None:
+    result = invoke(tmp_path / "nowhere.toml")
+    assert result.exit_code == 2
+    assert "nowhere.toml" in result.stderr
+    assert "no such file" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("{not json", "Invalid JSON"),
+        ('[{"name": "a", "slots": [{"east": 1.0}]}]', "[0][slots][0][north]: Field required"),
+        (
+            '[{"name": "a", "slots": [{"east": 0, "north": 0}, {"east": 1, "north": 1}]}]',
+            "not all on one line",
+        ),
+        (
+            '[{"name": "a", "slots": [{"east": 0, "north": 0}, {"east": 9, "north": 1}, {"east": 1, "north": 9}]},'
+            ' {"name": "a", "slots": [{"east": 0, "north": 0}, {"east": 9, "north": 1}, {"east": 1, "north": 9}]}]',
+            "[1].name: duplicate name 'a'",
+        ),
+    ],
+    ids=["not-json", "missing-north", "collinear", "duplicate-name"],
+)
+def test_a_bad_formations_file_exits_2_naming_the_file(
+    tmp_path: Path, content: str, message: str
+) -> None:
+    path = write(tmp_path, content, "formations.json")
+    result = invoke(MULTI, "--formations", path, "--runs", 2, "--duration", 5)
+    assert result.exit_code == 2
+    assert str(path) in result.stderr
+    assert message in result.stderr
+
+
+def test_a_too_short_study_exits_2() -> None:
+    result = invoke(MULTI, "--duration", 1)
+    assert result.exit_code == 2
+    assert "at least 2 ping rounds" in result.stderr

@@ -1,0 +1,189 @@
+"""The Monte Carlo study's core: the posterior CRLB, F, random formations, and the filter's scores."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from shapely.geometry import Point, Polygon
+
+from protocol.noise import NoiseModel, range_std
+from protocol.scenario import ScenarioError, load_scenario, parse_scenario
+from sim.montecarlo import (
+    Formation,
+    Study,
+    chi2_bounds,
+    evaluation_function,
+    optimal_radius,
+    posterior_crlb,
+    random_formations,
+    run_formation,
+    study_from_scenario,
+)
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+TABLE_2 = np.array([[-2.18, -67.65], [50.46, 34.82], [52.13, -33.19]])
+SKEWED = np.array([[-120.0, 40.0], [-60.0, 110.0], [90.0, -130.0], [20.0, 20.0]])
+
+
+def paper_study(**changes: object) -> Study:
+    study = study_from_scenario(
+        load_scenario(SCENARIOS / "paper-multi.toml"), runs=100, duration_s=300.0, seed=3
+    )
+    return replace(study, **changes)
+
+
+def round_information(vessels: np.ndarray, study: Study) -> np.ndarray:
+    """FIM_j of one range per vessel, written out pair by pair (MATH.md)."""
+    information = np.zeros((len(study.target_ids), 2, 2))
+    for j, (target, depth) in enumerate(zip(study.targets_en, study.depth_m, strict=True)):
+        for vessel in vessels:
+            r = np.sqrt(np.sum((target - vessel) ** 2) + depth**2)
+            g = (target - vessel) / r
+            information[j] += np.outer(g, g) / range_std(r, study.noise) ** 2
+    return information
+
+
+@pytest.mark.parametrize("vessels", [TABLE_2, SKEWED], ids=["table-2", "skewed-4"])
+def test_crlb_of_a_static_target_without_process_noise_is_the_one_round_bound_over_the_rounds(
+    vessels: np.ndarray,
+) -> None:
+    study = paper_study(process_noise=0.0, initial_velocity_std=0.0, duration_s=50.0)
+    bound = posterior_crlb(study, vessels)
+    one_round = np.linalg.inv(round_information(vessels, study))
+    rounds = np.arange(1, 51)[:, None]
+    expected = np.sqrt((one_round[:, 0, 0] + one_round[:, 1, 1])[None, :] / rounds)
+    np.testing.assert_allclose(bound, expected, rtol=1e-10)
+
+
+def test_crlb_with_an_unknown_constant_velocity_is_the_straight_line_fit_bound() -> None:
+    """q = 0: rounds at times t_n inform [position at t_k, velocity] through H_n = [G, (t_n - t_k) G],
+    so J = [[sum 1, sum tau], [sum tau, sum tau^2]] (x) FIM + blockdiag(0, I / v0^2)."""
+    velocity_std = 0.3
+    study = paper_study(process_noise=0.0, initial_velocity_std=velocity_std, duration_s=80.0)
+    bound = posterior_crlb(study, TABLE_2)
+    information = round_information(TABLE_2, study)
+    for k in (0, 9, 79):
+        tau = study.times_s[: k + 1] - study.times_s[k]
+        moments = np.array([[len(tau), tau.sum()], [tau.sum(), np.sum(tau * tau)]])
+        for j in range(3):
+            J = np.kron(moments, information[j])
+            J[2:, 2:] += np.eye(2) / velocity_std**2
+            crlb = np.linalg.inv(J)
+            assert bound[k, j] == pytest.approx(np.sqrt(crlb[0, 0] + crlb[1, 1]), rel=1e-9)
+
+
+def test_process_noise_raises_the_bound() -> None:
+    still = posterior_crlb(paper_study(process_noise=0.0), TABLE_2)
+    moving = posterior_crlb(paper_study(process_noise=1e-4), TABLE_2)
+    np.testing.assert_allclose(moving[0], still[0], rtol=1e-12)
+    assert np.all(moving[1:] > still[1:])
+
+
+def test_evaluation_function_of_table_2_is_the_papers() -> None:
+    study = paper_study()
+    objective = evaluation_function(TABLE_2, study.targets_en, study.depth_m, study.noise)
+    assert objective == pytest.approx(7.293, abs=1e-3)  # MATH.md, "Known results to reproduce"
+    by_pair = float(np.sum(np.log(np.linalg.det(round_information(TABLE_2, study)))))
+    assert objective == pytest.approx(by_pair, rel=1e-12)
+    weighted = evaluation_function(
+        TABLE_2, study.targets_en, study.depth_m, study.noise, weights=np.array([2.0, 1.0, 1.0])
+    )
+    first = np.log(np.linalg.det(round_information(TABLE_2, study)[0]))
+    assert weighted == pytest.approx(objective + first, rel=1e-12)
+
+
+def test_optimal_radius_at_the_papers_depth() -> None:
+    assert optimal_radius(50.0, NoiseModel(0.1, 0.05, 1.0)) == pytest.approx(56.25, abs=0.01)
+
+
+def test_random_formations_are_uniform_inside_the_area_and_repeatable() -> None:
+    study = paper_study()
+    area = Polygon([(-100.0, -100.0), (120.0, -80.0), (0.0, 140.0)])
+    drawn = random_formations(200, 3, study, area=area, rng=np.random.default_rng(5))
+    assert [f.name for f in drawn[:3]] == ["random-1", "random-2", "random-3"]
+    points = np.concatenate([f.vessels_en for f in drawn])
+    assert all(area.contains(Point(p)) for p in points)
+    # uniform: the centroid of the draws is the area's centroid (600 points, std ~ 2.6 m per axis)
+    centroid = np.array(area.centroid.coords[0])
+    np.testing.assert_allclose(points.mean(axis=0), centroid, atol=10.0)
+    again = random_formations(200, 3, study, area=area, rng=np.random.default_rng(5))
+    np.testing.assert_array_equal(again[7].vessels_en, drawn[7].vessels_en)
+
+
+def test_random_formations_without_an_area_leave_room_for_the_optimal_radius() -> None:
+    study = paper_study()
+    points = np.concatenate(
+        [
+            f.vessels_en
+            for f in random_formations(300, 3, study, area=None, rng=np.random.default_rng(6))
+        ]
+    )
+    # targets span east -20..10 and north -20..25: a square of half side 22.5 + 56.25 m
+    centre, half = np.array([-5.0, 2.5]), 22.5 + optimal_radius(50.0, study.noise)
+    assert np.all(np.abs(points - centre) <= half)
+    assert np.all(np.abs(points - centre).max(axis=0) > 0.95 * half)
+
+
+def test_a_formation_on_one_line_is_refused() -> None:
+    with pytest.raises(ValueError, match="not all on one line"):
+        Formation("line", np.array([[0.0, 0.0], [10.0, 10.0], [20.0, 20.0]]))
+
+
+@pytest.mark.parametrize("vessels", [TABLE_2, SKEWED], ids=["table-2", "skewed-4"])
+def test_the_filter_is_consistent_and_efficient_on_static_targets(vessels: np.ndarray) -> None:
+    stats = run_formation(paper_study(), Formation("f", vessels))
+    assert stats.nees_bounds == chi2_bounds(100 * 3, 2)
+    assert stats.nees_bounds[0] < stats.nees < stats.nees_bounds[1]
+    assert stats.nis_bounds[0] < stats.nis < stats.nis_bounds[1]
+    for target in stats.per_target:
+        assert target.nees_bounds[0] < target.nees < target.nees_bounds[1]
+        assert target.rmse == pytest.approx(target.crlb_rmse, rel=0.2)
+        assert target.rejected_fraction < 0.01
+    assert stats.run_mean_error.shape == (100, 3)
+    assert stats.rmse_t.shape == stats.crlb_t.shape == (300, 3)
+
+
+def test_the_filter_tracks_targets_at_constant_velocity() -> None:
+    velocities = np.array([[0.2, 0.0], [0.0, -0.1], [0.15, 0.15]])
+    stats = run_formation(paper_study(velocities_en=velocities), Formation("f", TABLE_2))
+    assert stats.nees_bounds[0] < stats.nees < stats.nees_bounds[1]
+    assert stats.rmse == pytest.approx(stats.crlb_rmse, rel=0.2)
+
+
+def test_a_seed_gives_the_same_study_and_formations_share_their_noise() -> None:
+    study = paper_study(runs=20, duration_s=20.0)
+    first = run_formation(study, Formation("a", TABLE_2))
+    again = run_formation(study, Formation("b", TABLE_2))
+    np.testing.assert_array_equal(first.run_mean_error, again.run_mean_error)
+    other_seed = run_formation(replace(study, seed=4), Formation("a", TABLE_2))
+    assert not np.array_equal(first.run_mean_error, other_seed.run_mean_error)
+
+
+def test_waypoint_targets_are_refused_naming_the_key() -> None:
+    data = {
+        "datum": {"lat": 47.0, "lon": 8.0},
+        "targets": [
+            {"id": "auv1", "east": 0.0, "north": 0.0, "depth": 50.0},
+            {
+                "id": "auv2",
+                "east": 0.0,
+                "north": 0.0,
+                "depth": 50.0,
+                "waypoints": [[0.0, 0.0]],
+                "speed": 1.0,
+            },
+        ],
+        "vessels": [
+            {"id": f"asv{i}", "sysid": i, "east": 10.0 * i, "north": 0.0} for i in (1, 2, 3)
+        ],
+    }
+    with pytest.raises(ScenarioError, match=r"x\.toml: targets\[1\]\.waypoints: target 'auv2'"):
+        study_from_scenario(parse_scenario(data), runs=2, duration_s=10.0, seed=0, source="x.toml")
+
+
+def test_a_study_needs_two_ping_rounds() -> None:
+    with pytest.raises(ValueError, match="at least 2 ping rounds"):
+        paper_study(duration_s=1.0)
