@@ -229,8 +229,9 @@ def _gauss_newton(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Weighted least squares on the horizontal position: (position (..., 2), cost (...,)).
 
-    Gauss-Newton with backtracking: of the steps 1, 1/2, 1/4, ... of the Gauss-Newton direction the
-    longest that lowers the cost is taken (a full step can overshoot far when the start is poor).
+    Gauss-Newton with backtracking: of the steps 1, 1/2, 1/4, ... along the Gauss-Newton direction
+    the longest that does not raise the cost is taken (a full step can overshoot far from a poor
+    start). Each fit of a batch stops by itself once its step is below GAUSS_NEWTON_TOLERANCE_M.
     """
     cost = _fit_cost(position, vessel_en, range_m, depth, weight)
     fractions = 0.5 ** np.arange(BACKTRACKING_STEPS).reshape((-1,) + (1,) * cost.ndim)
@@ -327,7 +328,8 @@ def multilaterate(
     W = diag(1 / s(h_i)^2).
 
     Method: the linear least-squares solution of the range equations differenced against their mean
-    (exact for noise-free ranges), then Gauss-Newton on sum_i (z_i - h_i)^2 / s(z_i)^2. The same is
+    (exact for noise-free ranges), then Gauss-Newton with backtracking on
+    sum_i (z_i - h_i)^2 / s(z_i)^2. The same is
     repeated from that fix's mirror image across the vessels' best-fit line, and the fix with the
     lower cost is kept: the two can both be local minima (:func:`mirror_ambiguity`).
     Raises ValueError when the positions cannot fix a position (:func:`can_multilaterate`).
