@@ -264,7 +264,7 @@ def montecarlo(
     scenario_path: Annotated[Path, typer.Argument(metavar="SCENARIO", help="Scenario TOML file.")],
     runs: Annotated[int, typer.Option(min=1, help="Monte Carlo runs per formation.")] = 200,
     duration: Annotated[
-        float, typer.Option(help="Seconds of ranging per run: pings every [sim].ping_interval.")
+        float, typer.Option(help="Seconds of ranging per run: pings every sim.ping_interval.")
     ] = 1000.0,
     random_count: Annotated[
         int, typer.Option("--random-formations", min=0, help="Random formations to compare.")
@@ -285,8 +285,7 @@ def montecarlo(
 ) -> None:
     """The paper's Section 5 study: EKF error, CRLB, NEES and NIS of static formations.
 
-    The optimal and paper-method formations come from `mission-planner plan --json`, run as its own
-    program; the random ones are drawn uniformly in [planner].area (or around the targets).
+    Optimal and paper formations: `mission-planner plan --json`; random ones: in planner.area.
     """
     started = time.perf_counter()
     try:

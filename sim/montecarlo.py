@@ -259,7 +259,7 @@ class TargetStats:
 class FormationStats:
     """One formation: the summary over targets, per target, and the curves the plots draw.
 
-    ``mean_error``: time-and-run mean error averaged over targets; ``rmse`` and ``crlb_rmse``: final,
+    ``mean_error``: the mean error over targets, times and runs; ``rmse`` and ``crlb_rmse``: final,
     root of the mean over targets of the squares; ``nees``/``nis``: time averages of the mean over
     runs and targets, with the bounds of one such mean. ``run_mean_error`` (runs, m): each run's
     time-mean error (the paper's Figure 3); ``rmse_t`` and ``crlb_t`` (T, m) against ``times_s``.
