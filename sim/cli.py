@@ -166,17 +166,9 @@ def _print_table(
     elapsed_s: float,
 ) -> None:
     table = Table(title="Monte Carlo EKF study (errors in metres; NEES: 2-dof position)")
-    for column in (
-        "formation",
-        "F",
-        "mean error",
-        "final RMSE",
-        "CRLB",
-        "RMSE/CRLB",
-        "NEES",
-        "NIS",
-    ):
-        table.add_column(column, justify="left" if column == "formation" else "right")
+    table.add_column("formation", no_wrap=True, min_width=max(len(s.name) for s in results))
+    for column in ("F", "mean error", "final RMSE", "CRLB", "RMSE / CRLB", "NEES", "NIS"):
+        table.add_column(column, justify="right")
     for stats in results:
         table.add_row(
             stats.name,

@@ -234,7 +234,6 @@ def _gauss_newton(
     start). Each fit of a batch stops by itself once its step is below GAUSS_NEWTON_TOLERANCE_M.
     """
     cost = _fit_cost(position, vessel_en, range_m, depth, weight)
-    fractions = 0.5 ** np.arange(BACKTRACKING_STEPS).reshape((-1,) + (1,) * cost.ndim)
     # Each fit stops on its own, so that a fit in a batch takes the same steps as alone.
     active = np.ones(cost.shape, dtype=bool)
     for _ in range(GAUSS_NEWTON_ITERATIONS):
@@ -244,16 +243,20 @@ def _gauss_newton(
         JtW = np.swapaxes(J * weight[..., None], -1, -2)  # J' W
         # Gauss-Newton direction: (J' W J) dq = J' W (z - h)
         direction = np.linalg.solve(JtW @ J, JtW @ (range_m - h)[..., None])[..., 0]
-        trials = position + fractions[..., None] * direction  # (steps, ..., 2)
-        trial_costs = _fit_cost(trials, vessel_en, range_m, depth, weight)
-        # At the minimum rounding blurs the cost: a step that raises it by less is no overshoot.
-        lower = trial_costs <= cost * (1.0 + COST_RTOL)
-        moves = active & lower.any(axis=0)
-        longest = np.argmax(lower, axis=0)[None]
-        fraction = np.take_along_axis(np.broadcast_to(fractions, lower.shape), longest, axis=0)[0]
+        fraction = np.where(active, 1.0, 0.0)
+        for _ in range(BACKTRACKING_STEPS):
+            trial_cost = _fit_cost(
+                position + fraction[..., None] * direction, vessel_en, range_m, depth, weight
+            )
+            # At the minimum rounding blurs the cost: a step that raises it by less is no overshoot.
+            overshoot = trial_cost > cost * (1.0 + COST_RTOL)
+            if not overshoot.any():
+                break
+            fraction = np.where(overshoot, 0.5 * fraction, fraction)
+        moves = ~overshoot & (fraction > 0.0)
         step = np.where(moves[..., None], fraction[..., None] * direction, 0.0)
         position = position + step
-        cost = np.where(moves, np.take_along_axis(trial_costs, longest, axis=0)[0], cost)
+        cost = np.where(moves, trial_cost, cost)
         active = moves & (np.max(np.abs(step), axis=-1) > GAUSS_NEWTON_TOLERANCE_M)
         if not active.any():
             break
