@@ -1,0 +1,142 @@
+"""Simulator speed: 10 vessels x 10 AUVs, 1 Hz pings, 1000 simulated seconds at --speed max.
+
+Two runs of scenarios/fleet-10x10.toml, same seed:
+- baseline: the world alone (sim.world.World.step in a loop: vessels, autopilots, acoustics, EKFs;
+  no MAVLink, no zenoh);
+- the command, twice: `mission-sim run scenarios/fleet-10x10.toml --speed max --duration 1000`
+  as a process, with its 10 MAVLink UDP endpoints open (no ground station attached), MAVLink over
+  zenoh for all 10 vessels (every telemetry frame framed and published), ranges, estimates, truth
+  and clock published on zenoh. This process listens as a planner would (estimates and clock),
+  then to everything under the namespace, and counts what arrives. Timed from start to exit
+  (start-up included) and between the first and the last clock sample (the run itself).
+Prints each, the speed-up over real time, and the ratio to the baseline. The machine's load
+average is printed too: the timings are only as good as the machine is quiet.
+
+    python bench/sim.py
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+# Run as a script, this file's directory comes first on sys.path, and "sim" would import this file
+# instead of the simulator package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import zenoh  # noqa: E402
+
+from protocol import keys  # noqa: E402
+from protocol.messages import SimClock, decode  # noqa: E402
+from protocol.scenario import load_scenario  # noqa: E402
+from protocol.zenoh_config import zenoh_config  # noqa: E402
+from sim.world import World  # noqa: E402
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "fleet-10x10.toml"
+DURATION_S = 1000.0
+TARGET_WALL_S = 10.0
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def baseline() -> tuple[float, int, int]:
+    """Wall seconds of the bare world, and how many ranges and estimates it made."""
+    world = World(load_scenario(SCENARIO))
+    ranges = estimates = 0
+    started = time.perf_counter()
+    while world.time_s < DURATION_S - 1e-9:
+        tick = world.step(time.monotonic())
+        ranges += len(tick.ranges)
+        estimates += len(tick.estimates)
+    return time.perf_counter() - started, ranges, estimates
+
+
+def command(keys: list[str]) -> tuple[float, tuple[float, float], Counter[str], str]:
+    """`mission-sim run` with this process subscribed to ``keys``: wall seconds from start to exit;
+    (sim s, wall s) between the first and the last clock sample; samples per kind; status line."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    counts: Counter[str] = Counter()
+    clocks: list[tuple[float, float]] = []
+    lock = threading.Lock()
+
+    def count(sample: zenoh.Sample) -> None:
+        parts = str(sample.key_expr).split("/")
+        kind = "mavlink_raw/out" if parts[-2] == "mavlink_raw" else parts[1]
+        with lock:
+            counts[kind] += 1
+            if parts[-1] == "clock":
+                clocks.append((decode(SimClock, sample.payload.to_bytes()).time, time.monotonic()))
+
+    executable = Path(sys.executable).parent / "mission-sim"
+    with zenoh.open(zenoh_config(listen=[endpoint])) as session:
+        subscribers = [session.declare_subscriber(key, count) for key in keys]
+        started = time.perf_counter()
+        result = subprocess.run(
+            [
+                str(executable),
+                "run",
+                str(SCENARIO),
+                "--speed",
+                "max",
+                "--duration",
+                str(DURATION_S),
+                "--connect",
+                endpoint,
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        wall = time.perf_counter() - started
+        for subscriber in subscribers:
+            subscriber.undeclare()
+    status = " ".join(result.stderr.split())
+    (first_sim, first_wall), (last_sim, last_wall) = clocks[0], clocks[-1]
+    return wall, (last_sim - first_sim, last_wall - first_wall), counts, status
+
+
+def main() -> None:
+    scenario = load_scenario(SCENARIO)
+    print(
+        f"simulator bench: {len(scenario.vessels)} vessels x {len(scenario.targets)} targets, "
+        f"pings every {scenario.sim.ping_interval:g} s, {DURATION_S:g} sim s at --speed max; "
+        f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
+    )
+    base_s, ranges, estimates = baseline()
+    print(
+        f"  baseline, World.step alone (no MAVLink, no zenoh): {base_s:6.2f} s wall "
+        f"({ranges} ranges, {estimates} estimates)"
+    )
+    listeners = {
+        "a planner listening (estimates, clock)": [
+            keys.target_estimates_all("auvloc"),
+            keys.sim_clock("auvloc"),
+        ],
+        "a listener to everything (auvloc/**)": ["auvloc/**"],
+    }
+    status = ""
+    for name, subscribed in listeners.items():
+        run_s, (ticking_sim_s, ticking_s), counts, status = command(subscribed)
+        received = ", ".join(f"{kind} {n}" for kind, n in sorted(counts.items()))
+        verdict = "under" if run_s < TARGET_WALL_S else "OVER"
+        print(
+            f"  mission-sim run, {name}: {run_s:6.2f} s wall from start to exit, {verdict} the "
+            f"{TARGET_WALL_S:g} s target (x{DURATION_S / run_s:.0f} real time, "
+            f"{run_s / base_s:.2f} x baseline); {ticking_sim_s:.0f} sim s in {ticking_s:.2f} s "
+            f"between its first and last clock; received: {received}"
+        )
+    print(f"  its last status line: {status}")
+
+
+if __name__ == "__main__":
+    main()
