@@ -229,11 +229,11 @@ def _gauss_newton(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Weighted least squares on the horizontal position: (position (..., 2), cost (...,)).
 
-    Gauss-Newton with backtracking: of the steps 1, 1/2, 1/4, ... of the Gauss-Newton direction the
-    longest that lowers the cost is taken (a full step can overshoot far when the start is poor).
+    Gauss-Newton with backtracking: of the steps 1, 1/2, 1/4, ... along the Gauss-Newton direction
+    the longest that does not raise the cost is taken (a full step can overshoot far from a poor
+    start). Each fit of a batch stops by itself once its step is below GAUSS_NEWTON_TOLERANCE_M.
     """
     cost = _fit_cost(position, vessel_en, range_m, depth, weight)
-    fractions = 0.5 ** np.arange(BACKTRACKING_STEPS).reshape((-1,) + (1,) * cost.ndim)
     # Each fit stops on its own, so that a fit in a batch takes the same steps as alone.
     active = np.ones(cost.shape, dtype=bool)
     for _ in range(GAUSS_NEWTON_ITERATIONS):
@@ -243,16 +243,20 @@ def _gauss_newton(
         JtW = np.swapaxes(J * weight[..., None], -1, -2)  # J' W
         # Gauss-Newton direction: (J' W J) dq = J' W (z - h)
         direction = np.linalg.solve(JtW @ J, JtW @ (range_m - h)[..., None])[..., 0]
-        trials = position + fractions[..., None] * direction  # (steps, ..., 2)
-        trial_costs = _fit_cost(trials, vessel_en, range_m, depth, weight)
-        # At the minimum rounding blurs the cost: a step that raises it by less is no overshoot.
-        lower = trial_costs <= cost * (1.0 + COST_RTOL)
-        moves = active & lower.any(axis=0)
-        longest = np.argmax(lower, axis=0)[None]
-        fraction = np.take_along_axis(np.broadcast_to(fractions, lower.shape), longest, axis=0)[0]
+        fraction = np.where(active, 1.0, 0.0)
+        for _ in range(BACKTRACKING_STEPS):
+            trial_cost = _fit_cost(
+                position + fraction[..., None] * direction, vessel_en, range_m, depth, weight
+            )
+            # At the minimum rounding blurs the cost: a step that raises it by less is no overshoot.
+            overshoot = trial_cost > cost * (1.0 + COST_RTOL)
+            if not overshoot.any():
+                break
+            fraction = np.where(overshoot, 0.5 * fraction, fraction)
+        moves = ~overshoot & (fraction > 0.0)
         step = np.where(moves[..., None], fraction[..., None] * direction, 0.0)
         position = position + step
-        cost = np.where(moves, np.take_along_axis(trial_costs, longest, axis=0)[0], cost)
+        cost = np.where(moves, trial_cost, cost)
         active = moves & (np.max(np.abs(step), axis=-1) > GAUSS_NEWTON_TOLERANCE_M)
         if not active.any():
             break
@@ -327,7 +331,8 @@ def multilaterate(
     W = diag(1 / s(h_i)^2).
 
     Method: the linear least-squares solution of the range equations differenced against their mean
-    (exact for noise-free ranges), then Gauss-Newton on sum_i (z_i - h_i)^2 / s(z_i)^2. The same is
+    (exact for noise-free ranges), then Gauss-Newton with backtracking on
+    sum_i (z_i - h_i)^2 / s(z_i)^2. The same is
     repeated from that fix's mirror image across the vessels' best-fit line, and the fix with the
     lower cost is kept: the two can both be local minima (:func:`mirror_ambiguity`).
     Raises ValueError when the positions cannot fix a position (:func:`can_multilaterate`).
