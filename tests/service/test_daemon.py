@@ -131,7 +131,7 @@ def test_min_interval_holds_back_a_second_drift_replan(running):
 def test_a_vessel_lost_and_back(running):
     daemon, vessels, _ = running()
     publish_all(daemon)
-    assert wait_until(lambda: current_plan(daemon) is not None)
+    assert wait_until(lambda: all(v.uploads for v in vessels.values()))
     vessels["asv2"].link = LinkState.LOST
     assert wait_until(lambda: [s.vessel for s in current_plan(daemon).slots] == ["asv1", "asv3"])
     assert "lost asv2" in current_plan(daemon).reason
