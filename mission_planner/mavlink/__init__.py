@@ -1,0 +1,82 @@
+"""MAVLink for the planner: mission transfers, commands, vessel telemetry, transports, signing.
+
+Blocking use, one client per vessel (any thread; see client.py for the threading rules)::
+
+    from mission_planner.mavlink import MissionClient, open_transport
+
+    with open_transport("udpin:0.0.0.0:14550") as transport:     # or "zenoh:auvloc/vessels/asv1"
+        client = MissionClient(transport.link(1), target_system=1)
+        outcome = client.upload(items, verify=True)                # protocol.missions items
+        if outcome.ok:
+            client.start()
+        else:
+            print(outcome)       # e.g. "timeout: no request after item 3 (4 of 12 items sent) [step SEND_ITEMS]"
+
+The pieces, from the inside out:
+
+- results.py: MissionResult (every MAV_MISSION_RESULT, plus TIMEOUT, NO_HEARTBEAT, CANCELLED,
+  PROTOCOL_ERROR, INVALID_INPUT, BUSY, MISMATCH, LINK_ERROR), CommandResult, Outcome.
+- transfer.py, command.py: the transfers as pure state machines (upload, download, clear, set
+  current; COMMAND_LONG), each with its step enum, retries and deadline; no I/O, no clock.
+- items.py: MissionItem <-> MISSION_ITEM_INT, the ArduPilot home placeholder, comparison.
+- state.py: VesselState and the heartbeat ONLINE / STALE / LOST thresholds.
+- link.py: the Link and Clock protocols the client is written against.
+- client.py: MissionClient, the blocking API that drives the state machines over a Link.
+- transport.py: pymavlink connection strings and MAVLink over zenoh, one Link per vessel.
+- signing.py: MAVLink 2 signing from a key file.
+
+This package sets MAVLINK20=1 before pymavlink is imported (DESIGN.md, known pitfalls).
+"""
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from mission_planner.mavlink.client import (
+    DEFAULT_HEARTBEAT_TIMEOUT_S,
+    MissionClient,
+    Progress,
+)
+from mission_planner.mavlink.command import RoverMode
+from mission_planner.mavlink.items import first_difference, with_home_placeholder
+from mission_planner.mavlink.link import Clock, Link, LinkClosedError, MonotonicClock
+from mission_planner.mavlink.results import CommandResult, MissionResult, Outcome
+from mission_planner.mavlink.signing import (
+    Signing,
+    SigningKeyError,
+    read_signing_key,
+)
+from mission_planner.mavlink.state import LinkStatus, VesselState
+from mission_planner.mavlink.transfer import Timeouts
+from mission_planner.mavlink.transport import (
+    ConnectionTransport,
+    Transport,
+    ZenohTransport,
+    open_transport,
+)
+
+__all__ = [
+    "DEFAULT_HEARTBEAT_TIMEOUT_S",
+    "Clock",
+    "CommandResult",
+    "ConnectionTransport",
+    "Link",
+    "LinkClosedError",
+    "LinkStatus",
+    "MissionClient",
+    "MissionResult",
+    "MonotonicClock",
+    "Outcome",
+    "Progress",
+    "RoverMode",
+    "Signing",
+    "SigningKeyError",
+    "Timeouts",
+    "Transport",
+    "VesselState",
+    "ZenohTransport",
+    "first_difference",
+    "open_transport",
+    "read_signing_key",
+    "with_home_placeholder",
+]

@@ -1,0 +1,344 @@
+"""MissionClient: one vessel's mission transfers, commands and telemetry, as a blocking API.
+
+::
+
+    with open_transport("udpout:192.168.2.2:14550") as transport:
+        client = MissionClient(transport.link(1), target_system=1)
+        outcome = client.upload(items, verify=True, progress=lambda done, total: ...)
+        if not outcome.ok:
+            print(outcome)      # one line naming the cause, e.g. "MAV_MISSION_DENIED: ..."
+        client.start()          # ArduPilot: mode AUTO, then MAV_CMD_MISSION_START
+        client.state            # VesselState: heartbeat, position, mode, current item
+
+Every operation returns an Outcome (results.py) and never raises for what the vessel or the link
+does. Before anything is sent, an operation checks its input (INVALID_INPUT) and waits up to
+``heartbeat_timeout_s`` for a HEARTBEAT from the vessel unless one came within
+HEARTBEAT_LOST_AFTER_S (NO_HEARTBEAT). ``upload`` puts the ArduPilot home placeholder in front of
+the items when the vessel's HEARTBEAT names ArduPilot (items.with_home_placeholder), at the
+vessel's last known position; with ``verify=True`` it then downloads the mission and compares
+(MISMATCH names the first difference; ArduPilot's item 0, which it overwrites with home, is
+left out of the comparison).
+
+Threads: a client serves one operation at a time; an operation called while another runs returns
+BUSY at once instead of waiting. No lock is held while the caller's ``progress`` callback runs, so
+the callback may call the client (``cancel()``, ``state``). ``state`` may be read from any thread.
+The planner daemon runs one client per vessel, each from its own worker thread, over one shared
+transport (transport.py), which keeps vessels apart by system id.
+
+Telemetry (HEARTBEAT, GLOBAL_POSITION_INT, MISSION_CURRENT, MISSION_ITEM_REACHED) is folded into
+``state`` whenever the client reads its link: during operations, and during ``poll(duration_s)``,
+which an idle worker calls to keep the state fresh. Messages that queued up between operations
+are folded in at the start of the next one; mission-protocol messages among them are stale and
+dropped, so that a late answer to an earlier transfer cannot answer the new one.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Sequence
+from enum import Enum
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mission_planner.mavlink.command import RoverMode, mission_start, set_mode
+from mission_planner.mavlink.items import (
+    first_difference,
+    needs_home_placeholder,
+    with_home_placeholder,
+)
+from mission_planner.mavlink.link import Clock, Link, MonotonicClock
+from mission_planner.mavlink.results import CommandResult, MissionResult, Outcome
+from mission_planner.mavlink.state import LinkStatus, VesselState, apply_message
+from mission_planner.mavlink.transfer import (
+    DEFAULT_TIMEOUTS,
+    ClearTransfer,
+    DownloadTransfer,
+    SetCurrentTransfer,
+    Timeouts,
+    Transfer,
+    UploadTransfer,
+    check_items,
+)
+from protocol.missions import MissionItem
+
+__all__ = ["DEFAULT_HEARTBEAT_TIMEOUT_S", "MissionClient", "Progress"]
+
+DEFAULT_HEARTBEAT_TIMEOUT_S = 5.0
+_WAKE_S = 0.1  # longest wait between two looks at cancel()
+_DRAIN_LIMIT = 10_000  # messages folded in at the start of an operation, at most
+
+Progress = Callable[[int, int], None]
+"""``progress(done, total)``: items sent (upload) or received (download) so far."""
+
+
+class MissionClient:
+    """Mission transfers, commands and telemetry of the vessel ``target_system`` over ``link``.
+
+    ``target_component`` is the vessel's autopilot (MAV_COMP_ID_AUTOPILOT1 by default): only its
+    messages answer a transfer or update the state.
+    """
+
+    def __init__(
+        self,
+        link: Link,
+        target_system: int,
+        target_component: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
+        *,
+        clock: Clock | None = None,
+        timeouts: Timeouts = DEFAULT_TIMEOUTS,
+        heartbeat_timeout_s: float = DEFAULT_HEARTBEAT_TIMEOUT_S,
+    ) -> None:
+        self.target_system = target_system
+        self.target_component = target_component
+        self.timeouts = timeouts
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self._link = link
+        self._clock = clock if clock is not None else MonotonicClock()
+        self._state = VesselState(target_system, target_component)
+        self._lock = threading.Lock()
+        self._busy = False
+        self._cancel = threading.Event()
+
+    @property
+    def state(self) -> VesselState:
+        """The latest telemetry (a frozen snapshot)."""
+        return self._state
+
+    def link_status(self) -> LinkStatus:
+        """ONLINE, STALE or LOST, by the age of the vessel's last HEARTBEAT."""
+        return self._state.link_status(self._clock.now())
+
+    def cancel(self) -> None:
+        """Ask the running operation to stop (it ends as CANCELLED); no effect when idle."""
+        self._cancel.set()
+
+    def poll(self, duration_s: float) -> VesselState:
+        """Read telemetry for ``duration_s``; returns at once while an operation runs."""
+        if not self._begin():
+            return self._state
+        try:
+            end = self._clock.now() + duration_s
+            while (remaining := end - self._clock.now()) > 0:
+                msg = self._link.recv(remaining)
+                if msg is not None:
+                    self._observe(msg)
+        finally:
+            self._end()
+        return self._state
+
+    def upload(
+        self,
+        items: Sequence[MissionItem],
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        progress: Progress | None = None,
+        verify: bool = False,
+    ) -> Outcome:
+        """Upload ``items`` (the slot items: no home placeholder) as the vessel's ``mission_type``.
+
+        The outcome's ``items`` are what went out, placeholder included.
+        """
+        items = list(items)
+        problem = check_items(items, mission_type)
+        if problem is not None:
+            return Outcome(MissionResult.INVALID_INPUT, problem)
+
+        def body() -> Outcome:
+            state = self._state
+            home = None
+            if state.lat_e7 is not None and (state.lat_e7, state.lon_e7) != (0, 0):
+                home = (state.lat_e7, state.lon_e7)
+            wire = with_home_placeholder(
+                items, autopilot=state.autopilot, mission_type=mission_type, home_e7=home
+            )
+            transfer = UploadTransfer(wire, mission_type=mission_type, **self._target())
+            uploaded = self._run(transfer, progress)
+            if transfer.ack_uncertain:
+                return self._settle_by_download(uploaded, mission_type, state.autopilot)
+            if not uploaded.ok or not verify:
+                return uploaded
+            return self._verify(uploaded, mission_type, state.autopilot)
+
+        return self._operate(MissionResult, body)
+
+    def download(
+        self,
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        progress: Progress | None = None,
+    ) -> Outcome:
+        """Download the vessel's ``mission_type`` items (ArduPilot: item 0 is its home)."""
+        return self._operate(
+            MissionResult,
+            lambda: self._run(
+                DownloadTransfer(mission_type=mission_type, **self._target()), progress
+            ),
+        )
+
+    def clear(self, *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> Outcome:
+        """Clear the vessel's ``mission_type`` items."""
+        return self._operate(
+            MissionResult,
+            lambda: self._run(ClearTransfer(mission_type=mission_type, **self._target())),
+        )
+
+    def set_current(self, seq: int) -> Outcome:
+        """Make item ``seq`` the current one (the vessel heads there next)."""
+        return self._operate(
+            MissionResult, lambda: self._run(SetCurrentTransfer(seq, **self._target()))
+        )
+
+    def set_mode(self, mode: RoverMode) -> Outcome:
+        """Switch an ArduPilot Rover to ``mode`` (MAV_CMD_DO_SET_MODE, custom mode)."""
+        return self._operate(CommandResult, lambda: self._run(set_mode(mode, **self._target())))
+
+    def start(self) -> Outcome:
+        """Start the mission: ArduPilot vessels are switched to AUTO first, then
+        MAV_CMD_MISSION_START (what MAVSDK does against ArduPilot)."""
+
+        def body() -> Outcome:
+            if self._state.is_ardupilot:
+                auto = self._run(set_mode(RoverMode.AUTO, **self._target()))
+                if not auto.ok:
+                    return auto
+            return self._run(mission_start(**self._target()))
+
+        return self._operate(CommandResult, body)
+
+    def _target(self) -> dict:
+        return {
+            "target_system": self.target_system,
+            "target_component": self.target_component,
+            "timeouts": self.timeouts,
+        }
+
+    def _begin(self) -> bool:
+        with self._lock:
+            if self._busy:
+                return False
+            self._busy = True
+            self._cancel.clear()
+            return True
+
+    def _end(self) -> None:
+        with self._lock:
+            self._busy = False
+
+    def _operate(self, results: type[Enum], body: Callable[[], Outcome]) -> Outcome:
+        """Run ``body`` as this client's one operation, after a heartbeat check."""
+        if not self._begin():
+            return Outcome(results.BUSY, "another operation is running on this vessel")
+        try:
+            self._drain()
+            return self._await_heartbeat(results) or body()
+        except OSError as exc:
+            return Outcome(results.LINK_ERROR, f"link failed: {exc}")
+        finally:
+            self._end()
+
+    def _observe(self, msg: mavlink.MAVLink_message) -> bool:
+        """Fold ``msg`` into the state; True if it is the vessel's and addressed to us."""
+        self._state = apply_message(self._state, msg, self._clock.now())
+        if (
+            msg.get_srcSystem() != self.target_system
+            or msg.get_srcComponent() != self.target_component
+        ):
+            return False
+        to_system = getattr(msg, "target_system", 0)
+        to_component = getattr(msg, "target_component", 0)
+        return to_system in (0, self._link.source_system) and to_component in (
+            0,
+            self._link.source_component,
+        )
+
+    def _drain(self) -> None:
+        for _ in range(_DRAIN_LIMIT):
+            msg = self._link.recv(0.0)
+            if msg is None:
+                return
+            self._observe(msg)
+
+    def _await_heartbeat(self, results: type[Enum]) -> Outcome | None:
+        """None once the vessel's heartbeat is recent, else NO_HEARTBEAT after the timeout."""
+        start = self._clock.now()
+        while self._state.link_status(self._clock.now()) is LinkStatus.LOST:
+            remaining = start + self.heartbeat_timeout_s - self._clock.now()
+            if remaining <= 0 or self._cancel.is_set():
+                return Outcome(
+                    results.NO_HEARTBEAT,
+                    f"no heartbeat from system {self.target_system} component "
+                    f"{self.target_component} within {self.heartbeat_timeout_s:g} s",
+                )
+            msg = self._link.recv(min(remaining, _WAKE_S))
+            if msg is not None:
+                self._observe(msg)
+        return None
+
+    def _run(self, transfer: Transfer, progress: Progress | None = None) -> Outcome:
+        """Drive ``transfer`` over the link until it ends."""
+        self._send(transfer.start(self._clock.now()))
+        reported = (0, 0)
+        while transfer.outcome is None:
+            if self._cancel.is_set():
+                self._send(transfer.cancel())
+                break
+            wait_s = min(max(transfer.deadline - self._clock.now(), 0.0), _WAKE_S)
+            msg = self._link.recv(wait_s)
+            out = []
+            if msg is not None and self._observe(msg):
+                out = transfer.handle(msg, self._clock.now())
+            out += transfer.poll(self._clock.now())
+            self._send(out)
+            if progress is not None and transfer.progress != reported:
+                reported = transfer.progress
+                progress(*reported)
+        return transfer.outcome
+
+    def _send(self, messages: list) -> None:
+        for msg in messages:
+            self._link.send(msg)
+
+    def _settle_by_download(
+        self, uploaded: Outcome, mission_type: int, autopilot: int | None
+    ) -> Outcome:
+        """Every item went out but no ACK surely answers the upload: the download decides.
+
+        (ArduPilot does not repeat a lost ACK, and ignores items outside an upload.)
+        """
+        checked = self._verify(uploaded, mission_type, autopilot)
+        if checked.ok:
+            return Outcome(
+                MissionResult.SUCCESS,
+                f"{uploaded.detail}; downloaded back, the vessel holds them",
+                checked.step,
+                uploaded.items,
+            )
+        return Outcome(
+            uploaded.result if not uploaded.ok else MissionResult.PROTOCOL_ERROR,
+            f"{uploaded.detail}, and the download did not show the mission: {checked}",
+            uploaded.step,
+            uploaded.items,
+        )
+
+    def _verify(self, uploaded: Outcome, mission_type: int, autopilot: int | None) -> Outcome:
+        downloaded = self._run(DownloadTransfer(mission_type=mission_type, **self._target()))
+        if not downloaded.ok:
+            return Outcome(
+                downloaded.result,
+                f"vessel accepted the upload, downloading it back failed: {downloaded.detail}",
+                downloaded.step,
+                uploaded.items,
+            )
+        difference = first_difference(
+            uploaded.items,
+            downloaded.items,
+            skip_home=needs_home_placeholder(autopilot, mission_type),
+        )
+        if difference is not None:
+            return Outcome(MissionResult.MISMATCH, difference, downloaded.step, uploaded.items)
+        return Outcome(
+            MissionResult.SUCCESS,
+            f"vessel accepted {len(uploaded.items)} items and holds them",
+            uploaded.step,
+            uploaded.items,
+        )

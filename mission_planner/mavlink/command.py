@@ -1,0 +1,156 @@
+"""COMMAND_LONG as a state machine (the command microservice), and the commands the planner sends.
+
+Same shape as the mission transfers (transfer.py): ``start``/``handle``/``poll``/``cancel``,
+``outcome`` with a CommandResult. A command is resent on timeout with ``confirmation`` counting the
+resends; MAV_RESULT_IN_PROGRESS stops the resending and waits up to IN_PROGRESS_TIMEOUT_S for the
+final COMMAND_ACK.
+
+References
+----------
+MAVLink command protocol, https://mavlink.io/en/services/command.html; ArduPilot Rover mode
+numbers, https://ardupilot.org/rover/docs/parameters.html#mode1.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from enum import Enum, IntEnum, auto
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mission_planner.mavlink.results import CommandResult
+from mission_planner.mavlink.transfer import DEFAULT_TIMEOUTS, Timeouts, Transfer
+
+__all__ = [
+    "IN_PROGRESS_TIMEOUT_S",
+    "CommandStep",
+    "CommandTransfer",
+    "RoverMode",
+    "mission_start",
+    "set_mode",
+]
+
+IN_PROGRESS_TIMEOUT_S = 10.0
+
+
+class RoverMode(IntEnum):
+    """ArduPilot Rover custom modes (HEARTBEAT.custom_mode) the planner uses."""
+
+    HOLD = 4
+    LOITER = 5
+    AUTO = 10
+    GUIDED = 15
+
+
+class CommandStep(Enum):
+    """Where a command is: sent and waiting for COMMAND_ACK, or acknowledged as in progress."""
+
+    SEND_COMMAND = auto()
+    IN_PROGRESS = auto()
+
+
+def _command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"command {command}"
+
+
+class CommandTransfer(Transfer):
+    """COMMAND_LONG -> COMMAND_ACK for the same command."""
+
+    results = CommandResult
+
+    def __init__(
+        self,
+        command: int,
+        params: Sequence[float],
+        *,
+        target_system: int,
+        target_component: int,
+        timeouts: Timeouts = DEFAULT_TIMEOUTS,
+    ) -> None:
+        super().__init__(target_system, target_component, timeouts)
+        if len(params) != 7:
+            raise ValueError(f"COMMAND_LONG takes 7 params, got {len(params)}")
+        self.step = CommandStep.SEND_COMMAND
+        self.command = command
+        self.name = _command_name(command)
+        self._params = tuple(float(p) for p in params)
+
+    def _message(self) -> mavlink.MAVLink_command_long_message:
+        return mavlink.MAVLink_command_long_message(
+            self.target_system,
+            self.target_component,
+            self.command,
+            min(self._retries, 255),  # confirmation is a uint8
+            *self._params,
+        )
+
+    def start(self, now: float) -> list:
+        return self._expect([self._message()], now, self.timeouts.timeout_s, alive=True)
+
+    def _resend_messages(self) -> list:
+        return [self._message()]
+
+    def poll(self, now: float) -> list:
+        if self.step is CommandStep.IN_PROGRESS and self.outcome is None and now >= self.deadline:
+            self._finish(
+                CommandResult.TIMEOUT,
+                f"{self.name} in progress, no final COMMAND_ACK within {IN_PROGRESS_TIMEOUT_S:g} s",
+            )
+            return []
+        return super().poll(now)
+
+    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+        if self.outcome is not None or msg.get_type() != "COMMAND_ACK":
+            return []
+        if msg.command != self.command:
+            return []
+        result = CommandResult.from_mav(msg.result)
+        if result is CommandResult.IN_PROGRESS:
+            if self.step is not CommandStep.IN_PROGRESS:
+                self.step = CommandStep.IN_PROGRESS
+                self.deadline = now + IN_PROGRESS_TIMEOUT_S
+            return []
+        if result is CommandResult.ACCEPTED:
+            self._finish(result, f"vessel accepted {self.name}")
+        elif result is CommandResult.UNKNOWN_RESULT:
+            self._finish(result, f"vessel answered {self.name} with MAV_RESULT {msg.result}")
+        else:
+            self._finish(result, f"vessel answered {self.name} with {result.value}")
+        return []
+
+    def _timed_out(self) -> None:
+        attempts = self.timeouts.retries + 1
+        self._finish(
+            CommandResult.TIMEOUT, f"no COMMAND_ACK for {self.name} after {attempts} tries"
+        )
+
+
+def set_mode(
+    mode: RoverMode,
+    *,
+    target_system: int,
+    target_component: int,
+    timeouts: Timeouts = DEFAULT_TIMEOUTS,
+) -> CommandTransfer:
+    """MAV_CMD_DO_SET_MODE with an ArduPilot Rover custom mode."""
+    return CommandTransfer(
+        mavlink.MAV_CMD_DO_SET_MODE,
+        (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(mode), 0, 0, 0, 0, 0),
+        target_system=target_system,
+        target_component=target_component,
+        timeouts=timeouts,
+    )
+
+
+def mission_start(
+    *, target_system: int, target_component: int, timeouts: Timeouts = DEFAULT_TIMEOUTS
+) -> CommandTransfer:
+    """MAV_CMD_MISSION_START from the first item to the last (params 0, 0)."""
+    return CommandTransfer(
+        mavlink.MAV_CMD_MISSION_START,
+        (0, 0, 0, 0, 0, 0, 0),
+        target_system=target_system,
+        target_component=target_component,
+        timeouts=timeouts,
+    )

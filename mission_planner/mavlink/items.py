@@ -1,0 +1,113 @@
+"""Mission items on the wire: MISSION_ITEM_INT <-> MissionItem, the ArduPilot home placeholder, and
+the comparison behind "does the vessel hold the mission we sent".
+
+All pure: no I/O, no state.
+
+References
+----------
+DESIGN.md, "MAVLink behaviour" (ArduPilot treats item 0 as home); protocol/missions.py (MissionItem).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from protocol.missions import MissionItem
+
+__all__ = [
+    "first_difference",
+    "item_from_message",
+    "item_message",
+    "needs_home_placeholder",
+    "with_home_placeholder",
+]
+
+
+def item_message(
+    item: MissionItem, seq: int, target_system: int, target_component: int
+) -> mavlink.MAVLink_mission_item_int_message:
+    """The MISSION_ITEM_INT that carries ``item`` as number ``seq`` (item 0 is marked current)."""
+    return mavlink.MAVLink_mission_item_int_message(
+        target_system,
+        target_component,
+        seq,
+        item.frame,
+        item.command,
+        1 if seq == 0 else 0,
+        1 if item.autocontinue else 0,
+        item.param1,
+        item.param2,
+        item.param3,
+        item.param4,
+        item.x,
+        item.y,
+        item.z,
+        item.mission_type,
+    )
+
+
+def item_from_message(msg: mavlink.MAVLink_mission_item_int_message) -> MissionItem:
+    """The MissionItem a received MISSION_ITEM_INT carries (its ``seq`` is the caller's business)."""
+    return MissionItem(
+        command=msg.command,
+        x=msg.x,
+        y=msg.y,
+        z=msg.z,
+        frame=msg.frame,
+        param1=msg.param1,
+        param2=msg.param2,
+        param3=msg.param3,
+        param4=msg.param4,
+        autocontinue=bool(msg.autocontinue),
+        mission_type=msg.mission_type,
+    )
+
+
+def needs_home_placeholder(autopilot: int | None, mission_type: int) -> bool:
+    """True if the vessel takes item 0 of its mission as home: ArduPilot, flight-plan missions only."""
+    return (
+        autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        and mission_type == mavlink.MAV_MISSION_TYPE_MISSION
+    )
+
+
+def with_home_placeholder(
+    items: Sequence[MissionItem],
+    *,
+    autopilot: int | None,
+    mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+    home_e7: tuple[int, int] | None = None,
+) -> list[MissionItem]:
+    """The items to upload to a vessel whose HEARTBEAT names ``autopilot``.
+
+    ArduPilot overwrites item 0 of a flight-plan mission with its home position, so for it the
+    slot items go after a placeholder: a NAV_WAYPOINT at ``home_e7`` (lat, lon in degrees x 1e7,
+    e.g. the vessel's present position), or at the first item's position when that is not known.
+    Other autopilots, fence and rally lists, and empty missions get the items unchanged.
+    """
+    if not items or not needs_home_placeholder(autopilot, mission_type):
+        return list(items)
+    x, y = home_e7 if home_e7 is not None else (items[0].x, items[0].y)
+    placeholder = MissionItem(
+        command=mavlink.MAV_CMD_NAV_WAYPOINT, x=x, y=y, frame=mavlink.MAV_FRAME_GLOBAL
+    )
+    return [placeholder, *items]
+
+
+def first_difference(
+    expected: Sequence[MissionItem], actual: Sequence[MissionItem], *, skip_home: bool
+) -> str | None:
+    """None if ``actual`` holds the same mission as ``expected``, else what differs first.
+
+    Items are compared with MissionItem.same_as (positions exactly, params to its tolerance: they
+    travel as float32). ``skip_home`` leaves item 0 out, for vessels that overwrite it (ArduPilot).
+    """
+    if len(expected) != len(actual):
+        return f"vessel holds {len(actual)} items, {len(expected)} were sent"
+    first = 1 if skip_home else 0
+    for seq in range(first, len(expected)):
+        if not expected[seq].same_as(actual[seq]):
+            return f"item {seq} differs: sent {expected[seq]}, vessel holds {actual[seq]}"
+    return None

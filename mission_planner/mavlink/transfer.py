@@ -1,0 +1,572 @@
+"""Mission transfers as state machines: upload, download, clear, set current.
+
+Shaped after MAVSDK's mission transfer client: one object per transfer, an explicit step, its own
+retry counter and deadline, one result enum (MissionResult). The objects do no I/O and read no
+clock; a driver (client.py) feeds them the vessel's messages and the time and sends what they
+return::
+
+    out = transfer.start(now)          # the first message
+    out = transfer.handle(msg, now)    # a message from the vessel (the driver filtered its source)
+    out = transfer.poll(now)           # at or past transfer.deadline: resend, or give up
+    out = transfer.cancel()            # stop, telling the vessel where the protocol has a way
+    transfer.outcome                   # None while running, then an Outcome
+
+A transfer ends on the vessel's MISSION_ACK (upload, clear), on our own MISSION_ACK after the last
+item (download), on MISSION_CURRENT naming the requested item (set current), or on giving up.
+
+Timing (MAVLink mission protocol): 1500 ms to wait for an answer to MISSION_COUNT,
+MISSION_REQUEST_LIST, MISSION_CLEAR_ALL and MISSION_SET_CURRENT, and 250 ms for an item asked
+for; 5 retries. In an upload the vessel drives the items (it re-requests on its own timeout), so
+between items nothing is resent: the vessel is given up on after ``retries + 1`` periods of
+1500 ms without a word from it. Once every item went out, the last one is resent every 250 ms
+until the MISSION_ACK comes (a vessel still waiting for it takes it, one that already sent its
+ACK ignores it). ``retries`` counts our own resends or quiet periods without hearing from the
+vessel: any answer of the vessel that shows it is alive and still in the transfer (a request,
+even a repeated one; an INVALID_SEQUENCE NACK) resets it. A vessel that keeps answering without
+asking for a new item is given up on after MAX_ANSWERS_WITHOUT_PROGRESS such answers.
+
+Upload rules: requests (MISSION_REQUEST_INT, or legacy MISSION_REQUEST: answered with
+MISSION_ITEM_INT all the same) are answered in whatever order and as often as they come; a request
+beyond the mission is a protocol error; MISSION_ACK ACCEPTED is success only once every item went
+out at least once; MAV_MISSION_INVALID_SEQUENCE after items went out is what ArduPilot answers to a
+duplicated item while it stays in the transfer (the spec: out-of-sequence items are recoverable),
+so it does not end it; any other MISSION_ACK ends it with its result. Messages of another
+mission_type belong to another transfer and are ignored.
+
+References
+----------
+MAVLink mission protocol, https://mavlink.io/en/services/mission.html; MAVSDK
+``mavlink_mission_transfer_client.cpp`` (shape); ArduPilot ``MissionItemProtocol.cpp`` (its
+INVALID_SEQUENCE answer to an item it did not ask for).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import Enum, auto
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mission_planner.mavlink.items import item_from_message, item_message
+from mission_planner.mavlink.results import MissionResult, Outcome
+from protocol.missions import MissionItem
+
+__all__ = [
+    "DEFAULT_ITEM_TIMEOUT_S",
+    "DEFAULT_RETRIES",
+    "DEFAULT_TIMEOUTS",
+    "DEFAULT_TIMEOUT_S",
+    "MAX_ANSWERS_WITHOUT_PROGRESS",
+    "MAX_ITEMS",
+    "MISSION_TYPES",
+    "ClearStep",
+    "ClearTransfer",
+    "DownloadStep",
+    "DownloadTransfer",
+    "SetCurrentStep",
+    "SetCurrentTransfer",
+    "Timeouts",
+    "Transfer",
+    "UploadStep",
+    "UploadTransfer",
+    "check_items",
+]
+
+DEFAULT_TIMEOUT_S = 1.5
+DEFAULT_ITEM_TIMEOUT_S = 0.25
+DEFAULT_RETRIES = 5
+MAX_ANSWERS_WITHOUT_PROGRESS = 40  # 10 s of answers at the 250 ms item timeout
+MAX_ITEMS = 65535  # MISSION_COUNT.count is a uint16
+MISSION_TYPES = {
+    mavlink.MAV_MISSION_TYPE_MISSION: "MISSION",
+    mavlink.MAV_MISSION_TYPE_FENCE: "FENCE",
+    mavlink.MAV_MISSION_TYPE_RALLY: "RALLY",
+}
+_INT32 = (-(2**31), 2**31 - 1)
+
+
+@dataclass(frozen=True)
+class Timeouts:
+    """How long to wait for the vessel, and how often to resend before giving up.
+
+    ``timeout_s`` for answers to MISSION_COUNT, MISSION_REQUEST_LIST, MISSION_CLEAR_ALL,
+    MISSION_SET_CURRENT and COMMAND_LONG; ``item_timeout_s`` between mission items.
+    """
+
+    timeout_s: float = DEFAULT_TIMEOUT_S
+    item_timeout_s: float = DEFAULT_ITEM_TIMEOUT_S
+    retries: int = DEFAULT_RETRIES
+
+    def __post_init__(self) -> None:
+        if not (self.timeout_s > 0 and self.item_timeout_s > 0):
+            raise ValueError(
+                f"timeouts must be > 0 s, got timeout_s={self.timeout_s}, "
+                f"item_timeout_s={self.item_timeout_s}"
+            )
+        if self.retries < 0:
+            raise ValueError(f"retries must be >= 0, got {self.retries}")
+
+
+DEFAULT_TIMEOUTS = Timeouts()
+
+
+def _mission_type_error(mission_type: int) -> str | None:
+    if mission_type in MISSION_TYPES:
+        return None
+    names = ", ".join(f"{name} ({code})" for code, name in MISSION_TYPES.items())
+    return f"mission_type {mission_type} is not one of {names}"
+
+
+def check_items(items: Sequence[MissionItem], mission_type: int) -> str | None:
+    """None if ``items`` can go out as one ``mission_type`` upload, else what is wrong with them."""
+    problem = _mission_type_error(mission_type)
+    if problem is not None:
+        return problem
+    if len(items) > MAX_ITEMS:
+        return f"{len(items)} items, at most {MAX_ITEMS} fit in one mission"
+    for seq, item in enumerate(items):
+        if item.mission_type != mission_type:
+            return (
+                f"item {seq} has mission_type {item.mission_type}, "
+                f"the upload is for mission_type {mission_type}"
+            )
+        if not (_INT32[0] <= item.x <= _INT32[1] and _INT32[0] <= item.y <= _INT32[1]):
+            return f"item {seq}: x/y ({item.x}, {item.y}) do not fit MISSION_ITEM_INT's int32"
+        if not (0 <= item.command <= 0xFFFF and 0 <= item.frame <= 0xFF):
+            return f"item {seq}: command {item.command} or frame {item.frame} out of range"
+    return None
+
+
+class Transfer:
+    """Deadline, retries and the end of a transfer; subclasses say what to send and when.
+
+    ``results`` is the result enum of the transfer's outcomes (MissionResult or CommandResult).
+    """
+
+    step: Enum
+    results: type = MissionResult
+
+    def __init__(self, target_system: int, target_component: int, timeouts: Timeouts) -> None:
+        self.target_system = target_system
+        self.target_component = target_component
+        self.timeouts = timeouts
+        self.outcome: Outcome | None = None
+        self.deadline = math.inf
+        self._retries = 0
+        self._resend: list = []
+        self._wait_s = timeouts.timeout_s
+
+    @property
+    def progress(self) -> tuple[int, int]:
+        """(items done, items in all); (0, 0) for transfers without items."""
+        return (0, 0)
+
+    def poll(self, now: float) -> list:
+        """At or past the deadline: resend what is unanswered, or give up with TIMEOUT."""
+        if self.outcome is not None or now < self.deadline:
+            return []
+        if self._retries >= self.timeouts.retries:
+            self._timed_out()
+            return []
+        self._retries += 1
+        self.deadline = now + self._wait_s
+        return self._resend_messages()
+
+    def cancel(self) -> list:
+        """End the transfer as CANCELLED; returns what tells the vessel, if anything."""
+        if self.outcome is not None:
+            return []
+        self._finish(self.results.CANCELLED, "cancelled by the caller")
+        return self._cancel_messages()
+
+    def _resend_messages(self) -> list:
+        return list(self._resend)
+
+    def _cancel_messages(self) -> list:
+        return []
+
+    def _expect(self, messages: list, now: float, wait_s: float, *, alive: bool) -> list:
+        """Send ``messages`` and wait ``wait_s`` for an answer; ``alive``: the vessel just spoke."""
+        self._resend = messages
+        self._wait_s = wait_s
+        self.deadline = now + wait_s
+        if alive:
+            self._retries = 0
+        return messages
+
+    def _finish(self, result: Enum, detail: str, items: Sequence[MissionItem] = ()) -> None:
+        self.outcome = Outcome(result, detail, self.step, tuple(items))
+        self.deadline = math.inf
+
+    def _timed_out(self) -> None:
+        raise NotImplementedError
+
+    def _ack(self, result: int, mission_type: int) -> mavlink.MAVLink_mission_ack_message:
+        return mavlink.MAVLink_mission_ack_message(
+            self.target_system, self.target_component, result, mission_type
+        )
+
+
+class UploadStep(Enum):
+    """Where an upload is: waiting for the first request, answering requests, waiting for the ACK."""
+
+    SEND_COUNT = auto()
+    SEND_ITEMS = auto()
+    AWAIT_ACK = auto()
+
+
+class UploadTransfer(Transfer):
+    """MISSION_COUNT -> MISSION_REQUEST_INT / MISSION_ITEM_INT ... -> MISSION_ACK.
+
+    ``items`` go out as they are, numbered from 0: the ArduPilot home placeholder, if wanted, is
+    already among them (items.with_home_placeholder). Bad input ends the transfer at once with
+    INVALID_INPUT, before anything is sent.
+    """
+
+    def __init__(
+        self,
+        items: Sequence[MissionItem],
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        target_system: int,
+        target_component: int,
+        timeouts: Timeouts = DEFAULT_TIMEOUTS,
+    ) -> None:
+        super().__init__(target_system, target_component, timeouts)
+        self.step = UploadStep.SEND_COUNT
+        self.mission_type = mission_type
+        self._items = tuple(items)
+        self._sent: set[int] = set()
+        self._answers_without_progress = 0
+        self._last_seq: int | None = None
+        self._nacked_sequence = False
+        self._resent_last = False
+        problem = check_items(self._items, mission_type)
+        if problem is not None:
+            self._finish(MissionResult.INVALID_INPUT, problem)
+
+    @property
+    def progress(self) -> tuple[int, int]:
+        return (len(self._sent), len(self._items))
+
+    def start(self, now: float) -> list:
+        if self.outcome is not None:
+            return []
+        count = mavlink.MAVLink_mission_count_message(
+            self.target_system, self.target_component, len(self._items), self.mission_type
+        )
+        return self._expect([count], now, self.timeouts.timeout_s, alive=True)
+
+    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+        if self.outcome is not None or getattr(msg, "mission_type", None) != self.mission_type:
+            return []
+        kind = msg.get_type()
+        if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            return self._on_request(msg.seq, now)
+        if kind == "MISSION_ACK":
+            return self._on_ack(msg.type)
+        return []
+
+    def _on_request(self, seq: int, now: float) -> list:
+        total = len(self._items)
+        if seq >= total:
+            self._finish(
+                MissionResult.PROTOCOL_ERROR,
+                f"vessel requested item {seq} of a {total}-item mission",
+                self._items,
+            )
+            return [self._ack(mavlink.MAV_MISSION_INVALID_SEQUENCE, self.mission_type)]
+        self._nacked_sequence = False
+        item = item_message(self._items[seq], seq, self.target_system, self.target_component)
+        if seq not in self._sent:
+            self._answers_without_progress = 0
+            self._sent.add(seq)
+            self._last_seq = seq
+        elif self._stalled():
+            return self._cancel_messages()
+        if len(self._sent) < total:
+            # The vessel drives the items: it re-requests on its own timeout, and an item it did
+            # not ask for is a duplicate to it (MAVSDK's server even stores it). Just wait.
+            self.step = UploadStep.SEND_ITEMS
+            self._expect([], now, self.timeouts.timeout_s, alive=True)
+        else:
+            # All items went out. If the last one was lost, resend it: a vessel still waiting for
+            # it takes it; one that has sent its ACK ignores it.
+            self.step = UploadStep.AWAIT_ACK
+            self._expect([item], now, self.timeouts.item_timeout_s, alive=True)
+        return [item]
+
+    def _on_ack(self, code: int) -> list:
+        result = MissionResult.from_mav(code)
+        sent, total = len(self._sent), len(self._items)
+        if result is MissionResult.SUCCESS:
+            if sent == total:
+                resent = ", but only after the last one was resent" if self._resent_last else ""
+                self._finish(result, f"vessel accepted {total} items{resent}", self._items)
+            else:
+                self._finish(
+                    MissionResult.PROTOCOL_ERROR,
+                    f"MISSION_ACK ACCEPTED after {sent} of {total} items went out",
+                    self._items,
+                )
+        elif result is MissionResult.INVALID_SEQUENCE and self.step is not UploadStep.SEND_COUNT:
+            # The vessel got an item it did not ask for (a duplicate) and is still in the transfer.
+            self._nacked_sequence = True
+            if self._stalled():
+                return self._cancel_messages()
+            self._retries = 0
+        else:
+            self._finish(
+                result, f"vessel answered {result.value} after {sent} of {total} items", self._items
+            )
+        return []
+
+    @property
+    def ack_uncertain(self) -> bool:
+        """True if every item went out but no ACK surely answers the upload: none came, or
+        ACCEPTED came only after the last item was resent (a vessel that rebooted may answer the
+        stray item). Only downloading the mission can tell whether the vessel holds it."""
+        if self.outcome is None or self.step is not UploadStep.AWAIT_ACK:
+            return False
+        return self.outcome.result is MissionResult.TIMEOUT or (
+            self.outcome.ok and self._resent_last
+        )
+
+    def _resend_messages(self) -> list:
+        self._resent_last = self.step is UploadStep.AWAIT_ACK
+        return super()._resend_messages()
+
+    def _stalled(self) -> bool:
+        """Count an answer that does not move the transfer on; True (and over) past the limit."""
+        self._answers_without_progress += 1
+        if self._answers_without_progress <= MAX_ANSWERS_WITHOUT_PROGRESS:
+            return False
+        self._finish(
+            MissionResult.TIMEOUT,
+            f"vessel answered {MAX_ANSWERS_WITHOUT_PROGRESS} times without asking for a new item "
+            f"({len(self._sent)} of {len(self._items)} items sent)",
+            self._items,
+        )
+        return True
+
+    def _timed_out(self) -> None:
+        sent, total = len(self._sent), len(self._items)
+        attempts = self.timeouts.retries + 1
+        if self.step is UploadStep.SEND_COUNT:
+            detail = f"no MISSION_REQUEST after {attempts} MISSION_COUNT"
+        elif self.step is UploadStep.SEND_ITEMS:
+            quiet_s = attempts * self.timeouts.timeout_s
+            detail = (
+                f"no request for {quiet_s:g} s after item {self._last_seq} "
+                f"({sent} of {total} items sent)"
+            )
+        else:
+            detail = f"no MISSION_ACK after all {total} items went out"
+        if self._nacked_sequence:
+            detail += "; its last answer was MAV_MISSION_INVALID_SEQUENCE"
+        self._finish(MissionResult.TIMEOUT, detail, self._items)
+
+    def _cancel_messages(self) -> list:
+        return [self._ack(mavlink.MAV_MISSION_OPERATION_CANCELLED, self.mission_type)]
+
+
+class DownloadStep(Enum):
+    """Where a download is: waiting for MISSION_COUNT, or requesting items one by one."""
+
+    REQUEST_LIST = auto()
+    REQUEST_ITEMS = auto()
+
+
+class DownloadTransfer(Transfer):
+    """MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT / MISSION_ITEM_INT ... -> our ACK.
+
+    Items are requested in order; an item that is not the one asked for (a late duplicate) is
+    ignored and the request repeated on timeout. The outcome's ``items`` are the vessel's items.
+    """
+
+    def __init__(
+        self,
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        target_system: int,
+        target_component: int,
+        timeouts: Timeouts = DEFAULT_TIMEOUTS,
+    ) -> None:
+        super().__init__(target_system, target_component, timeouts)
+        self.step = DownloadStep.REQUEST_LIST
+        self.mission_type = mission_type
+        self._count: int | None = None
+        self._items: list[MissionItem] = []
+        problem = _mission_type_error(mission_type)
+        if problem is not None:
+            self._finish(MissionResult.INVALID_INPUT, problem)
+
+    @property
+    def progress(self) -> tuple[int, int]:
+        return (len(self._items), self._count or 0)
+
+    def start(self, now: float) -> list:
+        if self.outcome is not None:
+            return []
+        request = mavlink.MAVLink_mission_request_list_message(
+            self.target_system, self.target_component, self.mission_type
+        )
+        return self._expect([request], now, self.timeouts.timeout_s, alive=True)
+
+    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+        if self.outcome is not None or getattr(msg, "mission_type", None) != self.mission_type:
+            return []
+        kind = msg.get_type()
+        if kind == "MISSION_COUNT":
+            return self._on_count(msg.count, now)
+        if kind == "MISSION_ITEM_INT" and self.step is DownloadStep.REQUEST_ITEMS:
+            return self._on_item(msg, now)
+        if kind == "MISSION_ACK" and msg.type != mavlink.MAV_MISSION_ACCEPTED:
+            result = MissionResult.from_mav(msg.type)
+            self._finish(
+                result,
+                f"vessel answered {result.value} after {len(self._items)} items",
+                self._items,
+            )
+        return []
+
+    def _on_count(self, count: int, now: float) -> list:
+        if self._count is None:
+            self._count = count
+            if count == 0:
+                return self._done()
+            self.step = DownloadStep.REQUEST_ITEMS
+            return self._request(0, now)
+        if count != self._count:
+            self._finish(
+                MissionResult.PROTOCOL_ERROR,
+                f"vessel announced {count} items after announcing {self._count}",
+                self._items,
+            )
+            return [self._ack(mavlink.MAV_MISSION_OPERATION_CANCELLED, self.mission_type)]
+        return []
+
+    def _on_item(self, msg: mavlink.MAVLink_mission_item_int_message, now: float) -> list:
+        if msg.seq != len(self._items):
+            return []
+        self._items.append(item_from_message(msg))
+        if len(self._items) == self._count:
+            return self._done()
+        return self._request(len(self._items), now)
+
+    def _request(self, seq: int, now: float) -> list:
+        request = mavlink.MAVLink_mission_request_int_message(
+            self.target_system, self.target_component, seq, self.mission_type
+        )
+        return self._expect([request], now, self.timeouts.item_timeout_s, alive=True)
+
+    def _done(self) -> list:
+        self._finish(MissionResult.SUCCESS, f"vessel holds {len(self._items)} items", self._items)
+        return [self._ack(mavlink.MAV_MISSION_ACCEPTED, self.mission_type)]
+
+    def _timed_out(self) -> None:
+        attempts = self.timeouts.retries + 1
+        if self.step is DownloadStep.REQUEST_LIST:
+            detail = f"no MISSION_COUNT after {attempts} MISSION_REQUEST_LIST"
+        else:
+            detail = (
+                f"no item {len(self._items)} after {attempts} requests "
+                f"({len(self._items)} of {self._count} received)"
+            )
+        self._finish(MissionResult.TIMEOUT, detail, self._items)
+
+    def _cancel_messages(self) -> list:
+        return [self._ack(mavlink.MAV_MISSION_OPERATION_CANCELLED, self.mission_type)]
+
+
+class ClearStep(Enum):
+    """A clear has one step: MISSION_CLEAR_ALL sent, waiting for the ACK."""
+
+    SEND_CLEAR = auto()
+
+
+class ClearTransfer(Transfer):
+    """MISSION_CLEAR_ALL -> MISSION_ACK."""
+
+    def __init__(
+        self,
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        target_system: int,
+        target_component: int,
+        timeouts: Timeouts = DEFAULT_TIMEOUTS,
+    ) -> None:
+        super().__init__(target_system, target_component, timeouts)
+        self.step = ClearStep.SEND_CLEAR
+        self.mission_type = mission_type
+        problem = _mission_type_error(mission_type)
+        if problem is not None:
+            self._finish(MissionResult.INVALID_INPUT, problem)
+
+    def start(self, now: float) -> list:
+        if self.outcome is not None:
+            return []
+        clear = mavlink.MAVLink_mission_clear_all_message(
+            self.target_system, self.target_component, self.mission_type
+        )
+        return self._expect([clear], now, self.timeouts.timeout_s, alive=True)
+
+    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+        if (
+            self.outcome is None
+            and msg.get_type() == "MISSION_ACK"
+            and msg.mission_type == self.mission_type
+        ):
+            result = MissionResult.from_mav(msg.type)
+            self._finish(result, f"vessel answered {result.value} to MISSION_CLEAR_ALL")
+        return []
+
+    def _timed_out(self) -> None:
+        attempts = self.timeouts.retries + 1
+        self._finish(MissionResult.TIMEOUT, f"no MISSION_ACK after {attempts} MISSION_CLEAR_ALL")
+
+
+class SetCurrentStep(Enum):
+    """Setting the current item has one step: waiting for MISSION_CURRENT to name it."""
+
+    SEND_SET_CURRENT = auto()
+
+
+class SetCurrentTransfer(Transfer):
+    """MISSION_SET_CURRENT -> MISSION_CURRENT with that item (other MISSION_CURRENT are ignored)."""
+
+    def __init__(
+        self,
+        seq: int,
+        *,
+        target_system: int,
+        target_component: int,
+        timeouts: Timeouts = DEFAULT_TIMEOUTS,
+    ) -> None:
+        super().__init__(target_system, target_component, timeouts)
+        self.step = SetCurrentStep.SEND_SET_CURRENT
+        self.seq = seq
+        if not 0 <= seq < MAX_ITEMS:
+            self._finish(MissionResult.INVALID_INPUT, f"item {seq} is not in 0..{MAX_ITEMS - 1}")
+
+    def start(self, now: float) -> list:
+        if self.outcome is not None:
+            return []
+        set_current = mavlink.MAVLink_mission_set_current_message(
+            self.target_system, self.target_component, self.seq
+        )
+        return self._expect([set_current], now, self.timeouts.timeout_s, alive=True)
+
+    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+        if self.outcome is None and msg.get_type() == "MISSION_CURRENT" and msg.seq == self.seq:
+            self._finish(MissionResult.SUCCESS, f"current item is {self.seq}")
+        return []
+
+    def _timed_out(self) -> None:
+        attempts = self.timeouts.retries + 1
+        self._finish(
+            MissionResult.TIMEOUT,
+            f"no MISSION_CURRENT naming item {self.seq} after {attempts} MISSION_SET_CURRENT",
+        )

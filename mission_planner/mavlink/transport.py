@@ -1,0 +1,348 @@
+"""Transports: one MAVLink connection shared by the vessels on it, one Link per vessel.
+
+A transport reads frames in one thread, drops what does not decode (counted in ``bad_frames``),
+and hands each message to the links of its source system: several vessels on one connection are
+kept apart by ``msg.get_srcSystem()``, never by pymavlink's ``target_system`` (which it locks onto
+the first heartbeat it hears). It sends a GCS HEARTBEAT every ``heartbeat_period_s`` as a ground
+station should, as system ``source_system`` (255), component ``source_component``
+(190, MAV_COMP_ID_MISSIONPLANNER).
+
+- ConnectionTransport: any pymavlink connection string (``udpin:HOST:PORT``,
+  ``udpout:HOST:PORT``, ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``, a serial device ``/dev/ttyUSB0``
+  with ``baud``), through ``mavutil.mavlink_connection``.
+- ZenohTransport: MAVLink over zenoh as BlueOS's mavlink-server does it: raw frames towards the
+  vessel are put on ``{prefix}/mavlink_raw/in``, frames from it arrive on
+  ``{prefix}/mavlink_raw/out`` (protocol.keys.mavlink_raw_in / _out). A sample's payload is the
+  bytes of one or more whole MAVLink frames. The prefix is per vessel; by default
+  protocol.keys.vessel_prefix(namespace, vessel_id), e.g. ``auvloc/vessels/asv1``.
+
+``open_transport(connection)`` takes either: ``zenoh:PREFIX`` (a zenoh peer with the default
+configuration) or ``zenoh:PREFIX@ENDPOINT`` (connect to ENDPOINT, e.g. ``tcp/127.0.0.1:7447``,
+multicast scouting off), or else a pymavlink connection string.
+
+A transport's links queue at most LINK_QUEUE_SIZE messages; when full, the oldest go.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import queue
+import threading
+import time
+
+import zenoh
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mission_planner.mavlink.link import LinkClosedError
+from mission_planner.mavlink.signing import Signing, apply_signing
+from protocol import keys
+
+__all__ = [
+    "DEFAULT_SOURCE_COMPONENT",
+    "DEFAULT_SOURCE_SYSTEM",
+    "GCS_HEARTBEAT_PERIOD_S",
+    "LINK_QUEUE_SIZE",
+    "ConnectionTransport",
+    "Transport",
+    "TransportLink",
+    "ZenohTransport",
+    "open_transport",
+    "zenoh_config",
+]
+
+DEFAULT_SOURCE_SYSTEM = 255
+DEFAULT_SOURCE_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER
+GCS_HEARTBEAT_PERIOD_S = 1.0
+LINK_QUEUE_SIZE = 1000
+_READ_WAIT_S = 0.05  # longest blocking read, so that close() is noticed promptly
+
+
+class TransportLink:
+    """A Link to one system id on a shared transport (mavlink/link.py, Link)."""
+
+    def __init__(self, transport: Transport, system_id: int) -> None:
+        self.system_id = system_id
+        self.source_system = transport.source_system
+        self.source_component = transport.source_component
+        self._transport = transport
+        self._queue: queue.Queue = queue.Queue(maxsize=LINK_QUEUE_SIZE)
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        self._transport.send(msg)
+
+    def recv(self, timeout_s: float) -> mavlink.MAVLink_message | None:
+        if self._transport.closed:
+            raise LinkClosedError("transport closed")
+        try:
+            return self._queue.get(timeout=max(timeout_s, 0.0))
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        """Stop receiving; the transport stays open for its other links."""
+        self._transport._forget(self)
+
+    def _deliver(self, msg: mavlink.MAVLink_message) -> None:
+        while True:
+            try:
+                self._queue.put_nowait(msg)
+                return
+            except queue.Full:
+                with contextlib.suppress(queue.Empty):
+                    self._queue.get_nowait()
+
+
+class Transport:
+    """The shared part: reader thread, routing by source system, GCS heartbeat, closing.
+
+    Subclasses provide ``_read(timeout_s) -> list of messages``, ``_write(msg)`` and ``_close_io()``,
+    and call ``_start()`` once they can read.
+    """
+
+    def __init__(
+        self,
+        *,
+        source_system: int = DEFAULT_SOURCE_SYSTEM,
+        source_component: int = DEFAULT_SOURCE_COMPONENT,
+        heartbeat_period_s: float | None = GCS_HEARTBEAT_PERIOD_S,
+    ) -> None:
+        self.source_system = source_system
+        self.source_component = source_component
+        self.heartbeat_period_s = heartbeat_period_s
+        self.bad_frames = 0
+        self._links: dict[int, list[TransportLink]] = {}
+        self._links_lock = threading.Lock()
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._reader = threading.Thread(target=self._read_loop, name="mavlink-reader", daemon=True)
+
+    @property
+    def closed(self) -> bool:
+        return self._stop.is_set()
+
+    def link(self, system_id: int) -> TransportLink:
+        """A new Link that receives the messages of system ``system_id``."""
+        link = TransportLink(self, system_id)
+        with self._links_lock:
+            self._links.setdefault(system_id, []).append(link)
+        return link
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        """Pack (and sign) ``msg`` as this ground station and send it."""
+        if self.closed:
+            raise LinkClosedError("transport closed")
+        with self._send_lock:
+            self._write(msg)
+
+    def close(self) -> None:
+        """Stop the reader and release the connection. Idempotent."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        if self._reader.is_alive() and self._reader is not threading.current_thread():
+            self._reader.join()
+        self._close_io()
+
+    def __enter__(self) -> Transport:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def _start(self) -> None:
+        self._reader.start()
+
+    def _forget(self, link: TransportLink) -> None:
+        with self._links_lock:
+            links = self._links.get(link.system_id, [])
+            if link in links:
+                links.remove(link)
+
+    def _heartbeat(self) -> mavlink.MAVLink_heartbeat_message:
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+        )
+
+    def _read_loop(self) -> None:
+        next_heartbeat = 0.0
+        while not self._stop.is_set():
+            if self.heartbeat_period_s is not None and time.monotonic() >= next_heartbeat:
+                next_heartbeat = time.monotonic() + self.heartbeat_period_s
+                # The link may come back (udpin before the vessel speaks, serial unplugged).
+                with contextlib.suppress(OSError):
+                    self.send(self._heartbeat())
+            try:
+                messages = self._read(_READ_WAIT_S)
+            except OSError:
+                if self._stop.is_set():
+                    return
+                self._stop.wait(_READ_WAIT_S)
+                continue
+            for msg in messages:
+                self._dispatch(msg)
+
+    def _dispatch(self, msg: mavlink.MAVLink_message) -> None:
+        if msg.get_type() == "BAD_DATA":
+            self.bad_frames += 1
+            return
+        with self._links_lock:
+            links = list(self._links.get(msg.get_srcSystem(), ()))
+        for link in links:
+            link._deliver(msg)
+
+    def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
+        raise NotImplementedError
+
+    def _write(self, msg: mavlink.MAVLink_message) -> None:
+        raise NotImplementedError
+
+    def _close_io(self) -> None:
+        raise NotImplementedError
+
+
+class ConnectionTransport(Transport):
+    """MAVLink over a pymavlink connection string (UDP, TCP, serial)."""
+
+    def __init__(
+        self,
+        connection: str,
+        *,
+        signing: Signing | None = None,
+        baud: int = 115200,
+        source_system: int = DEFAULT_SOURCE_SYSTEM,
+        source_component: int = DEFAULT_SOURCE_COMPONENT,
+        heartbeat_period_s: float | None = GCS_HEARTBEAT_PERIOD_S,
+    ) -> None:
+        super().__init__(
+            source_system=source_system,
+            source_component=source_component,
+            heartbeat_period_s=heartbeat_period_s,
+        )
+        self.connection = connection
+        self._conn = mavutil.mavlink_connection(
+            connection,
+            baud=baud,
+            source_system=source_system,
+            source_component=source_component,
+            dialect="ardupilotmega",
+        )
+        if signing is not None:
+            apply_signing(self._conn.mav, signing)
+        self._start()
+
+    @property
+    def mav(self) -> mavlink.MAVLink:
+        """The pymavlink MAVLink object (signing counters live in ``mav.signing``)."""
+        return self._conn.mav
+
+    def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
+        # recv_msg rather than recv_match: the latter hides BAD_DATA (bad_frames would stay 0).
+        msg = self._conn.recv_msg()
+        if msg is None:
+            self._conn.select(timeout_s)
+            msg = self._conn.recv_msg()
+        return [] if msg is None else [msg]
+
+    def _write(self, msg: mavlink.MAVLink_message) -> None:
+        self._conn.mav.send(msg)
+
+    def _close_io(self) -> None:
+        self._conn.close()
+
+
+class _Publication:
+    """The file-like end of a MAVLink object: each packed frame is one zenoh put."""
+
+    def __init__(self, publisher: zenoh.Publisher) -> None:
+        self._publisher = publisher
+
+    def write(self, frame: bytes) -> None:
+        self._publisher.put(bytes(frame))
+
+
+class ZenohTransport(Transport):
+    """MAVLink over zenoh under one vessel prefix (BlueOS mavlink-server convention).
+
+    ``session`` is the caller's and stays open after close(), unless ``owns_session``.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        prefix: str,
+        *,
+        signing: Signing | None = None,
+        owns_session: bool = False,
+        source_system: int = DEFAULT_SOURCE_SYSTEM,
+        source_component: int = DEFAULT_SOURCE_COMPONENT,
+        heartbeat_period_s: float | None = GCS_HEARTBEAT_PERIOD_S,
+    ) -> None:
+        super().__init__(
+            source_system=source_system,
+            source_component=source_component,
+            heartbeat_period_s=heartbeat_period_s,
+        )
+        self.prefix = prefix
+        self._session = session
+        self._owns_session = owns_session
+        self._inbox: queue.Queue[bytes] = queue.Queue()
+        self._publisher = session.declare_publisher(keys.mavlink_raw_in(prefix), express=True)
+        self._mav = mavlink.MAVLink(
+            _Publication(self._publisher), srcSystem=source_system, srcComponent=source_component
+        )
+        self._mav.robust_parsing = True
+        if signing is not None:
+            apply_signing(self._mav, signing)
+        # The callback runs on a zenoh thread: it only queues the bytes (never block zenoh).
+        self._subscriber = session.declare_subscriber(
+            keys.mavlink_raw_out(prefix),
+            lambda sample: self._inbox.put_nowait(sample.payload.to_bytes()),
+        )
+        self._start()
+
+    @property
+    def mav(self) -> mavlink.MAVLink:
+        """The pymavlink MAVLink object (signing counters live in ``mav.signing``)."""
+        return self._mav
+
+    def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
+        try:
+            payload = self._inbox.get(timeout=timeout_s)
+        except queue.Empty:
+            return []
+        return self._mav.parse_buffer(payload) or []
+
+    def _write(self, msg: mavlink.MAVLink_message) -> None:
+        self._mav.send(msg)
+
+    def _close_io(self) -> None:
+        self._subscriber.undeclare()
+        self._publisher.undeclare()
+        if self._owns_session:
+            self._session.close()
+
+
+def zenoh_config(endpoint: str | None = None) -> zenoh.Config:
+    """A zenoh Config: the default one, or one that connects to ``endpoint`` with scouting off."""
+    conf = zenoh.Config()
+    if endpoint is not None:
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def open_transport(connection: str, *, signing: Signing | None = None) -> Transport:
+    """A transport for ``connection``: ``zenoh:PREFIX[@ENDPOINT]`` or a pymavlink string."""
+    if connection.startswith("zenoh:"):
+        prefix, _, endpoint = connection.removeprefix("zenoh:").partition("@")
+        if not prefix:
+            raise ValueError(f"{connection!r}: no key prefix after 'zenoh:'")
+        session = zenoh.open(zenoh_config(endpoint or None))
+        try:
+            return ZenohTransport(session, prefix, signing=signing, owns_session=True)
+        except Exception:
+            session.close()
+            raise
+    return ConnectionTransport(connection, signing=signing)
