@@ -9,8 +9,8 @@ key from a passphrase as SHA-256(passphrase); to use such a key, store the diges
 
 With a key, every outgoing frame is signed. Incoming frames: by default unsigned (and wrongly
 signed) ones are still accepted, so that a signing ground station can talk to a vessel that does
-not sign; ``accept_unsigned=False`` refuses them (pymavlink drops them and counts them in
-``mav.signing.reject_count``).
+not sign; ``accept_unsigned=False`` refuses them (pymavlink turns them into BAD_DATA, which a
+transport drops and counts in ``bad_frames``).
 
 References
 ----------

@@ -1,0 +1,193 @@
+"""COMMAND_LONG (set mode, start) against a scripted vessel, in fake time."""
+
+from __future__ import annotations
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mission_planner.mavlink import CommandResult, RoverMode
+from mission_planner.mavlink.command import IN_PROGRESS_TIMEOUT_S, CommandStep
+from tests.support.fake_link import client_for
+from tests.support.vessel import ScriptedVessel
+
+MAV_RESULTS = [
+    (code, entry.name)
+    for code, entry in mavlink.enums["MAV_RESULT"].items()
+    if code not in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS)
+    and entry.name != "MAV_RESULT_ENUM_END"
+]
+
+
+@pytest.mark.parametrize("mode", list(RoverMode), ids=[mode.name for mode in RoverMode])
+def test_set_mode_sends_the_rover_custom_mode_and_the_state_follows(mode):
+    vessel = ScriptedVessel()
+    client, link = client_for(vessel)
+
+    outcome = client.set_mode(mode)
+    client.poll(1.0)
+
+    assert outcome.ok, outcome
+    command = link.sent_of("COMMAND_LONG")[0]
+    assert (command.command, command.param1, command.param2) == (
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        int(mode),
+    )
+    assert client.state.rover_mode is mode
+
+
+@pytest.mark.parametrize(("code", "name"), MAV_RESULTS, ids=[name for _, name in MAV_RESULTS])
+def test_a_refused_command_names_the_mav_result_and_the_command(code, name):
+    vessel = ScriptedVessel(command_results={mavlink.MAV_CMD_DO_SET_MODE: code})
+    client, _ = client_for(vessel)
+
+    outcome = client.set_mode(RoverMode.AUTO)
+
+    assert outcome.result.value == name
+    assert (
+        str(outcome)
+        == f"{name}: vessel answered MAV_CMD_DO_SET_MODE with {name} [step SEND_COMMAND]"
+    )
+
+
+def test_an_unknown_mav_result_is_named_by_its_number():
+    vessel = ScriptedVessel(command_results={mavlink.MAV_CMD_MISSION_START: 6})
+    client, _ = client_for(vessel)
+
+    outcome = client.start()
+
+    assert outcome.result is CommandResult.UNKNOWN_RESULT
+    assert "MAV_RESULT 6" in outcome.detail
+
+
+class NoAck(ScriptedVessel):
+    def on_command(self, gcs, msg):
+        return []
+
+
+def test_an_unacknowledged_command_is_resent_with_rising_confirmation_then_times_out():
+    client, link = client_for(NoAck())
+
+    outcome = client.set_mode(RoverMode.HOLD)
+
+    assert outcome.result is CommandResult.TIMEOUT
+    assert [c.confirmation for c in link.sent_of("COMMAND_LONG")] == [0, 1, 2, 3, 4, 5]
+    assert outcome.detail == "no COMMAND_ACK for MAV_CMD_DO_SET_MODE after 6 tries"
+
+
+class InProgress(ScriptedVessel):
+    """Answers IN_PROGRESS at once, and the final result ``final_after_s`` later (or never)."""
+
+    def __init__(self, final_after_s: float | None) -> None:
+        super().__init__()
+        self.final_after_s = final_after_s
+        self.final_at: float | None = None
+        self.pending: tuple | None = None
+
+    def on_command(self, gcs, msg):
+        self.pending = (gcs, msg.command)
+        return [
+            mavlink.MAVLink_command_ack_message(
+                msg.command, mavlink.MAV_RESULT_IN_PROGRESS, 10, 0, *gcs
+            )
+        ]
+
+    def on_message(self, msg, now):
+        if msg.get_type() == "COMMAND_LONG" and self.final_after_s is not None:
+            self.final_at = now + self.final_after_s
+        return super().on_message(msg, now)
+
+    def next_wakeup(self):
+        wake = super().next_wakeup()
+        return min(wake, self.final_at) if self.final_at is not None else wake
+
+    def on_time(self, now):
+        out = super().on_time(now)
+        if self.final_at is not None and now >= self.final_at:
+            self.final_at = None
+            gcs, command = self.pending
+            out.append(
+                mavlink.MAVLink_command_ack_message(
+                    command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, *gcs
+                )
+            )
+        return out
+
+
+def test_in_progress_waits_for_the_final_ack_without_resending():
+    client, link = client_for(InProgress(final_after_s=4.0))
+
+    outcome = client.set_mode(RoverMode.AUTO)
+
+    assert outcome.ok, outcome
+    assert outcome.step is CommandStep.IN_PROGRESS
+    assert len(link.sent_of("COMMAND_LONG")) == 1
+
+
+def test_in_progress_without_a_final_ack_times_out():
+    client, link = client_for(InProgress(final_after_s=None))
+    started = link.clock.now()
+
+    outcome = client.set_mode(RoverMode.AUTO)
+
+    assert outcome.result is CommandResult.TIMEOUT
+    assert "in progress" in outcome.detail
+    assert link.clock.now() - started == pytest.approx(IN_PROGRESS_TIMEOUT_S, abs=0.2)
+
+
+class AcksOtherCommands(ScriptedVessel):
+    def on_command(self, gcs, msg):
+        return [
+            mavlink.MAVLink_command_ack_message(
+                mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_RESULT_DENIED, 0, 0, *gcs
+            ),
+            *super().on_command(gcs, msg),
+        ]
+
+
+def test_an_ack_for_another_command_is_not_the_answer():
+    client, _ = client_for(AcksOtherCommands())
+
+    assert client.set_mode(RoverMode.LOITER).ok
+
+
+def test_start_switches_ardupilot_to_auto_then_starts_the_mission():
+    vessel = ScriptedVessel()
+    client, link = client_for(vessel)
+
+    outcome = client.start()
+
+    assert outcome.ok, outcome
+    assert [c.command for c in link.sent_of("COMMAND_LONG")] == [
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_CMD_MISSION_START,
+    ]
+    assert vessel.custom_mode == RoverMode.AUTO
+
+
+def test_start_on_other_autopilots_only_starts_the_mission():
+    client, link = client_for(ScriptedVessel(autopilot=mavlink.MAV_AUTOPILOT_PX4))
+
+    assert client.start().ok
+    assert [c.command for c in link.sent_of("COMMAND_LONG")] == [mavlink.MAV_CMD_MISSION_START]
+
+
+def test_start_stops_when_auto_is_refused():
+    vessel = ScriptedVessel(
+        command_results={mavlink.MAV_CMD_DO_SET_MODE: mavlink.MAV_RESULT_DENIED}
+    )
+    client, link = client_for(vessel)
+
+    outcome = client.start()
+
+    assert outcome.result is CommandResult.DENIED
+    assert [c.command for c in link.sent_of("COMMAND_LONG")] == [mavlink.MAV_CMD_DO_SET_MODE]
+
+
+def test_commands_need_a_heartbeat_first():
+    client, link = client_for(ScriptedVessel(heartbeat_period_s=None), heartbeat_timeout_s=1.0)
+
+    outcome = client.start()
+
+    assert outcome.result is CommandResult.NO_HEARTBEAT
+    assert link.sent == []

@@ -1,0 +1,229 @@
+"""The client over real links on 127.0.0.1: UDP (one vessel, several), MAVLink over zenoh,
+signing, and a lossy link. Protocol timing is the unit tests' business (fake time); these tests
+check the plumbing, each against its own peer on its own port."""
+
+from __future__ import annotations
+
+import socket
+import threading
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mission_planner.mavlink import (
+    ConnectionTransport,
+    LinkStatus,
+    MissionClient,
+    MissionResult,
+    Signing,
+    Timeouts,
+    ZenohTransport,
+    open_transport,
+)
+from protocol import keys
+from tests.support.hosts import LossyUdpProxy, UdpVessel, ZenohVessel, zenoh_pair
+from tests.support.missions import mission
+from tests.support.vessel import ScriptedVessel
+
+KEY = bytes(range(1, 33))
+QUICK = Timeouts(timeout_s=0.3, item_timeout_s=0.1, retries=2)
+
+
+def holds(vessel: ScriptedVessel, items) -> bool:
+    stored = vessel.missions[0]
+    return len(stored) == len(items) and all(
+        a.same_as(b) for a, b in zip(items, stored, strict=True)
+    )
+
+
+def test_uploads_over_udp_and_reads_the_vessels_telemetry():
+    vessel = ScriptedVessel(position_e7=(470001000, 80002000))
+    with (
+        UdpVessel(vessel) as host,
+        ConnectionTransport(f"udpout:127.0.0.1:{host.port}") as transport,
+    ):
+        client = MissionClient(transport.link(1), 1)
+        for _ in range(100):  # bounded wait for the first position report
+            if client.poll(0.05).lat_e7 is not None:
+                break
+
+        outcome = client.upload(mission(), verify=True)
+
+    assert outcome.ok, outcome
+    assert holds(vessel, outcome.items)
+    assert (outcome.items[0].x, outcome.items[0].y) == (470001000, 80002000)
+    assert client.state.is_ardupilot
+    assert client.link_status() is LinkStatus.ONLINE
+
+
+def test_vessels_sharing_a_link_are_kept_apart_by_system_id():
+    vessels = [
+        ScriptedVessel(system_id=sysid, position_e7=(470000000 + sysid, 80000000))
+        for sysid in (1, 2, 3)
+    ]
+    missions = {v.system_id: mission(v.system_id + 1) for v in vessels}
+    outcomes = {}
+    with (
+        UdpVessel(*vessels) as host,
+        ConnectionTransport(f"udpout:127.0.0.1:{host.port}") as transport,
+    ):
+        clients = {
+            v.system_id: MissionClient(transport.link(v.system_id), v.system_id) for v in vessels
+        }
+
+        def upload(sysid: int) -> None:
+            outcomes[sysid] = clients[sysid].upload(missions[sysid])
+
+        workers = [threading.Thread(target=upload, args=(sysid,)) for sysid in clients]
+        for worker in workers:
+            worker.start()
+        for worker in workers:
+            worker.join(timeout=30)
+
+    for vessel in vessels:
+        outcome = outcomes[vessel.system_id]
+        assert outcome.ok, outcome
+        assert holds(vessel, outcome.items)
+        assert len(vessel.missions[0]) == len(missions[vessel.system_id]) + 1
+        assert clients[vessel.system_id].state.lat_e7 == 470000000 + vessel.system_id
+
+
+def test_mavlink_over_zenoh_reaches_the_vessel_under_its_prefix():
+    prefix = keys.vessel_prefix("auvloc", "asv1")
+    vessel, bystander = ScriptedVessel(), ScriptedVessel()
+    with (
+        zenoh_pair() as (vessel_side, planner_side),
+        ZenohVessel(vessel_side, prefix, vessel),
+        ZenohVessel(vessel_side, keys.vessel_prefix("auvloc", "asv2"), bystander),
+        ZenohTransport(planner_side, prefix) as transport,
+    ):
+        client = MissionClient(transport.link(1), 1)
+
+        outcome = client.upload(mission(), verify=True)
+
+    assert outcome.ok, outcome
+    assert holds(vessel, outcome.items)
+    assert bystander.missions[0] == []
+
+
+def test_a_zenoh_sample_may_carry_several_frames():
+    prefix = "auvloc/vessels/asv1"
+    mav = mavlink.MAVLink(None, 1, 1)
+    frames = b"".join(
+        msg.pack(mav)
+        for msg in (
+            mavlink.MAVLink_heartbeat_message(11, 3, 1, 10, 4, 3),
+            mavlink.MAVLink_global_position_int_message(0, 470000007, 80000009, 0, 0, 0, 0, 0, 0),
+        )
+    )
+    with (
+        zenoh_pair() as (vessel_side, planner_side),
+        ZenohTransport(planner_side, prefix) as transport,
+    ):
+        link = transport.link(1)
+        publisher = vessel_side.declare_publisher(keys.mavlink_raw_out(prefix))
+        kinds = []
+        for _ in range(100):  # until the subscription is matched, bounded
+            publisher.put(frames)
+            msg = link.recv(0.1)
+            if msg is not None:
+                kinds.append(msg.get_type())
+                kinds.append(link.recv(1.0).get_type())
+                break
+        publisher.undeclare()
+
+    assert kinds == ["HEARTBEAT", "GLOBAL_POSITION_INT"]
+
+
+@pytest.mark.parametrize(
+    ("signing", "accepted"),
+    [(Signing(KEY), True), (Signing(bytes(32)), False), (None, False)],
+    ids=["right-key", "wrong-key", "no-key"],
+)
+def test_a_vessel_that_requires_signing_takes_only_the_right_key(signing, accepted):
+    vessel = ScriptedVessel()
+    with (
+        UdpVessel(vessel, signing_key=KEY) as host,
+        ConnectionTransport(f"udpout:127.0.0.1:{host.port}", signing=signing) as transport,
+    ):
+        client = MissionClient(transport.link(1), 1, timeouts=QUICK)
+
+        outcome = client.upload(mission())
+        rejected = host.rejected
+
+    if accepted:
+        assert outcome.ok, outcome
+        assert holds(vessel, outcome.items)
+        assert rejected == 0
+    else:
+        assert outcome.result is MissionResult.TIMEOUT
+        assert outcome.detail == "no MISSION_REQUEST after 3 MISSION_COUNT"
+        assert vessel.missions[0] == []
+        assert rejected > 0
+
+
+def test_a_client_that_requires_signing_ignores_an_unsigned_vessel():
+    with (
+        UdpVessel(ScriptedVessel()) as host,
+        ConnectionTransport(
+            f"udpout:127.0.0.1:{host.port}", signing=Signing(KEY, accept_unsigned=False)
+        ) as transport,
+    ):
+        client = MissionClient(transport.link(1), 1, heartbeat_timeout_s=1.5)
+
+        outcome = client.upload(mission())
+
+    assert outcome.result is MissionResult.NO_HEARTBEAT
+    assert transport.bad_frames > 0
+
+
+@pytest.mark.timeout(20)
+def test_a_lossy_link_still_delivers_the_whole_mission():
+    # 25 % of datagrams lost each way, 10 % duplicated. The vessel re-requests for as long as
+    # ArduPilot does (about 8 s), so that what is tested is the client, not the vessel's patience.
+    vessel = ScriptedVessel(request_retries=32)
+    items = mission()
+    with (
+        UdpVessel(vessel) as host,
+        LossyUdpProxy(host.port, drop=0.25, duplicate=0.1, seed=7) as proxy,
+        ConnectionTransport(f"udpout:127.0.0.1:{proxy.port}") as transport,
+    ):
+        client = MissionClient(transport.link(1), 1)
+
+        outcome = client.upload(items)
+
+    assert outcome.ok, outcome
+    assert holds(vessel, outcome.items)
+    assert all(a.same_as(b) for a, b in zip(items, vessel.missions[0][1:], strict=True))
+    _, dropped, duplicated = (sum(c) for c in zip(*proxy.counts.values(), strict=True))
+    assert dropped > 0
+    assert duplicated > 0
+
+
+def test_bad_frames_are_counted_and_dropped():
+    with ConnectionTransport("udpin:127.0.0.1:0") as transport:
+        port = transport._conn.port.getsockname()[1]
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+            link = transport.link(1)
+            for _ in range(50):  # bounded: until the reader has seen one
+                sender.sendto(b"\xfd\x09garbage-that-is-no-frame\xfe\x00", ("127.0.0.1", port))
+                if link.recv(0.05) is None and transport.bad_frames:
+                    break
+        assert transport.bad_frames > 0
+
+
+def test_a_closed_transport_gives_a_link_error():
+    with UdpVessel(ScriptedVessel()) as host:
+        transport = ConnectionTransport(f"udpout:127.0.0.1:{host.port}")
+        client = MissionClient(transport.link(1), 1)
+        transport.close()
+
+        outcome = client.upload(mission())
+
+    assert outcome.result is MissionResult.LINK_ERROR
+    assert "transport closed" in outcome.detail
+
+
+def test_a_zenoh_connection_string_needs_a_prefix():
+    with pytest.raises(ValueError, match="no key prefix after 'zenoh:'"):
+        open_transport("zenoh:")
