@@ -1,8 +1,27 @@
-"""`mission-planner`: the operator's command line."""
+"""`mission-planner`: the operator's command line.
+
+Exit codes: 0 success, 1 a failure of the job itself (a vessel, a link, a daemon), 2 bad input
+(a scenario, a file or an option), with one line per problem on stderr.
+"""
 
 from __future__ import annotations
 
+import json
+import sys
+import uuid
+from enum import StrEnum
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import numpy as np
 import typer
+from rich.console import Console
+
+from protocol.scenario import ScenarioError, load_scenario
+
+if TYPE_CHECKING:
+    from mission_planner.formation import FormationResult
+    from protocol.messages import FormationPlan
 
 app = typer.Typer(
     name="mission-planner",
@@ -11,6 +30,289 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+
+BAD_INPUT = 2
+
+
+@app.callback()
+def _root() -> None:
+    """Place surface vessels where acoustic ranging locates the AUVs best, and send them there."""
+
+
+class MethodChoice(StrEnum):
+    """The formation methods (see mission_planner.formation.optimize)."""
+
+    GLOBAL = "global"
+    PAPER = "paper"
+
+
+def fail(message: str, code: int = BAD_INPUT) -> typer.Exit:
+    """Print ``message`` (one line per problem) on stderr; the Exit to raise with ``code``."""
+    Console(stderr=True, highlight=False, soft_wrap=True).print(message, markup=False)
+    return typer.Exit(code)
+
+
+@app.command("plan")
+def plan_command(
+    scenario_path: Annotated[Path, typer.Argument(metavar="SCENARIO", help="Scenario TOML file.")],
+    method: Annotated[
+        MethodChoice | None,
+        typer.Option("--method", help="Override the scenario's [planner] method."),
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout, nothing else.")
+    ] = False,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", metavar="PNG", help="Draw the formation to a PNG.")
+    ] = None,
+    qgc_dir: Annotated[
+        Path | None,
+        typer.Option("--qgc-dir", metavar="DIR", help="Write one QGroundControl .plan per vessel."),
+    ] = None,
+    wpl_dir: Annotated[
+        Path | None,
+        typer.Option("--wpl-dir", metavar="DIR", help="Write one QGC WPL 110 file per vessel."),
+    ] = None,
+) -> None:
+    """Compute the formation for a scenario: each vessel's slot, each target's CRLB, F."""
+    from mission_planner.formation import FormationError
+    from mission_planner.plan import formation_plan, plan_scenario, write_mission_files
+    from protocol.geo import enu2geodetic
+
+    try:
+        scenario = load_scenario(scenario_path)
+    except ScenarioError as exc:
+        raise fail(str(exc)) from None
+    for directory, option in ((qgc_dir, "--qgc-dir"), (wpl_dir, "--wpl-dir")):
+        if directory is not None and directory.exists() and not directory.is_dir():
+            raise fail(f"{option}: {directory} exists and is not a directory")
+    try:
+        result = plan_scenario(scenario, method=method.value if method else None)
+    except FormationError as exc:
+        raise fail(f"{scenario_path}: planner: {exc}") from None
+    if not np.isfinite(result.objective):
+        raise fail(
+            f"{scenario_path}: planner.max_range: no formation found that observes every target "
+            "from two or more directions (F = -inf)"
+        )
+    if result.method == "global" and not result.success:
+        raise fail(
+            f"{scenario_path}: planner.min_separation: no formation found that keeps the vessels "
+            f"{scenario.planner.min_separation:g} m apart inside planner.area "
+            f"(the best misses by {result.max_violation:.2f} m)"
+        )
+
+    datum = scenario.datum.geo()
+    targets = np.array([[t.east, t.north] for t in scenario.targets])
+    depth = np.array([t.depth for t in scenario.targets])
+    vessel_ids = [v.id for v in scenario.vessels]
+    plan = formation_plan(
+        result,
+        datum=datum,
+        vessel_ids=vessel_ids,
+        target_ids=[t.id for t in scenario.targets],
+        targets=targets,
+        depth_m=depth,
+        plan_id=uuid.uuid4().hex[:12],
+        time=0.0,
+        reason="mission-planner plan",
+    )
+    starts = np.array([[v.east, v.north] for v in scenario.vessels])
+    start_lat, start_lon = enu2geodetic(starts[:, 0], starts[:, 1], datum)
+    homes = {
+        vessel_id: (float(la), float(lo), 0.0)
+        for vessel_id, la, lo in zip(vessel_ids, start_lat, start_lon, strict=True)
+    }
+    try:
+        written = write_mission_files(
+            plan,
+            homes=homes,
+            acceptance_radius_m=scenario.planner.acceptance_radius,
+            loiter_radius_m=scenario.planner.loiter_radius,
+            qgc_dir=qgc_dir,
+            wpl_dir=wpl_dir,
+        )
+        if plot is not None:
+            from mission_planner.plots import plot_formation
+
+            plot_formation(
+                plot,
+                starts=starts,
+                slots=result.slots,
+                targets=targets,
+                depth_m=depth,
+                noise=scenario.noise.model(),
+                vessel_ids=vessel_ids,
+                target_ids=[t.id for t in scenario.targets],
+                objective=result.objective,
+                method=result.method,
+                area=None if scenario.planner.area is None else np.array(scenario.planner.area),
+                full_gaussian=scenario.planner.full_gaussian,
+                max_range=scenario.planner.max_range,
+            )
+            written.append(plot)
+    except OSError as exc:
+        raise fail(f"cannot write output: {exc}") from None
+
+    if as_json:
+        document = plan.model_dump(mode="json", by_alias=True)
+        document.update(
+            elapsed_s=result.elapsed_s,
+            success=result.success,
+            max_violation=result.max_violation,
+            message=result.message,
+        )
+        sys.stdout.write(json.dumps(document) + "\n")
+        return
+    _print_plan(plan, result, starts, written)
+
+
+def _print_plan(
+    plan: FormationPlan, result: FormationResult, starts: np.ndarray, written: list[Path]
+) -> None:
+    from mission_planner.views import plan_view
+
+    console = Console(highlight=False)
+    console.print(
+        plan_view(
+            plan,
+            {slot.vessel: tuple(start) for slot, start in zip(plan.slots, starts, strict=True)},
+        )
+    )
+    console.print(f"{result.n_starts} local solve(s), {result.elapsed_s:.3f} s")
+    if result.max_violation > 0.0:
+        console.print(f"constraint violation: {result.max_violation:.3f} m")
+    for path in written:
+        console.print(f"wrote {path}")
+
+
+ConnectOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--connect", metavar="ENDPOINT", help="zenoh endpoint to connect to (repeatable)."
+    ),
+]
+ListenOption = Annotated[
+    list[str] | None,
+    typer.Option("--listen", metavar="ENDPOINT", help="zenoh endpoint to listen on (repeatable)."),
+]
+NamespaceOption = Annotated[
+    str, typer.Option("--namespace", help="Key namespace prefix of the deployment.")
+]
+
+
+def _operator_session(connect: list[str] | None, listen: list[str] | None):
+    from mission_planner.service.bus import open_session
+
+    # A client reaches the daemon through whatever peer or router it connects to; with --listen
+    # it becomes a peer that the daemon can reach directly.
+    return open_session(
+        mode="peer" if listen else "client", listen=listen or (), connect=connect or ()
+    )
+
+
+@app.command("status")
+def status_command(
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the status as one JSON object.")
+    ] = False,
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    namespace: NamespaceOption = "auvloc",
+    timeout: Annotated[
+        float, typer.Option("--timeout", help="Seconds to wait for the daemon.")
+    ] = 3.0,
+) -> None:
+    """Ask the planner daemon for vessels, targets, the current plan and rejected input."""
+    from mission_planner.service.bus import BusError, ask_status
+    from mission_planner.views import status_view
+
+    try:
+        with _operator_session(connect, listen) as session:
+            status = ask_status(session, namespace, timeout_s=timeout)
+    except BusError as exc:
+        raise fail(str(exc), 1) from None
+    if as_json:
+        sys.stdout.write(status.model_dump_json(by_alias=True) + "\n")
+        return
+    Console(highlight=False).print(status_view(status))
+
+
+@app.command("replan")
+def replan_command(
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the new plan as one JSON object.")
+    ] = False,
+    reason: Annotated[
+        str, typer.Option("--reason", help="Why, for the plan log.")
+    ] = "operator request",
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Plan, but upload nothing.")] = False,
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    namespace: NamespaceOption = "auvloc",
+    timeout: Annotated[
+        float, typer.Option("--timeout", help="Seconds to wait for the plan.")
+    ] = 30.0,
+) -> None:
+    """Ask the planner daemon to replan now and print the new formation."""
+    from pydantic import ValidationError
+
+    from mission_planner.service.bus import BusError, ask_replan
+    from mission_planner.views import plan_view
+    from protocol.messages import ReplanRequest
+
+    try:
+        request = ReplanRequest(reason=reason, dry_run=dry_run)
+    except ValidationError as exc:
+        raise fail(f"--reason: {exc.errors()[0]['msg']}") from None
+    try:
+        with _operator_session(connect, listen) as session:
+            plan = ask_replan(session, namespace, request, timeout_s=timeout)
+    except BusError as exc:
+        raise fail(str(exc), 1) from None
+    if as_json:
+        sys.stdout.write(plan.model_dump_json(by_alias=True) + "\n")
+        return
+    Console(highlight=False).print(plan_view(plan))
+
+
+@app.command("watch")
+def watch_command(
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    namespace: NamespaceOption = "auvloc",
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="Stop after this many seconds.")
+    ] = None,
+    interval: Annotated[float, typer.Option("--interval", help="Seconds between updates.")] = 1.0,
+) -> None:
+    """A live view of the planner's status (Ctrl-C to leave)."""
+    import time
+
+    from rich.live import Live
+    from rich.text import Text
+
+    from mission_planner.service.bus import BusError, ask_status
+    from mission_planner.views import status_view
+
+    deadline = None if duration is None else time.monotonic() + duration
+    try:
+        with (
+            _operator_session(connect, listen) as session,
+            Live(Text("waiting for the planner..."), refresh_per_second=4, transient=False) as live,
+        ):
+            while deadline is None or time.monotonic() < deadline:
+                try:
+                    live.update(
+                        status_view(ask_status(session, namespace, timeout_s=max(interval, 1.0)))
+                    )
+                except BusError as exc:
+                    live.update(Text(str(exc)))
+                time.sleep(interval)
+    except BusError as exc:
+        raise fail(str(exc), 1) from None
+    except KeyboardInterrupt:
+        return
 
 
 def main() -> None:

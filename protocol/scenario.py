@@ -18,6 +18,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from shapely.geometry import LinearRing, Point, Polygon
 
@@ -26,19 +27,28 @@ from protocol.keys import DEFAULT_NAMESPACE
 from protocol.noise import NoiseModel
 
 __all__ = [
+    "SIGNING_KEY_BYTES",
     "Datum",
     "Ekf",
+    "KeyedError",
     "Noise",
     "Planner",
     "Scenario",
     "ScenarioError",
     "Sim",
+    "Table",
     "Target",
     "Vessel",
     "ZenohTable",
+    "check_unique",
     "load_scenario",
     "parse_scenario",
+    "read_signing_key",
+    "read_toml",
+    "validation_problems",
 ]
+
+SIGNING_KEY_BYTES = 32
 
 Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=64)]
 Point2 = Annotated[list[float], Field(min_length=2, max_length=2)]
@@ -47,11 +57,13 @@ NonNegativeFloat = Annotated[float, Field(ge=0.0)]
 Probability = Annotated[float, Field(ge=0.0, lt=1.0)]
 
 
-class _Table(BaseModel):
+class Table(BaseModel):
+    """Base of every table: closed (unknown keys are errors), strict types, finite numbers."""
+
     model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, frozen=True)
 
 
-class Datum(_Table):
+class Datum(Table):
     """[datum]: the origin of the ENU frame, degrees (and metres for ``alt``)."""
 
     lat: float = Field(ge=-90.0, le=90.0)
@@ -63,7 +75,7 @@ class Datum(_Table):
         return GeoDatum(self.lat, self.lon, self.alt)
 
 
-class Noise(_Table):
+class Noise(Table):
     """[noise]: range noise std s(r) = sigma * (1 + eta * r^gamma), metres (MATH.md)."""
 
     sigma: PositiveFloat = 0.1
@@ -75,7 +87,7 @@ class Noise(_Table):
         return NoiseModel(self.sigma, self.eta, self.gamma)
 
 
-class Target(_Table):
+class Target(Table):
     """[[targets]]: an AUV at depth; static, constant velocity (ve, vn), or along waypoints."""
 
     id: Id
@@ -102,8 +114,18 @@ class Target(_Table):
         return self
 
 
-class Vessel(_Table):
-    """[[vessels]]: a surface vessel, its MAVLink ids and its start position (ENU metres)."""
+class Vessel(Table):
+    """[[vessels]]: a surface vessel, its MAVLink ids and its start position (ENU metres).
+
+    ``heading`` is in degrees clockwise from north, ``max_speed`` (m/s, also its cruise speed),
+    ``max_accel`` (m/s^2) and ``max_turn_rate`` (deg/s) bound its motion. ``mavlink`` is the
+    pymavlink connection string the simulator opens for it (e.g. ``udpin:127.0.0.1:14561``);
+    ``mavlink_zenoh`` also serves its MAVLink over zenoh under ``{ns}/vessels/{id}/mavlink_raw``.
+    ``signing_key`` is the path of a file holding the 32-byte MAVLink 2 signing key (relative to
+    the scenario file); when set, the vessel signs what it sends and accepts only signed frames.
+    ``loiter_radius`` (ArduPilot LOIT_RADIUS, m) is the station-keeping radius when a loiter does
+    not give one; ``waypoint_radius`` (WP_RADIUS, m) the acceptance radius when a waypoint does not.
+    """
 
     id: Id
     sysid: int = Field(ge=1, le=254)
@@ -115,9 +137,13 @@ class Vessel(_Table):
     max_accel: PositiveFloat = 0.5
     max_turn_rate: PositiveFloat = 30.0
     mavlink: str | None = Field(default=None, min_length=1)
+    mavlink_zenoh: bool = False
+    signing_key: str | None = Field(default=None, min_length=1)
+    loiter_radius: PositiveFloat = 2.0
+    waypoint_radius: PositiveFloat = 2.0
 
 
-class Planner(_Table):
+class Planner(Table):
     """[planner]: how the formation is chosen and what constrains it."""
 
     method: Literal["global", "paper"] = "global"
@@ -134,7 +160,7 @@ class Planner(_Table):
     loiter_radius: PositiveFloat = 5.0
 
 
-class Sim(_Table):
+class Sim(Table):
     """[sim]: the simulator's acoustics, environment and clock."""
 
     ping_interval: PositiveFloat = 1.0
@@ -148,7 +174,7 @@ class Sim(_Table):
     seed: int = Field(default=0, ge=0)
 
 
-class Ekf(_Table):
+class Ekf(Table):
     """[ekf]: the simulator's range-only tracker."""
 
     process_noise: NonNegativeFloat = 1e-4
@@ -156,9 +182,14 @@ class Ekf(_Table):
     initial_velocity_std: NonNegativeFloat = 0.5
 
 
-class ZenohTable(_Table):
-    """[zenoh]: the session the tools open: namespace prefix and endpoints."""
+class ZenohTable(Table):
+    """[zenoh]: the session the tools open: namespace prefix, mode and endpoints.
 
+    A ``peer`` that other processes should reach must listen; a ``client`` reaches everything
+    through the peer or router it connects to.
+    """
+
+    mode: Literal["peer", "client"] = "peer"
     namespace: str = Field(
         default=DEFAULT_NAMESPACE, pattern=r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$"
     )
@@ -166,7 +197,7 @@ class ZenohTable(_Table):
     connect: list[str] = Field(default_factory=list)
 
 
-class Scenario(_Table):
+class Scenario(Table):
     """A whole scenario file."""
 
     datum: Datum
@@ -180,14 +211,13 @@ class Scenario(_Table):
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
-        _check_unique([t.id for t in self.targets], "targets", "id")
-        _check_unique([v.id for v in self.vessels], "vessels", "id")
-        _check_unique([v.sysid for v in self.vessels], "vessels", "sysid")
+        check_unique([t.id for t in self.targets], "targets", "id")
+        check_unique([v.id for v in self.vessels], "vessels", "id")
+        check_unique([v.sysid for v in self.vessels], "vessels", "sysid")
+        check_unique([v.mavlink for v in self.vessels], "vessels", "mavlink")
         shared = {t.id for t in self.targets} & {v.id for v in self.vessels}
         if shared:
-            raise _KeyedError(
-                "targets", f"ids used by both a target and a vessel: {sorted(shared)}"
-            )
+            raise KeyedError("targets", f"ids used by both a target and a vessel: {sorted(shared)}")
         polygon = _check_area(self.planner.area) if self.planner.area is not None else None
         _check_fit(self, polygon)
         return self
@@ -198,7 +228,7 @@ class Scenario(_Table):
         return None if self.planner.area is None else Polygon(self.planner.area)
 
 
-class _KeyedError(ValueError):
+class KeyedError(ValueError):
     """A cross-field error that belongs to a known key."""
 
     def __init__(self, key: str, message: str) -> None:
@@ -207,11 +237,14 @@ class _KeyedError(ValueError):
         self.message = message
 
 
-def _check_unique(values: list[Any], table: str, field: str) -> None:
+def check_unique(values: list[Any], table: str, field: str) -> None:
+    """Raise KeyedError at the second occurrence of a value (None, an unset field, may repeat)."""
     seen: dict[Any, int] = {}
     for index, value in enumerate(values):
+        if value is None:
+            continue
         if value in seen:
-            raise _KeyedError(
+            raise KeyedError(
                 f"{table}[{index}].{field}",
                 f"duplicate {field} {value!r} (also {table}[{seen[value]}])",
             )
@@ -220,15 +253,15 @@ def _check_unique(values: list[Any], table: str, field: str) -> None:
 
 def _check_area(vertices: list[list[float]]) -> Polygon:
     if len(vertices) < 3:
-        raise _KeyedError(
+        raise KeyedError(
             "planner.area", f"a polygon needs at least 3 vertices, got {len(vertices)}"
         )
     ring = LinearRing(vertices)
     if not ring.is_simple:
-        raise _KeyedError("planner.area", "the polygon intersects itself")
+        raise KeyedError("planner.area", "the polygon intersects itself")
     polygon = Polygon(vertices)
     if polygon.area <= 0.0:
-        raise _KeyedError("planner.area", "the polygon has no area")
+        raise KeyedError("planner.area", "the polygon has no area")
     return polygon
 
 
@@ -237,18 +270,21 @@ def _check_fit(scenario: Scenario, polygon: Polygon | None) -> None:
     separation = planner.min_separation
     n_vessels = len(scenario.vessels)
     if polygon is not None and separation > 0.0:
-        # Disks of radius s/2 around the vessels are disjoint and lie in the area grown by s/2.
+        # Two necessary conditions: no pair can be farther apart than the area's diameter, and disks
+        # of radius s/2 around the vessels are disjoint and lie in the area grown by s/2.
+        corners = np.asarray(polygon.exterior.coords)
+        diameter = float(np.max(np.linalg.norm(corners[:, None] - corners[None, :], axis=2)))
         room = polygon.buffer(separation / 2.0).area
         needed = n_vessels * math.pi * (separation / 2.0) ** 2
-        if needed > room:
-            raise _KeyedError(
+        if separation > diameter or needed > room:
+            raise KeyedError(
                 "planner.min_separation",
                 f"{n_vessels} vessels {separation:g} m apart cannot fit in planner.area",
             )
     if planner.max_range is not None:
         for index, target in enumerate(scenario.targets):
             if target.depth >= planner.max_range:
-                raise _KeyedError(
+                raise KeyedError(
                     f"targets[{index}].depth",
                     f"target {target.id!r} at depth {target.depth:g} m is beyond "
                     f"planner.max_range {planner.max_range:g} m of every surface position",
@@ -256,7 +292,7 @@ def _check_fit(scenario: Scenario, polygon: Polygon | None) -> None:
             if polygon is not None:
                 reach = math.sqrt(planner.max_range**2 - target.depth**2)
                 if polygon.distance(Point(target.east, target.north)) > reach:
-                    raise _KeyedError(
+                    raise KeyedError(
                         f"targets[{index}]",
                         f"target {target.id!r} is out of planner.max_range from all of planner.area",
                     )
@@ -281,12 +317,12 @@ def _loc_to_key(loc: tuple[int | str, ...]) -> str:
     return key or "(file)"
 
 
-def _problems(exc: ValidationError) -> list[tuple[str, str]]:
+def validation_problems(exc: ValidationError) -> list[tuple[str, str]]:
     problems = []
     for error in exc.errors():
         loc = tuple(part for part in error["loc"] if part not in ("function-after",))
         context = error.get("ctx", {}).get("error")
-        if isinstance(context, _KeyedError):
+        if isinstance(context, KeyedError):
             problems.append((context.key, context.message))
             continue
         message = error["msg"].removeprefix("Value error, ")
@@ -303,19 +339,60 @@ def parse_scenario(data: dict[str, Any], *, source: str = "<scenario>") -> Scena
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        raise ScenarioError(source, _problems(exc)) from None
+        raise ScenarioError(source, validation_problems(exc)) from None
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file; raise ScenarioError naming the file and the keys."""
+def read_toml(path: str | Path, error: type[ScenarioError] = ScenarioError) -> dict[str, Any]:
+    """The TOML document at ``path``; ``error`` (naming the file) if it is missing or not TOML."""
     path = Path(path)
     try:
         with path.open("rb") as handle:
-            data = tomllib.load(handle)
+            return tomllib.load(handle)
     except FileNotFoundError:
-        raise ScenarioError(str(path), [("(file)", "no such file")]) from None
+        raise error(str(path), [("(file)", "no such file")]) from None
     except OSError as exc:
-        raise ScenarioError(str(path), [("(file)", f"cannot read: {exc.strerror}")]) from None
+        raise error(str(path), [("(file)", f"cannot read: {exc.strerror}")]) from None
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(str(path), [("(file)", f"not valid TOML: {exc}")]) from None
-    return parse_scenario(data, source=str(path))
+        raise error(str(path), [("(file)", f"not valid TOML: {exc}")]) from None
+
+
+def read_signing_key(path: str | Path) -> bytes:
+    """The MAVLink 2 signing key in file ``path``: exactly 32 raw bytes, else ValueError."""
+    try:
+        key = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise ValueError(f"no such file {str(path)!r}") from None
+    except OSError as exc:
+        raise ValueError(f"cannot read {str(path)!r}: {exc.strerror}") from None
+    if len(key) != SIGNING_KEY_BYTES:
+        raise ValueError(
+            f"{str(path)!r} holds {len(key)} bytes, a signing key is {SIGNING_KEY_BYTES}"
+        )
+    return key
+
+
+def _resolve_signing_keys(scenario: Scenario, base: Path, source: str) -> Scenario:
+    problems = []
+    vessels = []
+    for index, vessel in enumerate(scenario.vessels):
+        if vessel.signing_key is not None:
+            key_path = base / vessel.signing_key
+            try:
+                read_signing_key(key_path)
+            except ValueError as exc:
+                problems.append((f"vessels[{index}].signing_key", str(exc)))
+            vessel = vessel.model_copy(update={"signing_key": str(key_path.resolve())})
+        vessels.append(vessel)
+    if problems:
+        raise ScenarioError(source, problems)
+    return scenario.model_copy(update={"vessels": vessels})
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file; raise ScenarioError naming the file and the keys.
+
+    Signing-key paths are resolved against the file's directory, checked (32 bytes), and come
+    back absolute.
+    """
+    scenario = parse_scenario(read_toml(path), source=str(path))
+    return _resolve_signing_keys(scenario, Path(path).parent, str(path))
