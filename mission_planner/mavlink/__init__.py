@@ -23,7 +23,7 @@ The pieces, from the inside out:
 - link.py: the Link and Clock protocols the client is written against.
 - client.py: MissionClient, the blocking API that drives the state machines over a Link.
 - transport.py: pymavlink connection strings and MAVLink over zenoh, one Link per vessel.
-- signing.py: MAVLink 2 signing from a key file.
+- signing.py: MAVLink 2 signing (keys read with protocol.scenario.read_signing_key).
 
 This package sets MAVLINK20=1 before pymavlink is imported (DESIGN.md, known pitfalls).
 """
@@ -41,11 +41,7 @@ from mission_planner.mavlink.command import RoverMode
 from mission_planner.mavlink.items import first_difference, with_home_placeholder
 from mission_planner.mavlink.link import Clock, Link, LinkClosedError, MonotonicClock
 from mission_planner.mavlink.results import CommandResult, MissionResult, Outcome
-from mission_planner.mavlink.signing import (
-    Signing,
-    SigningKeyError,
-    read_signing_key,
-)
+from mission_planner.mavlink.signing import Signing
 from mission_planner.mavlink.state import LinkStatus, VesselState
 from mission_planner.mavlink.transfer import Timeouts
 from mission_planner.mavlink.transport import (
@@ -70,13 +66,11 @@ __all__ = [
     "Progress",
     "RoverMode",
     "Signing",
-    "SigningKeyError",
     "Timeouts",
     "Transport",
     "VesselState",
     "ZenohTransport",
     "first_difference",
     "open_transport",
-    "read_signing_key",
     "with_home_placeholder",
 ]

@@ -34,6 +34,7 @@ dropped, so that a late answer to an earlier transfer cannot answer the new one.
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable, Sequence
 from enum import Enum
@@ -98,6 +99,8 @@ class MissionClient:
         self._lock = threading.Lock()
         self._busy = False
         self._cancel = threading.Event()
+        self._deadline = math.inf
+        self._timeout_s: float | None = None
 
     @property
     def state(self) -> VesselState:
@@ -105,7 +108,7 @@ class MissionClient:
         return self._state
 
     def link_status(self) -> LinkStatus:
-        """ONLINE, STALE or LOST, by the age of the vessel's last HEARTBEAT."""
+        """ONLINE, STALE or LOST by the age of the vessel's last HEARTBEAT (UNKNOWN: none yet)."""
         return self._state.link_status(self._clock.now())
 
     def cancel(self) -> None:
@@ -133,10 +136,13 @@ class MissionClient:
         mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
         progress: Progress | None = None,
         verify: bool = False,
+        timeout_s: float | None = None,
     ) -> Outcome:
         """Upload ``items`` (the slot items: no home placeholder) as the vessel's ``mission_type``.
 
-        The outcome's ``items`` are what went out, placeholder included.
+        The outcome's ``items`` are what went out, placeholder included. ``timeout_s`` bounds the
+        whole call, here and in every operation (None: the protocol's own timeouts bound it);
+        past it, the transfer is cancelled (the vessel told) and the outcome is TIMEOUT.
         """
         items = list(items)
         problem = check_items(items, mission_type)
@@ -159,40 +165,51 @@ class MissionClient:
                 return uploaded
             return self._verify(uploaded, mission_type, state.autopilot)
 
-        return self._operate(MissionResult, body)
+        return self._operate(MissionResult, body, timeout_s)
 
     def download(
         self,
         *,
         mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
         progress: Progress | None = None,
+        timeout_s: float | None = None,
     ) -> Outcome:
-        """Download the vessel's ``mission_type`` items (ArduPilot: item 0 is its home)."""
+        """Download the vessel's ``mission_type`` items as it holds them (ArduPilot: item 0 is its
+        home; items.without_home_placeholder gives the slot items)."""
         return self._operate(
             MissionResult,
             lambda: self._run(
                 DownloadTransfer(mission_type=mission_type, **self._target()), progress
             ),
+            timeout_s,
         )
 
-    def clear(self, *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> Outcome:
+    def clear(
+        self,
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        timeout_s: float | None = None,
+    ) -> Outcome:
         """Clear the vessel's ``mission_type`` items."""
         return self._operate(
             MissionResult,
             lambda: self._run(ClearTransfer(mission_type=mission_type, **self._target())),
+            timeout_s,
         )
 
-    def set_current(self, seq: int) -> Outcome:
+    def set_current(self, seq: int, *, timeout_s: float | None = None) -> Outcome:
         """Make item ``seq`` the current one (the vessel heads there next)."""
         return self._operate(
-            MissionResult, lambda: self._run(SetCurrentTransfer(seq, **self._target()))
+            MissionResult, lambda: self._run(SetCurrentTransfer(seq, **self._target())), timeout_s
         )
 
-    def set_mode(self, mode: RoverMode) -> Outcome:
+    def set_mode(self, mode: RoverMode, *, timeout_s: float | None = None) -> Outcome:
         """Switch an ArduPilot Rover to ``mode`` (MAV_CMD_DO_SET_MODE, custom mode)."""
-        return self._operate(CommandResult, lambda: self._run(set_mode(mode, **self._target())))
+        return self._operate(
+            CommandResult, lambda: self._run(set_mode(mode, **self._target())), timeout_s
+        )
 
-    def start(self) -> Outcome:
+    def start(self, *, timeout_s: float | None = None) -> Outcome:
         """Start the mission: ArduPilot vessels are switched to AUTO first, then
         MAV_CMD_MISSION_START (what MAVSDK does against ArduPilot)."""
 
@@ -203,7 +220,7 @@ class MissionClient:
                     return auto
             return self._run(mission_start(**self._target()))
 
-        return self._operate(CommandResult, body)
+        return self._operate(CommandResult, body, timeout_s)
 
     def _target(self) -> dict:
         return {
@@ -224,10 +241,14 @@ class MissionClient:
         with self._lock:
             self._busy = False
 
-    def _operate(self, results: type[Enum], body: Callable[[], Outcome]) -> Outcome:
+    def _operate(
+        self, results: type[Enum], body: Callable[[], Outcome], timeout_s: float | None
+    ) -> Outcome:
         """Run ``body`` as this client's one operation, after a heartbeat check."""
         if not self._begin():
             return Outcome(results.BUSY, "another operation is running on this vessel")
+        self._timeout_s = timeout_s
+        self._deadline = math.inf if timeout_s is None else self._clock.now() + timeout_s
         try:
             self._drain()
             return self._await_heartbeat(results) or body()
@@ -260,14 +281,15 @@ class MissionClient:
 
     def _await_heartbeat(self, results: type[Enum]) -> Outcome | None:
         """None once the vessel's heartbeat is recent, else NO_HEARTBEAT after the timeout."""
-        start = self._clock.now()
-        while self._state.link_status(self._clock.now()) is LinkStatus.LOST:
-            remaining = start + self.heartbeat_timeout_s - self._clock.now()
+        wait_s = min(self.heartbeat_timeout_s, self._deadline - self._clock.now())
+        end = self._clock.now() + wait_s
+        while self._state.link_status(self._clock.now()) in (LinkStatus.LOST, LinkStatus.UNKNOWN):
+            remaining = end - self._clock.now()
             if remaining <= 0 or self._cancel.is_set():
                 return Outcome(
                     results.NO_HEARTBEAT,
                     f"no heartbeat from system {self.target_system} component "
-                    f"{self.target_component} within {self.heartbeat_timeout_s:g} s",
+                    f"{self.target_component} within {wait_s:g} s",
                 )
             msg = self._link.recv(min(remaining, _WAKE_S))
             if msg is not None:
@@ -282,7 +304,16 @@ class MissionClient:
             if self._cancel.is_set():
                 self._send(transfer.cancel())
                 break
-            wait_s = min(max(transfer.deadline - self._clock.now(), 0.0), _WAKE_S)
+            if self._clock.now() >= self._deadline:
+                self._send(transfer.cancel())
+                return Outcome(
+                    transfer.results.TIMEOUT,
+                    f"not done within the call's {self._timeout_s:g} s",
+                    transfer.step,
+                    transfer.outcome.items,
+                )
+            wait_s = min(transfer.deadline, self._deadline) - self._clock.now()
+            wait_s = min(max(wait_s, 0.0), _WAKE_S)
             msg = self._link.recv(wait_s)
             out = []
             if msg is not None and self._observe(msg):

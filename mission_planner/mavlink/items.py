@@ -22,6 +22,7 @@ __all__ = [
     "item_message",
     "needs_home_placeholder",
     "with_home_placeholder",
+    "without_home_placeholder",
 ]
 
 
@@ -94,6 +95,18 @@ def with_home_placeholder(
         command=mavlink.MAV_CMD_NAV_WAYPOINT, x=x, y=y, frame=mavlink.MAV_FRAME_GLOBAL
     )
     return [placeholder, *items]
+
+
+def without_home_placeholder(
+    items: Sequence[MissionItem],
+    *,
+    autopilot: int | None,
+    mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+) -> list[MissionItem]:
+    """The slot items of a mission downloaded from a vessel: item 0 dropped where it is home."""
+    if items and needs_home_placeholder(autopilot, mission_type):
+        return list(items[1:])
+    return list(items)
 
 
 def first_difference(

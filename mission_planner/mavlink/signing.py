@@ -1,11 +1,13 @@
-"""MAVLink 2 message signing: the key file, and switching it on for a pymavlink MAVLink object.
+"""MAVLink 2 message signing: switching it on for a pymavlink MAVLink object.
 
-Key file: either exactly 32 raw bytes, or 64 hexadecimal digits (surrounding whitespace and a
-trailing newline allowed). Nothing else is accepted: a key is never taken from the command line,
-where it would end up in shell history and process lists. MAVProxy and QGroundControl derive the
-key from a passphrase as SHA-256(passphrase); to use such a key, store the digest::
+The key is 32 bytes, read with protocol.scenario.read_signing_key from a file that holds exactly
+those 32 raw bytes (the one key format of the project: scenario files, the simulator, the daemon
+and ``mission-planner upload --signing-key`` read the same files). A key is never taken from the
+command line, where it would end up in shell history and process lists. MAVProxy and
+QGroundControl derive the key from a passphrase as SHA-256(passphrase); to use such a key, store
+the raw digest::
 
-    printf %s 'the passphrase' | sha256sum | cut -c1-64 > vessel.key
+    python3 -c "import hashlib, sys; sys.stdout.buffer.write(hashlib.sha256(b'passphrase').digest())" > vessel.key
 
 With a key, every outgoing frame is signed. Incoming frames: by default unsigned (and wrongly
 signed) ones are still accepted, so that a signing ground station can talk to a vessel that does
@@ -19,40 +21,17 @@ MAVLink message signing, https://mavlink.io/en/guide/message_signing.html.
 
 from __future__ import annotations
 
-import string
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-__all__ = ["SIGNING_KEY_BYTES", "Signing", "SigningKeyError", "apply_signing", "read_signing_key"]
+from protocol.scenario import SIGNING_KEY_BYTES
 
-SIGNING_KEY_BYTES = 32
+__all__ = ["Signing", "apply_signing"]
+
 _SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z, the signing timestamp's origin
 _TIMESTAMP_UNITS_PER_S = 100_000  # the timestamp counts 10 microsecond units
-
-
-class SigningKeyError(ValueError):
-    """A signing key file that cannot be used: names the file and what is wrong."""
-
-
-def read_signing_key(path: str | Path) -> bytes:
-    """The 32-byte secret key in ``path`` (32 raw bytes, or 64 hex digits)."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise SigningKeyError(f"{path}: cannot read the signing key: {exc.strerror}") from None
-    if len(data) == SIGNING_KEY_BYTES:
-        return data
-    text = data.strip()
-    if len(text) == 2 * SIGNING_KEY_BYTES and all(chr(b) in string.hexdigits for b in text):
-        return bytes.fromhex(text.decode("ascii"))
-    raise SigningKeyError(
-        f"{path}: a signing key file holds {SIGNING_KEY_BYTES} raw bytes or "
-        f"{2 * SIGNING_KEY_BYTES} hex digits; this one has {len(data)} bytes"
-    )
 
 
 @dataclass(frozen=True)

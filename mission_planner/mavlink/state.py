@@ -1,8 +1,8 @@
 """What the planner knows about a vessel from its telemetry: a frozen VesselState, and one pure
 function that folds a message into it.
 
-Heartbeat tracking: a vessel is ONLINE while its last HEARTBEAT is younger than
-HEARTBEAT_STALE_AFTER_S, STALE until HEARTBEAT_LOST_AFTER_S, then LOST (also before the first).
+Heartbeat tracking: a vessel is UNKNOWN until its first HEARTBEAT, ONLINE while its last one is
+younger than HEARTBEAT_STALE_AFTER_S, STALE until HEARTBEAT_LOST_AFTER_S, then LOST.
 Times are seconds on the caller's clock (the client's, time.monotonic() in production).
 """
 
@@ -29,11 +29,12 @@ _HEADING_UNKNOWN = 0xFFFF
 
 
 class LinkStatus(Enum):
-    """How recently the vessel's autopilot sent a HEARTBEAT."""
+    """How recently the vessel's autopilot sent a HEARTBEAT (UNKNOWN: never)."""
 
     ONLINE = "online"
     STALE = "stale"
     LOST = "lost"
+    UNKNOWN = "unknown"
 
 
 @dataclass(frozen=True)
@@ -64,9 +65,9 @@ class VesselState:
     last_reached_seq: int | None = None
 
     def link_status(self, now_s: float) -> LinkStatus:
-        """ONLINE, STALE or LOST by the age of the last HEARTBEAT at ``now_s``."""
+        """ONLINE, STALE or LOST by the age of the last HEARTBEAT at ``now_s``; UNKNOWN before."""
         if self.heartbeat_at_s is None:
-            return LinkStatus.LOST
+            return LinkStatus.UNKNOWN
         age_s = now_s - self.heartbeat_at_s
         if age_s < HEARTBEAT_STALE_AFTER_S:
             return LinkStatus.ONLINE

@@ -16,9 +16,9 @@ station should, as system ``source_system`` (255), component ``source_component`
   bytes of one or more whole MAVLink frames. The prefix is per vessel; by default
   protocol.keys.vessel_prefix(namespace, vessel_id), e.g. ``auvloc/vessels/asv1``.
 
-``open_transport(connection)`` takes either: ``zenoh:PREFIX`` (a zenoh peer with the default
-configuration) or ``zenoh:PREFIX@ENDPOINT`` (connect to ENDPOINT, e.g. ``tcp/127.0.0.1:7447``,
-multicast scouting off), or else a pymavlink connection string.
+``open_transport(connection)`` takes ``zenoh:PREFIX[@ENDPOINT]`` (a zenoh peer that connects to
+ENDPOINT, by default protocol.zenoh_config.DEFAULT_ENDPOINT ``tcp/127.0.0.1:7447``, multicast
+scouting off), or else a pymavlink connection string.
 
 A transport's links queue at most LINK_QUEUE_SIZE messages; when full, the oldest go.
 """
@@ -26,7 +26,6 @@ A transport's links queue at most LINK_QUEUE_SIZE messages; when full, the oldes
 from __future__ import annotations
 
 import contextlib
-import json
 import queue
 import threading
 import time
@@ -38,6 +37,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mission_planner.mavlink.link import LinkClosedError
 from mission_planner.mavlink.signing import Signing, apply_signing
 from protocol import keys
+from protocol.zenoh_config import DEFAULT_ENDPOINT, zenoh_config
 
 __all__ = [
     "DEFAULT_SOURCE_COMPONENT",
@@ -49,7 +49,6 @@ __all__ = [
     "TransportLink",
     "ZenohTransport",
     "open_transport",
-    "zenoh_config",
 ]
 
 DEFAULT_SOURCE_SYSTEM = 255
@@ -324,22 +323,13 @@ class ZenohTransport(Transport):
             self._session.close()
 
 
-def zenoh_config(endpoint: str | None = None) -> zenoh.Config:
-    """A zenoh Config: the default one, or one that connects to ``endpoint`` with scouting off."""
-    conf = zenoh.Config()
-    if endpoint is not None:
-        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
-
-
 def open_transport(connection: str, *, signing: Signing | None = None) -> Transport:
     """A transport for ``connection``: ``zenoh:PREFIX[@ENDPOINT]`` or a pymavlink string."""
     if connection.startswith("zenoh:"):
         prefix, _, endpoint = connection.removeprefix("zenoh:").partition("@")
         if not prefix:
             raise ValueError(f"{connection!r}: no key prefix after 'zenoh:'")
-        session = zenoh.open(zenoh_config(endpoint or None))
+        session = zenoh.open(zenoh_config(connect=[endpoint or DEFAULT_ENDPOINT]))
         try:
             return ZenohTransport(session, prefix, signing=signing, owns_session=True)
         except Exception:

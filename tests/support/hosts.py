@@ -8,7 +8,6 @@ least every _WAKE_S and end by themselves on exit.
 from __future__ import annotations
 
 import contextlib
-import json
 import queue
 import random
 import select
@@ -22,6 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink.signing import Signing, apply_signing
 from protocol import keys
+from protocol.zenoh_config import zenoh_config
 from tests.support.vessel import ScriptedVessel
 
 _WAKE_S = 0.02
@@ -227,12 +227,9 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
 @contextlib.contextmanager
 def zenoh_pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
     """Two zenoh peers on loopback, one listening and one connecting, multicast scouting off."""
-    endpoint = json.dumps([f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"])
-    configs = []
-    for role in ("listen", "connect"):
-        conf = zenoh.Config()
-        conf.insert_json5(f"{role}/endpoints", endpoint)
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        configs.append(conf)
-    with zenoh.open(configs[0]) as listener, zenoh.open(configs[1]) as connector:
+    endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+    with (
+        zenoh.open(zenoh_config(listen=[endpoint])) as listener,
+        zenoh.open(zenoh_config(connect=[endpoint])) as connector,
+    ):
         yield listener, connector

@@ -1,52 +1,14 @@
-"""Signing key files and switching signing on a pymavlink MAVLink object."""
+"""Switching signing on for a pymavlink MAVLink object, and what it does to frames both ways."""
 
 from __future__ import annotations
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission_planner.mavlink import Signing, SigningKeyError, read_signing_key
+from mission_planner.mavlink import Signing
 from mission_planner.mavlink.signing import apply_signing
 
 KEY = bytes(range(32))
-
-
-@pytest.mark.parametrize(
-    "content",
-    [
-        KEY,
-        KEY.hex().encode(),
-        KEY.hex().upper().encode() + b"\n",
-        b"  " + KEY.hex().encode() + b"\r\n",
-    ],
-    ids=["raw", "hex", "hex-upper-newline", "hex-whitespace"],
-)
-def test_reads_raw_and_hex_keys(tmp_path, content):
-    path = tmp_path / "vessel.key"
-    path.write_bytes(content)
-
-    assert read_signing_key(path) == KEY
-
-
-@pytest.mark.parametrize(
-    ("content", "size"),
-    [(KEY[:16], 16), (KEY.hex()[:-1].encode(), 63), (b"z" * 64, 64), (b"", 0)],
-    ids=["short-raw", "short-hex", "not-hex", "empty"],
-)
-def test_refuses_anything_else_naming_the_file(tmp_path, content, size):
-    path = tmp_path / "bad.key"
-    path.write_bytes(content)
-
-    with pytest.raises(
-        SigningKeyError,
-        match=rf"bad.key: a signing key file holds 32 raw bytes or 64 hex digits; this one has {size} bytes",
-    ):
-        read_signing_key(path)
-
-
-def test_a_missing_key_file_is_named(tmp_path):
-    with pytest.raises(SigningKeyError, match=r"missing.key: cannot read the signing key"):
-        read_signing_key(tmp_path / "missing.key")
 
 
 def test_signing_checks_its_fields_and_never_prints_the_key():

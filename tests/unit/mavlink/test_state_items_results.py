@@ -14,6 +14,7 @@ from mission_planner.mavlink.items import (
     item_from_message,
     item_message,
     with_home_placeholder,
+    without_home_placeholder,
 )
 from mission_planner.mavlink.state import (
     HEARTBEAT_LOST_AFTER_S,
@@ -112,8 +113,8 @@ def test_link_status_by_heartbeat_age(age_s, status):
     assert state.link_status(100.0 + age_s) is status
 
 
-def test_never_heard_is_lost():
-    assert VesselState(1, 1).link_status(0.0) is LinkStatus.LOST
+def test_never_heard_is_unknown():
+    assert VesselState(1, 1).link_status(0.0) is LinkStatus.UNKNOWN
 
 
 @pytest.mark.parametrize(
@@ -180,6 +181,19 @@ def test_without_a_position_the_placeholder_sits_on_the_first_item():
 )
 def test_no_placeholder_otherwise(items, autopilot, mission_type):
     assert with_home_placeholder(items, autopilot=autopilot, mission_type=mission_type) == items
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "mission_type", "dropped"),
+    [(ARDUPILOT, 0, 1), (mavlink.MAV_AUTOPILOT_PX4, 0, 0), (ARDUPILOT, 1, 0)],
+    ids=["ardupilot", "px4", "ardupilot-fence"],
+)
+def test_without_home_placeholder_undoes_with_home_placeholder(autopilot, mission_type, dropped):
+    items = mission(2) if mission_type == 0 else fence()
+    wire = with_home_placeholder(items, autopilot=autopilot, mission_type=mission_type)
+
+    assert len(wire) == len(items) + dropped
+    assert without_home_placeholder(wire, autopilot=autopilot, mission_type=mission_type) == items
 
 
 def test_first_difference_names_what_differs():

@@ -629,3 +629,25 @@ def test_verify_succeeds_when_the_vessel_holds_the_mission():
 
 def test_timeouts_are_the_spec_defaults():
     assert Timeouts() == Timeouts(timeout_s=1.5, item_timeout_s=0.25, retries=5)
+
+
+def test_timeout_s_bounds_the_whole_call_and_tells_the_vessel():
+    vessel = GoesQuiet(after_items=4)
+    client, link = client_for(vessel)
+    started = link.clock.now()
+
+    outcome = client.upload(mission(), timeout_s=4.0)
+
+    assert outcome.result is MissionResult.TIMEOUT
+    assert outcome.detail == "not done within the call's 4 s"
+    assert outcome.step is UploadStep.SEND_ITEMS
+    assert link.clock.now() - started == pytest.approx(4.0, abs=0.11)
+    assert link.sent_of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+
+
+def test_timeout_s_also_bounds_the_wait_for_a_heartbeat():
+    client, _ = client_for(ScriptedVessel(heartbeat_period_s=None), heartbeat_timeout_s=5.0)
+
+    outcome = client.upload(mission(), timeout_s=1.5)
+
+    assert str(outcome) == "no heartbeat: no heartbeat from system 1 component 1 within 1.5 s"
