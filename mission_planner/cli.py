@@ -315,6 +315,65 @@ def watch_command(
         return
 
 
+@app.command("upload")
+def upload_command(
+    to: Annotated[
+        str,
+        typer.Option(
+            "--to",
+            metavar="CONNECTION",
+            help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, a serial "
+            "device, or zenoh:PREFIX or zenoh:PREFIX@ENDPOINT (MAVLink over zenoh under "
+            "PREFIX/mavlink_raw, e.g. zenoh:auvloc/vessels/asv1).",
+        ),
+    ],
+    plan: Annotated[
+        Path | None, typer.Option("--plan", metavar="FILE.plan", help="QGroundControl plan.")
+    ] = None,
+    wpl: Annotated[
+        Path | None, typer.Option("--wpl", metavar="FILE", help="QGC WPL 110 waypoint file.")
+    ] = None,
+    sysid: Annotated[
+        int, typer.Option("--sysid", min=1, max=255, help="The vessel's MAVLink system id.")
+    ] = 1,
+    compid: Annotated[
+        int, typer.Option("--compid", min=1, max=255, help="Its autopilot's component id.")
+    ] = 1,
+    start: Annotated[
+        bool, typer.Option("--start", help="Then start it (ArduPilot: AUTO, MISSION_START).")
+    ] = False,
+    verify: Annotated[
+        bool, typer.Option("--verify", help="Then download it back and compare.")
+    ] = False,
+    timeout: Annotated[
+        float,
+        typer.Option("--timeout", min=0.0, help="Seconds to wait for the vessel's heartbeat."),
+    ] = 5.0,
+    signing_key: Annotated[
+        Path | None,
+        typer.Option("--signing-key", metavar="FILE", help="File with the 32-byte signing key."),
+    ] = None,
+) -> None:
+    """Upload one mission file to one vessel; exit 0 once the vessel accepted it."""
+    from mission_planner.upload import UploadError, upload_mission_file
+
+    try:
+        summary = upload_mission_file(
+            to,
+            plan=plan,
+            wpl=wpl,
+            sysid=sysid,
+            compid=compid,
+            start=start,
+            verify=verify,
+            heartbeat_timeout_s=timeout,
+            signing_key=signing_key,
+        )
+    except UploadError as exc:
+        raise fail(str(exc), exc.code) from None
+    Console(stderr=True, highlight=False, soft_wrap=True).print(summary, markup=False)
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

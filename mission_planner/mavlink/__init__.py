@@ -10,7 +10,7 @@ Blocking use, one client per vessel (any thread; see client.py for the threading
         if outcome.ok:
             client.start()
         else:
-            print(outcome)       # e.g. "timeout: no request after item 3 (4 of 12 items sent) [step SEND_ITEMS]"
+            print(outcome)  # "timeout: no request for 9 s after item 3 (4 of 12 items sent) [step SEND_ITEMS]"
 
 The pieces, from the inside out:
 
@@ -18,8 +18,9 @@ The pieces, from the inside out:
   PROTOCOL_ERROR, INVALID_INPUT, BUSY, MISMATCH, LINK_ERROR), CommandResult, Outcome.
 - transfer.py, command.py: the transfers as pure state machines (upload, download, clear, set
   current; COMMAND_LONG), each with its step enum, retries and deadline; no I/O, no clock.
-- items.py: MissionItem <-> MISSION_ITEM_INT, the ArduPilot home placeholder, comparison.
-- state.py: VesselState and the heartbeat ONLINE / STALE / LOST thresholds.
+- items.py: MissionItem <-> MISSION_ITEM_INT, the ArduPilot home placeholder (with_ and
+  without_home_placeholder), comparison (first_difference).
+- state.py: VesselState and the heartbeat ONLINE / STALE / LOST (/ UNKNOWN) thresholds.
 - link.py: the Link and Clock protocols the client is written against.
 - client.py: MissionClient, the blocking API that drives the state machines over a Link.
 - transport.py: pymavlink connection strings and MAVLink over zenoh, one Link per vessel.
@@ -38,7 +39,11 @@ from mission_planner.mavlink.client import (
     Progress,
 )
 from mission_planner.mavlink.command import RoverMode
-from mission_planner.mavlink.items import first_difference, with_home_placeholder
+from mission_planner.mavlink.items import (
+    first_difference,
+    with_home_placeholder,
+    without_home_placeholder,
+)
 from mission_planner.mavlink.link import Clock, Link, LinkClosedError, MonotonicClock
 from mission_planner.mavlink.results import CommandResult, MissionResult, Outcome
 from mission_planner.mavlink.signing import Signing
@@ -73,4 +78,5 @@ __all__ = [
     "first_difference",
     "open_transport",
     "with_home_placeholder",
+    "without_home_placeholder",
 ]

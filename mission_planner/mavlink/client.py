@@ -13,11 +13,16 @@
 Every operation returns an Outcome (results.py) and never raises for what the vessel or the link
 does. Before anything is sent, an operation checks its input (INVALID_INPUT) and waits up to
 ``heartbeat_timeout_s`` for a HEARTBEAT from the vessel unless one came within
-HEARTBEAT_LOST_AFTER_S (NO_HEARTBEAT). ``upload`` puts the ArduPilot home placeholder in front of
-the items when the vessel's HEARTBEAT names ArduPilot (items.with_home_placeholder), at the
-vessel's last known position; with ``verify=True`` it then downloads the mission and compares
-(MISMATCH names the first difference; ArduPilot's item 0, which it overwrites with home, is
-left out of the comparison).
+HEARTBEAT_LOST_AFTER_S (NO_HEARTBEAT). ``timeout_s`` on any operation bounds the whole call.
+
+``upload`` puts the ArduPilot home placeholder in front of the items when the vessel's HEARTBEAT
+names ArduPilot (items.with_home_placeholder), at the vessel's last known position. Success is
+the vessel's MISSION_ACK ACCEPTED after every item went out. When every item went out but no ACK
+surely answers the upload (none came: ArduPilot does not repeat a lost one; or ACCEPTED came only
+after the last item was resent unasked, which a rebooted vessel may answer), the client downloads
+the mission and compares: only a vessel that holds it makes the upload a success. With
+``verify=True`` it downloads and compares in any case (MISMATCH names the first difference;
+ArduPilot's item 0, which it overwrites with home, is left out of the comparison).
 
 Threads: a client serves one operation at a time; an operation called while another runs returns
 BUSY at once instead of waiting. No lock is held while the caller's ``progress`` callback runs, so
@@ -288,7 +293,7 @@ class MissionClient:
             if remaining <= 0 or self._cancel.is_set():
                 return Outcome(
                     results.NO_HEARTBEAT,
-                    f"no heartbeat from system {self.target_system} component "
+                    f"none from system {self.target_system} component "
                     f"{self.target_component} within {wait_s:g} s",
                 )
             msg = self._link.recv(min(remaining, _WAKE_S))

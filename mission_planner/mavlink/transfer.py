@@ -279,6 +279,7 @@ class UploadTransfer(Transfer):
             )
             return [self._ack(mavlink.MAV_MISSION_INVALID_SEQUENCE, self.mission_type)]
         self._nacked_sequence = False
+        self._resent_last = False  # what follows answers this request, not a resend
         item = item_message(self._items[seq], seq, self.target_system, self.target_component)
         if seq not in self._sent:
             self._answers_without_progress = 0
@@ -303,7 +304,9 @@ class UploadTransfer(Transfer):
         sent, total = len(self._sent), len(self._items)
         if result is MissionResult.SUCCESS:
             if sent == total:
-                resent = ", but only after the last one was resent" if self._resent_last else ""
+                resent = (
+                    ", but only after the last one was resent unasked" if self._resent_last else ""
+                )
                 self._finish(result, f"vessel accepted {total} items{resent}", self._items)
             else:
                 self._finish(
@@ -326,8 +329,8 @@ class UploadTransfer(Transfer):
     @property
     def ack_uncertain(self) -> bool:
         """True if every item went out but no ACK surely answers the upload: none came, or
-        ACCEPTED came only after the last item was resent (a vessel that rebooted may answer the
-        stray item). Only downloading the mission can tell whether the vessel holds it."""
+        ACCEPTED came after the last item was resent unasked (a vessel that rebooted may answer
+        the stray item). Only downloading the mission can tell whether the vessel holds it."""
         if self.outcome is None or self.step is not UploadStep.AWAIT_ACK:
             return False
         return self.outcome.result is MissionResult.TIMEOUT or (

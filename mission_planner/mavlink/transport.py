@@ -26,9 +26,11 @@ A transport's links queue at most LINK_QUEUE_SIZE messages; when full, the oldes
 from __future__ import annotations
 
 import contextlib
+import math
 import queue
 import threading
 import time
+from collections import deque
 
 import zenoh
 from pymavlink import mavutil
@@ -58,6 +60,19 @@ LINK_QUEUE_SIZE = 1000
 _READ_WAIT_S = 0.05  # longest blocking read, so that close() is noticed promptly
 
 
+def _parse(mav: mavlink.MAVLink, data: bytes) -> list[mavlink.MAVLink_message]:
+    """The messages in ``data`` (whole frames, and the rest of any frame begun earlier)."""
+    if not data:
+        return []
+    msg = mav.parse_char(data)
+    if msg is None:
+        return []
+    messages = [msg]
+    while mav.buf_len() and (msg := mav.parse_char(b"")) is not None:
+        messages.append(msg)
+    return messages
+
+
 class TransportLink:
     """A Link to one system id on a shared transport (mavlink/link.py, Link)."""
 
@@ -66,35 +81,44 @@ class TransportLink:
         self.source_system = transport.source_system
         self.source_component = transport.source_component
         self._transport = transport
-        self._queue: queue.Queue = queue.Queue(maxsize=LINK_QUEUE_SIZE)
+        # Appended by the reading thread, popped only by this link's user; full: oldest go.
+        self._queue: deque[mavlink.MAVLink_message] = deque(maxlen=LINK_QUEUE_SIZE)
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
         self._transport.send(msg)
 
     def recv(self, timeout_s: float) -> mavlink.MAVLink_message | None:
-        if self._transport.closed:
-            raise LinkClosedError("transport closed")
+        end = time.monotonic() + timeout_s
+        self._transport._waiting(+1)
         try:
-            return self._queue.get(timeout=max(timeout_s, 0.0))
-        except queue.Empty:
-            return None
+            while True:
+                if self._transport.closed:
+                    raise LinkClosedError("transport closed")
+                if self._queue:
+                    return self._queue.popleft()
+                remaining = end - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._transport._read_or_wait(min(remaining, _READ_WAIT_S))
+        finally:
+            self._transport._waiting(-1)
 
     def close(self) -> None:
         """Stop receiving; the transport stays open for its other links."""
         self._transport._forget(self)
 
     def _deliver(self, msg: mavlink.MAVLink_message) -> None:
-        while True:
-            try:
-                self._queue.put_nowait(msg)
-                return
-            except queue.Full:
-                with contextlib.suppress(queue.Empty):
-                    self._queue.get_nowait()
+        self._queue.append(msg)
 
 
 class Transport:
-    """The shared part: reader thread, routing by source system, GCS heartbeat, closing.
+    """The shared part: reading, routing by source system, GCS heartbeat, closing.
+
+    One thread at a time reads the connection and hands what it read to every link's queue: a
+    link waiting in ``recv`` reads itself if nobody else is (so that a transfer's answers reach
+    it without a hop between threads), else it waits for the reader's next round. The background
+    thread reads only while no link waits or has just waited, so that telemetry keeps flowing
+    between transfers.
 
     Subclasses provide ``_read(timeout_s) -> list of messages``, ``_write(msg)`` and ``_close_io()``,
     and call ``_start()`` once they can read.
@@ -114,6 +138,10 @@ class Transport:
         self._links: dict[int, list[TransportLink]] = {}
         self._links_lock = threading.Lock()
         self._send_lock = threading.Lock()
+        self._read_turn = threading.Condition()
+        self._reading = False
+        self._links_waiting = 0
+        self._link_waited_at = -math.inf
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read_loop, name="mavlink-reader", daemon=True)
 
@@ -172,15 +200,36 @@ class Transport:
                 # The link may come back (udpin before the vessel speaks, serial unplugged).
                 with contextlib.suppress(OSError):
                     self.send(self._heartbeat())
-            try:
-                messages = self._read(_READ_WAIT_S)
-            except OSError:
-                if self._stop.is_set():
-                    return
+            # Leave the reading to links that wait, or have just waited (a transfer between two
+            # of its recv calls), so that their answers need no hop between threads.
+            if self._links_waiting or time.monotonic() - self._link_waited_at < _READ_WAIT_S:
                 self._stop.wait(_READ_WAIT_S)
                 continue
-            for msg in messages:
+            try:
+                self._read_or_wait(_READ_WAIT_S)
+            except OSError:
+                self._stop.wait(_READ_WAIT_S)
+
+    def _waiting(self, change: int) -> None:
+        with self._read_turn:
+            self._links_waiting += change
+            self._link_waited_at = time.monotonic()
+
+    def _read_or_wait(self, wait_s: float) -> None:
+        """Read for up to ``wait_s`` and dispatch, or, while another thread reads, wait for its
+        round to end."""
+        with self._read_turn:
+            if self._reading:
+                self._read_turn.wait(wait_s)
+                return
+            self._reading = True
+        try:
+            for msg in self._read(wait_s):
                 self._dispatch(msg)
+        finally:
+            with self._read_turn:
+                self._reading = False
+                self._read_turn.notify_all()
 
     def _dispatch(self, msg: mavlink.MAVLink_message) -> None:
         if msg.get_type() == "BAD_DATA":
@@ -237,12 +286,12 @@ class ConnectionTransport(Transport):
         return self._conn.mav
 
     def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
-        # recv_msg rather than recv_match: the latter hides BAD_DATA (bad_frames would stay 0).
-        msg = self._conn.recv_msg()
-        if msg is None:
-            self._conn.select(timeout_s)
-            msg = self._conn.recv_msg()
-        return [] if msg is None else [msg]
+        # The connection's bytes, parsed here: mavutil's recv_msg/recv_match would add per-message
+        # bookkeeping we do not use (and recv_match hides BAD_DATA, which bad_frames counts).
+        if not self._conn.select(timeout_s):
+            return []
+        data = self._conn.recv(self._conn.mav.bytes_needed())
+        return _parse(self._conn.mav, data)
 
     def _write(self, msg: mavlink.MAVLink_message) -> None:
         self._conn.mav.send(msg)
@@ -311,7 +360,7 @@ class ZenohTransport(Transport):
             payload = self._inbox.get(timeout=timeout_s)
         except queue.Empty:
             return []
-        return self._mav.parse_buffer(payload) or []
+        return _parse(self._mav, payload)
 
     def _write(self, msg: mavlink.MAVLink_message) -> None:
         self._mav.send(msg)

@@ -153,7 +153,7 @@ def test_no_heartbeat_is_reported_before_anything_is_sent():
     outcome = client.upload(mission())
 
     assert outcome.result is MissionResult.NO_HEARTBEAT
-    assert str(outcome) == "no heartbeat: no heartbeat from system 1 component 1 within 2.5 s"
+    assert str(outcome) == "no heartbeat: none from system 1 component 1 within 2.5 s"
     assert link.sent == []
 
 
@@ -364,7 +364,7 @@ def test_after_a_reboot_an_ack_to_a_stale_item_is_not_success(stray_ack, result)
     assert vessel.stray_items >= 1
     assert vessel.missions[0] == []
     if result is MissionResult.PROTOCOL_ERROR:
-        assert "only after the last one was resent" in outcome.detail
+        assert "only after the last one was resent unasked" in outcome.detail
         assert link.sent_of("MISSION_REQUEST_LIST")
 
 
@@ -650,4 +650,4 @@ def test_timeout_s_also_bounds_the_wait_for_a_heartbeat():
 
     outcome = client.upload(mission(), timeout_s=1.5)
 
-    assert str(outcome) == "no heartbeat: no heartbeat from system 1 component 1 within 1.5 s"
+    assert str(outcome) == "no heartbeat: none from system 1 component 1 within 1.5 s"

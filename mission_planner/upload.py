@@ -1,0 +1,105 @@
+"""``mission-planner upload``: one mission file to one vessel (the CLI's command calls this).
+
+Steps: read the file (QGC ``.plan`` or ``QGC WPL 110``; neither carries the ArduPilot home
+placeholder, the client adds it), read the signing key if one is given, open the connection,
+upload (a progress bar on stderr when it is a terminal), optionally download back and compare,
+optionally start the mission. Every failure is an UploadError with one line naming the cause and
+the exit code: 2 for bad input (file, key, connection string), 1 for the vessel or the link.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from mission_planner.mavlink import MissionClient, Outcome, Signing, open_transport
+from protocol.missions import MissionFileError, read_qgc_plan, read_wpl
+from protocol.scenario import read_signing_key
+
+__all__ = ["BAD_INPUT", "LINK_FAILURE", "UploadError", "upload_mission_file"]
+
+BAD_INPUT = 2
+LINK_FAILURE = 1
+
+
+class UploadError(Exception):
+    """Why an upload did not happen (one line), and the exit code that says which kind."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def upload_mission_file(
+    connection: str,
+    *,
+    plan: Path | None,
+    wpl: Path | None,
+    sysid: int,
+    compid: int,
+    start: bool,
+    verify: bool,
+    heartbeat_timeout_s: float,
+    signing_key: Path | None,
+) -> str:
+    """Upload the mission in ``plan`` or ``wpl`` to vessel ``sysid``; the line that says so."""
+    if (plan is None) == (wpl is None):
+        raise UploadError("give exactly one of --plan FILE.plan and --wpl FILE", BAD_INPUT)
+    try:
+        items, _home = read_qgc_plan(plan) if plan is not None else read_wpl(wpl)
+    except MissionFileError as exc:
+        raise UploadError(str(exc), BAD_INPUT) from None
+    signing = None
+    if signing_key is not None:
+        try:
+            signing = Signing(read_signing_key(signing_key))
+        except ValueError as exc:
+            raise UploadError(f"--signing-key: {exc}", BAD_INPUT) from None
+    try:
+        transport = open_transport(connection, signing=signing)
+    except ValueError as exc:
+        raise UploadError(f"--to: {exc}", BAD_INPUT) from None
+    except OSError as exc:
+        raise UploadError(f"cannot open {connection}: {exc}", LINK_FAILURE) from None
+    with transport:
+        client = MissionClient(
+            transport.link(sysid), sysid, compid, heartbeat_timeout_s=heartbeat_timeout_s
+        )
+        outcome = _upload_with_progress(client, items, verify)
+        if not outcome.ok:
+            raise UploadError(str(outcome), LINK_FAILURE)
+        summary = _summary(sysid, items, outcome, verify)
+        if start:
+            started = client.start()
+            if not started.ok:
+                raise UploadError(f"{summary}; start failed: {started}", LINK_FAILURE)
+            summary += ", mission started"
+    return summary
+
+
+def _upload_with_progress(client: MissionClient, items: list, verify: bool) -> Outcome:
+    if not sys.stderr.isatty():
+        return client.upload(items, verify=verify)
+    columns = (
+        TextColumn("uploading"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task("upload", total=None)
+        return client.upload(
+            items,
+            verify=verify,
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+        )
+
+
+def _summary(sysid: int, items: list, outcome: Outcome, verify: bool) -> str:
+    placeholder = len(outcome.items) - len(items)
+    what = f"{len(items)} items" + (" after the home placeholder" if placeholder else "")
+    checked = ", downloaded back and identical" if verify else ""
+    return f"system {sysid} accepted {what}{checked}"

@@ -1,0 +1,170 @@
+"""`mission-planner upload`: against a scripted vessel on 127.0.0.1, and every bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from typer.testing import CliRunner
+
+from mission_planner.cli import app
+from protocol.missions import write_qgc_plan, write_wpl
+from tests.support.hosts import UdpVessel
+from tests.support.missions import mission
+from tests.support.vessel import ScriptedVessel
+
+HOME = (47.0, 8.0, 0.0)
+KEY = bytes(range(7, 39))
+
+
+def invoke(*arguments: object):
+    return CliRunner().invoke(app, ["upload", *map(str, arguments)])
+
+
+@pytest.fixture
+def plan_file(tmp_path: Path) -> Path:
+    path = tmp_path / "asv1.plan"
+    write_qgc_plan(path, mission(), home=HOME)
+    return path
+
+
+@pytest.fixture
+def wpl_file(tmp_path: Path) -> Path:
+    path = tmp_path / "asv1.waypoints"
+    write_wpl(path, mission(), home=HOME)
+    return path
+
+
+def holds_the_file(vessel: ScriptedVessel) -> bool:
+    stored = vessel.missions[0]
+    items = mission()
+    return len(stored) == len(items) + 1 and all(
+        a.same_as(b) for a, b in zip(items, stored[1:], strict=True)
+    )
+
+
+@pytest.mark.parametrize("kind", ["--plan", "--wpl"], ids=["plan", "wpl"])
+def test_uploads_a_mission_file_and_exits_0(kind, plan_file, wpl_file):
+    vessel = ScriptedVessel()
+    path = plan_file if kind == "--plan" else wpl_file
+    with UdpVessel(vessel) as host:
+        result = invoke("--to", f"udpout:127.0.0.1:{host.port}", kind, path)
+
+    assert result.exit_code == 0, result.stderr
+    assert holds_the_file(vessel)
+    assert result.stdout == ""
+    assert result.stderr == "system 1 accepted 10 items after the home placeholder\n"
+
+
+def test_verify_and_start(plan_file):
+    vessel = ScriptedVessel(system_id=7)
+    with UdpVessel(vessel) as host:
+        result = invoke(
+            "--to", f"udpout:127.0.0.1:{host.port}", "--plan", plan_file, "--sysid", 7,
+            "--verify", "--start",
+        )  # fmt: skip
+
+    assert result.exit_code == 0, result.stderr
+    assert result.stderr == (
+        "system 7 accepted 10 items after the home placeholder, downloaded back and identical, "
+        "mission started\n"
+    )
+    assert vessel.custom_mode == 10  # AUTO
+    assert [m.command for m in vessel.received if m.get_type() == "COMMAND_LONG"] == [
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_CMD_MISSION_START,
+    ]
+
+
+def test_signing_key_from_a_file(plan_file, tmp_path):
+    key_file = tmp_path / "vessel.key"
+    key_file.write_bytes(KEY)
+    vessel = ScriptedVessel()
+    with UdpVessel(vessel, signing_key=KEY) as host:
+        result = invoke(
+            "--to", f"udpout:127.0.0.1:{host.port}", "--plan", plan_file,
+            "--signing-key", key_file,
+        )  # fmt: skip
+
+    assert result.exit_code == 0, result.stderr
+    assert holds_the_file(vessel)
+
+
+def test_no_heartbeat_is_one_line_and_exit_1(plan_file):
+    vessel = ScriptedVessel(system_id=2)
+    with UdpVessel(vessel) as host:
+        result = invoke(
+            "--to", f"udpout:127.0.0.1:{host.port}", "--plan", plan_file, "--sysid", 9,
+            "--timeout", 0.3,
+        )  # fmt: skip
+
+    assert result.exit_code == 1
+    assert result.stderr == "no heartbeat: none from system 9 component 1 within 0.3 s\n"
+    assert result.stdout == ""
+
+
+class Denies(ScriptedVessel):
+    def on_count(self, gcs, count, mission_type, now):
+        return [self._ack(gcs, mavlink.MAV_MISSION_DENIED, mission_type)]
+
+
+def test_a_refusal_names_the_mission_result(plan_file):
+    with UdpVessel(Denies()) as host:
+        result = invoke("--to", f"udpout:127.0.0.1:{host.port}", "--plan", plan_file)
+
+    assert result.exit_code == 1
+    assert result.stderr == (
+        "MAV_MISSION_DENIED: vessel answered MAV_MISSION_DENIED after 0 of 11 items "
+        "[step SEND_COUNT]\n"
+    )
+
+
+def test_a_refused_start_names_the_command_result(plan_file):
+    vessel = ScriptedVessel(
+        command_results={mavlink.MAV_CMD_DO_SET_MODE: mavlink.MAV_RESULT_DENIED}
+    )
+    with UdpVessel(vessel) as host:
+        result = invoke("--to", f"udpout:127.0.0.1:{host.port}", "--plan", plan_file, "--start")
+
+    assert result.exit_code == 1
+    assert result.stderr.startswith("system 1 accepted 10 items after the home placeholder; ")
+    assert "start failed: MAV_RESULT_DENIED: vessel answered MAV_CMD_DO_SET_MODE" in result.stderr
+    assert result.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (["--to", "udpout:127.0.0.1:9"], "give exactly one of --plan FILE.plan and --wpl FILE"),
+        (
+            ["--to", "udpout:127.0.0.1:9", "--plan", "PLAN", "--wpl", "WPL"],
+            "give exactly one of --plan FILE.plan and --wpl FILE",
+        ),
+        (["--to", "udpout:127.0.0.1:9", "--plan", "MISSING"], "missing.plan: not a readable"),
+        (["--to", "udpout:127.0.0.1:9", "--wpl", "GARBAGE"], "garbage.txt: first line is not"),
+        (
+            ["--to", "udpout:127.0.0.1:9", "--plan", "PLAN", "--signing-key", "SHORTKEY"],
+            "--signing-key: ",
+        ),
+        (["--to", "zenoh:", "--plan", "PLAN"], "--to: 'zenoh:': no key prefix after 'zenoh:'"),
+    ],
+    ids=["neither", "both", "missing-file", "bad-file", "bad-key", "bad-connection"],
+)
+def test_bad_input_is_one_line_and_exit_2(arguments, message, plan_file, wpl_file, tmp_path):
+    (tmp_path / "garbage.txt").write_text("not a mission\n")
+    (tmp_path / "short.key").write_bytes(b"0123")
+    paths = {
+        "PLAN": plan_file,
+        "WPL": wpl_file,
+        "MISSING": tmp_path / "missing.plan",
+        "GARBAGE": tmp_path / "garbage.txt",
+        "SHORTKEY": tmp_path / "short.key",
+    }
+
+    result = invoke(*[paths.get(argument, argument) for argument in arguments])
+
+    assert result.exit_code == 2
+    assert message in result.stderr
+    assert result.stderr.count("\n") == 1
+    assert result.stdout == ""
