@@ -1,8 +1,10 @@
 """Mission upload speed: our client beside MAVSDK's own MissionRaw client, in the same run.
 
-One MAVSDK autopilot (MissionRawServer) on a UDP port of 127.0.0.1; two ground stations upload
-the same 100 items to it, in turn: MAVSDK 4 as a ground station (mavsdk.plugins.mission_raw,
-its C++ core) and our MissionClient over a pymavlink connection. Both have discovered the vehicle
+One MAVSDK autopilot (MissionRawServer) on two UDP ports of 127.0.0.1, one per ground station (on
+one udpin port MAVSDK sends every message to every remote, so that each ground station would also
+parse the other's transfer); the two upload the same 100 items to it, in turn: MAVSDK 4 as a
+ground station (mavsdk.plugins.mission_raw, its C++ core) and our MissionClient over a pymavlink
+connection. Both have discovered the vehicle
 before the clock starts (MAVSDK: first_autopilot; ours: its first heartbeat), so that what is
 timed is the transfer, MISSION_COUNT to MISSION_ACK. One untimed warm-up upload each, then
 ROUNDS timed rounds, each one of theirs then one of ours; prints each round, the medians and their
@@ -29,9 +31,13 @@ from mission_planner.mavlink import ConnectionTransport, LinkStatus, MissionClie
 from protocol.missions import MissionItem, slot_mission
 
 N_ITEMS = 100
-ROUNDS = 9
+ROUNDS = 21
 TARGET_RATIO = 1.5
 WAIT_S = 10.0
+# Uploads back to back for more than about 50 ms slow down by half on the 2-vCPU development VM
+# (both clients; the CPU budget of the VM, it seems, not anything in the process): a pause
+# before each one starts every round from the same state.
+PAUSE_S = 0.25
 
 
 def items_to_upload() -> list[MissionItem]:
@@ -89,16 +95,17 @@ class Received:
 
 def main() -> None:
     log_subscribe(lambda level, message, file, line: level < 3)  # MAVSDK: warnings and up only
-    port = free_udp_port()
+    their_port, our_port = free_udp_port(), free_udp_port()
     vehicle = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
     ground = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
-        vehicle.add_any_connection(f"udpin://127.0.0.1:{port}")
+        vehicle.add_any_connection(f"udpin://127.0.0.1:{their_port}")
+        vehicle.add_any_connection(f"udpin://127.0.0.1:{our_port}")
         received = Received()
         server = MissionRawServer(vehicle.server_component())
         server.subscribe_incoming_mission(received)
 
-        ground.add_any_connection(f"udpout://127.0.0.1:{port}")
+        ground.add_any_connection(f"udpout://127.0.0.1:{their_port}")
         autopilot = ground.first_autopilot(WAIT_S)
         if autopilot is None:
             raise SystemExit("MAVSDK's ground station found no autopilot")
@@ -107,7 +114,7 @@ def main() -> None:
         items = items_to_upload()
         their_items = as_mavsdk(items)
         ours_s, mavsdk_s = [], []
-        with ConnectionTransport(f"udpout:127.0.0.1:{port}") as transport:
+        with ConnectionTransport(f"udpout:127.0.0.1:{our_port}") as transport:
             client = MissionClient(transport.link(1), 1)
             deadline = time.monotonic() + WAIT_S
             while client.poll(0.1).link_status(time.monotonic()) is not LinkStatus.ONLINE:
@@ -121,11 +128,13 @@ def main() -> None:
                 raise SystemExit("our warm-up upload failed")
             received.wait_for(2)
             for round_number in range(2, ROUNDS + 2):
+                time.sleep(PAUSE_S)
                 started = time.perf_counter()
                 theirs.upload_mission(their_items)
                 mavsdk_s.append(time.perf_counter() - started)
                 received.wait_for(2 * round_number - 1)
 
+                time.sleep(PAUSE_S)
                 started = time.perf_counter()
                 outcome = client.upload(items)
                 ours_s.append(time.perf_counter() - started)

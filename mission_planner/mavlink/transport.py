@@ -88,6 +88,10 @@ class TransportLink:
         self._transport.send(msg)
 
     def recv(self, timeout_s: float) -> mavlink.MAVLink_message | None:
+        if self._transport.closed:
+            raise LinkClosedError("transport closed")
+        if self._queue:
+            return self._queue.popleft()
         end = time.monotonic() + timeout_s
         self._transport._waiting(+1)
         try:
@@ -135,10 +139,11 @@ class Transport:
         self.source_component = source_component
         self.heartbeat_period_s = heartbeat_period_s
         self.bad_frames = 0
-        self._links: dict[int, list[TransportLink]] = {}
+        # Tuples replaced whole under the lock, so that the reader iterates them without it.
+        self._links: dict[int, tuple[TransportLink, ...]] = {}
         self._links_lock = threading.Lock()
         self._send_lock = threading.Lock()
-        self._read_turn = threading.Condition()
+        self._read_turn = threading.Condition(threading.Lock())
         self._reading = False
         self._links_waiting = 0
         self._link_waited_at = -math.inf
@@ -153,7 +158,7 @@ class Transport:
         """A new Link that receives the messages of system ``system_id``."""
         link = TransportLink(self, system_id)
         with self._links_lock:
-            self._links.setdefault(system_id, []).append(link)
+            self._links[system_id] = (*self._links.get(system_id, ()), link)
         return link
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
@@ -183,9 +188,8 @@ class Transport:
 
     def _forget(self, link: TransportLink) -> None:
         with self._links_lock:
-            links = self._links.get(link.system_id, [])
-            if link in links:
-                links.remove(link)
+            links = self._links.get(link.system_id, ())
+            self._links[link.system_id] = tuple(other for other in links if other is not link)
 
     def _heartbeat(self) -> mavlink.MAVLink_heartbeat_message:
         return mavlink.MAVLink_heartbeat_message(
@@ -235,9 +239,7 @@ class Transport:
         if msg.get_type() == "BAD_DATA":
             self.bad_frames += 1
             return
-        with self._links_lock:
-            links = list(self._links.get(msg.get_srcSystem(), ()))
-        for link in links:
+        for link in self._links.get(msg.get_srcSystem(), ()):
             link._deliver(msg)
 
     def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:

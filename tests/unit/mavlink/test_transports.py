@@ -181,7 +181,8 @@ def test_a_client_that_requires_signing_ignores_an_unsigned_vessel():
 def test_a_lossy_link_still_delivers_the_whole_mission():
     # 25 % of datagrams lost each way, 10 % duplicated: far beyond what the spec's 5 retries are
     # sized for (one exchange in 140 would fail all six tries), so both ends retry as on a bad
-    # radio: the client 10 times, the vessel for as long as ArduPilot does (about 8 s).
+    # radio: the client 10 times, the vessel for as long as ArduPilot does (about 8 s). Loopback
+    # has no latency to wait for: 500 ms for an answer instead of the radio's 1500 ms.
     vessel = ScriptedVessel(request_retries=32)
     items = mission()
     with (
@@ -189,7 +190,7 @@ def test_a_lossy_link_still_delivers_the_whole_mission():
         LossyUdpProxy(host.port, drop=0.25, duplicate=0.1, seed=7) as proxy,
         ConnectionTransport(f"udpout:127.0.0.1:{proxy.port}") as transport,
     ):
-        client = MissionClient(transport.link(1), 1, timeouts=Timeouts(retries=10))
+        client = MissionClient(transport.link(1), 1, timeouts=Timeouts(timeout_s=0.5, retries=10))
 
         outcome = client.upload(items)
 
