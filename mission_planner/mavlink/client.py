@@ -164,11 +164,22 @@ class MissionClient:
             )
             transfer = UploadTransfer(wire, mission_type=mission_type, **self._target())
             uploaded = self._run(transfer, progress)
-            if transfer.ack_uncertain:
-                return self._settle_by_download(uploaded, mission_type, state.autopilot)
-            if not uploaded.ok or not verify:
+            if not (transfer.ack_uncertain or (uploaded.ok and verify)):
                 return uploaded
-            return self._verify(uploaded, mission_type, state.autopilot)
+            checked = self._compare_with_vessel(uploaded, mission_type, state.autopilot)
+            if transfer.ack_uncertain:
+                # ArduPilot does not repeat a lost ACK: the vessel's mission decides.
+                if checked.ok:
+                    detail = f"{uploaded.detail}; {checked.detail}"
+                    return Outcome(MissionResult.SUCCESS, detail, checked.step, uploaded.items)
+                result = MissionResult.PROTOCOL_ERROR if uploaded.ok else uploaded.result
+                detail = f"{uploaded.detail}, and {checked.detail}"
+                return Outcome(result, detail, uploaded.step, uploaded.items)
+            if checked.ok:
+                detail = f"vessel accepted {len(uploaded.items)} items and holds them"
+                return Outcome(MissionResult.SUCCESS, detail, checked.step, uploaded.items)
+            detail = f"vessel accepted the upload, but {checked.detail}"
+            return Outcome(checked.result, detail, checked.step, uploaded.items)
 
         return self._operate(MissionResult, body, timeout_s)
 
@@ -334,47 +345,22 @@ class MissionClient:
         for msg in messages:
             self._link.send(msg)
 
-    def _settle_by_download(
+    def _compare_with_vessel(
         self, uploaded: Outcome, mission_type: int, autopilot: int | None
     ) -> Outcome:
-        """Every item went out but no ACK surely answers the upload: the download decides.
-
-        (ArduPilot does not repeat a lost ACK, and ignores items outside an upload.)
-        """
-        checked = self._verify(uploaded, mission_type, autopilot)
-        if checked.ok:
-            return Outcome(
-                MissionResult.SUCCESS,
-                f"{uploaded.detail}; downloaded back, the vessel holds them",
-                checked.step,
-                uploaded.items,
-            )
-        return Outcome(
-            uploaded.result if not uploaded.ok else MissionResult.PROTOCOL_ERROR,
-            f"{uploaded.detail}, and the download did not show the mission: {checked}",
-            uploaded.step,
-            uploaded.items,
-        )
-
-    def _verify(self, uploaded: Outcome, mission_type: int, autopilot: int | None) -> Outcome:
+        """Download the mission and compare it with what went out: SUCCESS, MISMATCH naming the
+        first difference (ArduPilot's item 0, its home, left out), or the download's failure."""
         downloaded = self._run(DownloadTransfer(mission_type=mission_type, **self._target()))
         if not downloaded.ok:
-            return Outcome(
-                downloaded.result,
-                f"vessel accepted the upload, downloading it back failed: {downloaded.detail}",
-                downloaded.step,
-                uploaded.items,
-            )
+            detail = f"downloading it back failed: {downloaded.detail}"
+            return Outcome(downloaded.result, detail, downloaded.step, uploaded.items)
         difference = first_difference(
             uploaded.items,
             downloaded.items,
             skip_home=needs_home_placeholder(autopilot, mission_type),
         )
         if difference is not None:
-            return Outcome(MissionResult.MISMATCH, difference, downloaded.step, uploaded.items)
-        return Outcome(
-            MissionResult.SUCCESS,
-            f"vessel accepted {len(uploaded.items)} items and holds them",
-            uploaded.step,
-            uploaded.items,
-        )
+            detail = f"downloaded back, {difference}"
+            return Outcome(MissionResult.MISMATCH, detail, downloaded.step, uploaded.items)
+        detail = "downloaded back, the vessel holds them"
+        return Outcome(MissionResult.SUCCESS, detail, downloaded.step, uploaded.items)

@@ -406,7 +406,10 @@ def test_a_lost_final_ack_with_nothing_stored_stays_a_timeout():
 
     assert outcome.result is MissionResult.TIMEOUT
     assert outcome.step is UploadStep.AWAIT_ACK
-    assert "the download did not show the mission" in outcome.detail
+    assert outcome.detail == (
+        "no MISSION_ACK after all 11 items went out, "
+        "and downloaded back, vessel holds 0 items, 11 were sent"
+    )
 
 
 class RequestsForever(ScriptedVessel):
@@ -613,7 +616,9 @@ def test_verify_downloads_and_names_the_first_difference():
     outcome = client.upload(mission(), verify=True)
 
     assert outcome.result is MissionResult.MISMATCH
-    assert outcome.detail.startswith("item 4 differs")
+    assert outcome.detail.startswith(
+        "vessel accepted the upload, but downloaded back, item 4 differs"
+    )
 
 
 def test_verify_succeeds_when_the_vessel_holds_the_mission():
