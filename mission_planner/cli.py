@@ -334,7 +334,7 @@ def upload_command(
         Path | None, typer.Option("--wpl", metavar="FILE", help="QGC WPL 110 waypoint file.")
     ] = None,
     sysid: Annotated[
-        int, typer.Option("--sysid", min=1, max=255, help="The vessel's MAVLink system id.")
+        int, typer.Option("--sysid", min=1, max=254, help="The vessel's MAVLink system id.")
     ] = 1,
     compid: Annotated[
         int, typer.Option("--compid", min=1, max=255, help="Its autopilot's component id.")
