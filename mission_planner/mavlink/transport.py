@@ -282,11 +282,6 @@ class ConnectionTransport(Transport):
             apply_signing(self._conn.mav, signing)
         self._start()
 
-    @property
-    def mav(self) -> mavlink.MAVLink:
-        """The pymavlink MAVLink object (signing counters live in ``mav.signing``)."""
-        return self._conn.mav
-
     def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
         # The connection's bytes, parsed here: mavutil's recv_msg/recv_match would add per-message
         # bookkeeping we do not use (and recv_match hides BAD_DATA, which bad_frames counts).
@@ -351,11 +346,6 @@ class ZenohTransport(Transport):
             lambda sample: self._inbox.put_nowait(sample.payload.to_bytes()),
         )
         self._start()
-
-    @property
-    def mav(self) -> mavlink.MAVLink:
-        """The pymavlink MAVLink object (signing counters live in ``mav.signing``)."""
-        return self._mav
 
     def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
         try:

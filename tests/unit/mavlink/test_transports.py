@@ -202,6 +202,19 @@ def test_a_lossy_link_still_delivers_the_whole_mission():
     assert duplicated > 0
 
 
+def test_every_link_of_a_system_gets_its_messages_until_closed():
+    with (
+        UdpVessel(ScriptedVessel()) as host,
+        ConnectionTransport(f"udpout:127.0.0.1:{host.port}") as transport,
+    ):
+        used, listening, closed = transport.link(1), transport.link(1), transport.link(1)
+        closed.close()
+
+        assert MissionClient(used, 1).upload(mission(1)).ok
+        assert listening.recv(0.0) is not None
+        assert closed.recv(0.0) is None
+
+
 def test_bad_frames_are_counted_and_dropped():
     with ConnectionTransport("udpin:127.0.0.1:0") as transport:
         port = transport._conn.port.getsockname()[1]
