@@ -18,10 +18,9 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mission_planner.mavlink.command import RoverMode
 from mission_planner.mavlink.items import item_from_message, item_message
 from protocol.missions import MissionItem
-
-ROVER_HOLD = 4
 
 
 @dataclass
@@ -61,7 +60,7 @@ class ScriptedVessel:
         self.request_retries = request_retries
         self.legacy_requests = legacy_requests
         self.command_results = command_results or {}
-        self.custom_mode = ROVER_HOLD
+        self.custom_mode = int(RoverMode.HOLD)
         self.current_seq = 0
         self.missions: dict[int, list[MissionItem]] = {0: [], 1: [], 2: []}
         self.uploads_accepted = 0
