@@ -211,6 +211,42 @@ def _operator_session(connect: list[str] | None, listen: list[str] | None):
     )
 
 
+@app.command("serve")
+def serve_command(
+    config_path: Annotated[
+        Path, typer.Option("--config", metavar="FILE", help="Planner config TOML file.")
+    ],
+    connect: ConnectOption = None,
+    listen: ListenOption = None,
+    log_format: Annotated[
+        str | None, typer.Option("--log-format", help="text (default) or json lines.")
+    ] = None,
+) -> None:
+    """Run the planner daemon: watch the estimates and the vessels, re-place the fleet."""
+    import signal
+    import threading
+
+    import zenoh
+
+    from mission_planner.service.config import ConfigError, load_config
+    from mission_planner.service.serve import configure_logging, serve
+
+    try:
+        config = load_config(config_path)
+    except ConfigError as exc:
+        raise fail(str(exc)) from None
+    if log_format not in (None, "text", "json"):
+        raise fail(f"--log-format: {log_format!r} is not text or json")
+    configure_logging(log_format or config.log.format, config.log.level)
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        serve(config, stop, listen=listen, connect=connect)
+    except (OSError, ValueError, zenoh.ZError) as exc:
+        raise fail(f"mission-planner serve: {exc}", 1) from None
+
+
 @app.command("status")
 def status_command(
     as_json: Annotated[

@@ -46,7 +46,7 @@ from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission_planner.mavlink.command import RoverMode, mission_start, set_mode
+from mission_planner.mavlink.command import RoverMode, arm, mission_start, set_mode
 from mission_planner.mavlink.items import (
     first_difference,
     needs_home_placeholder,
@@ -223,6 +223,12 @@ class MissionClient:
         """Switch an ArduPilot Rover to ``mode`` (MAV_CMD_DO_SET_MODE, custom mode)."""
         return self._operate(
             CommandResult, lambda: self._run(set_mode(mode, **self._target())), timeout_s
+        )
+
+    def arm(self, armed: bool = True, *, timeout_s: float | None = None) -> Outcome:
+        """Arm (or disarm) the vessel (MAV_CMD_COMPONENT_ARM_DISARM)."""
+        return self._operate(
+            CommandResult, lambda: self._run(arm(armed, **self._target())), timeout_s
         )
 
     def start(self, *, timeout_s: float | None = None) -> Outcome:

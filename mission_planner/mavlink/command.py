@@ -26,6 +26,7 @@ __all__ = [
     "CommandStep",
     "CommandTransfer",
     "RoverMode",
+    "arm",
     "mission_start",
     "set_mode",
 ]
@@ -150,6 +151,24 @@ def mission_start(
     return CommandTransfer(
         mavlink.MAV_CMD_MISSION_START,
         (0, 0, 0, 0, 0, 0, 0),
+        target_system=target_system,
+        target_component=target_component,
+        timeouts=timeouts,
+    )
+
+
+def arm(
+    armed: bool = True,
+    *,
+    target_system: int,
+    target_component: int,
+    timeouts: Timeouts = DEFAULT_TIMEOUTS,
+) -> CommandTransfer:
+    """MAV_CMD_COMPONENT_ARM_DISARM: param1 1 arms, 0 disarms (an ArduPilot boat drives only
+    armed)."""
+    return CommandTransfer(
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        (1 if armed else 0, 0, 0, 0, 0, 0, 0),
         target_system=target_system,
         target_component=target_component,
         timeouts=timeouts,

@@ -102,7 +102,13 @@ class Policy(Table):
 
 
 class Execution(Table):
-    """[execution]: getting missions onto the vessels."""
+    """[execution]: getting missions onto the vessels.
+
+    Each call to a vessel is bounded by ``upload_timeout_s``; a failed vessel is retried
+    ``retries`` times, the wait doubling from ``backoff_initial_s`` to ``backoff_max_s``. With
+    ``auto_start`` the mission is started after the upload (AUTO, MISSION_START), arming a disarmed
+    vessel first when ``arm`` is set (an ArduPilot boat drives only armed).
+    """
 
     upload_timeout_s: PositiveFloat = 10.0
     heartbeat_timeout_s: PositiveFloat = 5.0
@@ -110,6 +116,7 @@ class Execution(Table):
     backoff_initial_s: PositiveFloat = 1.0
     backoff_max_s: PositiveFloat = 30.0
     auto_start: bool = True
+    arm: bool = True
 
 
 class LogTable(Table):

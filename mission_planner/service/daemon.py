@@ -438,11 +438,9 @@ class PlannerDaemon:
     def _mission_state(
         worker: VesselWorker, snapshot: VesselSnapshot, plan: FormationPlan | None
     ) -> str:
-        if plan is None or worker.held_plan != plan.plan_id:
+        if plan is None or worker.held_plan != plan.plan_id or snapshot.mode != "AUTO":
             return worker.state
-        if snapshot.mission_reached is not None and snapshot.mission_reached >= 1:
-            return "on station"
-        return worker.state
+        return {0: "to slot", 1: "on station"}.get(snapshot.mission_current, worker.state)
 
     # The loop ----------------------------------------------------------------------------------
 

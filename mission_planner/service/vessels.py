@@ -27,7 +27,11 @@ class LinkState(StrEnum):
 
 @dataclass(frozen=True)
 class VesselSnapshot:
-    """A vessel's last reported state; positions in WGS84 degrees, None until reported."""
+    """A vessel's last reported state; positions in WGS84 degrees, None until reported.
+
+    ``mission_current`` indexes the slot items (0: going to the slot, 1: holding it), any home
+    placeholder not counted.
+    """
 
     vessel: str
     link: LinkState
@@ -36,7 +40,6 @@ class VesselSnapshot:
     mode: str | None = None
     armed: bool = False
     mission_current: int | None = None
-    mission_reached: int | None = None
 
 
 class VesselError(RuntimeError):

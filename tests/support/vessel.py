@@ -61,6 +61,7 @@ class ScriptedVessel:
         self.legacy_requests = legacy_requests
         self.command_results = command_results or {}
         self.custom_mode = int(RoverMode.HOLD)
+        self.armed = False
         self.current_seq = 0
         self.missions: dict[int, list[MissionItem]] = {0: [], 1: [], 2: []}
         self.uploads_accepted = 0
@@ -155,6 +156,11 @@ class ScriptedVessel:
         result = self.command_results.get(msg.command, mavlink.MAV_RESULT_ACCEPTED)
         if msg.command == mavlink.MAV_CMD_DO_SET_MODE and result == mavlink.MAV_RESULT_ACCEPTED:
             self.custom_mode = int(msg.param2)
+        if (
+            msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+            and result == mavlink.MAV_RESULT_ACCEPTED
+        ):
+            self.armed = msg.param1 == 1
         return [mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, *gcs)]
 
     def telemetry(self) -> list:
@@ -162,7 +168,8 @@ class ScriptedVessel:
             mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_SURFACE_BOAT,
                 self.autopilot,
-                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0),
                 self.custom_mode,
                 mavlink.MAV_STATE_ACTIVE,
                 3,

@@ -36,6 +36,24 @@ def test_set_mode_sends_the_rover_custom_mode_and_the_state_follows(mode):
     assert client.state.rover_mode is mode
 
 
+@pytest.mark.parametrize("armed", [True, False], ids=["arm", "disarm"])
+def test_arm_sends_component_arm_disarm_and_the_state_follows(armed):
+    vessel = ScriptedVessel()
+    vessel.armed = not armed
+    client, link = client_for(vessel)
+
+    outcome = client.arm(armed)
+    client.poll(1.0)
+
+    assert outcome.ok, outcome
+    command = link.sent_of("COMMAND_LONG")[0]
+    assert (command.command, command.param1) == (
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        1.0 if armed else 0.0,
+    )
+    assert client.state.armed is armed
+
+
 @pytest.mark.parametrize(("code", "name"), MAV_RESULTS, ids=[name for _, name in MAV_RESULTS])
 def test_a_refused_command_names_the_mav_result_and_the_command(code, name):
     vessel = ScriptedVessel(command_results={mavlink.MAV_CMD_DO_SET_MODE: code})

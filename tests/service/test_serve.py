@@ -1,0 +1,147 @@
+"""`mission-planner serve` as a process, against scripted MAVLink vessels on UDP loopback and
+estimates published on zenoh: the real path from the bus to MISSION_ACK."""
+
+import contextlib
+import json
+import signal
+import sqlite3
+
+import pytest
+import zenoh
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from typer.testing import CliRunner
+
+from mission_planner.cli import app
+from protocol.zenoh_config import zenoh_config
+from tests.support.hosts import UdpVessel
+
+from .fakes import estimate_payload, wait_until
+from .serving import TARGETS, free_endpoint, scripted_vessels, serving, write_config
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def commands(vessel, command):
+    return [m for m in vessel.received if m.get_type() == "COMMAND_LONG" and m.command == command]
+
+
+def publish_until(session, targets, time_s, condition, timeout_s=30.0):
+    """Publish the estimates every 0.2 s, as a tracker does, until ``condition`` holds."""
+
+    def once():
+        for target, (east, north) in targets.items():
+            session.put(*estimate_payload(target, east, north, time_s=time_s))
+        return condition()
+
+    return wait_until(once, timeout_s=timeout_s, interval_s=0.2)
+
+
+@pytest.fixture
+def fleet_on_udp():
+    vessels = scripted_vessels()
+    with contextlib.ExitStack() as stack:
+        hosts = {
+            vessel_id: stack.enter_context(UdpVessel(vessel))
+            for vessel_id, vessel in vessels.items()
+        }
+        yield vessels, hosts
+
+
+def test_serve_plans_uploads_starts_replans_and_resumes_after_a_restart(tmp_path, fleet_on_udp):
+    vessels, hosts = fleet_on_udp
+    endpoint = free_endpoint()
+    config = write_config(
+        tmp_path / "planner.toml", {v: h.port for v, h in hosts.items()}, endpoint
+    )
+    log = tmp_path / "serve.log"
+    with (
+        serving(config, log) as process,
+        zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as session,
+    ):
+        # First plan: every vessel gets home + go-to-slot + hold-slot, is armed, set to AUTO, started.
+        assert publish_until(
+            session, TARGETS, 1.0, lambda: all(v.uploads_accepted == 1 for v in vessels.values())
+        ), log.read_text()
+        assert wait_until(
+            lambda: all(commands(v, mavlink.MAV_CMD_MISSION_START) for v in vessels.values())
+        )
+        for vessel in vessels.values():
+            assert [item.command for item in vessel.missions[0]] == [16, 16, 17]
+            assert commands(vessel, mavlink.MAV_CMD_COMPONENT_ARM_DISARM)[0].param1 == 1
+            assert commands(vessel, mavlink.MAV_CMD_DO_SET_MODE)[0].param2 == 10  # AUTO
+
+        status = CliRunner().invoke(app, ["status", "--json", "--connect", endpoint])
+        assert status.exit_code == 0, status.stderr
+        plan = json.loads(status.stdout)["plan"]
+        assert plan["reason"] == "first plan"
+        for slot in plan["slots"]:
+            waypoint = vessels[slot["vessel"]].missions[0][1]
+            assert (waypoint.lat, waypoint.lon) == pytest.approx(
+                (slot["lat"], slot["lon"]), abs=1e-7
+            )
+
+        replan = CliRunner().invoke(
+            app, ["replan", "--json", "--reason", "test", "--connect", endpoint]
+        )
+        assert replan.exit_code == 0, replan.stderr
+        assert wait_until(lambda: all(v.uploads_accepted == 2 for v in vessels.values()))
+
+        assert publish_until(
+            session,
+            {**TARGETS, "auv3": (5.0, 95.0)},
+            2.0,
+            lambda: all(v.uploads_accepted == 3 for v in vessels.values()),
+        )
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(30) == 0
+    text = log.read_text()
+    assert "Traceback" not in text
+    assert "drift" in text
+
+    with sqlite3.connect(tmp_path / "plans.sqlite") as db:
+        results = db.execute("SELECT result, COUNT(*) FROM uploads GROUP BY result").fetchall()
+    assert results == [("ok", 9)]
+
+    # A restart reads its last plan, downloads the missions, finds them held: nothing is uploaded.
+    with serving(config, log):
+        assert wait_until(
+            lambda: (
+                sqlite3.connect(tmp_path / "plans.sqlite")
+                .execute("SELECT COUNT(*) FROM uploads WHERE result = 'already_held'")
+                .fetchone()[0]
+                == 3
+            ),
+            timeout_s=30.0,
+        ), log.read_text()
+    assert all(v.uploads_accepted == 3 for v in vessels.values())
+
+
+def test_serve_replans_without_a_vessel_that_falls_silent(tmp_path):
+    vessels = scripted_vessels()
+    endpoint = free_endpoint()
+    with contextlib.ExitStack() as stack, contextlib.ExitStack() as silent:
+        hosts = {
+            vessel_id: (silent if vessel_id == "asv2" else stack).enter_context(UdpVessel(vessel))
+            for vessel_id, vessel in vessels.items()
+        }
+        config = write_config(
+            tmp_path / "planner.toml", {v: h.port for v, h in hosts.items()}, endpoint
+        )
+        with (
+            serving(config, tmp_path / "serve.log"),
+            zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as session,
+        ):
+            assert publish_until(
+                session,
+                TARGETS,
+                1.0,
+                lambda: all(v.uploads_accepted == 1 for v in vessels.values()),
+            )
+            silent.close()  # asv2's host stops: no more heartbeats
+            assert wait_until(lambda: vessels["asv1"].uploads_accepted == 2, timeout_s=30.0)
+            status = json.loads(
+                CliRunner().invoke(app, ["status", "--json", "--connect", endpoint]).stdout
+            )
+            assert [s["vessel"] for s in status["plan"]["slots"]] == ["asv1", "asv3"]
+            assert "lost asv2" in status["plan"]["reason"]
+            assert vessels["asv2"].uploads_accepted == 1
