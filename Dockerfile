@@ -1,0 +1,15 @@
+# One image for both services of docker-compose.yml: `mission-planner` and `mission-sim`.
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    MAVLINK20=1
+
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY protocol ./protocol
+COPY mission_planner ./mission_planner
+COPY sim ./sim
+RUN pip install --no-cache-dir . && useradd --create-home auvloc && mkdir -p /var/lib/auvloc \
+    && chown auvloc /var/lib/auvloc
+USER auvloc
