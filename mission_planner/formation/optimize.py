@@ -6,8 +6,8 @@ per method, and returns one :class:`FormationResult`, in the manner of ``scipy.o
 Methods:
 - ``"global"`` (default): multi-start (the present positions and random formations around the
   targets or in the area), then basin hopping (one vessel of the best formation moved at random),
-  a quasi-Newton local solver on the analytic gradient from each start (L-BFGS-B without
-  constraints, SLSQP with them), the best feasible formation kept.
+  a quasi-Newton local solver on the analytic gradient from each start (L-BFGS-B; SLSQP where
+  the constraints bind), the best feasible formation kept.
 - ``"paper"``: the recursive algorithm of the paper's Section 3, exactly: x[t+1] = x[t] +
   mu^lambda[t] dF/dx, lambda[0] = 1, lambda[t+1] = lambda[t] + 1, stop at the first step that does
   not increase F. It ignores constraints; the result reports any violation.
@@ -428,20 +428,27 @@ def _optimize_global(
 def _local_solve(
     problem: _Problem, start: np.ndarray, scipy_constraints: list, max_iter: int
 ) -> OptimizeResult:
-    """Quasi-Newton ascent of F from ``start``: L-BFGS-B, or SLSQP when constrained."""
-    if scipy_constraints:
-        return minimize(
-            problem.negative,
-            start.ravel(),
-            jac=True,
-            method="SLSQP",
-            constraints=scipy_constraints,
-            options={"maxiter": max_iter, "ftol": 1e-12},
-        )
-    return minimize(
+    """Quasi-Newton ascent of F from ``start``: L-BFGS-B; with constraints, SLSQP unless the
+    unconstrained ascent already ends feasible (an interior maximum is a constrained one too)."""
+    free = minimize(
         problem.negative,
         start.ravel(),
         jac=True,
         method="L-BFGS-B",
         options={"maxiter": max_iter, "ftol": 1e-14, "gtol": 1e-9, "maxcor": 20},
     )
+    if not scipy_constraints or (
+        np.isfinite(free.fun)
+        and violation(free.x.reshape(-1, 2), problem.constraints) <= _FEASIBILITY_TOL_M
+    ):
+        return free
+    constrained = minimize(
+        problem.negative,
+        start.ravel(),
+        jac=True,
+        method="SLSQP",
+        constraints=scipy_constraints,
+        options={"maxiter": max_iter, "ftol": 1e-12},
+    )
+    constrained.nit += free.nit
+    return constrained

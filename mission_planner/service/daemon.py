@@ -619,7 +619,11 @@ class PlannerDaemon:
         with self._lock:
             self._plan = plan
             self._replans += 1
-        self._last_gap = 0.0
+            # Measure drift against the new plan at once: it re-arms the drift trigger when the
+            # new formation has closed the gap, also if no new estimate comes for a while.
+            self._dirty = True
+        self._last_gap = None
+        self._last_check = -np.inf
         self._dispatch(plan, check_held=False)
         self._publish_plan(plan)
         return plan

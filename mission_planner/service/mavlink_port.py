@@ -1,8 +1,8 @@
 """VesselPort over MAVLink: the daemon's vessels through mission_planner.mavlink.
 
 One :class:`MavlinkVesselPort` per vessel wraps a MissionClient. The client folds telemetry into its
-state only while it reads its link, so a pump thread polls it whenever no operation runs; an
-operation (upload, download, start) waits for the pump's current poll (at most ``poll_s``) and
+state only while it reads its link, so a pump thread polls it, in short slices of ``poll_s``,
+whenever no operation runs; an operation (upload, download, start) waits at most one slice and
 has the link to itself until it ends.
 
 :func:`open_ports` opens one transport per distinct connection of the config (vessels sharing a
@@ -48,7 +48,7 @@ class MavlinkVesselPort:
     """One vessel (a VesselPort) over a MissionClient; ``arm`` arms it before a start."""
 
     def __init__(
-        self, vessel_id: str, client: MissionClient, *, arm: bool = True, poll_s: float = 0.2
+        self, vessel_id: str, client: MissionClient, *, arm: bool = True, poll_s: float = 0.02
     ) -> None:
         self.vessel_id = vessel_id
         self._client = client
