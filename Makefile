@@ -28,7 +28,7 @@ test: $(VENV)/.test
 	$(PY) -m pytest
 
 demo: $(VENV)/.runtime
-	$(VENV)/bin/mission-planner plan scenarios/paper-multi.toml --plot formation.png
+	$(VENV)/bin/mission-planner demo --plot demo.png
 
 lint: $(VENV)/.test
 	$(PY) -m ruff check --fix .

@@ -6,6 +6,7 @@ Exit codes: 0 success, 1 a failure of the job itself (a vessel, a link, a daemon
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import uuid
@@ -20,6 +21,7 @@ from rich.console import Console
 from protocol.scenario import ScenarioError, load_scenario
 
 if TYPE_CHECKING:
+    from mission_planner.demo import DemoRecorder, DemoSummary
     from mission_planner.formation import FormationResult
     from protocol.messages import FormationPlan
 
@@ -408,6 +410,144 @@ def upload_command(
     except UploadError as exc:
         raise fail(str(exc), exc.code) from None
     Console(stderr=True, highlight=False, soft_wrap=True).print(summary, markup=False)
+
+
+@app.command("demo")
+def demo_command(
+    scenario_path: Annotated[
+        Path, typer.Option("--scenario", metavar="FILE", help="Scenario TOML file.")
+    ] = Path("scenarios/paper-multi.toml"),
+    speed: Annotated[
+        str, typer.Option("--speed", metavar="K", help="Sim speed-up: a number, or max.")
+    ] = "10",
+    duration: Annotated[
+        float, typer.Option("--duration", metavar="S", help="Sim seconds to run.")
+    ] = 360.0,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the summary as one JSON object.")
+    ] = False,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", metavar="PNG", help="Draw the run to a PNG.")
+    ] = None,
+    work_dir: Annotated[
+        Path | None,
+        typer.Option("--work-dir", metavar="DIR", help="Keep the run's files and logs here."),
+    ] = None,
+) -> None:
+    """The closed loop: simulator and planner daemon as separate processes on loopback."""
+    import tempfile
+
+    from mission_planner.demo import DemoError, run_demo
+
+    try:
+        load_scenario(scenario_path)
+    except ScenarioError as exc:
+        raise fail(str(exc)) from None
+    if speed != "max":
+        try:
+            if float(speed) <= 0.0:
+                raise ValueError
+        except ValueError:
+            raise fail(f"--speed: {speed!r} is not a positive number or max") from None
+    with contextlib.ExitStack() as stack:
+        directory = work_dir or Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        progress = _DemoProgress(stack)
+        try:
+            summary, recorder, scenario = run_demo(
+                scenario_path, directory, speed=speed, duration_s=duration, on_progress=progress
+            )
+        except DemoError as exc:
+            raise fail(f"mission-planner demo: {exc}", 1) from None
+        finally:
+            progress.stop()
+        if plot is not None:
+            from mission_planner.plots import plot_demo
+
+            plot_demo(
+                plot,
+                tracks=recorder.tracks,
+                targets={t: recorder.truth[t][1:] for t in recorder.target_ids},
+                estimates=recorder.ellipses,
+                slots=summary.slots,
+                area=None if scenario.planner.area is None else np.array(scenario.planner.area),
+                title=(
+                    f"Closed loop: F {summary.objective_before:.3f} -> {summary.objective_after:.3f}, "
+                    f"EKF error {summary.error_before:.3f} -> {summary.error_after:.3f} m"
+                ),
+            )
+    if as_json:
+        sys.stdout.write(json.dumps(summary.to_json()) + "\n")
+        return
+    _print_demo(summary, plot)
+
+
+class _DemoProgress:
+    """A live status line on stderr: sim time, vessels, estimate errors."""
+
+    def __init__(self, stack: contextlib.ExitStack) -> None:
+        from rich.live import Live
+        from rich.text import Text
+
+        self._text = Text
+        self._live = stack.enter_context(
+            Live(
+                Text("starting the simulator..."),
+                console=Console(stderr=True),
+                refresh_per_second=4,
+            )
+        )
+
+    def __call__(self, recorder: DemoRecorder) -> None:
+        errors = recorder.mean_error(recorder.time_s - 5.0, recorder.time_s)
+        vessels = "  ".join(f"{v} {recorder.modes.get(v, '-')}" for v in recorder.vessel_ids)
+        error_text = "  ".join(f"{t} {e:.2f} m" for t, e in sorted(errors.items()))
+        plan = f"  plans {len(recorder.plans)}" if recorder.plans else "  (planner not started)"
+        self._live.update(
+            self._text(f"t {recorder.time_s:6.0f} s  {vessels}  |  {error_text}{plan}")
+        )
+
+    def stop(self) -> None:
+        self._live.stop()
+
+
+def _print_demo(summary: DemoSummary, plot: Path | None) -> None:
+    from rich.table import Table
+
+    console = Console(highlight=False)
+    table = Table(title="Formation", title_justify="left")
+    for column in ("vessel", "before (E, N) m", "slot (E, N) m", "after (E, N) m"):
+        table.add_column(column, justify="left" if column == "vessel" else "right")
+    for vessel, before in summary.formation_before.items():
+        slot = summary.slots.get(vessel)
+        after = summary.formation_after[vessel]
+        table.add_row(
+            vessel,
+            f"{before[0]:.1f}, {before[1]:.1f}",
+            "-" if slot is None else f"{slot[0]:.1f}, {slot[1]:.1f}",
+            f"{after[0]:.1f}, {after[1]:.1f}",
+        )
+    console.print(table)
+    targets = Table(title="Targets", title_justify="left")
+    for column in ("target", "EKF error before m", "after m", "CRLB before m", "after m"):
+        targets.add_column(column, justify="left" if column == "target" else "right")
+    for target, values in summary.per_target.items():
+        targets.add_row(
+            target,
+            f"{values['error_before']:.3f}",
+            f"{values['error_after']:.3f}",
+            f"{values['crlb_before']:.3f}",
+            f"{values['crlb_after']:.3f}",
+        )
+    console.print(targets)
+    console.print(
+        f"F {summary.objective_before:.4f} -> {summary.objective_after:.4f}; mean EKF error "
+        f"{summary.error_before:.3f} -> {summary.error_after:.3f} m; CRLB per round of pings "
+        f"{summary.crlb_before:.3f} -> {summary.crlb_after:.3f} m; {summary.replans} plan(s), "
+        f"{summary.uploads} upload(s); {'settled on its slots' if summary.settled else 'NOT settled'}; "
+        f"{summary.elapsed_s:.0f} s"
+    )
+    if plot is not None:
+        console.print(f"wrote {plot}")
 
 
 def main() -> None:

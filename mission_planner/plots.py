@@ -17,7 +17,7 @@ from matplotlib.patches import Ellipse, Polygon
 from mission_planner.formation import NoiseModel, crlb
 from mission_planner.formation.fim import fim_components, pair_geometry, singular
 
-__all__ = ["plot_formation"]
+__all__ = ["plot_demo", "plot_formation"]
 
 _GRID = 200
 
@@ -135,3 +135,95 @@ def plot_formation(
     axes.legend(loc="upper right", fontsize=8, framealpha=0.6)
     figure.tight_layout()
     figure.savefig(path)
+
+
+def plot_demo(
+    path: str | Path,
+    *,
+    tracks: dict[str, list[tuple[float, float, float]]],
+    targets: dict[str, tuple[float, float]],
+    estimates: list,
+    slots: dict[str, tuple[float, float]],
+    area: np.ndarray | None = None,
+    title: str = "",
+) -> None:
+    """Write a PNG of a closed-loop run: the vessels' tracks from start to slot, the targets, the
+    estimates' 1-sigma ellipses over time (magnified, fading from early to late), and the slots."""
+    figure = Figure(figsize=(8.0, 7.5), dpi=120)
+    axes = figure.subplots()
+    points = [np.array([p[1:] for p in track]) for track in tracks.values() if track]
+    points.append(np.array(list(targets.values())))
+    if slots:
+        points.append(np.array(list(slots.values())))
+    west, east, south, north = _extent(np.concatenate(points), margin_fraction=0.15)
+    if area is not None:
+        axes.add_patch(Polygon(area, closed=True, fill=False, edgecolor="grey", linestyle="--"))
+    colours = _colours(len(tracks))
+    for colour, (vessel, track) in zip(colours, tracks.items(), strict=True):
+        if not track:
+            continue
+        line = np.array([p[1:] for p in track])
+        axes.plot(line[:, 0], line[:, 1], color=colour, linewidth=1.2, label=f"{vessel} track")
+        axes.scatter(*line[0], marker="x", s=50, color=colour)
+        if vessel in slots:
+            axes.scatter(
+                *slots[vessel], marker="s", s=70, facecolors="none", edgecolors=colour, linewidths=2
+            )
+    if estimates:
+        sizes = np.array(
+            [float(np.sqrt(np.max(np.linalg.eigvalsh(np.array(e.covariance))))) for e in estimates]
+        )
+        # Magnify to make the typical ellipse visible; leave out those it would blow up (the
+        # filter's first seconds).
+        scale = max(float(10 ** np.floor(np.log10(0.02 * (east - west) / np.median(sizes)))), 1.0)
+        shown = [
+            e
+            for e, size in zip(estimates, sizes, strict=True)
+            if scale * size < 0.1 * (east - west)
+        ]
+        latest = max(e.time for e in estimates)
+        for index, estimate in enumerate(shown):
+            values, vectors = np.linalg.eigh(np.array(estimate.covariance))
+            axes.add_patch(
+                Ellipse(
+                    (estimate.east, estimate.north),
+                    width=2.0 * scale * np.sqrt(values[1]),
+                    height=2.0 * scale * np.sqrt(values[0]),
+                    angle=float(np.degrees(np.arctan2(vectors[1, 1], vectors[0, 1]))),
+                    fill=False,
+                    edgecolor="black",
+                    alpha=0.2 + 0.8 * (estimate.time / latest if latest > 0 else 1.0),
+                    linewidth=0.8,
+                    label=f"estimate 1-sigma ellipses x{scale:g}, every 20 s"
+                    if index == 0
+                    else None,
+                )
+            )
+    target_points = np.array(list(targets.values()))
+    axes.scatter(
+        target_points[:, 0],
+        target_points[:, 1],
+        marker="s",
+        s=40,
+        color="black",
+        label="targets (truth)",
+    )
+    for target, position in targets.items():
+        axes.annotate(target, position, xytext=(6, -12), textcoords="offset points")
+    axes.set_xlim(west, east)
+    axes.set_ylim(south, north)
+    axes.set_aspect("equal")
+    axes.set_xlabel("east (m)")
+    axes.set_ylabel("north (m)")
+    axes.set_title(title or "Closed loop: start (x), track, slot (square)")
+    axes.legend(loc="upper right", fontsize=8, framealpha=0.7)
+    figure.tight_layout()
+    figure.savefig(path)
+
+
+def _colours(count: int) -> list:
+    """``count`` distinct colours of matplotlib's default cycle (repeating)."""
+    from matplotlib import rcParams
+
+    cycle = rcParams["axes.prop_cycle"].by_key()["color"]
+    return [cycle[index % len(cycle)] for index in range(count)]
