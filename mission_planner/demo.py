@@ -94,6 +94,7 @@ class LoopFiles:
     plan_log: Path
     sim_endpoint: str
     planner_endpoint: str
+    demo_endpoint: str
     vessel_endpoints: dict[str, str]
 
 
@@ -114,8 +115,9 @@ def write_loop_files(
     for vessel in document["vessels"]:
         vessel.setdefault("mavlink", f"udpin:127.0.0.1:{free_port()}")
         endpoints[vessel["id"]] = vessel["mavlink"]
-    sim_endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
-    planner_endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+    sim_endpoint, planner_endpoint, demo_endpoint = (
+        f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}" for _ in range(3)
+    )
     document["zenoh"] = {"mode": "peer", "namespace": scenario.zenoh.namespace}
     work_dir.mkdir(parents=True, exist_ok=True)
     run_scenario = work_dir / "scenario.toml"
@@ -128,7 +130,9 @@ def write_loop_files(
         "zenoh": {
             "mode": "peer",
             "namespace": scenario.zenoh.namespace,
-            "connect": [sim_endpoint],
+            # The daemon starts last: it connects to the peers already up, so that nothing it
+            # publishes is missed (peers do not relay for each other).
+            "connect": [sim_endpoint, demo_endpoint],
             "listen": [planner_endpoint],
         },
         "policy": {"replan_threshold": 0.1, "min_interval_s": 30.0, **(policy or {})},
@@ -150,7 +154,13 @@ def write_loop_files(
     planner_config = work_dir / "planner.toml"
     planner_config.write_text(tomli_w.dumps(config))
     return LoopFiles(
-        run_scenario, planner_config, plan_log, sim_endpoint, planner_endpoint, endpoints
+        run_scenario,
+        planner_config,
+        plan_log,
+        sim_endpoint,
+        planner_endpoint,
+        demo_endpoint,
+        endpoints,
     )
 
 
@@ -421,7 +431,7 @@ def listening(files: LoopFiles, recorder: DemoRecorder, namespace: str) -> Itera
     ``recorder`` on one thread (the callbacks only queue)."""
     inbox: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
     with zenoh.open(
-        zenoh_config(mode="peer", connect=[files.sim_endpoint, files.planner_endpoint])
+        zenoh_config(mode="peer", listen=[files.demo_endpoint], connect=[files.sim_endpoint])
     ) as session:
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -461,8 +471,14 @@ def run_demo(
     warmup_s: float = 60.0,
     window_s: float = 30.0,
     on_progress: Callable[[DemoRecorder], None] | None = None,
+    connections: dict[str, str] | None = None,
+    policy: dict[str, object] | None = None,
 ) -> tuple[DemoSummary, DemoRecorder, Scenario]:
-    """Run the closed loop (see the module docstring) and summarise it."""
+    """Run the closed loop (see the module docstring) and summarise it.
+
+    ``on_progress`` is called with the recorder about ten times a second; ``connections`` and
+    ``policy`` go to :func:`write_loop_files` (a proxy in a vessel's link, other replan settings).
+    """
     if duration_s < warmup_s + 3.0 * window_s:
         raise DemoError(
             f"--duration {duration_s:g} s leaves no time to re-place the fleet after the "
@@ -470,7 +486,7 @@ def run_demo(
         )
     started = time.monotonic()
     scenario = load_scenario(scenario_path)
-    files = write_loop_files(scenario_path, work_dir)
+    files = write_loop_files(scenario_path, work_dir, policy=policy, connections=connections)
     namespace = scenario.zenoh.namespace
     recorder = DemoRecorder([t.id for t in scenario.targets], [v.id for v in scenario.vessels])
     status = None

@@ -89,7 +89,9 @@ class Policy(Table):
     latest estimates) by more than ``replan_threshold`` (nats), at most once per
     ``min_interval_s``; after it, drift must first fall below ``replan_threshold * rearm_fraction``
     before it can trigger again (hysteresis). Estimates older than ``estimate_timeout_s`` are not
-    used. ``check_interval_s`` bounds how often drift is evaluated.
+    used. ``check_interval_s`` bounds how often drift is evaluated. The first plan waits up to
+    ``first_plan_grace_s`` (wall seconds since start) for every vessel to come online, then plans
+    with the ``min_online_vessels`` or more that are.
     """
 
     replan_threshold: PositiveFloat = 0.1
@@ -99,6 +101,7 @@ class Policy(Table):
     estimate_timeout_s: PositiveFloat = 60.0
     predict_arrival: bool = True
     min_online_vessels: int = Field(default=2, ge=2)
+    first_plan_grace_s: NonNegativeFloat = 5.0
 
 
 class Execution(Table):

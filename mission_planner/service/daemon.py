@@ -302,6 +302,7 @@ class PlannerDaemon:
             for vessel_id, port in ports.items()
         }
         self._thread = threading.Thread(target=self._loop, name="planner-loop", daemon=True)
+        self._started_at = clock()
 
     # Input -------------------------------------------------------------------------------------
 
@@ -345,6 +346,7 @@ class PlannerDaemon:
             self._dispatch(last, check_held=True)
         for worker in self._workers.values():
             worker.start()
+        self._started_at = self._clock()
         self._thread.start()
 
     def stop(self, timeout_s: float = 30.0) -> None:
@@ -519,6 +521,8 @@ class PlannerDaemon:
             online=online,
             planned=None if plan is None else [slot.vessel for slot in plan.slots],
             gap=self._last_gap,
+            configured=len(self._ports),
+            waited_s=wall - self._started_at,
         )
         self._policy_state = decision.state
         if decision.replan:

@@ -132,7 +132,7 @@ class MavlinkVesselPort:
     def _run_pump(self) -> None:
         while not self._closed.is_set():
             with self._turn:
-                while self._waiting and not self._closed.is_set():
+                while (self._waiting or self._operating) and not self._closed.is_set():
                     self._turn.wait(self._poll_s)
                 if self._closed.is_set():
                     return

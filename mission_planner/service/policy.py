@@ -120,6 +120,8 @@ def decide(
     planned: list[str] | None,
     gap: float | None,
     operator: str | None = None,
+    configured: int | None = None,
+    waited_s: float = float("inf"),
 ) -> Decision:
     """The replan decision (see the module docstring).
 
@@ -135,6 +137,9 @@ def decide(
         Newly optimal F minus the present formation's F, for the latest estimates.
     operator : str, optional
         The operator's reason, when the operator asked for a replan.
+    configured, waited_s : int, float
+        How many vessels the daemon commands, and how long it has been up (s): the first plan
+        waits up to ``policy.first_plan_grace_s`` for all of them to come online.
     """
     if operator is not None:
         return Decision(True, f"operator: {operator}" if operator else "operator", state, gap)
@@ -148,6 +153,14 @@ def decide(
             gap,
         )
     if planned is None:
+        if (
+            configured is not None
+            and len(online) < configured
+            and waited_s < policy.first_plan_grace_s
+        ):
+            return Decision(
+                False, f"waiting for vessels: {len(online)} of {configured} online", state, gap
+            )
         return Decision(True, "first plan", state, gap)
     lost = sorted(set(planned) - set(online))
     back = sorted(set(online) - set(planned))
