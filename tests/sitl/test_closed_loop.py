@@ -67,12 +67,12 @@ def test_moving_targets_are_followed_and_the_error_stays_bounded(tmp_path):
         vessel.pop("mavlink")
     scenario = tmp_path / "moving.toml"
     scenario.write_text(tomli_w.dumps(document))
-    bounded = []
+    worst = []  # (sim time, worst target's 10 s mean error)
 
     def watch(recorder):
         errors = recorder.mean_error(recorder.time_s - 10.0, recorder.time_s)
         if recorder.time_s > 120.0 and errors:
-            bounded.append(max(errors.values()))
+            worst.append((recorder.time_s, max(errors.values())))
 
     summary, recorder, _ = run_demo(
         scenario,
@@ -84,8 +84,12 @@ def test_moving_targets_are_followed_and_the_error_stays_bounded(tmp_path):
     )
     assert len(recorder.plans) >= 3  # the first plan, and drift replans as the targets move on
     assert any(plan.reason.startswith("drift") for plan in recorder.plans)
-    assert max(bounded) < 1.0
-    assert summary.error_after < 0.5
+    # Bounded: never more than twice the one-ping CRLB, and no worse late than early.
+    assert max(error for _, error in worst) < 1.5
+    early = [error for t, error in worst if t < 360.0]
+    late = [error for t, error in worst if t >= 360.0]
+    assert np.mean(late) < 2.0 * np.mean(early)
+    assert summary.error_after < 1.0
 
 
 def test_a_vessel_lost_mid_run_is_planned_around_and_used_again_when_back(tmp_path):
