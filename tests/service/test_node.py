@@ -120,3 +120,14 @@ def test_status_with_nothing_listening_fails_at_once():
     result = cli("status", "--connect", f"tcp/127.0.0.1:{free_port()}")
     assert result.exit_code == 1
     assert "cannot open a zenoh client session" in result.stderr
+
+
+def test_watch_shows_the_live_status_and_stops_after_its_duration(planner_on_bus):
+    endpoint, daemon, _ = planner_on_bus
+    for target, (east, north) in TARGETS.items():
+        daemon.ingest_estimate(*estimate_payload(target, east, north))
+    assert wait_until(lambda: daemon.status().plan is not None)
+    result = cli("watch", "--connect", endpoint, "--duration", "1.5", "--interval", "0.5")
+    assert result.exit_code == 0, result.stderr
+    for text in ("asv1", "asv3", "auv2", daemon.status().plan.plan_id):
+        assert text in result.stdout
