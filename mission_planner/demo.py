@@ -35,6 +35,7 @@ import tomli_w
 import zenoh
 
 from mission_planner.formation import crlb_rmse, evaluate
+from mission_planner.plan import objective_options
 from mission_planner.service.bus import ask_status
 from protocol import keys
 from protocol.messages import (
@@ -366,26 +367,16 @@ def summarise(
     targets = np.array([recorder.truth[t][1:] for t in recorder.target_ids])
     depth = np.array([t.depth for t in scenario.targets])
     weights = np.array([t.weight for t in scenario.targets])
-    options = {
-        "full_gaussian": scenario.planner.full_gaussian,
-        "max_range": scenario.planner.max_range,
-    }
+    options = objective_options(scenario.planner)
+    bound_options = {key: options[key] for key in ("full_gaussian", "max_range")}
     formations = {}
     for name, at_s in (("before", before[1]), ("after", after[1])):
         formations[name] = {v: recorder.position(v, at_s) for v in recorder.vessel_ids}
     objectives, bounds = {}, {}
     for name, formation in formations.items():
         points = np.array([formation[v] for v in recorder.vessel_ids])
-        objectives[name] = evaluate(
-            points,
-            targets,
-            depth,
-            noise,
-            criterion=scenario.planner.criterion,
-            weights=weights,
-            **options,
-        )
-        bounds[name] = crlb_rmse(points, targets, depth, noise, **options)
+        objectives[name] = evaluate(points, targets, depth, noise, weights=weights, **options)
+        bounds[name] = crlb_rmse(points, targets, depth, noise, **bound_options)
     errors_before = recorder.mean_error(*before)
     errors_after = recorder.mean_error(*after)
     plan = recorder.plans[-1] if recorder.plans else None

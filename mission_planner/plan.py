@@ -8,6 +8,7 @@ the result into the protocol's FormationPlan, and writes one mission file per ve
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -18,11 +19,27 @@ from protocol.missions import slot_mission, write_qgc_plan, write_wpl
 from protocol.scenario import Planner, Scenario
 
 __all__ = [
+    "constraint_options",
     "formation_plan",
+    "objective_options",
     "plan_scenario",
     "solve",
     "write_mission_files",
 ]
+
+
+def objective_options(planner: Planner) -> dict[str, Any]:
+    """The keywords of F (criterion, full Gaussian term, modem range) from a [planner] table."""
+    return {
+        "criterion": planner.criterion,
+        "full_gaussian": planner.full_gaussian,
+        "max_range": planner.max_range,
+    }
+
+
+def constraint_options(planner: Planner) -> dict[str, Any]:
+    """The constraint keywords (area, separation) from a [planner] table."""
+    return {"area": planner.area, "min_separation": planner.min_separation}
 
 
 def solve(
@@ -42,16 +59,13 @@ def solve(
         depth_m,
         noise,
         method=method or planner.method,  # type: ignore[arg-type]
-        criterion=planner.criterion,
         weights=weights,
-        full_gaussian=planner.full_gaussian,
-        max_range=planner.max_range,
-        area=planner.area,
-        min_separation=planner.min_separation,
         starts=planner.starts,
         hops=planner.hops,
         seed=planner.seed,
         mu=planner.mu,
+        **objective_options(planner),
+        **constraint_options(planner),
     )
 
 

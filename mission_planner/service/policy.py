@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mission_planner.formation import NoiseModel, evaluate, optimize_formation
+from mission_planner.plan import constraint_options, objective_options
 from mission_planner.service.config import Policy
 from protocol.messages import TargetEstimate
 from protocol.scenario import Planner
@@ -66,28 +67,18 @@ def drift(
     run on every new estimate, and it is what the fleet would gain by adjusting.
     """
     present = evaluate(
-        slots,
-        targets,
-        depth_m,
-        noise,
-        criterion=planner.criterion,
-        weights=weights,
-        full_gaussian=planner.full_gaussian,
-        max_range=planner.max_range,
+        slots, targets, depth_m, noise, weights=weights, **objective_options(planner)
     )
     adjusted = optimize_formation(
         slots,
         targets,
         depth_m,
         noise,
-        criterion=planner.criterion,
         weights=weights,
-        full_gaussian=planner.full_gaussian,
-        max_range=planner.max_range,
-        area=planner.area,
-        min_separation=planner.min_separation,
         starts=1,
         hops=0,
+        **objective_options(planner),
+        **constraint_options(planner),
     )
     return present, adjusted.objective
 
