@@ -29,7 +29,7 @@ from collections import deque
 from functools import lru_cache
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from protocol.noise import NoiseModel, range_std
 
@@ -41,6 +41,7 @@ __all__ = [
     "BatchedRangeEkf",
     "RangeEkf",
     "can_multilaterate",
+    "chi2_quantile",
     "gate_threshold",
     "mirror_ambiguity",
     "multilaterate",
@@ -146,12 +147,21 @@ def range_jacobian(
     return h, H
 
 
+def chi2_quantile(probability: np.ndarray | float, dof: np.ndarray | float) -> np.ndarray:
+    """The chi-square quantile of ``dof`` degrees of freedom at ``probability``, elementwise.
+
+    2 gammaincinv(dof / 2, p): what scipy.stats.chi2.ppf computes, to the last bit, without
+    importing scipy.stats (about 0.7 s of the simulator's start-up).
+    """
+    return 2.0 * gammaincinv(np.asarray(dof, dtype=float) / 2.0, probability)
+
+
 @lru_cache(maxsize=64)
 def gate_threshold(gate_probability: float) -> float:
     """The NIS above which a scalar range is rejected: chi-square(1 dof) quantile, dimensionless."""
     if not 0.0 < gate_probability <= 1.0:
         raise ValueError(f"gate_probability must be in (0, 1], got {gate_probability!r}")
-    return float(chi2.ppf(gate_probability, 1))
+    return float(chi2_quantile(gate_probability, 1))
 
 
 def range_update(
@@ -470,8 +480,8 @@ class BatchedRangeEkf:
         fix, information, ambiguity, cost = _multilaterate(
             positions, ranges, self.depth_m[waiting], self.noise
         )
-        consistent = cost <= chi2.ppf(START_PROBABILITY, ranges.shape[-1] - 2)
-        unambiguous = ambiguity >= chi2.ppf(START_PROBABILITY, 1)
+        consistent = cost <= chi2_quantile(START_PROBABILITY, ranges.shape[-1] - 2)
+        unambiguous = ambiguity >= chi2_quantile(START_PROBABILITY, 1)
         full = len(self._buffer) == self._buffer.maxlen
         ready = (consistent & unambiguous) | full
         if not ready.any():

@@ -30,13 +30,11 @@ from typing import Literal
 
 import numpy as np
 import shapely
-from scipy.optimize import minimize_scalar
-from scipy.stats import chi2
 from shapely.geometry import Polygon
 
 from protocol.noise import NoiseModel, range_std
 from protocol.scenario import Scenario, ScenarioError
-from sim.ekf import BatchedRangeEkf, can_multilaterate, predict, range_jacobian
+from sim.ekf import BatchedRangeEkf, can_multilaterate, chi2_quantile, predict, range_jacobian
 
 __all__ = [
     "NEES_DOF",
@@ -232,7 +230,7 @@ def posterior_crlb(study: Study, vessels_en: np.ndarray) -> np.ndarray:
 def chi2_bounds(samples: int, dof: int, probability: float = 0.95) -> tuple[float, float]:
     """Two-sided bounds of the mean of ``samples`` independent chi-square(``dof``) values."""
     tail = (1.0 - probability) / 2.0
-    low, high = chi2.ppf([tail, 1.0 - tail], samples * dof) / samples
+    low, high = chi2_quantile(np.array([tail, 1.0 - tail]), samples * dof) / samples
     return float(low), float(high)
 
 
@@ -405,6 +403,7 @@ def optimal_radius(depth_m: float, noise: NoiseModel) -> float:
     It is where one vessel's range tells the most about a target's horizontal position; searched
     on (0, 20 d], so that a noise model without range dependence returns that bound.
     """
+    from scipy.optimize import minimize_scalar  # 0.5 s to import: not for every user of this module
 
     def negative_information(rho: float) -> float:
         r = np.hypot(rho, depth_m)
