@@ -144,11 +144,18 @@ class World:
             heading_deg=np.array([v.heading for v in vessels], dtype=float) % 360.0,
             speed=np.zeros(len(vessels)),
         )
-        self._gps_rngs = [concern_rng(self.seed, _GPS, v.id) for v in vessels]
-        self._ping_rngs = [
-            [concern_rng(self.seed, _ACOUSTICS, v.id, t.id) for t in scenario.targets]
-            for v in vessels
-        ]
+        self._gps_draws = _NormalDraws(
+            [concern_rng(self.seed, _GPS, v.id) for v in vessels], (len(vessels),), 2
+        )
+        self._ping_draws = _NormalDraws(
+            [
+                concern_rng(self.seed, _ACOUSTICS, v.id, t.id)
+                for v in vessels
+                for t in scenario.targets
+            ],
+            (len(vessels), len(scenario.targets)),
+            4,
+        )
         self.fix_en = self._draw_fixes()
         fixes = self._fixes(self._geodetic(fix=True, truth=False)[0])
         self.autopilots = [
@@ -239,8 +246,7 @@ class World:
     def _draw_fixes(self) -> np.ndarray:
         if self.gps_std_m == 0.0:
             return vessel.gps_fix(self.states, 0.0, np.zeros((len(self.vessel_ids), 2)))
-        draws = np.stack([rng.standard_normal(2) for rng in self._gps_rngs])
-        return vessel.gps_fix(self.states, self.gps_std_m, draws)
+        return vessel.gps_fix(self.states, self.gps_std_m, self._gps_draws.next())
 
     def _geodetic(self, *, fix: bool, truth: bool) -> tuple[list[Any] | None, list[Any] | None]:
         """(lat, lon) lists of the GPS fixes and of the true positions, each only if asked for.
@@ -292,7 +298,7 @@ class World:
 
     def _ping(self, t_s: float) -> None:
         # Four standard normal draws per pair; two become U[0, 1) through the normal CDF.
-        draws = np.array([[rng.standard_normal(4) for rng in row] for row in self._ping_rngs])
+        draws = self._ping_draws.next()
         uniform = ndtr(draws[..., 2:])
         normal = draws[..., :2]
         pings = acoustics.ping(
@@ -401,6 +407,40 @@ class World:
                 zip(self.vessel_ids, self.autopilots, strict=True)
             )
         ]
+
+
+class _NormalDraws:
+    """Standard normal draws of several Generators: ``size`` of each, shaped ``shape + (size,)``.
+
+    The same numbers as ``rng.standard_normal(size)`` of each Generator at each call (a Generator
+    keeps no state between draws but its bit generator's), drawn ``block`` calls ahead: one call
+    per Generator per block instead of one per tick (a ping cycle of 10 x 10 pairs made 100).
+    """
+
+    def __init__(
+        self,
+        rngs: list[np.random.Generator],
+        shape: tuple[int, ...],
+        size: int,
+        block: int = 64,
+    ) -> None:
+        self._rngs = rngs
+        self._shape = (*shape, block, size)
+        self._block = block
+        self._next = block
+        self._drawn = np.empty(self._shape)
+
+    def next(self) -> np.ndarray:
+        """The next draws, shape ``shape + (size,)``."""
+        if self._next == self._block:
+            block_shape = self._shape[-2:]
+            self._drawn = np.stack(
+                [rng.standard_normal(block_shape) for rng in self._rngs]
+            ).reshape(self._shape)
+            self._next = 0
+        draws = self._drawn[..., self._next, :]
+        self._next += 1
+        return draws
 
 
 def _pair(matrix: np.ndarray) -> tuple[tuple[float, float], tuple[float, float]]:
