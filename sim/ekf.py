@@ -80,6 +80,8 @@ GAUSS_NEWTON_TOLERANCE_M = 1e-9
 
 _POSITION = slice(0, 2)
 _VELOCITY = slice(2, 4)
+_IDENTITY = np.eye(4)
+_IDENTITY.flags.writeable = False
 
 
 def process_noise_matrix(dt_s: np.ndarray | float, q: np.ndarray | float) -> np.ndarray:
@@ -89,11 +91,12 @@ def process_noise_matrix(dt_s: np.ndarray | float, q: np.ndarray | float) -> np.
     discretised continuous white-noise acceleration of ``q`` m^2/s^3: m^2, m^2/s and m^2/s^2 in
     its position, cross and velocity blocks.
     """
-    dt, q = np.broadcast_arrays(np.asarray(dt_s, dtype=float), np.asarray(q, dtype=float))
-    Q = np.zeros((*dt.shape, 4, 4))
+    dt = np.asarray(dt_s, dtype=float)
+    q = np.asarray(q, dtype=float)
     position = q * dt**3 / 3.0
     cross = q * dt**2 / 2.0
     velocity = q * dt
+    Q = np.zeros((*position.shape, 4, 4))
     for axis in range(2):
         Q[..., axis, axis] = position
         Q[..., axis, axis + 2] = cross
@@ -111,7 +114,7 @@ def predict(
     x[..., 0]. Returns new arrays.
     """
     dt = np.asarray(dt_s, dtype=float)
-    if np.any(dt < 0.0):
+    if (dt < 0.0).any():
         raise ValueError(f"dt_s must be >= 0 (the filter does not predict backwards), got {dt_s!r}")
     x = np.asarray(x, dtype=float)
     P = np.asarray(P, dtype=float)
@@ -124,10 +127,11 @@ def predict(
     Ppv = P[..., _POSITION, _VELOCITY]
     Pvp = P[..., _VELOCITY, _POSITION]
     Pvv = P[..., _VELOCITY, _VELOCITY]
+    dt_Pvv = block * Pvv
     P_new = P + process_noise_matrix(dt, q)
     P_new[..., _POSITION, _POSITION] += block * (Ppv + Pvp) + block**2 * Pvv
-    P_new[..., _POSITION, _VELOCITY] += block * Pvv
-    P_new[..., _VELOCITY, _POSITION] += block * Pvv
+    P_new[..., _POSITION, _VELOCITY] += dt_Pvv
+    P_new[..., _VELOCITY, _POSITION] += dt_Pvv
     return x_new, P_new
 
 
@@ -141,9 +145,11 @@ def range_jacobian(
     """
     x = np.asarray(x, dtype=float)
     offset = x[..., _POSITION] - np.asarray(vessel_en, dtype=float)
-    h = np.sqrt(np.sum(offset * offset, axis=-1) + np.asarray(depth_m, dtype=float) ** 2)
-    H = np.zeros(np.broadcast_shapes(x.shape, (*offset.shape[:-1], 4)))
-    H[..., _POSITION] = offset / h[..., None]
+    square = offset * offset
+    h = np.sqrt(square[..., 0] + square[..., 1] + np.asarray(depth_m, dtype=float) ** 2)
+    gradient = offset / h[..., None]
+    H = np.zeros((*gradient.shape[:-1], 4))
+    H[..., _POSITION] = gradient
     return h, H
 
 
@@ -185,17 +191,19 @@ def range_update(
     P = np.asarray(P, dtype=float)
     h, H = range_jacobian(x, vessel_en, depth_m)  # h(x), H = dh/dx
     R = range_std(h, noise) ** 2  # R = s(h(x))^2 (MATH.md)
-    PHt = P[..., :, 0] * H[..., None, 0] + P[..., :, 1] * H[..., None, 1]  # P H' (H = [g, 0, 0])
-    S = np.sum(H * PHt, axis=-1) + R  # S = H P H' + R
+    H_east, H_north = H[..., 0], H[..., 1]  # H = [g, 0, 0]: two columns of P and two terms of S
+    PHt = P[..., :, 0] * H_east[..., None] + P[..., :, 1] * H_north[..., None]  # P H'
+    S = H_east * PHt[..., 0] + H_north * PHt[..., 1] + R  # S = H P H' + R
     innovation = np.asarray(range_m, dtype=float) - h  # nu = z - h(x)
     nis = innovation * innovation / S  # NIS = nu^2 / S
     accepted = nis <= gate_threshold(gate_probability)
     K = PHt / S[..., None]  # K = P H' S^-1
     x_new = x + np.where(accepted[..., None], K * innovation[..., None], 0.0)  # x = x + K nu
-    A = np.eye(4) - np.einsum("...i,...j->...ij", K, H)  # I - K H
+    A = _IDENTITY - K[..., :, None] * H[..., None, :]  # I - K H
     At = np.ascontiguousarray(np.swapaxes(A, -1, -2))  # stacked matmul is faster on a copy
     # Joseph form P = (I - K H) P (I - K H)' + K R K', then symmetrised against rounding.
-    P_new = A @ P @ At + np.einsum("...i,...j->...ij", R[..., None] * K, K)
+    RK = R[..., None] * K
+    P_new = A @ P @ At + RK[..., :, None] * K[..., None, :]
     P_new = 0.5 * (P_new + np.swapaxes(P_new, -1, -2))
     if not accepted.all():
         P_new = np.where(accepted[..., None, None], P_new, P)
