@@ -327,18 +327,29 @@ class World:
         if arrived is None:
             return [], []
         self._delivered += arrived.target.size
+        vessel_ids, target_ids = self.vessel_ids, self.tracks.ids
+        # Lists of Python floats first: indexing numpy arrays element by element costs more.
         ranges = [
             RangeMeasurement(
-                vessel=self.vessel_ids[arrived.vessel[k]],
-                target=self.tracks.ids[arrived.target[k]],
-                time=float(arrived.receive_time_s[k]),
-                sent_time=float(arrived.sent_time_s[k]),
-                vessel_east=float(arrived.vessel_en[k, 0]),
-                vessel_north=float(arrived.vessel_en[k, 1]),
-                range_m=float(arrived.range_m[k]),
-                std_m=float(arrived.std_m[k]),
+                vessel=vessel_ids[v],
+                target=target_ids[j],
+                time=time_s,
+                sent_time=sent_time_s,
+                vessel_east=east,
+                vessel_north=north,
+                range_m=range_m,
+                std_m=std_m,
             )
-            for k in range(arrived.target.size)
+            for v, j, time_s, sent_time_s, (east, north), range_m, std_m in zip(
+                arrived.vessel.tolist(),
+                arrived.target.tolist(),
+                arrived.receive_time_s.tolist(),
+                arrived.sent_time_s.tolist(),
+                arrived.vessel_en.tolist(),
+                arrived.range_m.tolist(),
+                arrived.std_m.tolist(),
+                strict=True,
+            )
         ]
         changed = self.tracker.apply(
             RangeBatch(
@@ -351,21 +362,23 @@ class World:
         return ranges, [self._estimate(int(j)) for j in changed]
 
     def _estimate(self, j: int) -> TargetEstimate:
-        x, P = self.tracker.x[j], self.tracker.P[j]
+        x = self.tracker.x[j]
+        P = self.tracker.P[j].tolist()
         time_s = float(self.tracker.time_s[j])
         truth = targets.positions(self.tracks, time_s)[j]
         target_id = self.tracks.ids[j]
         self._errors_m[target_id] = float(np.hypot(*(x[:2] - truth)))
+        east, north, ve, vn = x.tolist()
         return TargetEstimate(
             target=target_id,
             time=time_s,
-            east=float(x[0]),
-            north=float(x[1]),
+            east=east,
+            north=north,
             depth=float(self.tracks.depth_m[j]),
-            covariance=_pair(P[:2, :2]),
-            ve=float(x[2]),
-            vn=float(x[3]),
-            velocity_covariance=_pair(P[2:, 2:]),
+            covariance=((P[0][0], P[0][1]), (P[1][0], P[1][1])),
+            ve=ve,
+            vn=vn,
+            velocity_covariance=((P[2][2], P[2][3]), (P[3][2], P[3][3])),
         )
 
     def _target_truth(self, t_s: float) -> list[TargetTruth]:
@@ -441,13 +454,6 @@ class _NormalDraws:
         draws = self._drawn[..., self._next, :]
         self._next += 1
         return draws
-
-
-def _pair(matrix: np.ndarray) -> tuple[tuple[float, float], tuple[float, float]]:
-    return (
-        (float(matrix[0, 0]), float(matrix[0, 1])),
-        (float(matrix[1, 0]), float(matrix[1, 1])),
-    )
 
 
 @dataclass(frozen=True)
