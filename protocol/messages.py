@@ -256,7 +256,9 @@ M = TypeVar("M", bound=Message)
 
 def encode(message: Message) -> bytes:
     """The message as UTF-8 JSON bytes, with its ``schema`` version."""
-    return message.model_dump_json(by_alias=True).encode()
+    # What model_dump_json(by_alias=True) returns, without its decoding to str and our encoding
+    # back: the simulator encodes some 150 000 messages a run.
+    return message.__pydantic_serializer__.to_json(message, by_alias=True)
 
 
 def _has_non_finite(value: Any) -> bool:
