@@ -72,12 +72,16 @@ def tracks_from_scenario(targets: Sequence[Target]) -> TargetTracks:
     )
 
 
-def positions(tracks: TargetTracks, t_s: float) -> np.ndarray:
-    """Every target's (east, north) at time ``t_s``, metres, shape (n, 2)."""
-    result = tracks.start_en + tracks.velocity_en * t_s
+def positions(tracks: TargetTracks, t_s: float | np.ndarray) -> np.ndarray:
+    """Every target's (east, north) at time ``t_s``, metres, shape (n, 2).
+
+    ``t_s`` is one time (s) for every target, or one time per target, shape (n,).
+    """
+    t = np.asarray(t_s, dtype=float)
+    result = tracks.start_en + tracks.velocity_en * t[..., None]
     for index, path in enumerate(tracks.paths):
         if path is not None:
-            travelled = path.speed * t_s
+            travelled = path.speed * (t if t.ndim == 0 else t[index])
             result[index] = (
                 np.interp(travelled, path.arc_length_m, path.points[:, 0]),
                 np.interp(travelled, path.arc_length_m, path.points[:, 1]),

@@ -359,13 +359,13 @@ class World:
                 range_m=arrived.range_m,
             )
         )
-        return ranges, [self._estimate(int(j)) for j in changed]
+        truth = targets.positions(self.tracks, self.tracker.time_s)  # each at its estimate's time
+        return ranges, [self._estimate(int(j), truth[j]) for j in changed]
 
-    def _estimate(self, j: int) -> TargetEstimate:
+    def _estimate(self, j: int, truth: np.ndarray) -> TargetEstimate:
         x = self.tracker.x[j]
         P = self.tracker.P[j].tolist()
         time_s = float(self.tracker.time_s[j])
-        truth = targets.positions(self.tracks, time_s)[j]
         target_id = self.tracks.ids[j]
         self._errors_m[target_id] = float(np.hypot(*(x[:2] - truth)))
         east, north, ve, vn = x.tolist()
