@@ -492,13 +492,21 @@ class _PendingRanges:
         ranges = self._ranges
         if ranges is None or ranges.receive_time_s[0] > t_s:
             return None
-        arrived = ranges.receive_time_s <= t_s
-        in_the_water = np.isin(ranges.sent_time_s, ranges.sent_time_s[~arrived])
-        releasable = arrived & ~in_the_water
-        count = releasable.size if releasable.all() else int(np.argmin(releasable))
+        arrived = int(np.searchsorted(ranges.receive_time_s, t_s, side="right"))
+        # The first arrived range of a cycle that is still partly in the water, and every range
+        # after it, stay. A set of the few send times beats np.isin on these small arrays.
+        in_the_water = set(ranges.sent_time_s[arrived:].tolist())
+        count = next(
+            (
+                k
+                for k, sent_s in enumerate(ranges.sent_time_s[:arrived].tolist())
+                if sent_s in in_the_water
+            ),
+            arrived,
+        )
         if count == 0:
             return None
-        self._ranges = _select(ranges, slice(count, None)) if count < releasable.size else None
+        self._ranges = _select(ranges, slice(count, None)) if count < ranges.target.size else None
         return _select(ranges, slice(0, count))
 
 
