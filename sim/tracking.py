@@ -80,18 +80,20 @@ class TargetTracker:
         counts = np.bincount(targets, minlength=n)
         starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
         rank = np.arange(targets.size) - starts[targets]
+        # Round k, target j: the batch entry of that target's k-th range, gathered once per batch.
+        entry = np.full((int(counts.max(initial=0)), n), -1)
+        entry[rank, targets] = order
+        rounds = _Rounds(batch.time_s[entry], batch.vessel_en[entry], batch.range_m[entry])
         touched = np.zeros(n, dtype=bool)
-        for k in range(int(counts.max(initial=0))):
-            entries = order[rank == k]
-            round_targets = batch.target[entries]
-            vectorised = self.initialised[round_targets]
-            for entry, target in zip(entries[~vectorised], round_targets[~vectorised], strict=True):
-                self._start(target, batch, entry)
-                touched[target] |= self.initialised[target]
-            entries, round_targets = entries[vectorised], round_targets[vectorised]
-            if entries.size:
-                self._update(round_targets, batch, entries)
-                touched[round_targets] = True
+        for k, in_round in enumerate(entry >= 0):
+            vectorised = in_round & self.initialised
+            if not self.initialised.all():
+                for target in np.flatnonzero(in_round & ~self.initialised):
+                    self._start(int(target), batch, int(entry[k, target]))
+                    touched[target] |= self.initialised[target]
+            if vectorised.any():
+                self._update(vectorised, rounds, k)
+                touched |= vectorised
         return np.flatnonzero(touched)
 
     def _start(self, target: int, batch: RangeBatch, entry: int) -> None:
@@ -105,25 +107,31 @@ class TargetTracker:
             self.initialised[target] = True
             self._starters[target] = None
 
-    def _update(self, targets: np.ndarray, batch: RangeBatch, entries: np.ndarray) -> None:
-        n = self.depth_m.size
-        time_s = self.time_s.copy()
-        time_s[targets] = batch.time_s[entries]
-        if np.any(time_s < self.time_s):
+    def _update(self, vectorised: np.ndarray, rounds: _Rounds, k: int) -> None:
+        """Round k's ranges of the ``vectorised`` targets; the others predict by 0 s and take none
+        (NaN)."""
+        time_s = np.where(vectorised, rounds.time_s[k], self.time_s)
+        if (time_s < self.time_s).any():
             raise ValueError("a range is older than its target's estimate")
-        vessel_en = np.zeros((n, 2))
-        vessel_en[targets] = batch.vessel_en[entries]
-        range_m = np.full(n, np.nan)  # NaN: no range for this target in this round
-        range_m[targets] = batch.range_m[entries]
         x, P = predict(self.x, self.P, time_s - self.time_s, self.process_noise)
         self.x, self.P, _nis, accepted = range_update(
             x,
             P,
-            vessel_en,
+            rounds.vessel_en[k],
             self.depth_m,
-            range_m,
+            np.where(vectorised, rounds.range_m[k], np.nan),
             self.noise,
             gate_probability=self.gate_probability,
         )
         self.time_s = time_s
-        self.rejected[targets] += ~accepted[targets]
+        self.rejected += vectorised & ~accepted
+
+
+@dataclass(frozen=True)
+class _Rounds:
+    """A batch's ranges by round (first axis) and target (second): times (s), vessel (east, north)
+    m, ranges m; meaningless where a target has no k-th range."""
+
+    time_s: np.ndarray
+    vessel_en: np.ndarray
+    range_m: np.ndarray
