@@ -14,16 +14,22 @@ without our NIS gate (filterpy has none) the two give the same estimates, which 
 from __future__ import annotations
 
 import os
+import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
-import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
+# Run as a script, this file's directory comes first on sys.path, and "sim" would import
+# bench/sim.py instead of the simulator package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from protocol.noise import range_std
-from protocol.scenario import load_scenario
-from sim.ekf import multilaterate, process_noise_matrix
-from sim.montecarlo import Formation, Study, run_formation, study_from_scenario
+import numpy as np  # noqa: E402
+from filterpy.kalman import ExtendedKalmanFilter  # noqa: E402
+
+from protocol.noise import range_std  # noqa: E402
+from protocol.scenario import load_scenario  # noqa: E402
+from sim.ekf import multilaterate, process_noise_matrix  # noqa: E402
+from sim.montecarlo import Formation, Study, run_formation, study_from_scenario  # noqa: E402
 
 RUNS = 200
 DURATION_S = 1000.0
