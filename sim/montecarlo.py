@@ -403,7 +403,9 @@ def optimal_radius(depth_m: float, noise: NoiseModel) -> float:
     It is where one vessel's range tells the most about a target's horizontal position; searched
     on (0, 20 d], so that a noise model without range dependence returns that bound.
     """
-    from scipy.optimize import minimize_scalar  # 0.5 s to import: not for every user of this module
+    # scipy.optimize takes 0.5 s to import; `mission-sim run` imports this module (sim.cli) and
+    # never needs it.
+    from scipy.optimize import minimize_scalar
 
     def negative_information(rho: float) -> float:
         r = np.hypot(rho, depth_m)

@@ -426,8 +426,8 @@ class _NormalDraws:
     """Standard normal draws of several Generators: ``size`` of each, shaped ``shape + (size,)``.
 
     The same numbers as ``rng.standard_normal(size)`` of each Generator at each call (a Generator
-    keeps no state between draws but its bit generator's), drawn ``block`` calls ahead: one call
-    per Generator per block instead of one per tick (a ping cycle of 10 x 10 pairs made 100).
+    keeps no state between draws but its bit generator's), drawn ``block`` calls ahead: a call per
+    Generator per block rather than per tick (100 a ping cycle for 10 vessels x 10 targets).
     """
 
     def __init__(
@@ -439,17 +439,19 @@ class _NormalDraws:
     ) -> None:
         self._rngs = rngs
         self._shape = (*shape, block, size)
-        self._block = block
-        self._next = block
-        self._drawn = np.empty(self._shape)
+        self._drawn = self._draw_block()
+        self._next = 0
+
+    def _draw_block(self) -> np.ndarray:
+        block_shape = self._shape[-2:]
+        return np.stack([rng.standard_normal(block_shape) for rng in self._rngs]).reshape(
+            self._shape
+        )
 
     def next(self) -> np.ndarray:
         """The next draws, shape ``shape + (size,)``."""
-        if self._next == self._block:
-            block_shape = self._shape[-2:]
-            self._drawn = np.stack(
-                [rng.standard_normal(block_shape) for rng in self._rngs]
-            ).reshape(self._shape)
+        if self._next == self._shape[-2]:
+            self._drawn = self._draw_block()
             self._next = 0
         draws = self._drawn[..., self._next, :]
         self._next += 1
@@ -493,17 +495,11 @@ class _PendingRanges:
         if ranges is None or ranges.receive_time_s[0] > t_s:
             return None
         arrived = int(np.searchsorted(ranges.receive_time_s, t_s, side="right"))
-        # The first arrived range of a cycle that is still partly in the water, and every range
-        # after it, stay. A set of the few send times beats np.isin on these small arrays.
-        in_the_water = set(ranges.sent_time_s[arrived:].tolist())
-        count = next(
-            (
-                k
-                for k, sent_s in enumerate(ranges.sent_time_s[:arrived].tolist())
-                if sent_s in in_the_water
-            ),
-            arrived,
-        )
+        # The first arrived range of a cycle still partly in the water stays, and so does every
+        # range after it. A set of the few send times is cheaper than np.isin on these arrays.
+        sent_s = ranges.sent_time_s.tolist()
+        in_the_water = set(sent_s[arrived:])
+        count = next((k for k in range(arrived) if sent_s[k] in in_the_water), arrived)
         if count == 0:
             return None
         self._ranges = _select(ranges, slice(count, None)) if count < ranges.target.size else None
