@@ -13,6 +13,7 @@ from sim.ekf import (
     BatchedRangeEkf,
     RangeEkf,
     can_multilaterate,
+    chi2_quantile,
     gate_threshold,
     mirror_ambiguity,
     multilaterate,
@@ -116,6 +117,13 @@ def test_covariance_stays_symmetric_and_positive_definite_over_many_updates() ->
         x, P, _, _ = range_update(x, P, vessel, DEPTH_M, z, NOISE)
     np.testing.assert_array_equal(P, P.T)
     assert np.linalg.eigvalsh(P).min() > 0.0
+
+
+@pytest.mark.parametrize("dof", [1, 2, 3, 62, 400, 1200], ids=str)
+def test_chi2_quantile_is_scipy_stats_chi2_ppf_to_the_last_bit(dof: int) -> None:
+    probability = np.concatenate(([0.0, 1e-12, 0.025, 0.975, 0.999, 1.0], np.linspace(0, 1, 101)))
+    np.testing.assert_array_equal(chi2_quantile(probability, dof), chi2.ppf(probability, dof))
+    assert chi2_quantile(0.999, dof) == chi2.ppf(0.999, dof)
 
 
 def test_gate_rejects_an_outlier_and_leaves_the_filter_alone() -> None:

@@ -46,6 +46,13 @@ def test_targets_move_as_the_scenario_says(t, survey, survey_velocity):
     np.testing.assert_allclose(velocities(motion, t), [[0, 0], [0.3, -0.4], survey_velocity])
 
 
+def test_positions_at_one_time_per_target_are_each_target_at_its_time():
+    motion = tracks()
+    times = np.array([3.0, 12.5, 21.0])
+    expected = [positions(motion, t)[j] for j, t in enumerate(times)]
+    np.testing.assert_array_equal(positions(motion, times), expected)
+
+
 def test_a_path_drops_repeated_points():
     path = WaypointPath.through(np.array([[0, 0], [0, 0], [3, 4], [3, 4]]), 1.0)
     np.testing.assert_array_equal(path.points, [[0, 0], [3, 4]])

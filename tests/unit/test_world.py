@@ -10,7 +10,7 @@ import pytest
 from protocol.messages import decode, encode
 from protocol.noise import range_std
 from protocol.scenario import parse_scenario
-from sim.world import World
+from sim.world import World, _NormalDraws, concern_rng
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 PAPER = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
@@ -56,6 +56,15 @@ def test_adding_a_vessel_leaves_the_other_pairs_noise_alone():
     ranges_three = {key(r): r for t in run(three, 20.0) for r in t.ranges}
     ranges_four = {key(r): r for t in run(four, 20.0) for r in t.ranges if r.vessel != "asv4"}
     assert ranges_three == ranges_four
+
+
+def test_draws_made_ahead_are_the_numbers_each_generator_gives_draw_by_draw():
+    names = ("asv1", "asv2", "asv3")
+    ahead = _NormalDraws([concern_rng(3, 2, name) for name in names], (3,), 4, block=5)
+    one_by_one = [concern_rng(3, 2, name) for name in names]
+    for _ in range(12):  # across two refills
+        expected = np.stack([rng.standard_normal(4) for rng in one_by_one])
+        np.testing.assert_array_equal(ahead.next(), expected)
 
 
 def test_a_range_is_sent_from_the_gps_fix_and_arrives_after_its_travel_time():
