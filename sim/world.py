@@ -382,42 +382,41 @@ class World:
         )
 
     def _target_truth(self, t_s: float) -> list[TargetTruth]:
-        position = targets.positions(self.tracks, t_s)
-        velocity = targets.velocities(self.tracks, t_s)
+        position = targets.positions(self.tracks, t_s).tolist()
+        velocity = targets.velocities(self.tracks, t_s).tolist()
         return [
-            TargetTruth(
-                target=target_id,
-                time=t_s,
-                east=float(position[j, 0]),
-                north=float(position[j, 1]),
-                depth=float(self.tracks.depth_m[j]),
-                ve=float(velocity[j, 0]),
-                vn=float(velocity[j, 1]),
+            TargetTruth(target=target_id, time=t_s, east=e, north=n, depth=depth, ve=ve, vn=vn)
+            for target_id, (e, n), depth, (ve, vn) in zip(
+                self.tracks.ids, position, self.tracks.depth_m.tolist(), velocity, strict=True
             )
-            for j, target_id in enumerate(self.tracks.ids)
         ]
 
     def _vessel_truth(self, t_s: float, geodetic: list[Any] | None) -> list[VesselState]:
         assert geodetic is not None
         states = self.states
-        lat, lon = zip(*geodetic, strict=True)
         velocity = vessel.ground_velocity(states, self.current_en)
+        speed = np.hypot(velocity[:, 0], velocity[:, 1]).tolist()
+        east, north, heading = (
+            states.east.tolist(),
+            states.north.tolist(),
+            states.heading_deg.tolist(),
+        )
         return [
             VesselState(
                 vessel=vessel_id,
                 time=t_s,
-                east=float(states.east[i]),
-                north=float(states.north[i]),
-                lat=float(lat[i]),
-                lon=float(lon[i]),
-                speed=float(np.hypot(*velocity[i])),
-                heading=float(states.heading_deg[i]),
+                east=east[i],
+                north=north[i],
+                lat=lat,
+                lon=lon,
+                speed=speed[i],
+                heading=heading[i],
                 mode=autopilot.mode.name,
                 armed=autopilot.armed,
                 mission_current=autopilot.mission_seq,
             )
-            for i, (vessel_id, autopilot) in enumerate(
-                zip(self.vessel_ids, self.autopilots, strict=True)
+            for i, (vessel_id, autopilot, (lat, lon)) in enumerate(
+                zip(self.vessel_ids, self.autopilots, geodetic, strict=True)
             )
         ]
 
