@@ -29,7 +29,7 @@ from collections import deque
 from functools import lru_cache
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from protocol.noise import NoiseModel, range_std
 
@@ -41,6 +41,7 @@ __all__ = [
     "BatchedRangeEkf",
     "RangeEkf",
     "can_multilaterate",
+    "chi2_quantile",
     "gate_threshold",
     "mirror_ambiguity",
     "multilaterate",
@@ -79,6 +80,8 @@ GAUSS_NEWTON_TOLERANCE_M = 1e-9
 
 _POSITION = slice(0, 2)
 _VELOCITY = slice(2, 4)
+_IDENTITY = np.eye(4)
+_IDENTITY.flags.writeable = False
 
 
 def process_noise_matrix(dt_s: np.ndarray | float, q: np.ndarray | float) -> np.ndarray:
@@ -88,11 +91,12 @@ def process_noise_matrix(dt_s: np.ndarray | float, q: np.ndarray | float) -> np.
     discretised continuous white-noise acceleration of ``q`` m^2/s^3: m^2, m^2/s and m^2/s^2 in
     its position, cross and velocity blocks.
     """
-    dt, q = np.broadcast_arrays(np.asarray(dt_s, dtype=float), np.asarray(q, dtype=float))
-    Q = np.zeros((*dt.shape, 4, 4))
+    dt = np.asarray(dt_s, dtype=float)
+    q = np.asarray(q, dtype=float)
     position = q * dt**3 / 3.0
     cross = q * dt**2 / 2.0
     velocity = q * dt
+    Q = np.zeros((*position.shape, 4, 4))
     for axis in range(2):
         Q[..., axis, axis] = position
         Q[..., axis, axis + 2] = cross
@@ -110,7 +114,7 @@ def predict(
     x[..., 0]. Returns new arrays.
     """
     dt = np.asarray(dt_s, dtype=float)
-    if np.any(dt < 0.0):
+    if (dt < 0.0).any():
         raise ValueError(f"dt_s must be >= 0 (the filter does not predict backwards), got {dt_s!r}")
     x = np.asarray(x, dtype=float)
     P = np.asarray(P, dtype=float)
@@ -123,10 +127,11 @@ def predict(
     Ppv = P[..., _POSITION, _VELOCITY]
     Pvp = P[..., _VELOCITY, _POSITION]
     Pvv = P[..., _VELOCITY, _VELOCITY]
+    dt_Pvv = block * Pvv
     P_new = P + process_noise_matrix(dt, q)
     P_new[..., _POSITION, _POSITION] += block * (Ppv + Pvp) + block**2 * Pvv
-    P_new[..., _POSITION, _VELOCITY] += block * Pvv
-    P_new[..., _VELOCITY, _POSITION] += block * Pvv
+    P_new[..., _POSITION, _VELOCITY] += dt_Pvv
+    P_new[..., _VELOCITY, _POSITION] += dt_Pvv
     return x_new, P_new
 
 
@@ -140,10 +145,21 @@ def range_jacobian(
     """
     x = np.asarray(x, dtype=float)
     offset = x[..., _POSITION] - np.asarray(vessel_en, dtype=float)
-    h = np.sqrt(np.sum(offset * offset, axis=-1) + np.asarray(depth_m, dtype=float) ** 2)
-    H = np.zeros(np.broadcast_shapes(x.shape, (*offset.shape[:-1], 4)))
-    H[..., _POSITION] = offset / h[..., None]
+    square = offset * offset
+    h = np.sqrt(square[..., 0] + square[..., 1] + np.asarray(depth_m, dtype=float) ** 2)
+    gradient = offset / h[..., None]
+    H = np.zeros((*gradient.shape[:-1], 4))
+    H[..., _POSITION] = gradient
     return h, H
+
+
+def chi2_quantile(probability: np.ndarray | float, dof: np.ndarray | float) -> np.ndarray:
+    """The chi-square quantile of ``dof`` degrees of freedom at ``probability``, elementwise.
+
+    2 gammaincinv(dof / 2, p): what scipy.stats.chi2.ppf computes, to the last bit, without
+    importing scipy.stats (about 0.7 s of the simulator's start-up).
+    """
+    return 2.0 * gammaincinv(np.asarray(dof, dtype=float) / 2.0, probability)
 
 
 @lru_cache(maxsize=64)
@@ -151,7 +167,7 @@ def gate_threshold(gate_probability: float) -> float:
     """The NIS above which a scalar range is rejected: chi-square(1 dof) quantile, dimensionless."""
     if not 0.0 < gate_probability <= 1.0:
         raise ValueError(f"gate_probability must be in (0, 1], got {gate_probability!r}")
-    return float(chi2.ppf(gate_probability, 1))
+    return float(chi2_quantile(gate_probability, 1))
 
 
 def range_update(
@@ -175,17 +191,19 @@ def range_update(
     P = np.asarray(P, dtype=float)
     h, H = range_jacobian(x, vessel_en, depth_m)  # h(x), H = dh/dx
     R = range_std(h, noise) ** 2  # R = s(h(x))^2 (MATH.md)
-    PHt = P[..., :, 0] * H[..., None, 0] + P[..., :, 1] * H[..., None, 1]  # P H' (H = [g, 0, 0])
-    S = np.sum(H * PHt, axis=-1) + R  # S = H P H' + R
+    H_east, H_north = H[..., 0], H[..., 1]  # H = [g, 0, 0]: two columns of P and two terms of S
+    PHt = P[..., :, 0] * H_east[..., None] + P[..., :, 1] * H_north[..., None]  # P H'
+    S = H_east * PHt[..., 0] + H_north * PHt[..., 1] + R  # S = H P H' + R
     innovation = np.asarray(range_m, dtype=float) - h  # nu = z - h(x)
     nis = innovation * innovation / S  # NIS = nu^2 / S
     accepted = nis <= gate_threshold(gate_probability)
     K = PHt / S[..., None]  # K = P H' S^-1
     x_new = x + np.where(accepted[..., None], K * innovation[..., None], 0.0)  # x = x + K nu
-    A = np.eye(4) - np.einsum("...i,...j->...ij", K, H)  # I - K H
+    A = _IDENTITY - K[..., :, None] * H[..., None, :]  # I - K H
     At = np.ascontiguousarray(np.swapaxes(A, -1, -2))  # stacked matmul is faster on a copy
     # Joseph form P = (I - K H) P (I - K H)' + K R K', then symmetrised against rounding.
-    P_new = A @ P @ At + np.einsum("...i,...j->...ij", R[..., None] * K, K)
+    RK = R[..., None] * K
+    P_new = A @ P @ At + RK[..., :, None] * K[..., None, :]
     P_new = 0.5 * (P_new + np.swapaxes(P_new, -1, -2))
     if not accepted.all():
         P_new = np.where(accepted[..., None, None], P_new, P)
@@ -470,8 +488,8 @@ class BatchedRangeEkf:
         fix, information, ambiguity, cost = _multilaterate(
             positions, ranges, self.depth_m[waiting], self.noise
         )
-        consistent = cost <= chi2.ppf(START_PROBABILITY, ranges.shape[-1] - 2)
-        unambiguous = ambiguity >= chi2.ppf(START_PROBABILITY, 1)
+        consistent = cost <= chi2_quantile(START_PROBABILITY, ranges.shape[-1] - 2)
+        unambiguous = ambiguity >= chi2_quantile(START_PROBABILITY, 1)
         full = len(self._buffer) == self._buffer.maxlen
         ready = (consistent & unambiguous) | full
         if not ready.any():

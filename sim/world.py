@@ -144,11 +144,18 @@ class World:
             heading_deg=np.array([v.heading for v in vessels], dtype=float) % 360.0,
             speed=np.zeros(len(vessels)),
         )
-        self._gps_rngs = [concern_rng(self.seed, _GPS, v.id) for v in vessels]
-        self._ping_rngs = [
-            [concern_rng(self.seed, _ACOUSTICS, v.id, t.id) for t in scenario.targets]
-            for v in vessels
-        ]
+        self._gps_draws = _NormalDraws(
+            [concern_rng(self.seed, _GPS, v.id) for v in vessels], (len(vessels),), 2
+        )
+        self._ping_draws = _NormalDraws(
+            [
+                concern_rng(self.seed, _ACOUSTICS, v.id, t.id)
+                for v in vessels
+                for t in scenario.targets
+            ],
+            (len(vessels), len(scenario.targets)),
+            4,
+        )
         self.fix_en = self._draw_fixes()
         fixes = self._fixes(self._geodetic(fix=True, truth=False)[0])
         self.autopilots = [
@@ -239,8 +246,7 @@ class World:
     def _draw_fixes(self) -> np.ndarray:
         if self.gps_std_m == 0.0:
             return vessel.gps_fix(self.states, 0.0, np.zeros((len(self.vessel_ids), 2)))
-        draws = np.stack([rng.standard_normal(2) for rng in self._gps_rngs])
-        return vessel.gps_fix(self.states, self.gps_std_m, draws)
+        return vessel.gps_fix(self.states, self.gps_std_m, self._gps_draws.next())
 
     def _geodetic(self, *, fix: bool, truth: bool) -> tuple[list[Any] | None, list[Any] | None]:
         """(lat, lon) lists of the GPS fixes and of the true positions, each only if asked for.
@@ -292,7 +298,7 @@ class World:
 
     def _ping(self, t_s: float) -> None:
         # Four standard normal draws per pair; two become U[0, 1) through the normal CDF.
-        draws = np.array([[rng.standard_normal(4) for rng in row] for row in self._ping_rngs])
+        draws = self._ping_draws.next()
         uniform = ndtr(draws[..., 2:])
         normal = draws[..., :2]
         pings = acoustics.ping(
@@ -321,18 +327,29 @@ class World:
         if arrived is None:
             return [], []
         self._delivered += arrived.target.size
+        vessel_ids, target_ids = self.vessel_ids, self.tracks.ids
+        # Lists of Python floats first: indexing numpy arrays element by element costs more.
         ranges = [
             RangeMeasurement(
-                vessel=self.vessel_ids[arrived.vessel[k]],
-                target=self.tracks.ids[arrived.target[k]],
-                time=float(arrived.receive_time_s[k]),
-                sent_time=float(arrived.sent_time_s[k]),
-                vessel_east=float(arrived.vessel_en[k, 0]),
-                vessel_north=float(arrived.vessel_en[k, 1]),
-                range_m=float(arrived.range_m[k]),
-                std_m=float(arrived.std_m[k]),
+                vessel=vessel_ids[v],
+                target=target_ids[j],
+                time=time_s,
+                sent_time=sent_time_s,
+                vessel_east=east,
+                vessel_north=north,
+                range_m=range_m,
+                std_m=std_m,
             )
-            for k in range(arrived.target.size)
+            for v, j, time_s, sent_time_s, (east, north), range_m, std_m in zip(
+                arrived.vessel.tolist(),
+                arrived.target.tolist(),
+                arrived.receive_time_s.tolist(),
+                arrived.sent_time_s.tolist(),
+                arrived.vessel_en.tolist(),
+                arrived.range_m.tolist(),
+                arrived.std_m.tolist(),
+                strict=True,
+            )
         ]
         changed = self.tracker.apply(
             RangeBatch(
@@ -342,72 +359,102 @@ class World:
                 range_m=arrived.range_m,
             )
         )
-        return ranges, [self._estimate(int(j)) for j in changed]
+        truth = targets.positions(self.tracks, self.tracker.time_s)  # each at its estimate's time
+        return ranges, [self._estimate(int(j), truth[j]) for j in changed]
 
-    def _estimate(self, j: int) -> TargetEstimate:
-        x, P = self.tracker.x[j], self.tracker.P[j]
+    def _estimate(self, j: int, truth: np.ndarray) -> TargetEstimate:
+        x = self.tracker.x[j]
+        P = self.tracker.P[j].tolist()
         time_s = float(self.tracker.time_s[j])
-        truth = targets.positions(self.tracks, time_s)[j]
         target_id = self.tracks.ids[j]
         self._errors_m[target_id] = float(np.hypot(*(x[:2] - truth)))
+        east, north, ve, vn = x.tolist()
         return TargetEstimate(
             target=target_id,
             time=time_s,
-            east=float(x[0]),
-            north=float(x[1]),
+            east=east,
+            north=north,
             depth=float(self.tracks.depth_m[j]),
-            covariance=_pair(P[:2, :2]),
-            ve=float(x[2]),
-            vn=float(x[3]),
-            velocity_covariance=_pair(P[2:, 2:]),
+            covariance=((P[0][0], P[0][1]), (P[1][0], P[1][1])),
+            ve=ve,
+            vn=vn,
+            velocity_covariance=((P[2][2], P[2][3]), (P[3][2], P[3][3])),
         )
 
     def _target_truth(self, t_s: float) -> list[TargetTruth]:
-        position = targets.positions(self.tracks, t_s)
-        velocity = targets.velocities(self.tracks, t_s)
+        position = targets.positions(self.tracks, t_s).tolist()
+        velocity = targets.velocities(self.tracks, t_s).tolist()
         return [
-            TargetTruth(
-                target=target_id,
-                time=t_s,
-                east=float(position[j, 0]),
-                north=float(position[j, 1]),
-                depth=float(self.tracks.depth_m[j]),
-                ve=float(velocity[j, 0]),
-                vn=float(velocity[j, 1]),
+            TargetTruth(target=target_id, time=t_s, east=e, north=n, depth=depth, ve=ve, vn=vn)
+            for target_id, (e, n), depth, (ve, vn) in zip(
+                self.tracks.ids, position, self.tracks.depth_m.tolist(), velocity, strict=True
             )
-            for j, target_id in enumerate(self.tracks.ids)
         ]
 
     def _vessel_truth(self, t_s: float, geodetic: list[Any] | None) -> list[VesselState]:
         assert geodetic is not None
         states = self.states
-        lat, lon = zip(*geodetic, strict=True)
         velocity = vessel.ground_velocity(states, self.current_en)
+        speed = np.hypot(velocity[:, 0], velocity[:, 1]).tolist()
+        east, north, heading = (
+            states.east.tolist(),
+            states.north.tolist(),
+            states.heading_deg.tolist(),
+        )
         return [
             VesselState(
                 vessel=vessel_id,
                 time=t_s,
-                east=float(states.east[i]),
-                north=float(states.north[i]),
-                lat=float(lat[i]),
-                lon=float(lon[i]),
-                speed=float(np.hypot(*velocity[i])),
-                heading=float(states.heading_deg[i]),
+                east=east[i],
+                north=north[i],
+                lat=lat,
+                lon=lon,
+                speed=speed[i],
+                heading=heading[i],
                 mode=autopilot.mode.name,
                 armed=autopilot.armed,
                 mission_current=autopilot.mission_seq,
             )
-            for i, (vessel_id, autopilot) in enumerate(
-                zip(self.vessel_ids, self.autopilots, strict=True)
+            for i, (vessel_id, autopilot, (lat, lon)) in enumerate(
+                zip(self.vessel_ids, self.autopilots, geodetic, strict=True)
             )
         ]
 
 
-def _pair(matrix: np.ndarray) -> tuple[tuple[float, float], tuple[float, float]]:
-    return (
-        (float(matrix[0, 0]), float(matrix[0, 1])),
-        (float(matrix[1, 0]), float(matrix[1, 1])),
-    )
+class _NormalDraws:
+    """Standard normal draws of several Generators: ``size`` of each, shaped ``shape + (size,)``.
+
+    The same numbers as ``rng.standard_normal(size)`` of each Generator at each call (a Generator
+    keeps no state between draws but its bit generator's), drawn ``block`` calls ahead: a call per
+    Generator per block rather than per tick (100 a ping cycle for 10 vessels x 10 targets).
+    """
+
+    def __init__(
+        self,
+        rngs: list[np.random.Generator],
+        shape: tuple[int, ...],
+        size: int,
+        block: int = 64,
+    ) -> None:
+        self._rngs = rngs
+        self._shape = (*shape, block, size)
+        self._drawn = self._draw_block()
+        self._next = 0
+
+    def _draw_block(self) -> np.ndarray:
+        block_shape = self._shape[-2:]
+        return np.stack([rng.standard_normal(block_shape) for rng in self._rngs]).reshape(
+            self._shape
+        )
+
+    def next(self) -> np.ndarray:
+        """The next draws, shape ``shape + (size,)``."""
+        if self._next == self._shape[-2]:
+            self._drawn = self._draw_block()
+            self._next = 0
+        draws = self._drawn[..., self._next, :]
+        self._next += 1
+        return draws
 
 
 @dataclass(frozen=True)
@@ -446,13 +493,15 @@ class _PendingRanges:
         ranges = self._ranges
         if ranges is None or ranges.receive_time_s[0] > t_s:
             return None
-        arrived = ranges.receive_time_s <= t_s
-        in_the_water = np.isin(ranges.sent_time_s, ranges.sent_time_s[~arrived])
-        releasable = arrived & ~in_the_water
-        count = releasable.size if releasable.all() else int(np.argmin(releasable))
+        arrived = int(np.searchsorted(ranges.receive_time_s, t_s, side="right"))
+        # The first arrived range of a cycle still partly in the water stays, and so does every
+        # range after it. A set of the few send times is cheaper than np.isin on these arrays.
+        sent_s = ranges.sent_time_s.tolist()
+        in_the_water = set(sent_s[arrived:])
+        count = next((k for k in range(arrived) if sent_s[k] in in_the_water), arrived)
         if count == 0:
             return None
-        self._ranges = _select(ranges, slice(count, None)) if count < releasable.size else None
+        self._ranges = _select(ranges, slice(count, None)) if count < ranges.target.size else None
         return _select(ranges, slice(0, count))
 
 
