@@ -129,7 +129,7 @@ class MissionClient:
             while (remaining := end - self._clock.now()) > 0:
                 msg = self._link.recv(remaining)
                 if msg is not None:
-                    self._observe(msg)
+                    self._observe(msg, self._clock.now())
         finally:
             self._end()
         return self._state
@@ -273,14 +273,15 @@ class MissionClient:
         finally:
             self._end()
 
-    def _observe(self, msg: mavlink.MAVLink_message) -> bool:
-        """Fold ``msg`` into the state; True if it is the vessel's and addressed to us."""
-        self._state = apply_message(self._state, msg, self._clock.now())
+    def _observe(self, msg: mavlink.MAVLink_message, now: float) -> bool:
+        """Fold ``msg``, read at ``now``, into the state; True if it is the vessel's and
+        addressed to us."""
         if (
             msg.get_srcSystem() != self.target_system
             or msg.get_srcComponent() != self.target_component
         ):
             return False
+        self._state = apply_message(self._state, msg, now)
         to_system = getattr(msg, "target_system", 0)
         to_component = getattr(msg, "target_component", 0)
         return to_system in (0, self._link.source_system) and to_component in (
@@ -293,7 +294,7 @@ class MissionClient:
             msg = self._link.recv(0.0)
             if msg is None:
                 return
-            self._observe(msg)
+            self._observe(msg, self._clock.now())
 
     def _await_heartbeat(self, results: type[Enum]) -> Outcome | None:
         """None once the vessel's heartbeat is recent, else NO_HEARTBEAT after the timeout."""
@@ -309,18 +310,20 @@ class MissionClient:
                 )
             msg = self._link.recv(min(remaining, _WAKE_S))
             if msg is not None:
-                self._observe(msg)
+                self._observe(msg, self._clock.now())
         return None
 
     def _run(self, transfer: Transfer, progress: Progress | None = None) -> Outcome:
         """Drive ``transfer`` over the link until it ends."""
-        self._send(transfer.start(self._clock.now()))
+        clock, link = self._clock, self._link
+        self._send(transfer.start(clock.now()))
         reported = (0, 0)
         while transfer.outcome is None:
             if self._cancel.is_set():
                 self._send(transfer.cancel())
                 break
-            if self._clock.now() >= self._deadline:
+            now = clock.now()
+            if now >= self._deadline:
                 self._send(transfer.cancel())
                 return Outcome(
                     transfer.results.TIMEOUT,
@@ -328,13 +331,11 @@ class MissionClient:
                     transfer.step,
                     transfer.outcome.items,
                 )
-            wait_s = min(transfer.deadline, self._deadline) - self._clock.now()
-            wait_s = min(max(wait_s, 0.0), _WAKE_S)
-            msg = self._link.recv(wait_s)
-            out = []
-            if msg is not None and self._observe(msg):
-                out = transfer.handle(msg, self._clock.now())
-            out += transfer.poll(self._clock.now())
+            wait_s = min(transfer.deadline, self._deadline) - now
+            msg = link.recv(min(max(wait_s, 0.0), _WAKE_S))
+            now = clock.now()
+            out = transfer.handle(msg, now) if msg is not None and self._observe(msg, now) else []
+            out += transfer.poll(now)
             self._send(out)
             if progress is not None and transfer.progress != reported:
                 reported = transfer.progress

@@ -57,13 +57,40 @@ DEFAULT_SOURCE_SYSTEM = 255
 DEFAULT_SOURCE_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER
 GCS_HEARTBEAT_PERIOD_S = 1.0
 LINK_QUEUE_SIZE = 1000
+_CHECKSUM_LEN = 2
 _READ_WAIT_S = 0.05  # longest blocking read, so that close() is noticed promptly
+_LINKS_QUIET_AFTER_S = 2 * _READ_WAIT_S  # no link has taken a turn for this long: none waits
+
+
+def _is_one_frame(data: bytes) -> bool:
+    """True if ``data`` is, by its header, exactly one MAVLink 2 frame (signed or not)."""
+    return (
+        len(data) > 2
+        and data[0] == mavlink.PROTOCOL_MARKER_V2
+        and data[2] in (0, mavlink.MAVLINK_IFLAG_SIGNED)
+        and len(data)
+        == mavlink.HEADER_LEN_V2
+        + data[1]
+        + _CHECKSUM_LEN
+        + (mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if data[2] else 0)
+    )
 
 
 def _parse(mav: mavlink.MAVLink, data: bytes) -> list[mavlink.MAVLink_message]:
-    """The messages in ``data`` (whole frames, and the rest of any frame begun earlier)."""
+    """The messages in ``data`` (whole frames, and the rest of any frame begun earlier).
+
+    A datagram that is one whole frame (the usual case on UDP and zenoh) goes straight to
+    pymavlink's decode, which checks its length, CRC and signature, without a pass through the
+    stream parser; anything else goes through the stream parser. Either way what does not
+    decode comes back as BAD_DATA.
+    """
     if not data:
         return []
+    if not mav.buf_len() and _is_one_frame(data):
+        try:
+            return [mav.decode(bytearray(data))]
+        except mavlink.MAVError as exc:
+            return [mavlink.MAVLink_bad_data(data, exc.message)]
     msg = mav.parse_char(data)
     if msg is None:
         return []
@@ -88,31 +115,21 @@ class TransportLink:
         self._transport.send(msg)
 
     def recv(self, timeout_s: float) -> mavlink.MAVLink_message | None:
-        if self._transport.closed:
-            raise LinkClosedError("transport closed")
-        if self._queue:
-            return self._queue.popleft()
+        transport, queue = self._transport, self._queue
         end = time.monotonic() + timeout_s
-        self._transport._waiting(+1)
-        try:
-            while True:
-                if self._transport.closed:
-                    raise LinkClosedError("transport closed")
-                if self._queue:
-                    return self._queue.popleft()
-                remaining = end - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self._transport._read_or_wait(min(remaining, _READ_WAIT_S))
-        finally:
-            self._transport._waiting(-1)
+        while not transport.closed:
+            if queue:
+                return queue.popleft()
+            now = time.monotonic()
+            if now >= end:
+                return None
+            transport._link_read_at = now
+            transport._read_or_wait(min(end - now, _READ_WAIT_S))
+        raise LinkClosedError("transport closed")
 
     def close(self) -> None:
         """Stop receiving; the transport stays open for its other links."""
         self._transport._forget(self)
-
-    def _deliver(self, msg: mavlink.MAVLink_message) -> None:
-        self._queue.append(msg)
 
 
 class Transport:
@@ -143,10 +160,14 @@ class Transport:
         self._links: dict[int, tuple[TransportLink, ...]] = {}
         self._links_lock = threading.Lock()
         self._send_lock = threading.Lock()
-        self._read_turn = threading.Condition(threading.Lock())
-        self._reading = False
-        self._links_waiting = 0
-        self._link_waited_at = -math.inf
+        # Held by the one thread that reads the connection. Threads that find it taken wait on
+        # _round_ended, notified only when someone waits, so that a lone reader pays two C calls.
+        self._read_turn = threading.Lock()
+        self._round_ended = threading.Condition(threading.Lock())
+        self._turn_waiters = 0
+        # When a link last took or waited for a turn: a plain store, so that links pay no lock
+        # for it (a race only lets the background thread read a round, a hop, never a loss).
+        self._link_read_at = -math.inf
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read_loop, name="mavlink-reader", daemon=True)
 
@@ -205,8 +226,9 @@ class Transport:
                 with contextlib.suppress(OSError):
                     self.send(self._heartbeat())
             # Leave the reading to links that wait, or have just waited (a transfer between two
-            # of its recv calls), so that their answers need no hop between threads.
-            if self._links_waiting or time.monotonic() - self._link_waited_at < _READ_WAIT_S:
+            # of its recv calls), so that their answers need no hop between threads. A waiting
+            # link takes a turn at least every _READ_WAIT_S.
+            if time.monotonic() - self._link_read_at < _LINKS_QUIET_AFTER_S:
                 self._stop.wait(_READ_WAIT_S)
                 continue
             try:
@@ -214,33 +236,31 @@ class Transport:
             except OSError:
                 self._stop.wait(_READ_WAIT_S)
 
-    def _waiting(self, change: int) -> None:
-        with self._read_turn:
-            self._links_waiting += change
-            self._link_waited_at = time.monotonic()
-
     def _read_or_wait(self, wait_s: float) -> None:
         """Read for up to ``wait_s`` and dispatch, or, while another thread reads, wait for its
         round to end."""
-        with self._read_turn:
-            if self._reading:
-                self._read_turn.wait(wait_s)
-                return
-            self._reading = True
-        try:
-            for msg in self._read(wait_s):
-                self._dispatch(msg)
-        finally:
-            with self._read_turn:
-                self._reading = False
-                self._read_turn.notify_all()
-
-    def _dispatch(self, msg: mavlink.MAVLink_message) -> None:
-        if msg.get_type() == "BAD_DATA":
-            self.bad_frames += 1
+        if not self._read_turn.acquire(blocking=False):
+            with self._round_ended:
+                self._turn_waiters += 1
+                try:
+                    if self._read_turn.locked():
+                        self._round_ended.wait(wait_s)
+                finally:
+                    self._turn_waiters -= 1
             return
-        for link in self._links.get(msg.get_srcSystem(), ()):
-            link._deliver(msg)
+        try:
+            links = self._links
+            for msg in self._read(wait_s):
+                if msg.get_type() == "BAD_DATA":
+                    self.bad_frames += 1
+                    continue
+                for link in links.get(msg.get_srcSystem(), ()):
+                    link._queue.append(msg)
+        finally:
+            self._read_turn.release()
+            if self._turn_waiters:
+                with self._round_ended:
+                    self._round_ended.notify_all()
 
     def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
         raise NotImplementedError
@@ -285,10 +305,13 @@ class ConnectionTransport(Transport):
     def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
         # The connection's bytes, parsed here: mavutil's recv_msg/recv_match would add per-message
         # bookkeeping we do not use (and recv_match hides BAD_DATA, which bad_frames counts).
-        if not self._conn.select(timeout_s):
-            return []
-        data = self._conn.recv(self._conn.mav.bytes_needed())
-        return _parse(self._conn.mav, data)
+        # What has come already needs no select: a vessel on loopback often answers while our
+        # frame is still being sent.
+        conn = self._conn
+        data = conn.recv(conn.mav.bytes_needed())
+        if not data and conn.select(timeout_s):
+            data = conn.recv(conn.mav.bytes_needed())
+        return _parse(conn.mav, data)
 
     def _write(self, msg: mavlink.MAVLink_message) -> None:
         self._conn.mav.send(msg)
