@@ -30,8 +30,7 @@ class Clock(Protocol):
 class MonotonicClock:
     """time.monotonic()."""
 
-    def now(self) -> float:
-        return time.monotonic()
+    now = staticmethod(time.monotonic)
 
 
 class Link(Protocol):

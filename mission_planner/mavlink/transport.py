@@ -58,6 +58,7 @@ DEFAULT_SOURCE_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER
 GCS_HEARTBEAT_PERIOD_S = 1.0
 LINK_QUEUE_SIZE = 1000
 _CHECKSUM_LEN = 2
+_READ_CHUNK = 4096  # bytes, at most, of one read from a stream connection
 _READ_WAIT_S = 0.05  # longest blocking read, so that close() is noticed promptly
 _LINKS_QUIET_AFTER_S = 2 * _READ_WAIT_S  # no link has taken a turn for this long: none waits
 
@@ -117,7 +118,7 @@ class TransportLink:
     def recv(self, timeout_s: float) -> mavlink.MAVLink_message | None:
         transport, queue = self._transport, self._queue
         end = time.monotonic() + timeout_s
-        while not transport.closed:
+        while not transport._closed:
             if queue:
                 return queue.popleft()
             now = time.monotonic()
@@ -169,11 +170,12 @@ class Transport:
         # for it (a race only lets the background thread read a round, a hop, never a loss).
         self._link_read_at = -math.inf
         self._stop = threading.Event()
+        self._closed = False  # _stop as a plain attribute, for the per-message checks
         self._reader = threading.Thread(target=self._read_loop, name="mavlink-reader", daemon=True)
 
     @property
     def closed(self) -> bool:
-        return self._stop.is_set()
+        return self._closed
 
     def link(self, system_id: int) -> TransportLink:
         """A new Link that receives the messages of system ``system_id``."""
@@ -184,15 +186,16 @@ class Transport:
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """Pack (and sign) ``msg`` as this ground station and send it."""
-        if self.closed:
+        if self._closed:
             raise LinkClosedError("transport closed")
         with self._send_lock:
             self._write(msg)
 
     def close(self) -> None:
         """Stop the reader and release the connection. Idempotent."""
-        if self._stop.is_set():
+        if self._closed:
             return
+        self._closed = True
         self._stop.set()
         if self._reader.is_alive() and self._reader is not threading.current_thread():
             self._reader.join()
@@ -306,11 +309,12 @@ class ConnectionTransport(Transport):
         # The connection's bytes, parsed here: mavutil's recv_msg/recv_match would add per-message
         # bookkeeping we do not use (and recv_match hides BAD_DATA, which bad_frames counts).
         # What has come already needs no select: a vessel on loopback often answers while our
-        # frame is still being sent.
+        # frame is still being sent. A UDP read takes one datagram whatever the size; a stream
+        # (TCP, serial) read takes what is there up to _READ_CHUNK, not a frame in two reads.
         conn = self._conn
-        data = conn.recv(conn.mav.bytes_needed())
+        data = conn.recv(_READ_CHUNK)
         if not data and conn.select(timeout_s):
-            data = conn.recv(conn.mav.bytes_needed())
+            data = conn.recv(_READ_CHUNK)
         return _parse(conn.mav, data)
 
     def _write(self, msg: mavlink.MAVLink_message) -> None:
