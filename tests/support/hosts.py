@@ -130,6 +130,47 @@ class UdpVessel(VesselHost):
         self._sock.close()
 
 
+class TcpVessel(VesselHost):
+    """Vessels on a TCP port of 127.0.0.1 (``port``), one client at a time, as ArduPilot SITL serves
+    MAVLink. Each frame goes out in two writes, so that the client gets the stream in pieces."""
+
+    def __init__(self, *vessels: ScriptedVessel, signing_key: bytes | None = None) -> None:
+        super().__init__(*vessels, signing_key=signing_key)
+        self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._listener.bind(("127.0.0.1", 0))
+        self._listener.listen(1)
+        self.port = self._listener.getsockname()[1]
+        self._conn: socket.socket | None = None
+
+    def _receive(self, wait_s: float) -> bytes | None:
+        sock = self._conn or self._listener
+        readable, _, _ = select.select([sock], [], [], wait_s)
+        if not readable:
+            return None
+        if self._conn is None:
+            self._conn, _ = self._listener.accept()
+            self._conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            for vessel in self.vessels:
+                self._send(vessel, vessel.telemetry())
+            return None
+        data = self._conn.recv(_MAX_DATAGRAM)
+        if not data:  # the client left: wait for the next one
+            self._conn.close()
+            self._conn = None
+        return data
+
+    def _transmit(self, frame: bytes) -> None:
+        if self._conn is not None:
+            half = len(frame) // 2
+            self._conn.sendall(frame[:half])
+            self._conn.sendall(frame[half:])
+
+    def _close(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+        self._listener.close()
+
+
 class LossyUdpProxy:
     """A UDP relay from ``port`` (clients) to ``server_port`` that loses and repeats datagrams.
 

@@ -21,7 +21,7 @@ from mission_planner.mavlink import (
     open_transport,
 )
 from protocol import keys
-from tests.support.hosts import LossyUdpProxy, UdpVessel, ZenohVessel, zenoh_pair
+from tests.support.hosts import LossyUdpProxy, TcpVessel, UdpVessel, ZenohVessel, zenoh_pair
 from tests.support.missions import mission
 from tests.support.vessel import ScriptedVessel
 
@@ -54,6 +54,25 @@ def test_uploads_over_udp_and_reads_the_vessels_telemetry():
     assert (outcome.items[0].x, outcome.items[0].y) == (470001000, 80002000)
     assert client.state.is_ardupilot
     assert client.link_status() is LinkStatus.ONLINE
+
+
+def test_uploads_over_tcp_where_frames_arrive_in_pieces():
+    vessel = ScriptedVessel(position_e7=(470001000, 80002000))
+    with (
+        TcpVessel(vessel) as host,
+        ConnectionTransport(f"tcp:127.0.0.1:{host.port}") as transport,
+    ):
+        client = MissionClient(transport.link(1), 1)
+        for _ in range(100):  # bounded wait for the first position report
+            if client.poll(0.05).lat_e7 is not None:
+                break
+
+        outcome = client.upload(mission(), verify=True)
+
+    assert outcome.ok, outcome
+    assert holds(vessel, outcome.items)
+    assert (outcome.items[0].x, outcome.items[0].y) == (470001000, 80002000)
+    assert transport.bad_frames == 0
 
 
 def test_vessels_sharing_a_link_are_kept_apart_by_system_id():
