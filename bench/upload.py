@@ -31,7 +31,7 @@ from mission_planner.mavlink import ConnectionTransport, LinkStatus, MissionClie
 from protocol.missions import MissionItem, slot_mission
 
 N_ITEMS = 100
-ROUNDS = 21
+ROUNDS = 41  # the development VM is shared: enough rounds for a steady median
 TARGET_RATIO = 1.5
 WAIT_S = 10.0
 # Uploads back to back for more than about 50 ms slow down by half on the 2-vCPU development VM
@@ -121,7 +121,10 @@ def main() -> None:
                 if time.monotonic() > deadline:
                     raise SystemExit("no heartbeat from MAVSDK's autopilot")
 
-            print(f"upload bench: {N_ITEMS} items over UDP loopback to MAVSDK's MissionRawServer")
+            print(
+                f"upload bench: {N_ITEMS} items over UDP loopback to MAVSDK's MissionRawServer "
+                f"(load average {os.getloadavg()[0]:.2f})"
+            )
             theirs.upload_mission(their_items)  # warm-up of both, not timed
             received.wait_for(1)
             if not client.upload(items).ok:
