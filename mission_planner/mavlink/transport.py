@@ -83,7 +83,8 @@ def _parse(mav: mavlink.MAVLink, data: bytes) -> list[mavlink.MAVLink_message]:
     A datagram that is one whole frame (the usual case on UDP and zenoh) goes straight to
     pymavlink's decode, which checks its length, CRC and signature, without a pass through the
     stream parser; anything else goes through the stream parser. Either way what does not
-    decode comes back as BAD_DATA.
+    decode comes back as BAD_DATA (pymavlink's receive counters, which nothing here reads, count
+    only what went through the stream parser).
     """
     if not data:
         return []
