@@ -1,5 +1,5 @@
-"""Test fixtures on real sockets (127.0.0.1 only): ScriptedVessels behind UDP or zenoh, a lossy
-UDP proxy, and a pair of zenoh peers.
+"""Test fixtures on real sockets (127.0.0.1 only): ScriptedVessels behind UDP, TCP or zenoh, a
+lossy UDP proxy, and a pair of zenoh peers.
 
 Hosts and the proxy run one thread each, started and stopped by ``with``; their loops wake at
 least every _WAKE_S and end by themselves on exit.
@@ -153,21 +153,31 @@ class TcpVessel(VesselHost):
             for vessel in self.vessels:
                 self._send(vessel, vessel.telemetry())
             return None
-        data = self._conn.recv(_MAX_DATAGRAM)
+        try:
+            data = self._conn.recv(_MAX_DATAGRAM)
+        except OSError:
+            data = b""
         if not data:  # the client left: wait for the next one
-            self._conn.close()
-            self._conn = None
+            self._drop()
         return data
 
     def _transmit(self, frame: bytes) -> None:
-        if self._conn is not None:
-            half = len(frame) // 2
+        if self._conn is None:
+            return
+        half = len(frame) // 2
+        try:
             self._conn.sendall(frame[:half])
             self._conn.sendall(frame[half:])
+        except OSError:  # the client left while we wrote
+            self._drop()
 
-    def _close(self) -> None:
+    def _drop(self) -> None:
         if self._conn is not None:
             self._conn.close()
+            self._conn = None
+
+    def _close(self) -> None:
+        self._drop()
         self._listener.close()
 
 
