@@ -1,5 +1,5 @@
-"""Test fixtures on real sockets (127.0.0.1 only): ScriptedVessels behind UDP or zenoh, a lossy
-UDP proxy, and a pair of zenoh peers.
+"""Test fixtures on real sockets (127.0.0.1 only): ScriptedVessels behind UDP, TCP or zenoh, a
+lossy UDP proxy, and a pair of zenoh peers.
 
 Hosts and the proxy run one thread each, started and stopped by ``with``; their loops wake at
 least every _WAKE_S and end by themselves on exit.
@@ -128,6 +128,57 @@ class UdpVessel(VesselHost):
 
     def _close(self) -> None:
         self._sock.close()
+
+
+class TcpVessel(VesselHost):
+    """Vessels on a TCP port of 127.0.0.1 (``port``), one client at a time, as ArduPilot SITL serves
+    MAVLink. Each frame goes out in two writes, so that the client gets the stream in pieces."""
+
+    def __init__(self, *vessels: ScriptedVessel, signing_key: bytes | None = None) -> None:
+        super().__init__(*vessels, signing_key=signing_key)
+        self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._listener.bind(("127.0.0.1", 0))
+        self._listener.listen(1)
+        self.port = self._listener.getsockname()[1]
+        self._conn: socket.socket | None = None
+
+    def _receive(self, wait_s: float) -> bytes | None:
+        sock = self._conn or self._listener
+        readable, _, _ = select.select([sock], [], [], wait_s)
+        if not readable:
+            return None
+        if self._conn is None:
+            self._conn, _ = self._listener.accept()
+            self._conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            for vessel in self.vessels:
+                self._send(vessel, vessel.telemetry())
+            return None
+        try:
+            data = self._conn.recv(_MAX_DATAGRAM)
+        except OSError:
+            data = b""
+        if not data:  # the client left: wait for the next one
+            self._drop()
+        return data
+
+    def _transmit(self, frame: bytes) -> None:
+        if self._conn is None:
+            return
+        half = len(frame) // 2
+        try:
+            self._conn.sendall(frame[:half])
+            self._conn.sendall(frame[half:])
+        except OSError:  # the client left while we wrote
+            self._drop()
+
+    def _drop(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    def _close(self) -> None:
+        self._drop()
+        self._listener.close()
 
 
 class LossyUdpProxy:
