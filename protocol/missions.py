@@ -6,7 +6,8 @@ that what is written, uploaded and read back compares exactly.
 
 Frame: MAV_FRAME_GLOBAL_RELATIVE_ALT (3), what QGroundControl writes for ArduPilot; the ``_INT``
 frame numbers (5, 6) are deprecated in the MAVLink spec as synonyms of these. A surface vessel's
-altitude is 0.
+altitude is 0. :func:`item_message` and :func:`item_from_message` are the MISSION_ITEM_INT
+encoding of an item, shared by the planner's client and the simulator's mission server.
 
 Files:
 - QGroundControl ``.plan`` (JSON, "fileType": "Plan"): the items without a home item, the home in
@@ -24,7 +25,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 __all__ = [
     "DEFAULT_ACCEPTANCE_RADIUS_M",
@@ -34,6 +35,8 @@ __all__ = [
     "MissionItem",
     "deg_to_e7",
     "e7_to_deg",
+    "item_from_message",
+    "item_message",
     "read_mission",
     "read_qgc_plan",
     "read_wpl",
@@ -115,6 +118,51 @@ class MissionItem:
                 )
             )
         )
+
+
+def item_message(
+    item: MissionItem,
+    seq: int,
+    target_system: int,
+    target_component: int,
+    *,
+    current: bool = False,
+) -> mavlink.MAVLink_mission_item_int_message:
+    """The MISSION_ITEM_INT that carries ``item`` as number ``seq`` of its list."""
+    return mavlink.MAVLink_mission_item_int_message(
+        target_system,
+        target_component,
+        seq,
+        item.frame,
+        item.command,
+        1 if current else 0,
+        1 if item.autocontinue else 0,
+        item.param1,
+        item.param2,
+        item.param3,
+        item.param4,
+        item.x,
+        item.y,
+        item.z,
+        item.mission_type,
+    )
+
+
+def item_from_message(msg: mavlink.MAVLink_mission_item_int_message) -> MissionItem:
+    """The MissionItem a received MISSION_ITEM_INT carries (its ``seq`` is the caller's business)."""
+    return MissionItem(
+        command=msg.command,
+        x=msg.x,
+        y=msg.y,
+        z=msg.z,
+        frame=msg.frame,
+        param1=msg.param1,
+        param2=msg.param2,
+        param3=msg.param3,
+        param4=msg.param4,
+        autocontinue=bool(msg.autocontinue),
+        mission_type=msg.mission_type,
+    )
 
 
 def slot_mission(

@@ -31,12 +31,12 @@ behaviour"; ArduPilot libraries/GCS_MAVLink/MissionItemProtocol.cpp (behaviour, 
 from __future__ import annotations
 
 from collections.abc import Hashable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from protocol.missions import MissionItem, deg_to_e7
+from protocol.missions import MissionItem, deg_to_e7, item_from_message, item_message
 
 __all__ = [
     "GLOBAL_FRAMES",
@@ -120,23 +120,13 @@ def check_item(item: MissionItem, seq: int, mission_type: int) -> int:
 
 def _item_from_message(msg: Any) -> MissionItem:
     """A MISSION_ITEM_INT, or a legacy MISSION_ITEM (degrees as floats), as a MissionItem."""
-    if msg.get_type() == "MISSION_ITEM" and msg.frame in GLOBAL_FRAMES:
+    if msg.get_type() == "MISSION_ITEM_INT":
+        return item_from_message(msg)
+    if msg.frame in GLOBAL_FRAMES:
         x, y = deg_to_e7(msg.x), deg_to_e7(msg.y)
     else:
         x, y = round(msg.x), round(msg.y)
-    return MissionItem(
-        command=msg.command,
-        x=x,
-        y=y,
-        z=msg.z,
-        frame=msg.frame,
-        param1=msg.param1,
-        param2=msg.param2,
-        param3=msg.param3,
-        param4=msg.param4,
-        autocontinue=bool(msg.autocontinue),
-        mission_type=msg.mission_type,
-    )
+    return replace(item_from_message(msg), x=x, y=y)
 
 
 @dataclass
@@ -363,22 +353,6 @@ class MissionServer:
         return [
             Outgoing(
                 peer.link,
-                mavlink.MAVLink_mission_item_int_message(
-                    peer.sysid,
-                    peer.compid,
-                    seq,
-                    item.frame,
-                    item.command,
-                    int(current),
-                    int(item.autocontinue),
-                    item.param1,
-                    item.param2,
-                    item.param3,
-                    item.param4,
-                    item.x,
-                    item.y,
-                    item.z,
-                    mission_type,
-                ),
+                item_message(item, seq, peer.sysid, peer.compid, current=current),
             )
         ]

@@ -1,5 +1,5 @@
-"""Mission items on the wire: MISSION_ITEM_INT <-> MissionItem, the ArduPilot home placeholder, and
-the comparison behind "does the vessel hold the mission we sent".
+"""Mission items for a vessel: the ArduPilot home placeholder, and the comparison behind "does the
+vessel hold the mission we sent" (the MISSION_ITEM_INT encoding is protocol.missions').
 
 All pure: no I/O, no state.
 
@@ -18,52 +18,10 @@ from protocol.missions import MissionItem
 
 __all__ = [
     "first_difference",
-    "item_from_message",
-    "item_message",
     "needs_home_placeholder",
     "with_home_placeholder",
     "without_home_placeholder",
 ]
-
-
-def item_message(
-    item: MissionItem, seq: int, target_system: int, target_component: int
-) -> mavlink.MAVLink_mission_item_int_message:
-    """The MISSION_ITEM_INT that carries ``item`` as number ``seq`` (item 0 is marked current)."""
-    return mavlink.MAVLink_mission_item_int_message(
-        target_system,
-        target_component,
-        seq,
-        item.frame,
-        item.command,
-        1 if seq == 0 else 0,
-        1 if item.autocontinue else 0,
-        item.param1,
-        item.param2,
-        item.param3,
-        item.param4,
-        item.x,
-        item.y,
-        item.z,
-        item.mission_type,
-    )
-
-
-def item_from_message(msg: mavlink.MAVLink_mission_item_int_message) -> MissionItem:
-    """The MissionItem a received MISSION_ITEM_INT carries (its ``seq`` is the caller's business)."""
-    return MissionItem(
-        command=msg.command,
-        x=msg.x,
-        y=msg.y,
-        z=msg.z,
-        frame=msg.frame,
-        param1=msg.param1,
-        param2=msg.param2,
-        param3=msg.param3,
-        param4=msg.param4,
-        autocontinue=bool(msg.autocontinue),
-        mission_type=msg.mission_type,
-    )
 
 
 def needs_home_placeholder(autopilot: int | None, mission_type: int) -> bool:

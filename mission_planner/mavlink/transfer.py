@@ -49,9 +49,8 @@ from enum import Enum, auto
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission_planner.mavlink.items import item_from_message, item_message
 from mission_planner.mavlink.results import MissionResult, Outcome
-from protocol.missions import MissionItem
+from protocol.missions import MissionItem, item_from_message, item_message
 
 __all__ = [
     "DEFAULT_ITEM_TIMEOUT_S",
@@ -280,7 +279,9 @@ class UploadTransfer(Transfer):
             return [self._ack(mavlink.MAV_MISSION_INVALID_SEQUENCE, self.mission_type)]
         self._nacked_sequence = False
         self._resent_last = False  # what follows answers this request, not a resend
-        item = item_message(self._items[seq], seq, self.target_system, self.target_component)
+        item = item_message(
+            self._items[seq], seq, self.target_system, self.target_component, current=seq == 0
+        )
         if seq not in self._sent:
             self._answers_without_progress = 0
             self._sent.add(seq)

@@ -19,8 +19,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink.command import RoverMode
-from mission_planner.mavlink.items import item_from_message, item_message
-from protocol.missions import MissionItem
+from protocol.missions import MissionItem, item_from_message, item_message
 
 
 @dataclass

@@ -7,6 +7,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol.missions import MissionItem
+from protocol.missions import item_message as protocol_item_message
 
 GCS = (255, 190)
 _PARSER = mavlink.MAVLink(None)
@@ -19,41 +20,8 @@ def sent_by(msg: Any, sysid: int = GCS[0], compid: int = GCS[1]) -> Any:
 
 
 def item_message(item: MissionItem, seq: int, target: tuple[int, int] = (1, 1)) -> Any:
-    """A MISSION_ITEM_INT for ``item`` at ``seq``."""
-    return mavlink.MAVLink_mission_item_int_message(
-        target[0],
-        target[1],
-        seq,
-        item.frame,
-        item.command,
-        0,
-        int(item.autocontinue),
-        item.param1,
-        item.param2,
-        item.param3,
-        item.param4,
-        item.x,
-        item.y,
-        item.z,
-        item.mission_type,
-    )
-
-
-def item_from_message(msg: Any) -> MissionItem:
-    """The MissionItem a MISSION_ITEM_INT carries."""
-    return MissionItem(
-        command=msg.command,
-        x=msg.x,
-        y=msg.y,
-        z=msg.z,
-        frame=msg.frame,
-        param1=msg.param1,
-        param2=msg.param2,
-        param3=msg.param3,
-        param4=msg.param4,
-        autocontinue=bool(msg.autocontinue),
-        mission_type=msg.mission_type,
-    )
+    """A MISSION_ITEM_INT for ``item`` at ``seq``, to the vessel ``target``."""
+    return protocol_item_message(item, seq, *target)
 
 
 def command_long(command: int, *params: float, target: tuple[int, int] = (1, 1)) -> Any:

@@ -7,9 +7,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from protocol.missions import MissionItem, deg_to_e7, slot_mission
+from protocol.missions import MissionItem, deg_to_e7, item_from_message, slot_mission
 from sim.mission_server import ITEM_TIMEOUT_S, MAX_RETRIES, MissionServer, Peer
-from tests.unit.mavlink_helpers import item_from_message, item_message, sent_by, types
+from tests.unit.mavlink_helpers import item_message, sent_by, types
 
 GCS = Peer("link", 255, 190)
 OTHER_GCS = Peer("link", 254, 190)

@@ -6,13 +6,13 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink import MissionResult
-from mission_planner.mavlink.items import item_message
 from mission_planner.mavlink.transfer import (
     ClearStep,
     DownloadStep,
     SetCurrentStep,
     SetCurrentTransfer,
 )
+from protocol.missions import item_message
 from tests.support.fake_link import client_for
 from tests.support.missions import fence, mission
 from tests.support.vessel import ScriptedVessel

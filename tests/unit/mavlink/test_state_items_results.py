@@ -11,8 +11,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mission_planner.mavlink import CommandResult, MissionResult, Outcome, RoverMode
 from mission_planner.mavlink.items import (
     first_difference,
-    item_from_message,
-    item_message,
     with_home_placeholder,
     without_home_placeholder,
 )
@@ -23,7 +21,8 @@ from mission_planner.mavlink.state import (
     VesselState,
     apply_message,
 )
-from mission_planner.mavlink.transfer import UploadStep
+from mission_planner.mavlink.transfer import UploadStep, UploadTransfer
+from protocol.missions import item_from_message, item_message
 from tests.support.missions import fence, mission
 
 ARDUPILOT = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -142,8 +141,18 @@ def test_items_survive_mission_item_int_on_the_wire(item):
     assert item_from_message(msg).y == item.y
 
 
-def test_item_zero_is_marked_current():
-    assert over_the_wire(item_message(mission(1)[0], 0, 1, 1)).current == 1
+def test_the_upload_marks_item_zero_current_and_no_other():
+    transfer = UploadTransfer(mission(2), target_system=1, target_component=1)
+    transfer.start(0.0)
+    sent = []
+    for seq in range(2):
+        request = mavlink.MAVLink_mission_request_int_message(255, 190, seq, 0)
+        sent += [
+            m
+            for m in transfer.handle(over_the_wire(request), 0.1 * (seq + 1))
+            if m.get_type() == "MISSION_ITEM_INT"
+        ]
+    assert [(m.seq, m.current) for m in sent] == [(0, 1), (1, 0)]
 
 
 def test_ardupilot_gets_a_placeholder_at_its_position():
