@@ -27,7 +27,7 @@ import zenoh
 from mission_planner.service.bus import ask_replan
 from protocol.messages import ReplanRequest
 from protocol.zenoh_config import zenoh_config
-from tests.service.fakes import estimate_payload, wait_until
+from tests.service.fakes import estimate_payload
 from tests.service.serving import (
     TARGETS,
     TimedVessel,
@@ -37,6 +37,7 @@ from tests.service.serving import (
     write_config,
 )
 from tests.support.hosts import UdpVessel
+from tests.support.net import wait_for
 
 AREA = [[-150.0, -150.0], [150.0, -150.0], [150.0, 150.0], [-150.0, 150.0]]
 TARGET_MS = 300.0
@@ -73,7 +74,7 @@ def main() -> None:
                 put(TARGETS, 0.0)
                 return acked(1)
 
-            if not wait_until(first_plan, timeout_s=60.0, interval_s=0.2):
+            if not wait_for(first_plan, timeout_s=60.0, poll_s=0.2):
                 raise SystemExit(
                     "the planner made no first plan: " + (Path(scratch) / "serve.log").read_text()
                 )
@@ -84,7 +85,7 @@ def main() -> None:
                 moved = {**TARGETS, "auv3": (5.0, 95.0 if index % 2 == 0 else 25.0)}
                 started = time.monotonic()
                 put(moved, float(index + 1))
-                if not wait_until(lambda c=count: acked(c + 1), timeout_s=30.0, interval_s=0.001):
+                if not wait_for(lambda c=count: acked(c + 1), timeout_s=30.0, poll_s=0.001):
                     raise SystemExit(f"round {index}: no replan")
                 drift_ms.append(
                     1000 * (max(v.accepted_at[count] for v in vessels.values()) - started)
@@ -93,7 +94,7 @@ def main() -> None:
                 count += 1
                 started = time.monotonic()
                 ask_replan(session, "auvloc", ReplanRequest(reason="bench"))
-                if not wait_until(lambda c=count: acked(c + 1), timeout_s=30.0, interval_s=0.001):
+                if not wait_for(lambda c=count: acked(c + 1), timeout_s=30.0, poll_s=0.001):
                     raise SystemExit(f"round {index}: no operator replan")
                 operator_ms.append(
                     1000 * (max(v.accepted_at[count] for v in vessels.values()) - started)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import math
 import queue
+import socket
 from collections.abc import Iterator
 
 import pytest
@@ -21,8 +22,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink import ConnectionTransport, MissionClient
 from protocol.missions import MissionItem, deg_to_e7
-from tests.support.hosts import free_port
 from tests.support.missions import fence, mission
+from tests.support.net import free_port
 
 pytestmark = pytest.mark.interop
 
@@ -38,7 +39,7 @@ def mavsdk_vehicle() -> Iterator[tuple[int, MissionRawServer, queue.Queue, queue
     """A MAVSDK autopilot with a MissionRawServer on a free UDP port of 127.0.0.1; queues of the
     missions it received and of its clear-all events (MAVSDK's callbacks only put there)."""
     log_subscribe(quiet_below_warnings)
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     vehicle = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
     try:
         assert vehicle.add_any_connection(f"udpin://127.0.0.1:{port}") == ConnectionResult.SUCCESS

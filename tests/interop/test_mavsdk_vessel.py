@@ -22,7 +22,7 @@ from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 from protocol.geo import Datum, enu2geodetic, geodetic2enu
 from protocol.missions import deg_to_e7
-from tests.unit.net_helpers import LOOPBACK, free_port, wait_for
+from tests.support.net import LOOPBACK, free_port, wait_for
 
 pytestmark = pytest.mark.interop
 

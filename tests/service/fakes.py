@@ -111,14 +111,5 @@ def estimate_payload(target, east, north, *, time_s=0.0, ve=None, vn=None, varia
     return keys.target_estimate("auvloc", target), encode(message)
 
 
-def wait_until(condition, timeout_s=10.0, interval_s=0.01):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(interval_s)
-    return condition()
-
-
 def slots_of(plan):
     return np.array([[slot.east, slot.north] for slot in plan.slots])

@@ -21,8 +21,9 @@ from protocol.geo import Datum, enu2geodetic
 from protocol.messages import ReplanRequest
 from protocol.missions import deg_to_e7
 from protocol.zenoh_config import zenoh_config
-from tests.service.fakes import estimate_payload, wait_until
-from tests.support.hosts import UdpVessel, free_port
+from tests.service.fakes import estimate_payload
+from tests.support.hosts import UdpVessel
+from tests.support.net import free_port, wait_for
 from tests.support.vessel import ScriptedVessel
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -164,7 +165,7 @@ def flood(tmp_path, *, rate=10_000, seconds=10.0):
                     session.put(*estimate_payload(target, east, north))
                 return all(v.uploads_accepted == 1 for v in vessels.values())
 
-            assert wait_until(planned, timeout_s=60.0, interval_s=0.2)
+            assert wait_for(planned, timeout_s=60.0, poll_s=0.2)
             before = ask_status(session, "auvloc").rejected
             rss_before = rss_mb(process.pid)
             publisher = subprocess.Popen(
@@ -199,7 +200,7 @@ def flood(tmp_path, *, rate=10_000, seconds=10.0):
                     for c, n in malformed.items()
                 )
 
-            assert wait_until(counted, timeout_s=30.0), (
+            assert wait_for(counted, timeout_s=30.0), (
                 ask_status(session, "auvloc").rejected,
                 malformed,
             )

@@ -9,8 +9,9 @@ from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog
 from mission_planner.service.vessels import LinkState
 from protocol.messages import FormationPlan, ReplanError, ReplanRequest
+from tests.support.net import wait_for
 
-from .fakes import TARGETS, estimate_payload, fleet, make_config, wait_until
+from .fakes import TARGETS, estimate_payload, fleet, make_config
 
 
 @pytest.fixture
@@ -48,7 +49,7 @@ def test_first_plan_when_every_target_has_an_estimate(running):
     assert current_plan(daemon) is None
     assert "waiting" in daemon.status().state
     publish_all(daemon)
-    assert wait_until(lambda: all(v.uploads for v in vessels.values()))
+    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
     plan = current_plan(daemon)
     assert plan.reason == "first plan"
     assert plan.objective == pytest.approx(7.3654, abs=1e-3)
@@ -56,9 +57,9 @@ def test_first_plan_when_every_target_has_an_estimate(running):
         waypoint, loiter = vessels[slot.vessel].uploads[-1]
         assert (waypoint.lat, waypoint.lon) == pytest.approx((slot.lat, slot.lon), abs=1e-7)
         assert loiter.command == 17
-    assert wait_until(lambda: all(v.starts == 1 for v in vessels.values()))
+    assert wait_for(lambda: all(v.starts == 1 for v in vessels.values()))
     assert [p.plan_id for p in log.plans()] == [plan.plan_id]
-    assert wait_until(
+    assert wait_for(
         lambda: (
             sorted(u.vessel for u in log.uploads(plan.plan_id) if u.result == "ok")
             == ["asv1", "asv2", "asv3"]
@@ -69,7 +70,7 @@ def test_first_plan_when_every_target_has_an_estimate(running):
 def test_operator_replan_and_dry_run(running):
     daemon, vessels, log = running()
     publish_all(daemon)
-    assert wait_until(lambda: all(v.uploads for v in vessels.values()))
+    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
     first = current_plan(daemon)
     dry = daemon.request_replan(ReplanRequest(reason="look", dry_run=True))
     assert isinstance(dry, FormationPlan)
@@ -79,7 +80,7 @@ def test_operator_replan_and_dry_run(running):
     answer = daemon.request_replan(ReplanRequest(reason="check"))
     assert isinstance(answer, FormationPlan)
     assert answer.reason == "operator: check"
-    assert wait_until(lambda: all(len(v.uploads) == 2 for v in vessels.values()))
+    assert wait_for(lambda: all(len(v.uploads) == 2 for v in vessels.values()))
     assert current_plan(daemon).plan_id == answer.plan_id
     assert log.last_plan().plan_id == answer.plan_id
 
@@ -94,7 +95,7 @@ def test_operator_replan_without_estimates_says_why(running):
 def test_drift_triggers_a_replan_and_small_noise_does_not(running):
     daemon, vessels, _ = running()
     publish_all(daemon)
-    assert wait_until(lambda: current_plan(daemon) is not None)
+    assert wait_for(lambda: current_plan(daemon) is not None)
     first = current_plan(daemon)
     rng = np.random.default_rng(5)
     for second in range(1, 30):
@@ -107,50 +108,50 @@ def test_drift_triggers_a_replan_and_small_noise_does_not(running):
     assert daemon.status().replans == 1
     moved = {**TARGETS, "auv3": (5.0, 85.0)}
     publish_all(daemon, moved, time_s=40.0)
-    assert wait_until(lambda: current_plan(daemon).plan_id != first.plan_id)
+    assert wait_for(lambda: current_plan(daemon).plan_id != first.plan_id)
     second = current_plan(daemon)
     assert second.reason.startswith("drift")
-    assert wait_until(lambda: all(len(v.uploads) == 2 for v in vessels.values()))
+    assert wait_for(lambda: all(len(v.uploads) == 2 for v in vessels.values()))
 
 
 def test_min_interval_holds_back_a_second_drift_replan(running):
     daemon, _, _ = running(make_config(policy={"min_interval_s": 100.0}))
     publish_all(daemon)
-    assert wait_until(lambda: current_plan(daemon) is not None)
+    assert wait_for(lambda: current_plan(daemon) is not None)
     publish_all(daemon, {**TARGETS, "auv3": (5.0, 85.0)}, time_s=10.0)
-    assert wait_until(lambda: current_plan(daemon).reason.startswith("drift"))
+    assert wait_for(lambda: current_plan(daemon).reason.startswith("drift"))
     drifted = current_plan(daemon).plan_id
     publish_all(daemon, {**TARGETS, "auv3": (5.0, 85.0), "auv1": (-90.0, -20.0)}, time_s=20.0)
     for _ in range(5):
         daemon.step()
     assert current_plan(daemon).plan_id == drifted
     publish_all(daemon, {**TARGETS, "auv3": (5.0, 85.0), "auv1": (-90.0, -20.0)}, time_s=200.0)
-    assert wait_until(lambda: current_plan(daemon).plan_id != drifted)
+    assert wait_for(lambda: current_plan(daemon).plan_id != drifted)
 
 
 def test_a_vessel_lost_and_back(running):
     daemon, vessels, _ = running()
     publish_all(daemon)
-    assert wait_until(lambda: all(v.uploads for v in vessels.values()))
+    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
     vessels["asv2"].link = LinkState.LOST
-    assert wait_until(lambda: [s.vessel for s in current_plan(daemon).slots] == ["asv1", "asv3"])
+    assert wait_for(lambda: [s.vessel for s in current_plan(daemon).slots] == ["asv1", "asv3"])
     assert "lost asv2" in current_plan(daemon).reason
     vessels["asv2"].link = LinkState.ONLINE
-    assert wait_until(lambda: len(current_plan(daemon).slots) == 3)
+    assert wait_for(lambda: len(current_plan(daemon).slots) == 3)
     assert "back asv2" in current_plan(daemon).reason
-    assert wait_until(lambda: len(vessels["asv2"].uploads) == 2)
+    assert wait_for(lambda: len(vessels["asv2"].uploads) == 2)
 
 
 def test_restart_resumes_without_uploading_again(running, tmp_path):
     daemon, vessels, log = running(log_path=tmp_path / "a.sqlite")
     publish_all(daemon)
-    assert wait_until(lambda: all(v.uploads for v in vessels.values()))
+    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
     plan = current_plan(daemon)
     daemon.stop(5.0)
     log.close()
     again, same_vessels, again_log = running(vessels=vessels, log_path=tmp_path / "a.sqlite")
-    assert wait_until(lambda: all(v.downloads == 1 for v in same_vessels.values()))
-    assert wait_until(
+    assert wait_for(lambda: all(v.downloads == 1 for v in same_vessels.values()))
+    assert wait_for(
         lambda: (
             sorted(u.vessel for u in again_log.uploads(plan.plan_id) if u.result == "already_held")
             == ["asv1", "asv2", "asv3"]
@@ -166,12 +167,12 @@ def test_restart_resumes_without_uploading_again(running, tmp_path):
 def test_restart_uploads_to_a_vessel_that_lost_its_mission(running, tmp_path):
     daemon, vessels, log = running(log_path=tmp_path / "b.sqlite")
     publish_all(daemon)
-    assert wait_until(lambda: all(v.uploads for v in vessels.values()))
+    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
     daemon.stop(5.0)
     log.close()
     vessels["asv1"].mission = []
     _, same_vessels, _ = running(vessels=vessels, log_path=tmp_path / "b.sqlite")
-    assert wait_until(lambda: len(same_vessels["asv1"].uploads) == 2)
+    assert wait_for(lambda: len(same_vessels["asv1"].uploads) == 2)
     assert len(same_vessels["asv2"].uploads) == 1
 
 
@@ -180,7 +181,7 @@ def test_failing_vessel_is_retried_with_backoff_and_shows_in_status(running):
     vessels["asv3"].failures = 2
     daemon, _, log = running(vessels=vessels)
     publish_all(daemon)
-    assert wait_until(lambda: vessels["asv3"].uploads)
+    assert wait_for(lambda: vessels["asv3"].uploads)
     plan = current_plan(daemon)
     results = [u.result for u in log.uploads(plan.plan_id) if u.vessel == "asv3"]
     assert results == ["MAV_MISSION_DENIED", "MAV_MISSION_DENIED", "ok"]
@@ -192,7 +193,7 @@ def test_vessel_that_keeps_failing_is_reported(running):
     vessels["asv1"].failures = 100
     daemon, _, _ = running(vessels=vessels)
     publish_all(daemon)
-    assert wait_until(
+    assert wait_for(
         lambda: next(v for v in daemon.status().vessels if v.vessel == "asv1").mission == "failed"
     )
     status = next(v for v in daemon.status().vessels if v.vessel == "asv1")
@@ -202,7 +203,7 @@ def test_vessel_that_keeps_failing_is_reported(running):
 def test_moving_targets_are_planned_where_they_will_be(running):
     daemon, _, _ = running()
     publish_all(daemon, ve=1.0, vn=0.0)
-    assert wait_until(lambda: current_plan(daemon) is not None)
+    assert wait_for(lambda: current_plan(daemon) is not None)
     plan = current_plan(daemon)
     for bound in plan.targets:
         assert bound.east > TARGETS[bound.id][0] + 10.0
@@ -228,7 +229,7 @@ def test_bad_input_is_counted_per_cause_and_the_daemon_carries_on(running, cause
     assert rejected.by_cause == {cause: 3}
     assert rejected.total == 3
     publish_all(daemon)
-    assert wait_until(lambda: all(v.uploads for v in vessels.values()))
+    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
 
 
 def test_not_positive_definite_and_mismatched_estimates_are_refused(running):
@@ -247,7 +248,7 @@ def test_shutdown_finishes_the_transfer_in_flight_and_logs_it(running):
         vessel.upload_delay_s = 0.5
     daemon, _, log = running(vessels=vessels)
     publish_all(daemon)
-    assert wait_until(lambda: len(log.uploads()) == 3)
+    assert wait_for(lambda: len(log.uploads()) == 3)
     daemon.stop(5.0)
     uploads = log.uploads()
     assert all(u.result == "ok" and u.ended_at is not None for u in uploads)

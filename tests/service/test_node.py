@@ -1,7 +1,6 @@
 """The planner daemon on zenoh (loopback, multicast off) and the operator commands against it."""
 
 import json
-import socket
 import time
 
 import pytest
@@ -15,14 +14,9 @@ from mission_planner.service.planlog import PlanLog
 from protocol import keys
 from protocol.messages import FormationPlan, decode
 from protocol.zenoh_config import zenoh_config
+from tests.support.net import free_port, wait_for
 
-from .fakes import TARGETS, estimate_payload, fleet, make_config, wait_until
-
-
-def free_port():
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
+from .fakes import TARGETS, estimate_payload, fleet, make_config
 
 
 @pytest.fixture
@@ -65,10 +59,10 @@ def test_estimates_over_zenoh_give_a_published_plan_and_status(planner_on_bus):
         for target, (east, north) in TARGETS.items():
             session.put(*estimate_payload(target, east, north))
         session.put("auvloc/targets/auv1/estimate", b"not json")
-        assert wait_until(lambda: plans, timeout_s=15.0)
+        assert wait_for(lambda: plans, timeout_s=15.0)
     plan = decode(FormationPlan, plans[0])
     assert plan.reason == "first plan"
-    assert wait_until(lambda: all(v.uploads for v in vessels.values()))
+    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
 
     result = cli("status", "--json", "--connect", endpoint)
     assert result.exit_code == 0, result.stderr
@@ -89,7 +83,7 @@ def test_replan_over_zenoh_and_dry_run(planner_on_bus):
     endpoint, daemon, vessels = planner_on_bus
     for target, (east, north) in TARGETS.items():
         daemon.ingest_estimate(*estimate_payload(target, east, north))
-    assert wait_until(lambda: daemon.status().plan is not None)
+    assert wait_for(lambda: daemon.status().plan is not None)
     first = daemon.status().plan.plan_id
     dry = cli("replan", "--json", "--dry-run", "--reason", "what if", "--connect", endpoint)
     assert dry.exit_code == 0, dry.stderr
@@ -98,7 +92,7 @@ def test_replan_over_zenoh_and_dry_run(planner_on_bus):
     real = cli("replan", "--connect", endpoint)
     assert real.exit_code == 0, real.stderr
     assert "operator: operator request" in real.stdout
-    assert wait_until(lambda: all(len(v.uploads) == 2 for v in vessels.values()))
+    assert wait_for(lambda: all(len(v.uploads) == 2 for v in vessels.values()))
 
 
 def test_replan_refused_by_the_daemon_names_the_reason(planner_on_bus):
@@ -126,7 +120,7 @@ def test_watch_shows_the_live_status_and_stops_after_its_duration(planner_on_bus
     endpoint, daemon, _ = planner_on_bus
     for target, (east, north) in TARGETS.items():
         daemon.ingest_estimate(*estimate_payload(target, east, north))
-    assert wait_until(lambda: daemon.status().plan is not None)
+    assert wait_for(lambda: daemon.status().plan is not None)
     result = cli("watch", "--connect", endpoint, "--duration", "1.5", "--interval", "0.5")
     assert result.exit_code == 0, result.stderr
     for text in ("asv1", "asv3", "auv2", daemon.status().plan.plan_id):

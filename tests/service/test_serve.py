@@ -14,8 +14,9 @@ from typer.testing import CliRunner
 from mission_planner.cli import app
 from protocol.zenoh_config import zenoh_config
 from tests.support.hosts import UdpVessel
+from tests.support.net import wait_for
 
-from .fakes import estimate_payload, wait_until
+from .fakes import estimate_payload
 from .serving import TARGETS, free_endpoint, scripted_vessels, serving, write_config
 
 pytestmark = pytest.mark.timeout(180)
@@ -33,7 +34,7 @@ def publish_until(session, targets, time_s, condition, timeout_s=30.0):
             session.put(*estimate_payload(target, east, north, time_s=time_s))
         return condition()
 
-    return wait_until(once, timeout_s=timeout_s, interval_s=0.2)
+    return wait_for(once, timeout_s=timeout_s, poll_s=0.2)
 
 
 @pytest.fixture
@@ -62,7 +63,7 @@ def test_serve_plans_uploads_starts_replans_and_resumes_after_a_restart(tmp_path
         assert publish_until(
             session, TARGETS, 1.0, lambda: all(v.uploads_accepted == 1 for v in vessels.values())
         ), log.read_text()
-        assert wait_until(
+        assert wait_for(
             lambda: all(commands(v, mavlink.MAV_CMD_MISSION_START) for v in vessels.values())
         )
         for vessel in vessels.values():
@@ -84,7 +85,7 @@ def test_serve_plans_uploads_starts_replans_and_resumes_after_a_restart(tmp_path
             app, ["replan", "--json", "--reason", "test", "--connect", endpoint]
         )
         assert replan.exit_code == 0, replan.stderr
-        assert wait_until(lambda: all(v.uploads_accepted == 2 for v in vessels.values()))
+        assert wait_for(lambda: all(v.uploads_accepted == 2 for v in vessels.values()))
 
         assert publish_until(
             session,
@@ -104,7 +105,7 @@ def test_serve_plans_uploads_starts_replans_and_resumes_after_a_restart(tmp_path
 
     # A restart reads its last plan, downloads the missions, finds them held: nothing is uploaded.
     with serving(config, log):
-        assert wait_until(
+        assert wait_for(
             lambda: (
                 sqlite3.connect(tmp_path / "plans.sqlite")
                 .execute("SELECT COUNT(*) FROM uploads WHERE result = 'already_held'")
@@ -138,7 +139,7 @@ def test_serve_replans_without_a_vessel_that_falls_silent(tmp_path):
                 lambda: all(v.uploads_accepted == 1 for v in vessels.values()),
             )
             silent.close()  # asv2's host stops: no more heartbeats
-            assert wait_until(lambda: vessels["asv1"].uploads_accepted == 2, timeout_s=30.0)
+            assert wait_for(lambda: vessels["asv1"].uploads_accepted == 2, timeout_s=30.0)
             status = json.loads(
                 CliRunner().invoke(app, ["status", "--json", "--connect", endpoint]).stdout
             )

@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mission_planner.mavlink.signing import Signing, apply_signing
 from protocol import keys
 from protocol.zenoh_config import zenoh_config
+from tests.support.net import free_port
 from tests.support.vessel import ScriptedVessel
 
 _WAKE_S = 0.02
@@ -266,13 +267,6 @@ class ZenohVessel(VesselHost):
     def _close(self) -> None:
         self._subscriber.undeclare()
         self._publisher.undeclare()
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    """A port of 127.0.0.1 free right now (for peers that want a port number, not a socket)."""
-    with socket.socket(socket.AF_INET, kind) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 @contextlib.contextmanager

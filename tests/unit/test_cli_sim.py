@@ -15,7 +15,7 @@ import zenoh
 from protocol import keys
 from protocol.messages import SimClock, decode
 from protocol.zenoh_config import zenoh_config
-from tests.unit.net_helpers import LOOPBACK, free_port, wait_for
+from tests.support.net import LOOPBACK, free_port, wait_for
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 MISSION_SIM = str(Path(sys.executable).parent / "mission-sim")

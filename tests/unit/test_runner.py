@@ -21,8 +21,8 @@ from protocol.zenoh_config import zenoh_config
 from sim.links import PymavlinkLink, ZenohMavlinkLink, enable_signing
 from sim.runner import RunOptions, Wakeup, ZenohPublisher, open_links, run_world
 from sim.world import World
+from tests.support.net import LOOPBACK, free_port, wait_for
 from tests.unit.mavlink_helpers import command_long, item_message
-from tests.unit.net_helpers import LOOPBACK, free_port, wait_for
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 PAPER = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
