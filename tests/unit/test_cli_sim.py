@@ -1,7 +1,6 @@
 """`mission-sim run` as a process: exit codes, errors, status, clean stop on Ctrl-C and SIGTERM."""
 
 import copy
-import json
 import signal
 import subprocess
 import sys
@@ -10,6 +9,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+import tomli_w
 import zenoh
 
 from protocol import keys
@@ -28,16 +28,12 @@ def write_scenario(directory: Path, change=lambda data: None) -> Path:
     for vessel in data["vessels"]:
         vessel["mavlink"] = f"udpin:{LOOPBACK}:{free_port(kind=2)}"
     change(data)
-    lines = []
-    for table in ("datum", "noise", "planner"):
-        lines.append(f"[{table}]")
-        lines += [f"{key} = {json.dumps(value)}" for key, value in data[table].items()]
-    for table in ("targets", "vessels"):
-        for row in data[table]:
-            lines.append(f"[[{table}]]")
-            lines += [f"{key} = {json.dumps(value)}" for key, value in row.items()]
     path = directory / "scenario.toml"
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text(
+        tomli_w.dumps(
+            {table: data[table] for table in ("datum", "noise", "planner", "targets", "vessels")}
+        )
+    )
     return path
 
 

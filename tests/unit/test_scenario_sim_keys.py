@@ -6,6 +6,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+import tomli_w
 
 from protocol.scenario import ScenarioError, load_scenario, parse_scenario, read_signing_key
 from protocol.zenoh_config import zenoh_config
@@ -15,16 +16,10 @@ BASE = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
 
 
 def write_scenario(directory: Path, data: dict) -> Path:
-    lines = []
-    for table in ("datum", "noise"):
-        lines.append(f"[{table}]")
-        lines += [f"{key} = {json.dumps(value)}" for key, value in data[table].items()]
-    for table in ("targets", "vessels"):
-        for row in data[table]:
-            lines.append(f"[[{table}]]")
-            lines += [f"{key} = {json.dumps(value)}" for key, value in row.items()]
     path = directory / "scenario.toml"
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text(
+        tomli_w.dumps({table: data[table] for table in ("datum", "noise", "targets", "vessels")})
+    )
     return path
 
 
