@@ -20,7 +20,14 @@ import shapely
 from shapely.geometry import Polygon
 from shapely.geometry.polygon import orient
 
-__all__ = ["Constraints", "inside_area", "sample_in_area", "signed_distance", "violation"]
+__all__ = [
+    "Constraints",
+    "area_constraint",
+    "inside_area",
+    "sample_in_area",
+    "signed_distance",
+    "violation",
+]
 
 
 @dataclass(frozen=True)
@@ -65,19 +72,7 @@ class Constraints:
         """SLSQP inequality constraints over the flattened formation x = P.ravel()."""
         result: list[dict[str, Any]] = []
         if self.area is not None:
-            if self.convex:
-                result.append(_convex_area_constraint(self.area, n_vessels))
-            else:
-                area = self.area
-                result.append(
-                    {
-                        "type": "ineq",
-                        "fun": lambda x: signed_distance(x.reshape(-1, 2), area)[0],
-                        "jac": lambda x: _block_jacobian(
-                            signed_distance(x.reshape(-1, 2), area)[1]
-                        ),
-                    }
-                )
+            result.append(area_constraint(self.area, n_vessels, convex=self.convex))
         if self.min_separation > 0.0 and n_vessels > 1:
             result.append(_separation_constraint(self.min_separation, n_vessels))
         return result
@@ -89,17 +84,33 @@ def _edges(area: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return start, end
 
 
-def _convex_area_constraint(area: np.ndarray, n_vessels: int) -> dict[str, Any]:
+def area_constraint(
+    area: np.ndarray, n_points: int, *, convex: bool, slack_m: np.ndarray | None = None
+) -> dict[str, Any]:
+    """SLSQP constraint keeping every point of x = points.ravel() (``n_points``, 2) in ``area``.
+
+    Convex: one linear row per point and edge, the distance to the edge's line (positive inside);
+    otherwise one row per point, its signed distance to the boundary. ``slack_m`` (n_points,)
+    lets each point be that far outside (metres; a vessel that starts outside the area).
+    """
+    slack = np.zeros(n_points) if slack_m is None else np.asarray(slack_m, dtype=float)
+    if not convex:
+        return {
+            "type": "ineq",
+            "fun": lambda x: signed_distance(x.reshape(-1, 2), area)[0] + slack,
+            "jac": lambda x: _block_jacobian(signed_distance(x.reshape(-1, 2), area)[1]),
+        }
     start, end = _edges(area)
     direction = end - start
     length = np.linalg.norm(direction, axis=1)
     inward = np.stack([-direction[:, 1], direction[:, 0]], axis=1) / length[:, None]
     offset = np.einsum("kj,kj->k", inward, start)
-    # Row (i, k): inward_k . p_i - offset_k >= 0.
-    jac = np.kron(np.eye(n_vessels), inward)
+    # Row (i, k): inward_k . p_i - offset_k + slack_i >= 0.
+    jac = np.kron(np.eye(n_points), inward)
+    row_slack = np.repeat(slack, len(offset))
     return {
         "type": "ineq",
-        "fun": lambda x: (x.reshape(-1, 2) @ inward.T - offset).ravel(),
+        "fun": lambda x: (x.reshape(-1, 2) @ inward.T - offset).ravel() + row_slack,
         "jac": lambda x: jac,
     }
 

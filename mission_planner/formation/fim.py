@@ -79,12 +79,15 @@ def fim_components(
 def outer_sums(
     geometry: PairGeometry, scale: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(a, b, e), each (m,): sum_i scale_ij u_ij u_ij^T, the FIM when scale = c(r) / r^2."""
+    """(a, b, e), each (..., m): sum_i scale_ij u_ij u_ij^T, the FIM when scale = c(r) / r^2.
+
+    ``geometry.u`` may carry leading dimensions (..., n, m, 2), e.g. the steps of a horizon plan.
+    """
     ux, uy = geometry.u[..., 0], geometry.u[..., 1]
     sx = scale * ux
-    a = np.einsum("ij,ij->j", sx, ux)
-    b = np.einsum("ij,ij->j", sx, uy)
-    e = np.einsum("ij,ij->j", scale * uy, uy)
+    a = np.einsum("...ij,...ij->...j", sx, ux)
+    b = np.einsum("...ij,...ij->...j", sx, uy)
+    e = np.einsum("...ij,...ij->...j", scale * uy, uy)
     return a, b, e
 
 

@@ -24,10 +24,17 @@ from typing import Literal
 
 import numpy as np
 
-from mission_planner.formation.fim import outer_sums, pair_geometry, singular
+from mission_planner.formation.fim import PairGeometry, outer_sums, pair_geometry, singular
 from mission_planner.formation.noise import NoiseModel, information_weight
 
-__all__ = ["CRITERIA", "Criterion", "evaluate", "objective_and_gradient"]
+__all__ = [
+    "CRITERIA",
+    "Criterion",
+    "criterion_terms",
+    "evaluate",
+    "information_gradient",
+    "objective_and_gradient",
+]
 
 Criterion = Literal["D", "A", "E"]
 CRITERIA: tuple[str, ...] = ("D", "A", "E")
@@ -44,10 +51,11 @@ def _weights(weights: np.ndarray | None, m: int) -> np.ndarray:
     return w
 
 
-def _criterion_terms(
+def criterion_terms(
     a: np.ndarray, b: np.ndarray, e: np.ndarray, w: np.ndarray, criterion: str
 ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """F and its partials (dF/da, dF/db, dF/de) per target; also the singular mask."""
+    """F and its partials (dF/da, dF/db, dF/de) per information matrix [[a, b], [b, e]]; also the
+    singular mask. ``a``, ``b``, ``e`` and the weights ``w`` broadcast together; F sums them all."""
     bad = singular(a, b, e)
     det = np.where(bad, 1.0, a * e - b * b)
     if criterion == "D":
@@ -121,19 +129,37 @@ def objective_and_gradient(
     u, r = geometry.u, geometry.r
     w = _weights(weights, u.shape[1])
     c, dc = information_weight(r, noise, full_gaussian=full_gaussian, max_range=max_range)
-    inv_r2 = 1.0 / (r * r)
-    ux, uy = u[..., 0], u[..., 1]
-    scale = c * inv_r2
-    a, b, e = outer_sums(geometry, scale)
-    value, fa, fb, fe, _ = _criterion_terms(a, b, e, w, criterion)
+    a, b, e = outer_sums(geometry, c / (r * r))
+    value, fa, fb, fe, _ = criterion_terms(a, b, e, w, criterion)
     if not gradient:
         return value, np.zeros_like(u[:, 0, :])
-    # W u with W = [[fa, fb/2], [fb/2, fe]] per target; k = u^T W u.
+    return value, information_gradient(geometry, c, dc, fa, fb, fe)
+
+
+def information_gradient(
+    geometry: PairGeometry,
+    c: np.ndarray,
+    dc: np.ndarray,
+    fa: np.ndarray,
+    fb: np.ndarray,
+    fe: np.ndarray,
+) -> np.ndarray:
+    """d/dp_i of sum_j tr(W_j FIM_j), shape (..., n, 2), for fixed W_j = [[fa, fb/2], [fb/2, fe]].
+
+    FIM_j = sum_i c(r_ij) u_ij u_ij^T / r_ij^2 (:func:`fim_components`); ``c``, ``dc`` = c(r),
+    c'(r) of every pair (..., n, m) and the W entries broadcast against them. Per pair (module
+    docstring): dh/dp = -[(c'/r^3 - 2 c/r^4) (u^T W u) u + (c/r^2) 2 W u].
+    """
+    u, r = geometry.u, geometry.r
+    ux, uy = u[..., 0], u[..., 1]
+    inv_r2 = 1.0 / (r * r)
+    scale = c * inv_r2
+    # W u and k = u^T W u
     wux = fa * ux + 0.5 * fb * uy
     wuy = 0.5 * fb * ux + fe * uy
     k = ux * wux + uy * wuy
     radial = (dc / r - 2.0 * c * inv_r2) * inv_r2 * k
-    grad = np.empty((u.shape[0], 2))
-    grad[:, 0] = -np.einsum("ij->i", radial * ux + 2.0 * scale * wux)
-    grad[:, 1] = -np.einsum("ij->i", radial * uy + 2.0 * scale * wuy)
-    return value, grad
+    grad = np.empty((*r.shape[:-1], 2))
+    grad[..., 0] = -np.einsum("...ij->...i", radial * ux + 2.0 * scale * wux)
+    grad[..., 1] = -np.einsum("...ij->...i", radial * uy + 2.0 * scale * wuy)
+    return grad
