@@ -104,7 +104,7 @@ class HorizonResult:
     message : str
         Why the solver stopped.
     warm_started : bool
-        True if the start was the previous plan.
+        True if the first start was the previous plan (or ``initial_paths``).
     n_evaluations, n_iterations : int
         Objective evaluations and solver iterations spent.
     elapsed_s : float
@@ -244,6 +244,7 @@ def optimize_horizon(
     min_separation: float = 0.0,
     warm_start: HorizonResult | None = None,
     warm_start_age_s: float | None = None,
+    initial_paths: np.ndarray | None = None,
     starts: int = 1,
     max_iter: int = 200,
     tol: float = 1e-8,
@@ -300,8 +301,10 @@ def optimize_horizon(
         The previous plan: the start is its paths moved on by ``warm_start_age_s``.
     warm_start_age_s : float, optional
         Seconds since ``warm_start`` was planned; one of its steps by default.
+    initial_paths : (n, K, 2) array, optional
+        A start of your own instead: every vessel's positions at steps 1..K, ENU metres.
     starts : int
-        Local solves: from the warm start (if given), the cold start, then from the best plan so
+        Local solves: from the warm start or ``initial_paths`` (if given), the cold start, then from the best plan so
         far with every path moved by a random walk (basin hopping); the best feasible plan is kept.
     max_iter : int
         Iteration cap of each local solve.
@@ -396,9 +399,20 @@ def optimize_horizon(
     problem = _Problem(start, tracks, depth, cov, noise, options)
     hold = np.broadcast_to(start, (steps, n, 2))
     start_objective = problem.value_and_grad(hold, gradient=False)[0]
+    first_guess = None
+    if warm_start is not None and initial_paths is not None:
+        raise FormationError("give warm_start or initial_paths, not both")
     if warm_start is not None:
         age_s = warm_start.step_s if warm_start_age_s is None else warm_start_age_s
         _check_positive(age_s, "warm_start_age_s", allow_zero=True)
+        first_guess = _shifted(warm_start, times + age_s, n)
+    elif initial_paths is not None:
+        given = _check_array(initial_paths, "initial_paths", f"({n}, {steps}, 2)", None)
+        if given.shape != (n, steps, 2):
+            raise FormationError(
+                f"initial_paths must have shape ({n}, {steps}, 2), got {given.shape}"
+            )
+        first_guess = np.swapaxes(given, 0, 1)
     # Every matrix here is tiny: a second BLAS thread only spins against the first on a busy
     # 2-core machine (solves 4-8x slower, measured with bench/horizon.py).
     rng = np.random.default_rng(seed)
@@ -406,14 +420,16 @@ def optimize_horizon(
     iterations = 0
     with _blas_threads().limit(limits=1, user_api="blas"):
         for index in range(starts):
-            if index == 0 and warm_start is not None:
-                guess = _shifted(warm_start, times + age_s, n)
-            elif index == int(warm_start is not None):
-                guess = _cold_start(problem, limits, w, area, min_separation, seed)
+            if index == 0 and first_guess is not None:
+                guess = _within_reach(start, first_guess, limits.reach_m)
             else:
-                assert best is not None
-                guess = _hop(best[1], limits.reach_m, rng)
-            guess = _within_reach(start, guess, limits.reach_m)
+                if index == int(first_guess is not None):
+                    goal = _cold_start(problem, limits, w, area, min_separation, seed)
+                else:
+                    assert best is not None
+                    goal = _hop(best[1], limits.reach_m, rng)
+                # Walked at 90 % of top speed, so that the speed rows do not all start active.
+                guess = _within_reach(start, goal, 0.9 * limits.reach_m)
             found_paths, found = _solve(
                 problem, guess, limits, max_iter=max_iter, tol=tol, gradient=gradient
             )
@@ -453,7 +469,7 @@ def optimize_horizon(
         max_turn_deg=float(np.max(turns, initial=0.0)),
         success=bool(best[2].success and np.isfinite(objective) and worst <= _FEASIBILITY_TOL_M),
         message=str(best[2].message),
-        warm_started=warm_start is not None,
+        warm_started=first_guess is not None,
         n_evaluations=problem.evaluations,
         n_iterations=iterations,
         elapsed_s=time.perf_counter() - started,

@@ -10,10 +10,15 @@ g(x) >= 0 with its Jacobian, in the form ``scipy.optimize.minimize(method="SLSQP
   heading before the first leg) at most omega_i T apart, d.d' - cos(omega_i T) |d| |d'| >= 0,
   scaled by (v_i T)^2; a vessel that holds still may turn freely;
 - area: every planned position inside the polygon; a vessel that starts outside may be outside at
-  step k by what it cannot have covered yet, max(0, D_i - k v_i T), D_i its distance outside now;
+  step k by max(0, D_i - a k v_i T), D_i its distance outside now: it heads in at a = 80 % of its
+  top speed at least (at top speed exactly the area and speed rows would meet head-on, leaving the
+  solver no room);
 - separation: every pair at least s apart at each step, (|p_i - p_l|^2 - s_k^2) / s >= 0, with
-  s_k = min(s, |p_i(0) - p_l(0)| + (v_i + v_l) k T) for vessels that start closer; pairs that
-  cannot come within s during the horizon are left out.
+  s_k = min(s, |p_i(0) - p_l(0)| + b min(v_i, v_l) k T), b = 0.5, for vessels that start closer
+  (several pairs may have to open at once); pairs that cannot come within s during the horizon
+  are left out.
+
+A vessel that stops may turn freely (a pivot turn): the turn rate binds between legs that move.
 """
 
 from __future__ import annotations
@@ -29,7 +34,14 @@ from mission_planner.formation.constraints import (
     signed_distance,
 )
 
-__all__ = ["PathLimits"]
+__all__ = ["ENTRY_SPEED_FRACTION", "SEPARATION_OPENING_FRACTION", "PathLimits"]
+
+ENTRY_SPEED_FRACTION = 0.8
+"""The least fraction of its top speed at which a vessel outside the area must head into it."""
+
+SEPARATION_OPENING_FRACTION = 0.5
+"""The least rate at which two vessels that start too close must open their gap: this fraction of
+the slower one's top speed (several pairs may have to open at once)."""
 
 
 def _legs(start: np.ndarray, paths: np.ndarray) -> np.ndarray:
@@ -53,6 +65,10 @@ class PathLimits:
     def reach_m(self) -> np.ndarray:
         """v_i T: the farthest each vessel goes in one step, metres (n,)."""
         return self.max_speed * self.step_s
+
+    @property
+    def _entry_m(self) -> np.ndarray:
+        return ENTRY_SPEED_FRACTION * self.reach_m
 
     def _turn_cosine(self) -> np.ndarray | None:
         """cos(omega_i T) per vessel (n,), or None when no vessel's turn rate binds in a step."""
@@ -82,7 +98,7 @@ class PathLimits:
         if area is not None:
             outside = np.maximum(-signed_distance(start, area)[0], 0.0)
             k = np.arange(1, steps + 1)[:, None]
-            slack = np.maximum(outside[None, :] - k * self.reach_m[None, :], 0.0)
+            slack = np.maximum(outside[None, :] - k * self._entry_m[None, :], 0.0)
             result.append(
                 area_constraint(
                     area, steps * n, convex=self.constraints.convex, slack_m=slack.ravel()
@@ -171,11 +187,13 @@ class PathLimits:
             return None
         first, second = np.triu_indices(n, k=1)
         gap = np.linalg.norm(start[first] - start[second], axis=1)
-        closing = self.reach_m[first] + self.reach_m[second]
-        near = gap - steps * closing < separation
+        near = gap - steps * (self.reach_m[first] + self.reach_m[second]) < separation
         if not near.any():
             return None
-        first, second, gap, closing = first[near], second[near], gap[near], closing[near]
+        first, second, gap = first[near], second[near], gap[near]
+        closing = SEPARATION_OPENING_FRACTION * np.minimum(
+            self.reach_m[first], self.reach_m[second]
+        )
         k = np.arange(1, steps + 1)[:, None]
         required = np.minimum(separation, gap[None, :] + k * closing[None, :])
         return first, second, required
@@ -221,7 +239,7 @@ class PathLimits:
         if area is not None:
             outside = np.maximum(-signed_distance(start, area)[0], 0.0)
             k = np.arange(1, steps + 1)[:, None]
-            allowed = np.maximum(outside[None, :] - k * self.reach_m[None, :], 0.0)
+            allowed = np.maximum(outside[None, :] - k * self._entry_m[None, :], 0.0)
             distance = signed_distance(paths.reshape(-1, 2), area)[0].reshape(steps, n)
             worst = max(worst, float(np.max(-distance - allowed, initial=0.0)))
         found = self._separation_pairs(start, steps)
