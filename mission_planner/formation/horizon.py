@@ -145,7 +145,7 @@ class _Problem:
     depth: np.ndarray
     covariance: np.ndarray  # (m, 4, 4)
     noise: NoiseModel
-    options: dict
+    options: dict[str, Any]
     scale: float = 1.0
     length_m: float = 1.0
     evaluations: int = 0
@@ -184,8 +184,10 @@ def _check_positive(value: float | None, name: str, *, allow_zero: bool = False)
 
 
 def _per_vessel(value: object, name: str, n: int) -> np.ndarray:
-    array = np.broadcast_to(_check_array(value, name, "(n,)", None), (n,)).astype(float)
-    return array
+    array = _check_array(value, name, "(n,)", None)
+    if array.size not in (1, n) or array.ndim > 1:
+        raise FormationError(f"{name} must be one number or {n}, one per vessel")
+    return np.broadcast_to(array.reshape(-1), (n,)).astype(float)
 
 
 def _target_states(
