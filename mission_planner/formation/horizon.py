@@ -26,12 +26,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from functools import cache
 from typing import Any, Literal
 
 import numpy as np
 from scipy.optimize import OptimizeResult, minimize
-from threadpoolctl import ThreadpoolController
 
 from mission_planner.formation.constraints import Constraints
 from mission_planner.formation.noise import NoiseModel
@@ -48,6 +46,7 @@ from mission_planner.formation.pcrlb import (
     position_bounds,
     predict_states,
 )
+from mission_planner.formation.threads import single_blas_thread
 
 __all__ = ["DEFAULT_VELOCITY_STD", "GRADIENTS", "HorizonResult", "optimize_horizon"]
 
@@ -65,11 +64,6 @@ _SCREEN_MARGIN_STEPS = (
     2.0  # placement rows given to SLSQP: within this many steps' reach of binding
 )
 _SCREEN_ROUNDS = 4
-
-
-@cache
-def _blas_threads() -> ThreadpoolController:
-    return ThreadpoolController()
 
 
 @dataclass(frozen=True)
@@ -415,12 +409,10 @@ def optimize_horizon(
                 f"initial_paths must have shape ({n}, {steps}, 2), got {given.shape}"
             )
         first_guess = np.swapaxes(given, 0, 1)
-    # Every matrix here is tiny: a second BLAS thread only spins against the first on a busy
-    # 2-core machine (solves 4-8x slower, measured with bench/horizon.py).
     rng = np.random.default_rng(seed)
     best: tuple[tuple[float, float], np.ndarray, OptimizeResult] | None = None
     iterations = 0
-    with _blas_threads().limit(limits=1, user_api="blas"):
+    with single_blas_thread():
         for index in range(starts):
             if index == 0 and first_guess is not None:
                 guess = _within_reach(start, first_guess, limits.reach_m)

@@ -33,6 +33,7 @@ from mission_planner.formation.constraints import Constraints, sample_in_area, v
 from mission_planner.formation.fim import crlb_rmse
 from mission_planner.formation.noise import NoiseModel, information_weight
 from mission_planner.formation.objective import CRITERIA, Criterion, objective_and_gradient
+from mission_planner.formation.threads import single_blas_thread
 
 __all__ = ["METHODS", "FormationError", "FormationResult", "optimal_radius", "optimize_formation"]
 
@@ -304,15 +305,16 @@ def optimize_formation(
         constraints=constraints,
     )
     start_objective = problem.value(vessels)
-    if method == "paper":
-        formation, iterations, message, reached = _optimize_paper(
-            problem, vessels, mu=mu, max_iter=max_iter or 100_000
-        )
-        n_starts = 1
-    else:
-        formation, iterations, message, reached, n_starts = _optimize_global(
-            problem, vessels, starts=starts, hops=hops, seed=seed, max_iter=max_iter or 2000
-        )
+    with single_blas_thread():
+        if method == "paper":
+            formation, iterations, message, reached = _optimize_paper(
+                problem, vessels, mu=mu, max_iter=max_iter or 100_000
+            )
+            n_starts = 1
+        else:
+            formation, iterations, message, reached, n_starts = _optimize_global(
+                problem, vessels, starts=starts, hops=hops, seed=seed, max_iter=max_iter or 2000
+            )
     slots, travel = assign_slots(vessels, formation)
     objective = problem.value(slots)
     worst = violation(slots, constraints)
