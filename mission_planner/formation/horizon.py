@@ -25,6 +25,7 @@ docs/math.md, "The horizon objective", "The horizon constraints", "The horizon s
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -159,6 +160,10 @@ class _Problem:
             gradient=gradient,
             **self.options,
         )
+
+    def negative_value(self, x: np.ndarray) -> float:
+        """-Phi / scale alone (for finite differences)."""
+        return self.negative(x, gradient=False)[0]
 
     def negative(self, x: np.ndarray, gradient: bool = True) -> tuple[float, np.ndarray]:
         """-Phi / scale and its gradient at x = paths.ravel() / length_m."""
@@ -500,10 +505,10 @@ def _solve(
     y = guess.ravel() / problem.length_m
     chosen = [c["fun"](y) < margin for c in placement]
     iterations = 0
-    if gradient == "adjoint":
-        fun, jac = problem.negative, True
-    else:
-        fun, jac = (lambda y: problem.negative(y, gradient=False)[0]), "2-point"
+    fun: Callable[[np.ndarray], Any] = problem.negative
+    jac: bool | str = True
+    if gradient == "finite-difference":
+        fun, jac = problem.negative_value, "2-point"
     for _ in range(_SCREEN_ROUNDS):
         found = minimize(
             fun,
