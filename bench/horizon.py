@@ -75,8 +75,8 @@ def replans(
     return times, cold, results, first, inputs
 
 
-def finite_difference_replan(inputs: tuple, repeats: int) -> tuple[list[float], HorizonResult]:
-    """The last warm re-plan again, its gradient by finite differences."""
+def same_replan(inputs: tuple, repeats: int, gradient: str) -> tuple[list[float], HorizonResult]:
+    """The last warm re-plan again, ``repeats`` times, with ``gradient``."""
     vessels, targets, covariance, previous = inputs
     times = []
     for _ in range(repeats):
@@ -88,7 +88,7 @@ def finite_difference_replan(inputs: tuple, repeats: int) -> tuple[list[float], 
             DEPTH_M,
             NoiseModel(0.1, 0.05, 1.0),
             warm_start=previous,
-            gradient="finite-difference",
+            gradient=gradient,
             **OPTIONS,
         )
         times.append(time.perf_counter() - started)
@@ -114,14 +114,15 @@ def run(n_vessels: int, n_targets: int, rounds: int, fd_repeats: int, target_s: 
         f"  warm re-plans     : {spread(warm)}  iterations median {statistics.median(iterations)}"
         f", all feasible {all(r.max_violation <= 1e-3 for r in results)}"
     )
-    fd_times, fd_result = finite_difference_replan(inputs, fd_repeats)
-    last = results[-1]
-    print(f"  finite differences: {spread(fd_times)}  ({fd_result.n_iterations} iterations)")
-    ratio = statistics.median(fd_times) / warm[-1]
+    adjoint_times, last = same_replan(inputs, max(fd_repeats, 5), "adjoint")
+    fd_times, fd_result = same_replan(inputs, fd_repeats, "finite-difference")
+    print(f"  last re-plan again: {spread(adjoint_times)}  Phi {last.objective:.4f}")
     print(
-        f"  last re-plan      : adjoint {warm[-1] * 1e3:.1f} ms, Phi {last.objective:.4f}; "
-        f"finite differences Phi {fd_result.objective:.4f}; speed-up {ratio:.1f}x"
+        f"  finite differences: {spread(fd_times)}  Phi {fd_result.objective:.4f} "
+        f"({fd_result.n_iterations} iterations against {last.n_iterations})"
     )
+    ratio = statistics.median(fd_times) / statistics.median(adjoint_times)
+    print(f"  speed-up          : {ratio:.1f}x (medians, the same re-plan)")
     median = statistics.median(warm)
     verdict = "OK" if median < target_s else "MISSED"
     print(f"  target            : warm median < {target_s * 1e3:.0f} ms: {verdict}")
