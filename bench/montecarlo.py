@@ -28,6 +28,7 @@ from filterpy.kalman import ExtendedKalmanFilter  # noqa: E402
 
 from protocol.noise import range_std  # noqa: E402
 from protocol.scenario import load_scenario  # noqa: E402
+from protocol.scenarios import scenario_dir  # noqa: E402
 from sim.ekf import multilaterate, process_noise_matrix  # noqa: E402
 from sim.montecarlo import Formation, Study, run_formation, study_from_scenario  # noqa: E402
 
@@ -87,7 +88,7 @@ def baseline(study: Study, vessels: np.ndarray, runs: int) -> np.ndarray:
 
 
 def main() -> None:
-    scenario = load_scenario("scenarios/paper-multi.toml")
+    scenario = load_scenario(scenario_dir() / "paper-multi.toml")
     study = study_from_scenario(scenario, runs=RUNS, duration_s=DURATION_S, seed=0)
     n, m, steps = len(TABLE_2), len(study.target_ids), len(study.times_s)
     print(

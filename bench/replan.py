@@ -1,7 +1,7 @@
 """Replan latency: from a drift-triggering estimate to every vessel's MISSION_ACK.
 
 `mission-planner serve` as a process, 3 scripted ArduPilot-like vessels on UDP loopback, the
-planner table of configs/paper-multi-planner.toml (area, 8 starts); the estimates come over zenoh.
+planner table of mission_planner/configs/paper-multi-planner.toml (area, 8 starts); the estimates come over zenoh.
 Each round moves one target far enough that drift triggers, and times from just before the
 estimates are put on the bus to the last vessel's MISSION_ACK of the new mission. Printed beside a
 baseline measured in the same run: the bare uploads (the same three missions sent by the

@@ -35,10 +35,11 @@ import zenoh  # noqa: E402
 from protocol import keys  # noqa: E402
 from protocol.messages import SimClock, decode  # noqa: E402
 from protocol.scenario import load_scenario  # noqa: E402
+from protocol.scenarios import scenario_dir  # noqa: E402
 from protocol.zenoh_config import zenoh_config  # noqa: E402
 from sim.world import World  # noqa: E402
 
-SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "fleet-10x10.toml"
+SCENARIO = scenario_dir() / "fleet-10x10.toml"
 DURATION_S = 1000.0
 TARGET_WALL_S = 10.0
 

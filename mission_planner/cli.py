@@ -18,7 +18,8 @@ import numpy as np
 import typer
 from rich.console import Console
 
-from protocol.scenario import ScenarioError, load_scenario
+from protocol.scenario import ScenarioError
+from protocol.scenarios import load_named_scenario
 
 if TYPE_CHECKING:
     from mission_planner.demo import DemoRecorder, DemoSummary
@@ -34,10 +35,26 @@ app = typer.Typer(
 )
 
 BAD_INPUT = 2
+CONFIG_PACKAGE = "mission_planner.configs"
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        typer.echo(f"mission-planner {version('auvloc')}")
+        raise typer.Exit()
 
 
 @app.callback()
-def _root() -> None:
+def _root(
+    _version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
     """Place surface vessels where acoustic ranging locates the AUVs best, and send them there."""
 
 
@@ -56,7 +73,12 @@ def fail(message: str, code: int = BAD_INPUT) -> typer.Exit:
 
 @app.command("plan")
 def plan_command(
-    scenario_path: Annotated[Path, typer.Argument(metavar="SCENARIO", help="Scenario TOML file.")],
+    scenario_arg: Annotated[
+        str,
+        typer.Argument(
+            metavar="SCENARIO", help="Scenario TOML file, or a built-in name (see `scenarios`)."
+        ),
+    ],
     method: Annotated[
         MethodChoice | None,
         typer.Option("--method", help="Override the scenario's [planner] method."),
@@ -82,7 +104,7 @@ def plan_command(
     from protocol.geo import enu2geodetic
 
     try:
-        scenario = load_scenario(scenario_path)
+        scenario_path, scenario = load_named_scenario(scenario_arg)
     except ScenarioError as exc:
         raise fail(str(exc)) from None
     for directory, option in ((qgc_dir, "--qgc-dir"), (wpl_dir, "--wpl-dir")):
@@ -188,6 +210,68 @@ def _print_plan(
         console.print(f"wrote {path}")
 
 
+scenarios_app = typer.Typer(
+    help="The built-in scenarios and planner configs: list them, or write one out.",
+    no_args_is_help=False,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(scenarios_app, name="scenarios")
+
+
+@scenarios_app.callback(invoke_without_command=True)
+def scenarios_command(context: typer.Context) -> None:
+    """List the built-in scenarios and planner configs (every command takes their names)."""
+    if context.invoked_subcommand is not None:
+        return
+    from rich.table import Table
+
+    from protocol.scenarios import builtin_files
+
+    table = Table(title="Built-in scenarios", title_justify="left")
+    for column in ("name", "vessels", "targets", "about"):
+        table.add_column(column, justify="right" if column in ("vessels", "targets") else "left")
+    for builtin in builtin_files():
+        _, scenario = load_named_scenario(builtin.path)
+        table.add_row(
+            builtin.name, str(len(scenario.vessels)), str(len(scenario.targets)), builtin.summary
+        )
+    configs = Table(title="Built-in planner configs (serve --config NAME)", title_justify="left")
+    for column in ("name", "about"):
+        configs.add_column(column)
+    for builtin in builtin_files(CONFIG_PACKAGE):
+        configs.add_row(builtin.name, builtin.summary)
+    console = Console(highlight=False)
+    console.print(table)
+    console.print(configs)
+    console.print("mission-planner scenarios export NAME DIR writes one out to start from.")
+
+
+@scenarios_app.command("export")
+def scenarios_export_command(
+    name: Annotated[str, typer.Argument(metavar="NAME", help="A built-in scenario or config.")],
+    directory: Annotated[
+        Path, typer.Argument(metavar="DIR", help="Where to write NAME.toml (made if missing).")
+    ],
+) -> None:
+    """Write a built-in scenario or planner config to DIR/NAME.toml, never over an existing file."""
+    from protocol.scenarios import builtin_files
+
+    builtins = {b.name: b for b in builtin_files() + builtin_files(CONFIG_PACKAGE)}
+    builtin = builtins.get(name.removesuffix(".toml"))
+    if builtin is None:
+        raise fail(f"{name}: not a built-in scenario or config ({', '.join(builtins)})")
+    target = directory / builtin.path.name
+    if target.exists():
+        raise fail(f"{target}: exists already; remove it or choose another directory")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        target.write_text(builtin.path.read_text(encoding="utf-8"), encoding="utf-8")
+    except OSError as exc:
+        raise fail(f"cannot write {target}: {exc.strerror or exc}") from None
+    Console(stderr=True, highlight=False, soft_wrap=True).print(f"wrote {target}", markup=False)
+
+
 ConnectOption = Annotated[
     list[str] | None,
     typer.Option(
@@ -215,8 +299,13 @@ def _operator_session(connect: list[str] | None, listen: list[str] | None):
 
 @app.command("serve")
 def serve_command(
-    config_path: Annotated[
-        Path, typer.Option("--config", metavar="FILE", help="Planner config TOML file.")
+    config_arg: Annotated[
+        str,
+        typer.Option(
+            "--config",
+            metavar="FILE|NAME",
+            help="Planner config TOML file, or a built-in name (see `scenarios`).",
+        ),
     ],
     connect: ConnectOption = None,
     listen: ListenOption = None,
@@ -230,11 +319,11 @@ def serve_command(
 
     import zenoh
 
-    from mission_planner.service.config import ConfigError, load_config
+    from mission_planner.service.config import ConfigError
     from mission_planner.service.serve import configure_logging, serve
 
     try:
-        config = load_config(config_path)
+        config = _load_config(config_arg)
     except ConfigError as exc:
         raise fail(str(exc)) from None
     if log_format not in (None, "text", "json"):
@@ -247,6 +336,19 @@ def serve_command(
         serve(config, stop, listen=listen, connect=connect)
     except (OSError, ValueError, zenoh.ZError) as exc:
         raise fail(f"mission-planner serve: {exc}", 1) from None
+
+
+def _load_config(value: str):
+    """A --config argument: a file, or a built-in config whose relative paths (the plan log) are
+    taken from the current directory rather than from inside the installed package."""
+    from mission_planner.service.config import ConfigError, load_config, parse_config
+    from protocol.scenario import read_toml
+    from protocol.scenarios import resolve_builtin
+
+    path = resolve_builtin(value, CONFIG_PACKAGE)
+    if path == Path(value):
+        return load_config(path)
+    return parse_config(read_toml(path, ConfigError), source=str(path), base=Path.cwd())
 
 
 @app.command("status")
@@ -414,9 +516,12 @@ def upload_command(
 
 @app.command("demo")
 def demo_command(
-    scenario_path: Annotated[
-        Path, typer.Option("--scenario", metavar="FILE", help="Scenario TOML file.")
-    ] = Path("scenarios/paper-multi.toml"),
+    scenario_arg: Annotated[
+        str,
+        typer.Option(
+            "--scenario", metavar="FILE|NAME", help="Scenario TOML file, or a built-in name."
+        ),
+    ] = "paper-multi",
     speed: Annotated[
         str, typer.Option("--speed", metavar="K", help="Sim speed-up: a number, or max.")
     ] = "10",
@@ -440,7 +545,7 @@ def demo_command(
     from mission_planner.demo import DemoError, run_demo
 
     try:
-        load_scenario(scenario_path)
+        scenario_path, _ = load_named_scenario(scenario_arg)
     except ScenarioError as exc:
         raise fail(str(exc)) from None
     if speed != "max":

@@ -23,7 +23,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
-from protocol.scenario import Scenario, ScenarioError, load_scenario
+from protocol.scenario import Scenario, ScenarioError
+from protocol.scenarios import load_named_scenario
 from sim.montecarlo import (
     NEES_DOF,
     Comparison,
@@ -48,8 +49,23 @@ app = typer.Typer(
 )
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        typer.echo(f"mission-sim {version('auvloc')}")
+        raise typer.Exit()
+
+
 @app.callback()
-def _commands() -> None:
+def _commands(
+    _version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
     """Simulate surface vessels, acoustic ranging and the AUV tracker, with no hardware."""
 
 
@@ -57,6 +73,14 @@ def main() -> None:
     """Console-script entry point."""
     app()
 
+
+ScenarioArgument = Annotated[
+    str,
+    typer.Argument(
+        metavar="SCENARIO",
+        help="Scenario TOML file, or a built-in name (paper-single, paper-multi, fleet-10x10).",
+    ),
+]
 
 # --- mission-sim run ----------------------------------------------------------------------------
 # Exit codes: 0 success (also when stopped by Ctrl-C or SIGTERM), 1 a failure of the run itself (an
@@ -104,7 +128,7 @@ def _status_line(status: WorldStatus, speed: float | None) -> Text:
 
 @app.command("run")
 def run_command(
-    scenario_path: Annotated[Path, typer.Argument(metavar="SCENARIO", help="Scenario TOML file.")],
+    scenario_arg: ScenarioArgument,
     speed: Annotated[
         str,
         typer.Option(
@@ -139,7 +163,7 @@ def run_command(
 
     pace = _parse_speed(speed)
     try:
-        scenario = load_scenario(scenario_path)
+        _, scenario = load_named_scenario(scenario_arg)
     except ScenarioError as exc:
         raise _fail(str(exc)) from None
     mode = scenario.zenoh.mode
@@ -402,7 +426,7 @@ def _run_with_progress(study: Study, formations: list[Formation]) -> list[Format
 
 @app.command("montecarlo")
 def montecarlo(
-    scenario_path: Annotated[Path, typer.Argument(metavar="SCENARIO", help="Scenario TOML file.")],
+    scenario_arg: ScenarioArgument,
     runs: Annotated[int, typer.Option(min=1, help="Monte Carlo runs per formation.")] = 200,
     duration: Annotated[
         float, typer.Option(help="Seconds of ranging per run: pings every sim.ping_interval.")
@@ -430,7 +454,7 @@ def montecarlo(
     """
     started = time.perf_counter()
     try:
-        scenario = load_scenario(scenario_path)
+        scenario_path, scenario = load_named_scenario(scenario_arg)
         study = study_from_scenario(
             scenario, runs=runs, duration_s=duration, seed=seed, source=str(scenario_path)
         )

@@ -14,12 +14,12 @@ import pytest
 import tomli_w
 
 from mission_planner.demo import free_port, run_demo
+from protocol.scenarios import scenario_dir
 from tests.support.hosts import LossyUdpProxy
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(300)]
 
-ROOT = Path(__file__).resolve().parents[2]
-PAPER_MULTI = ROOT / "scenarios" / "paper-multi.toml"
+PAPER_MULTI = scenario_dir() / "paper-multi.toml"
 
 
 def scenario_copy(path: Path, *, ports: dict[str, int] | None = None, **tables) -> Path:

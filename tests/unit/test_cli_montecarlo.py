@@ -10,9 +10,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from protocol.scenarios import scenario_dir
 from sim.cli import app
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS = scenario_dir()
 MULTI = SCENARIOS / "paper-multi.toml"
 TABLE_2 = [[-2.18, -67.65], [50.46, 34.82], [52.13, -33.19]]
 FORMATION_KEYS = {"name", "objective", "mean_error", "rmse", "crlb_rmse", "nees", "nees_bounds"}

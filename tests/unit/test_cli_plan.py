@@ -3,7 +3,6 @@
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,8 +11,9 @@ from typer.testing import CliRunner
 from mission_planner.cli import app
 from protocol.geo import Datum, enu2geodetic
 from protocol.missions import read_qgc_plan, read_wpl
+from protocol.scenarios import scenario_dir
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS = scenario_dir()
 MULTI = (SCENARIOS / "paper-multi.toml").read_text()
 
 

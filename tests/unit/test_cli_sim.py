@@ -14,10 +14,11 @@ import zenoh
 
 from protocol import keys
 from protocol.messages import SimClock, decode
+from protocol.scenarios import scenario_dir
 from protocol.zenoh_config import zenoh_config
 from tests.support.net import LOOPBACK, free_port, wait_for
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS = scenario_dir()
 MISSION_SIM = str(Path(sys.executable).parent / "mission-sim")
 
 

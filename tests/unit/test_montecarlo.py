@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +10,7 @@ from shapely.geometry import Point, Polygon
 
 from protocol.noise import NoiseModel, range_std
 from protocol.scenario import ScenarioError, load_scenario, parse_scenario
+from protocol.scenarios import scenario_dir
 from sim.montecarlo import (
     Formation,
     Study,
@@ -23,7 +23,7 @@ from sim.montecarlo import (
     study_from_scenario,
 )
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS = scenario_dir()
 TABLE_2 = np.array([[-2.18, -67.65], [50.46, 34.82], [52.13, -33.19]])
 SKEWED = np.array([[-120.0, 40.0], [-60.0, 110.0], [90.0, -130.0], [20.0, 20.0]])
 

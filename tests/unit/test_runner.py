@@ -5,7 +5,6 @@ import json
 import os
 import threading
 import tomllib
-from pathlib import Path
 
 import pytest
 import zenoh
@@ -17,6 +16,7 @@ from protocol.geo import enu2geodetic
 from protocol.messages import encode
 from protocol.missions import MissionItem, slot_mission
 from protocol.scenario import parse_scenario
+from protocol.scenarios import scenario_dir
 from protocol.zenoh_config import zenoh_config
 from sim.links import PymavlinkLink, ZenohMavlinkLink, enable_signing
 from sim.runner import RunOptions, Wakeup, ZenohPublisher, open_links, run_world
@@ -24,7 +24,7 @@ from sim.world import World
 from tests.support.net import LOOPBACK, free_port, wait_for
 from tests.unit.mavlink_helpers import command_long, item_message
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS = scenario_dir()
 PAPER = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
 NAMESPACE = "test"
 

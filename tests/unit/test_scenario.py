@@ -2,13 +2,13 @@
 
 import copy
 import tomllib
-from pathlib import Path
 
 import pytest
 
 from protocol.scenario import ScenarioError, load_scenario, parse_scenario
+from protocol.scenarios import scenario_dir
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS = scenario_dir()
 BASE = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
 
 

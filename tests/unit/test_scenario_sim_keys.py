@@ -9,9 +9,10 @@ import pytest
 import tomli_w
 
 from protocol.scenario import ScenarioError, load_scenario, parse_scenario, read_signing_key
+from protocol.scenarios import scenario_dir
 from protocol.zenoh_config import zenoh_config
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS = scenario_dir()
 BASE = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
 
 

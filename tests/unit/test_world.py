@@ -2,7 +2,6 @@
 
 import copy
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,9 +9,10 @@ import pytest
 from protocol.messages import decode, encode
 from protocol.noise import range_std
 from protocol.scenario import parse_scenario
+from protocol.scenarios import scenario_dir
 from sim.world import World, _NormalDraws, concern_rng
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS = scenario_dir()
 PAPER = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
 
 
