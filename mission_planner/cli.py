@@ -113,7 +113,7 @@ def plan_command(
     try:
         result = plan_scenario(scenario, method=method.value if method else None)
     except FormationError as exc:
-        raise fail(f"{scenario_path}: planner: {exc}") from None
+        raise fail(f"{scenario_path}: {exc}") from None
     if not np.isfinite(result.objective):
         raise fail(
             f"{scenario_path}: planner.max_range: no formation found that observes every target "
@@ -545,9 +545,14 @@ def demo_command(
     from mission_planner.demo import DemoError, run_demo
 
     try:
-        scenario_path, _ = load_named_scenario(scenario_arg)
+        scenario_path, scenario = load_named_scenario(scenario_arg)
     except ScenarioError as exc:
         raise fail(str(exc)) from None
+    if len(scenario.vessels) < 2:
+        raise fail(
+            f"{scenario_path}: vessels: the demo's planner places a static formation, which needs "
+            "at least 2 vessels (`mission-sim run` simulates one)"
+        )
     if speed != "max":
         try:
             if float(speed) <= 0.0:

@@ -203,7 +203,7 @@ class Scenario(Table):
     datum: Datum
     noise: Noise = Field(default_factory=Noise)
     targets: list[Target] = Field(min_length=1)
-    vessels: list[Vessel] = Field(min_length=2)
+    vessels: list[Vessel] = Field(min_length=1)
     planner: Planner = Field(default_factory=Planner)
     sim: Sim = Field(default_factory=Sim)
     ekf: Ekf = Field(default_factory=Ekf)

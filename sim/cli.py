@@ -268,6 +268,8 @@ def _planner_formation(scenario_path: Path, method: str) -> np.ndarray:
         raise RuntimeError(
             f"`mission-planner plan --method {method}` took more than {PLANNER_TIMEOUT_S:g} s"
         ) from None
+    if done.returncode == 2:  # the planner refused the scenario: bad input here too
+        raise _StudyInputError(done.stderr.strip())
     if done.returncode != 0:
         raise RuntimeError(
             f"`mission-planner plan --method {method}` failed (exit {done.returncode}): "

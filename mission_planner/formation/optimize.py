@@ -262,7 +262,9 @@ def optimize_formation(
     targets = _check_array(targets, "targets", "(m, 2)", 2)
     if vessels.shape[0] < 2:
         raise FormationError(
-            f"vessels: a formation needs at least 2 vessels, got {vessels.shape[0]}"
+            f"vessels: a static formation needs at least 2 vessels, got {vessels.shape[0]}: the "
+            "ranges of one vessel that holds its place put a target only on a circle around it "
+            "(its Fisher information has rank 1, F = -inf)"
         )
     if targets.shape[0] < 1:
         raise FormationError("targets: need at least one target")

@@ -205,3 +205,13 @@ def test_a_too_short_study_exits_2() -> None:
     result = invoke(MULTI, "--duration", 1)
     assert result.exit_code == 2
     assert "at least 2 ping rounds" in result.stderr
+
+
+def test_one_vessel_exits_2_with_the_planners_reason(tmp_path: Path) -> None:
+    text = MULTI.read_text()
+    one_vessel = text[: text.index('[[vessels]]\nid = "asv2"')] + text[text.index("[planner]") :]
+    path = write(tmp_path, one_vessel)
+    result = invoke(path, "--runs", 2, "--duration", 5)
+    assert result.exit_code == 2
+    assert f"{path}: vessels: a static formation needs at least 2 vessels, got 1" in result.stderr
+    assert result.stdout == ""

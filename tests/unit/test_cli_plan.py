@@ -132,7 +132,7 @@ BAD = [
             '[[vessels]]\nid = "asv2"\nsysid = 2\nmavlink = "udpin:127.0.0.1:14562"\neast = 0.0\nnorth = -80.0\n\n[[vessels]]\nid = "asv3"\nsysid = 3\nmavlink = "udpin:127.0.0.1:14563"\neast = 20.0\nnorth = -70.0\n',
             "",
         ),
-        "vessels: List should have at least 2 items",
+        "vessels: a static formation needs at least 2 vessels, got 1: the ranges of one vessel",
     ),
     (
         "self-intersecting-area",

@@ -93,7 +93,7 @@ CASES = [
         "vessels[0].sysid",
         "less than or equal to 254",
     ),
-    ("one-vessel", lambda d: d.update(vessels=d["vessels"][:1]), "vessels", "at least 2"),
+    ("no-vessel", lambda d: d.update(vessels=[]), "vessels", "at least 1"),
     ("no-targets", lambda d: d.update(targets=[]), "targets", "at least 1"),
     (
         "bad-method",
