@@ -4,7 +4,8 @@ Steps: read the file (QGC ``.plan`` or ``QGC WPL 110``; neither carries the Ardu
 placeholder, the client adds it), read the signing key if one is given, open the connection,
 upload (a progress bar on stderr when it is a terminal), optionally download back and compare,
 optionally start the mission. Every failure is an UploadError with one line naming the cause and
-the exit code: 2 for bad input (file, key, connection string), 1 for the vessel or the link.
+the exit code: 2 for bad input (the file, its items, the key, the connection string), 1 for the
+vessel or the link.
 """
 
 from __future__ import annotations
@@ -12,10 +13,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from mission_planner.mavlink import MissionClient, Outcome, Signing, open_transport
+from mission_planner.mavlink import MissionClient, MissionResult, Outcome, Signing, open_transport
+from mission_planner.mavlink.transfer import check_items
 from protocol.missions import MissionFileError, read_qgc_plan, read_wpl
 from protocol.scenario import read_signing_key
 
@@ -52,6 +55,11 @@ def upload_mission_file(
         items, _home = read_qgc_plan(plan) if plan is not None else read_wpl(wpl)
     except MissionFileError as exc:
         raise UploadError(str(exc), BAD_INPUT) from None
+    if not items:
+        raise UploadError(f"{plan or wpl}: no mission items (only a home position)", BAD_INPUT)
+    problem = check_items(items, mavlink.MAV_MISSION_TYPE_MISSION)
+    if problem is not None:
+        raise UploadError(f"{plan or wpl}: {problem}", BAD_INPUT)
     signing = None
     if signing_key is not None:
         try:
@@ -69,6 +77,8 @@ def upload_mission_file(
             transport.link(sysid), sysid, compid, heartbeat_timeout_s=heartbeat_timeout_s
         )
         outcome = _upload_with_progress(client, items, verify)
+        if outcome.result is MissionResult.INVALID_INPUT:  # refused before anything was sent
+            raise UploadError(f"{plan or wpl}: {outcome.detail}", BAD_INPUT)
         if not outcome.ok:
             raise UploadError(str(outcome), LINK_FAILURE)
         summary = _summary(sysid, items, outcome, verify)

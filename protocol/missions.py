@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -199,14 +200,6 @@ def _json_number(value: float) -> float | None:
     return None if math.isnan(value) else value
 
 
-def _from_json_number(value: object, where: str) -> float:
-    if value is None:
-        return math.nan
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise MissionFileError(f"{where}: expected a number, got {value!r}")
-    return float(value)
-
-
 def write_qgc_plan(
     path: str | Path,
     items: list[MissionItem],
@@ -258,55 +251,6 @@ def write_qgc_plan(
     Path(path).write_text(json.dumps(document, indent=4) + "\n")
 
 
-def read_qgc_plan(path: str | Path) -> tuple[list[MissionItem], tuple[float, float, float]]:
-    """Read a QGroundControl ``.plan`` file: (items, home as (lat, lon, alt)).
-
-    Only SimpleItems are supported; complex items (surveys, corridor scans) are refused by name.
-    """
-    path = Path(path)
-    try:
-        document = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise MissionFileError(f"{path}: not a readable JSON .plan file: {exc}") from None
-    if not isinstance(document, dict) or document.get("fileType") != "Plan":
-        raise MissionFileError(f'{path}: not a QGroundControl plan ("fileType" is not "Plan")')
-    mission = document.get("mission")
-    if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
-        raise MissionFileError(f"{path}: no mission.items list")
-    home_raw = mission.get("plannedHomePosition", [0.0, 0.0, 0.0])
-    if not (isinstance(home_raw, list) and len(home_raw) == 3):
-        raise MissionFileError(f"{path}: mission.plannedHomePosition is not [lat, lon, alt]")
-    lat, lon, alt = (_from_json_number(v, f"{path}: plannedHomePosition") for v in home_raw)
-    items = []
-    for index, raw in enumerate(mission["items"]):
-        where = f"{path}: mission.items[{index}]"
-        if not isinstance(raw, dict) or raw.get("type") != "SimpleItem":
-            kind = raw.get("type") if isinstance(raw, dict) else type(raw).__name__
-            raise MissionFileError(f"{where}: unsupported item type {kind!r}")
-        params = raw.get("params")
-        if not (isinstance(params, list) and len(params) == 7):
-            raise MissionFileError(f"{where}: params is not a list of 7")
-        values = [_from_json_number(v, f"{where}.params") for v in params]
-        command, frame = raw.get("command"), raw.get("frame")
-        if not isinstance(command, int) or not isinstance(frame, int):
-            raise MissionFileError(f"{where}: command and frame must be integers")
-        items.append(
-            MissionItem(
-                command=command,
-                frame=frame,
-                param1=values[0],
-                param2=values[1],
-                param3=values[2],
-                param4=values[3],
-                x=deg_to_e7(0.0 if math.isnan(values[4]) else values[4]),
-                y=deg_to_e7(0.0 if math.isnan(values[5]) else values[5]),
-                z=0.0 if math.isnan(values[6]) else values[6],
-                autocontinue=bool(raw.get("autoContinue", True)),
-            )
-        )
-    return items, (lat, lon, alt)
-
-
 def _wpl_number(value: float) -> str:
     return "nan" if math.isnan(value) else repr(float(value))
 
@@ -342,55 +286,344 @@ def write_wpl(
     Path(path).write_text("\n".join(lines) + "\n")
 
 
+# Reading ----------------------------------------------------------------------------------------
+# Both readers take what QGroundControl, MAVProxy (pymavlink's MAVWPLoader) and ArduPilot's autotest
+# write, check every number against what a MISSION_ITEM_INT can carry, and name the line (WPL) or
+# the item (.plan) and the field of the first problem.
+
+_ACCEPTED = (
+    "missions are read from QGC WPL 110 files (.waypoints, .txt) and QGroundControl .plan files"
+)
+_GLOBAL_FRAMES = frozenset(
+    {
+        mavlink.MAV_FRAME_GLOBAL,
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        mavlink.MAV_FRAME_GLOBAL_INT,
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+        mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    }
+)
+_FLOAT32_MAX = 3.4028234663852886e38
+_INT32_MAX = 2**31 - 1
+_FENCE_COMMANDS = range(
+    mavlink.MAV_CMD_NAV_FENCE_RETURN_POINT, mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION + 1
+)
+_WPL_FIELDS = (
+    "seq",
+    "current",
+    "frame",
+    "command",
+    "param1",
+    "param2",
+    "param3",
+    "param4",
+    "latitude",
+    "longitude",
+    "altitude",
+    "autocontinue",
+)
+_WPL_INTEGERS = frozenset({"seq", "current", "frame", "command", "autocontinue"})
+
+
+class _FieldError(Exception):
+    """A bad value: the field it is in and what is wrong (the caller adds the file and line)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}")
+
+
+def _read_text(path: Path) -> str:
+    """The text of a mission file (the one place both readers read one)."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise MissionFileError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionFileError(f"{path}: cannot read: {exc}") from None
+
+
+def _lines(text: str) -> list[str]:
+    """The file's lines as an editor numbers them (LF or CRLF)."""
+    return [line.removesuffix("\r") for line in text.removeprefix("\ufeff").split("\n")]
+
+
+def _integer(value: object, field: str, maximum: int) -> int:
+    """An integer 0..maximum (a JSON number that is a whole number)."""
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _FieldError(field, f"{value!r} is not an integer")
+    if not 0 <= value <= maximum:
+        raise _FieldError(field, f"{value} is out of range 0..{maximum}")
+    return value
+
+
+def _number(value: object, field: str, *, nan_ok: bool, float32: bool = True) -> float:
+    """A finite float (one that fits MISSION_ITEM_INT's float32 fields, if ``float32``); NaN (JSON
+    null) is the MAVLink spec's "unset" and is allowed only where ``nan_ok``."""
+    if value is None and nan_ok:
+        return math.nan
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise _FieldError(field, f"{value!r} is not a number")
+    value = float(value)
+    if math.isnan(value):
+        if nan_ok:
+            return value
+        raise _FieldError(field, "NaN: a MISSION_ITEM_INT needs a number here")
+    if math.isinf(value):
+        raise _FieldError(field, f"{value} is not a finite number")
+    if float32 and abs(value) > _FLOAT32_MAX:
+        raise _FieldError(field, f"{value:g} does not fit MISSION_ITEM_INT's float32")
+    return value
+
+
+def _wpl_value(text: str, field: str) -> int | float:
+    """One field of a WPL line as its number: integers for the ids and flags, floats else."""
+    try:
+        return int(text) if field in _WPL_INTEGERS else float(text)
+    except ValueError:
+        kind = "an integer" if field in _WPL_INTEGERS else "a number"
+        raise _FieldError(field, f"{text!r} is not {kind}") from None
+
+
+def _coordinate(value: object, field: str, limit_deg: float, global_frame: bool) -> int:
+    """Degrees (in a global frame within +-limit_deg) as MISSION_ITEM_INT's int32 x 1e7."""
+    degrees = _number(value, field, nan_ok=False, float32=False)
+    if global_frame and abs(degrees) > limit_deg:
+        raise _FieldError(field, f"{degrees:g} is beyond +-{limit_deg:g} degrees")
+    scaled = deg_to_e7(degrees)
+    if abs(scaled) > _INT32_MAX:
+        raise _FieldError(field, f"{degrees:g} x 1e7 does not fit MISSION_ITEM_INT's int32")
+    return scaled
+
+
+def _item(
+    *,
+    command: object,
+    frame: object,
+    params: list[tuple[object, str]],
+    autocontinue: bool,
+) -> MissionItem:
+    """One checked MissionItem from its raw values; ``params`` are the seven (value, field name)."""
+    command_id = _integer(command, "command", 0xFFFF)
+    frame_id = _integer(frame, "frame", 0xFF)
+    first_four = [_number(value, field, nan_ok=True) for value, field in params[:4]]
+    (lat, lat_field), (lon, lon_field), (alt, alt_field) = params[4:]
+    global_frame = frame_id in _GLOBAL_FRAMES
+    return MissionItem(
+        command=command_id,
+        frame=frame_id,
+        param1=first_four[0],
+        param2=first_four[1],
+        param3=first_four[2],
+        param4=first_four[3],
+        x=_coordinate(lat, lat_field, 90.0, global_frame),
+        y=_coordinate(lon, lon_field, 180.0, global_frame),
+        z=_number(alt, alt_field, nan_ok=False),
+        autocontinue=autocontinue,
+    )
+
+
+def _command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return str(command) if entry is None else f"{command} ({entry.name})"
+
+
+def _not_a_mission_kind(path: Path, items: list[tuple[int, MissionItem]]) -> None:
+    """MissionFileError if the file holds fence or rally points (MAVProxy saves those as QGC WPL
+    110 too): they go to another store of the vehicle than its mission."""
+    for where, item in items:
+        if item.command in _FENCE_COMMANDS or item.command == mavlink.MAV_CMD_NAV_RALLY_POINT:
+            kind = "fence" if item.command in _FENCE_COMMANDS else "rally point"
+            raise MissionFileError(
+                f"{path}: line {where}: command {_command_name(item.command)} is a {kind} item: "
+                f"this is a {kind} file (as MAVProxy saves one), not a mission; {_ACCEPTED}"
+            )
+
+
+def _what_text_is(path: Path, text: str) -> MissionFileError:
+    """The error for a file that is neither QGC WPL 110 nor JSON: what it looks like instead."""
+    first = _first_line(text)
+    if not first:
+        what = "holds nothing but blank or comment lines"
+    elif first.startswith("QGC WPL"):
+        what = f"is {first!r}, a waypoint file version this does not read"
+    elif first.split()[0].upper() == "RALLY":
+        what = "is a MAVProxy rally point file (RALLY lines), not a mission"
+    elif re.fullmatch(r"[-+0-9.eE]+\s+[-+0-9.eE]+", first):
+        what = "is a MAVProxy fence file (one latitude longitude pair a line), not a mission"
+    else:
+        what = f"is neither QGC WPL 110 nor JSON (its first line is {first[:40]!r})"
+    return MissionFileError(f"{path}: {what}; {_ACCEPTED}")
+
+
+def _first_line(text: str) -> str:
+    """The first line that is neither blank nor a comment, stripped."""
+    return next(
+        (line.strip() for line in _lines(text) if line.strip() and not _is_comment(line)), ""
+    )
+
+
+def _is_comment(line: str) -> bool:
+    return line.lstrip().startswith("#")
+
+
+def _looks_like_json(text: str) -> bool:
+    return text.removeprefix("\ufeff").lstrip().startswith("{")
+
+
+def _parse_wpl(path: Path, text: str) -> tuple[list[MissionItem], tuple[float, float, float]]:
+    # As pymavlink's MAVWPLoader: '#' lines and blank lines are skipped, fields split on any
+    # whitespace (QGroundControl writes tabs), and line 0 (seq 0) is the home position.
+    numbered = [
+        (number, line.strip())
+        for number, line in enumerate(_lines(text), start=1)
+        if line.strip() and not _is_comment(line)
+    ]
+    if not numbered or numbered[0][1] != _WPL_HEADER:
+        raise _what_text_is(path, text)
+    rows: list[tuple[int, MissionItem]] = []
+    for number, line in numbered[1:]:
+        fields = line.split()
+        if len(fields) != len(_WPL_FIELDS):
+            raise MissionFileError(
+                f"{path}: line {number}: expected {len(_WPL_FIELDS)} fields "
+                f"({' '.join(_WPL_FIELDS)}), got {len(fields)}"
+            )
+        try:
+            values = {
+                field: _wpl_value(text, field)
+                for field, text in zip(_WPL_FIELDS, fields, strict=True)
+            }
+            seq = _integer(values["seq"], "seq", 0xFFFF)
+            if seq != len(rows):
+                raise _FieldError("seq", f"{seq}, expected {len(rows)}")
+            _integer(values["current"], "current", 0xFF)
+            item = _item(
+                command=values["command"],
+                frame=values["frame"],
+                params=[(values[field], field) for field in _WPL_FIELDS[4:11]],
+                autocontinue=bool(_integer(values["autocontinue"], "autocontinue", 0xFF)),
+            )
+        except _FieldError as exc:
+            raise MissionFileError(f"{path}: line {number}: {exc}") from None
+        rows.append((number, item))
+    _not_a_mission_kind(path, rows)
+    if not rows:
+        raise MissionFileError(
+            f"{path}: no home line (line 0 of a QGC WPL 110 mission is the home position)"
+        )
+    home = rows[0][1]
+    return [item for _, item in rows[1:]], (home.lat, home.lon, home.z)
+
+
+def _plan_params(raw: dict, where: str) -> list[tuple[object, str]]:
+    """The seven params of a SimpleItem with their field names, in any form QGroundControl loads:
+    ``params`` of 7; or (older) ``params`` of 4 and ``coordinate`` [lat, lon, alt]; or (oldest,
+    "missionItem") ``param1``..``param4`` and ``coordinate``."""
+    coordinate = raw.get("coordinate")
+    if coordinate is None:
+        params = raw.get("params")
+        if not (isinstance(params, list) and len(params) == 7):
+            raise MissionFileError(f"{where}: params is not a list of 7")
+        names = ["param1", "param2", "param3", "param4", "latitude", "longitude", "altitude"]
+        return [(value, f"params[{i}] ({names[i]})") for i, value in enumerate(params)]
+    if not (isinstance(coordinate, list) and len(coordinate) == 3):
+        raise MissionFileError(f"{where}: coordinate is not [lat, lon, alt]")
+    if "params" in raw:
+        params = raw["params"]
+        if not (isinstance(params, list) and len(params) == 4):
+            raise MissionFileError(f"{where}: with a coordinate, params is a list of 4")
+        first = [(value, f"params[{i}]") for i, value in enumerate(params)]
+    else:
+        missing = [f"param{i}" for i in range(1, 5) if f"param{i}" not in raw]
+        if missing:
+            raise MissionFileError(f"{where}: neither params nor {', '.join(missing)}")
+        first = [(raw[f"param{i}"], f"param{i}") for i in range(1, 5)]
+    names = ["latitude", "longitude", "altitude"]
+    return first + [(coordinate[i], f"coordinate[{i}] ({names[i]})") for i in range(3)]
+
+
+def _parse_qgc_plan(path: Path, text: str) -> tuple[list[MissionItem], tuple[float, float, float]]:
+    try:
+        document = json.loads(text.removeprefix("\ufeff"))
+    except json.JSONDecodeError as exc:
+        raise MissionFileError(f"{path}: line {exc.lineno}: not valid JSON: {exc.msg}") from None
+    if not isinstance(document, dict) or document.get("fileType") != "Plan":
+        raise MissionFileError(f'{path}: not a QGroundControl plan ("fileType" is not "Plan")')
+    mission = document.get("mission")
+    if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
+        raise MissionFileError(f"{path}: no mission.items list")
+    home_raw = mission.get("plannedHomePosition", [0.0, 0.0, 0.0])
+    if not (isinstance(home_raw, list) and len(home_raw) == 3):
+        raise MissionFileError(f"{path}: mission.plannedHomePosition is not [lat, lon, alt]")
+    try:
+        home = (
+            e7_to_deg(_coordinate(home_raw[0], "[0] (latitude)", 90.0, True)),
+            e7_to_deg(_coordinate(home_raw[1], "[1] (longitude)", 180.0, True)),
+            _number(home_raw[2], "[2] (altitude)", nan_ok=False),
+        )
+    except _FieldError as exc:
+        raise MissionFileError(f"{path}: mission.plannedHomePosition{exc}") from None
+    items = []
+    for index, raw in enumerate(mission["items"]):
+        where = f"{path}: mission.items[{index}]"
+        kind = raw.get("type") if isinstance(raw, dict) else type(raw).__name__
+        if kind == "ComplexItem":
+            raise MissionFileError(
+                f"{where}: a ComplexItem (complexItemType {raw.get('complexItemType')!r}), which "
+                "QGroundControl turns into waypoints only as it sends the mission: upload it from "
+                "QGroundControl, or read it back from the vehicle and save that plan"
+            )
+        if kind not in ("SimpleItem", "missionItem"):
+            raise MissionFileError(f"{where}: unsupported item type {kind!r}")
+        autocontinue = raw.get("autoContinue", True)
+        if not isinstance(autocontinue, bool):
+            raise MissionFileError(f"{where}: autoContinue: {autocontinue!r} is not true or false")
+        try:
+            items.append(
+                _item(
+                    command=raw.get("command"),
+                    frame=raw.get("frame"),
+                    params=_plan_params(raw, where),
+                    autocontinue=autocontinue,
+                )
+            )
+        except _FieldError as exc:
+            raise MissionFileError(f"{where}.{exc}") from None
+    _not_a_mission_kind(path, [(index, item) for index, item in enumerate(items)])
+    return items, home
+
+
+def read_qgc_plan(path: str | Path) -> tuple[list[MissionItem], tuple[float, float, float]]:
+    """Read a QGroundControl ``.plan`` file: (items, home as (lat, lon, alt)).
+
+    SimpleItems in every form QGroundControl loads; a ComplexItem (survey, corridor scan,
+    structure scan) is refused naming it and its ``complexItemType``.
+    """
+    path = Path(path)
+    text = _read_text(path)
+    if not _looks_like_json(text):
+        if _first_line(text) == _WPL_HEADER:
+            raise MissionFileError(f"{path}: a QGC WPL 110 file, not a QGroundControl .plan")
+        raise _what_text_is(path, text)
+    return _parse_qgc_plan(path, text)
+
+
 def read_wpl(path: str | Path) -> tuple[list[MissionItem], tuple[float, float, float]]:
     """Read a ``QGC WPL 110`` file: (items after the home line, home as (lat, lon, alt))."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionFileError(f"{path}: cannot read: {exc}") from None
-    lines = [line for line in text.splitlines() if line.strip()]
-    if not lines or lines[0].strip() != _WPL_HEADER:
-        raise MissionFileError(f"{path}: first line is not {_WPL_HEADER!r}")
-    rows = []
-    for number, line in enumerate(lines[1:], start=2):
-        fields = line.split()
-        if len(fields) != 12:
-            raise MissionFileError(f"{path}: line {number}: expected 12 fields, got {len(fields)}")
-        try:
-            seq, _current, frame, command = (int(v) for v in fields[:4])
-            params = [float(v) for v in fields[4:8]]
-            lat, lon, alt = (float(v) for v in fields[8:11])
-            autocontinue = int(fields[11])
-        except ValueError as exc:
-            raise MissionFileError(f"{path}: line {number}: {exc}") from None
-        if seq != len(rows):
-            raise MissionFileError(f"{path}: line {number}: sequence {seq}, expected {len(rows)}")
-        rows.append(
-            MissionItem(
-                command=command,
-                frame=frame,
-                param1=params[0],
-                param2=params[1],
-                param3=params[2],
-                param4=params[3],
-                x=deg_to_e7(lat),
-                y=deg_to_e7(lon),
-                z=alt,
-                autocontinue=bool(autocontinue),
-            )
-        )
-    if not rows:
-        raise MissionFileError(f"{path}: no home line")
-    home_item = rows[0]
-    return rows[1:], (home_item.lat, home_item.lon, home_item.z)
+    text = _read_text(path)
+    if _looks_like_json(text):
+        raise MissionFileError(f"{path}: a JSON file (a QGroundControl .plan?), not QGC WPL 110")
+    return _parse_wpl(path, text)
 
 
 def read_mission(path: str | Path) -> tuple[list[MissionItem], tuple[float, float, float]]:
     """Read either file kind, by its content: (items, home)."""
     path = Path(path)
-    try:
-        head = path.read_text()[:64].lstrip()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionFileError(f"{path}: cannot read: {exc}") from None
-    return read_wpl(path) if head.startswith("QGC WPL") else read_qgc_plan(path)
+    text = _read_text(path)
+    if _looks_like_json(text):
+        return _parse_qgc_plan(path, text)
+    return _parse_wpl(path, text)

@@ -133,6 +133,26 @@ def test_a_refused_start_names_the_command_result(plan_file):
     assert result.stderr.count("\n") == 1
 
 
+HOME_LINE = "0\t1\t0\t16\t0.000000\t0.000000\t0.000000\t0.000000\t47.000000\t8.000000\t0.000000\t1"
+BAD_FILES = {
+    "garbage.txt": "not a mission\n",
+    "nan.waypoints": (
+        f"QGC WPL 110\n# lake survey\n{HOME_LINE}\n"
+        "1\t0\t3\t16\t0.000000\t0.000000\t0.000000\t0.000000\tnan\t8.000100\t0.000000\t1\n"
+    ),
+    "far.waypoints": (
+        f"QGC WPL 110\n{HOME_LINE}\n"
+        "1\t0\t3\t16\t0.000000\t0.000000\t0.000000\t0.000000\t1e300\t8.000100\t0.000000\t1\n"
+    ),
+    "home-only.waypoints": f"QGC WPL 110\n{HOME_LINE}\n",
+    "rally.txt": "RALLY 47.000700\t8.001100\t30.000000\t40.000000\t0.000000\t0\n",
+    "survey.plan": (
+        '{"fileType": "Plan", "mission": {"items": [{"type": "ComplexItem", '
+        '"complexItemType": "survey"}], "plannedHomePosition": [47, 8, 0]}}'
+    ),
+}
+
+
 @pytest.mark.parametrize(
     ("arguments", "message"),
     [
@@ -141,25 +161,43 @@ def test_a_refused_start_names_the_command_result(plan_file):
             ["--to", "udpout:127.0.0.1:9", "--plan", "PLAN", "--wpl", "WPL"],
             "give exactly one of --plan FILE.plan and --wpl FILE",
         ),
-        (["--to", "udpout:127.0.0.1:9", "--plan", "MISSING"], "missing.plan: not a readable"),
-        (["--to", "udpout:127.0.0.1:9", "--wpl", "GARBAGE"], "garbage.txt: first line is not"),
+        (["--to", "udpout:127.0.0.1:9", "--plan", "MISSING"], "missing.plan: no such file"),
+        (["--to", "udpout:127.0.0.1:9", "--wpl", "garbage.txt"], "garbage.txt: is neither QGC"),
+        (["--to", "udpout:127.0.0.1:9", "--wpl", "nan.waypoints"], "line 4: latitude: NaN"),
+        (["--to", "udpout:127.0.0.1:9", "--wpl", "far.waypoints"], "line 3: latitude: 1e+300 is"),
+        (["--to", "udpout:127.0.0.1:9", "--wpl", "home-only.waypoints"], "no mission items"),
+        (["--to", "udpout:127.0.0.1:9", "--wpl", "rally.txt"], "MAVProxy rally point file"),
+        (["--to", "udpout:127.0.0.1:9", "--plan", "survey.plan"], "complexItemType 'survey'"),
         (
             ["--to", "udpout:127.0.0.1:9", "--plan", "PLAN", "--signing-key", "SHORTKEY"],
             "--signing-key: ",
         ),
         (["--to", "zenoh:", "--plan", "PLAN"], "--to: 'zenoh:': no key prefix after 'zenoh:'"),
     ],
-    ids=["neither", "both", "missing-file", "bad-file", "bad-key", "bad-connection"],
+    ids=[
+        "neither",
+        "both",
+        "missing-file",
+        "garbage",
+        "nan-latitude",
+        "latitude-1e300",
+        "home-only",
+        "rally-file",
+        "complex-item",
+        "bad-key",
+        "bad-connection",
+    ],
 )
 def test_bad_input_is_one_line_and_exit_2(arguments, message, plan_file, wpl_file, tmp_path):
-    (tmp_path / "garbage.txt").write_text("not a mission\n")
+    for name, text in BAD_FILES.items():
+        (tmp_path / name).write_text(text)
     (tmp_path / "short.key").write_bytes(b"0123")
     paths = {
         "PLAN": plan_file,
         "WPL": wpl_file,
         "MISSING": tmp_path / "missing.plan",
-        "GARBAGE": tmp_path / "garbage.txt",
         "SHORTKEY": tmp_path / "short.key",
+        **{name: tmp_path / name for name in BAD_FILES},
     }
 
     result = invoke(*[paths.get(argument, argument) for argument in arguments])

@@ -1,4 +1,7 @@
-"""Geodesy, mission items and files, zenoh keys and messages: round trips and refusals."""
+"""Geodesy, mission items and files, zenoh keys and messages: round trips and refusals.
+
+The mission readers' refusals, against files as other tools write them: test_mission_files.py.
+"""
 
 import json
 import math
@@ -21,7 +24,6 @@ from protocol.messages import (
     encode,
 )
 from protocol.missions import (
-    MissionFileError,
     MissionItem,
     read_mission,
     read_qgc_plan,
@@ -118,46 +120,6 @@ def test_wpl_line_zero_is_home(tmp_path):
     assert lines[0] == "QGC WPL 110"
     assert lines[1].split("\t")[:2] == ["0", "1"] and float(lines[1].split("\t")[8]) == 46.5
     assert len(lines) == 4
-
-
-@pytest.mark.parametrize(
-    ("content", "match"),
-    [
-        ("not json", "not a readable JSON"),
-        ('{"fileType": "Geofence"}', "not a QGroundControl plan"),
-        (
-            '{"fileType": "Plan", "mission": {"items": [{"type": "ComplexItem"}]}}',
-            "unsupported item type",
-        ),
-        (
-            '{"fileType": "Plan", "mission": {"items": [{"type": "SimpleItem", "params": [1]}]}}',
-            "params is not a list of 7",
-        ),
-    ],
-    ids=["not-json", "other-file-type", "complex-item", "short-params"],
-)
-def test_bad_plan_files_are_refused(tmp_path, content, match):
-    path = tmp_path / "bad.plan"
-    path.write_text(content)
-    with pytest.raises(MissionFileError, match=match):
-        read_qgc_plan(path)
-
-
-@pytest.mark.parametrize(
-    ("content", "match"),
-    [
-        ("QGC WPL 120\n", "first line"),
-        ("QGC WPL 110\n0\t1\t0\t16\n", "expected 12 fields"),
-        ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\tx\t8\t0\t1\n", "line 2"),
-        ("QGC WPL 110\n1\t1\t0\t16\t0\t0\t0\t0\t47\t8\t0\t1\n", "sequence 1, expected 0"),
-    ],
-    ids=["wrong-header", "short-line", "not-a-number", "bad-sequence"],
-)
-def test_bad_wpl_files_are_refused(tmp_path, content, match):
-    path = tmp_path / "bad.waypoints"
-    path.write_text(content)
-    with pytest.raises(MissionFileError, match=match):
-        read_wpl(path)
 
 
 def test_keys_build_and_parse_back():
