@@ -7,7 +7,6 @@ Exit codes: 0 success, 1 a failure of the job itself (a vessel, a link, a daemon
 from __future__ import annotations
 
 import contextlib
-import json
 import sys
 import uuid
 from enum import StrEnum
@@ -18,6 +17,7 @@ import numpy as np
 import typer
 from rich.console import Console
 
+from protocol.jsonout import json_document
 from protocol.scenario import ScenarioError
 from protocol.scenarios import load_named_scenario
 
@@ -186,7 +186,7 @@ def plan_command(
             max_violation=result.max_violation,
             message=result.message,
         )
-        sys.stdout.write(json.dumps(document) + "\n")
+        sys.stdout.write(json_document(document) + "\n")
         return
     _print_plan(plan, result, starts, written)
 
@@ -586,28 +586,30 @@ def demo_command(
                 ),
             )
     if as_json:
-        sys.stdout.write(json.dumps(summary.to_json()) + "\n")
+        sys.stdout.write(json_document(summary.to_json(), summary.undefined_reasons()) + "\n")
         return
     _print_demo(summary, plot)
 
 
 class _DemoProgress:
-    """A live status line on stderr: sim time, vessels, estimate errors."""
+    """A live status line on stderr (sim time, vessels, estimate errors) when it is a terminal;
+    nothing in a pipe or a log."""
 
     def __init__(self, stack: contextlib.ExitStack) -> None:
         from rich.live import Live
         from rich.text import Text
 
         self._text = Text
-        self._live = stack.enter_context(
-            Live(
-                Text("starting the simulator..."),
-                console=Console(stderr=True),
-                refresh_per_second=4,
+        console = Console(stderr=True)
+        self._live = None
+        if console.is_terminal:
+            self._live = stack.enter_context(
+                Live(Text("starting the simulator..."), console=console, refresh_per_second=4)
             )
-        )
 
     def __call__(self, recorder: DemoRecorder) -> None:
+        if self._live is None:
+            return
         errors = recorder.mean_error(recorder.time_s - 5.0, recorder.time_s)
         vessels = "  ".join(f"{v} {recorder.modes.get(v, '-')}" for v in recorder.vessel_ids)
         error_text = "  ".join(f"{t} {e:.2f} m" for t, e in sorted(errors.items()))
@@ -617,7 +619,8 @@ class _DemoProgress:
         )
 
     def stop(self) -> None:
-        self._live.stop()
+        if self._live is not None:
+            self._live.stop()
 
 
 def _print_demo(summary: DemoSummary, plot: Path | None) -> None:

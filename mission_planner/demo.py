@@ -26,7 +26,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -169,11 +169,20 @@ class LoopProcesses:
     """The simulator and the daemon as child processes, each logging to a file of ``work_dir``;
     both stopped (SIGTERM, then a bounded wait) when the block ends."""
 
-    def __init__(self, files: LoopFiles, work_dir: Path, *, speed: str, duration_s: float) -> None:
+    def __init__(
+        self,
+        files: LoopFiles,
+        work_dir: Path,
+        *,
+        speed: str,
+        duration_s: float,
+        holds: Sequence[tuple[float, str]] = (),
+    ) -> None:
         self.files = files
         self.work_dir = work_dir
         self._speed = speed
         self._duration_s = duration_s
+        self._holds = list(holds)
         self.sim: subprocess.Popen | None = None
         self.planner: subprocess.Popen | None = None
         self._logs: list = []
@@ -190,21 +199,13 @@ class LoopProcesses:
         )
 
     def start_sim(self) -> None:
-        """`mission-sim run` on the loop's scenario, listening on the loop's zenoh endpoint."""
-        self.sim = self._spawn(
-            "sim",
-            [
-                "sim",
-                "run",
-                str(self.files.scenario),
-                "--speed",
-                self._speed,
-                "--duration",
-                str(self._duration_s),
-                "--listen",
-                self.files.sim_endpoint,
-            ],
-        )
+        """`mission-sim run` on the loop's scenario, listening on the loop's zenoh endpoint, its
+        clock held at each of ``holds`` (sim time, liveliness key) until that token is alive."""
+        arguments = ["sim", "run", str(self.files.scenario), "--speed", self._speed]
+        arguments += ["--duration", str(self._duration_s), "--listen", self.files.sim_endpoint]
+        for at_s, key in self._holds:
+            arguments += ["--hold", f"{at_s:g}:{key}"]
+        self.sim = self._spawn("sim", arguments)
 
     def start_planner(self) -> None:
         """`mission-planner serve` on the loop's config."""
@@ -245,6 +246,7 @@ class LoopProcesses:
 
 
 _ELLIPSE_EVERY_S = 20.0
+_MIN_WINDOW_S = 10.0
 
 
 @dataclass
@@ -330,10 +332,29 @@ class DemoSummary:
     formation_after: dict[str, tuple[float, float]]
     slots: dict[str, tuple[float, float]]
     settled: bool
+    window_before: tuple[float, float]
+    window_after: tuple[float, float]
+
+    def undefined_reasons(self) -> dict[str, str]:
+        """Why a value of :meth:`to_json` can be undefined (protocol.jsonout writes it as null
+        with the reason beside it)."""
+        singular = "F = -inf: the vessels' ranges do not fix every target (singular information)"
+        return {
+            "objective_before": singular,
+            "objective_after": singular,
+            "crlb_before": singular,
+            "crlb_after": singular,
+            "error_before": "no estimate with its truth in the window before the re-placement, "
+            f"{self.window_before[0]:g}-{self.window_before[1]:g} s",
+            "error_after": "no estimate with its truth in the last window of the run, "
+            f"{self.window_after[0]:g}-{self.window_after[1]:g} s",
+        }
 
     def to_json(self) -> dict[str, object]:
-        """The JSON object of `mission-planner demo --json`."""
+        """The JSON object of `mission-planner demo --json` (non-finite values still in)."""
         return {
+            "window_before": list(self.window_before),
+            "window_after": list(self.window_after),
             "objective_before": self.objective_before,
             "objective_after": self.objective_after,
             "error_before": self.error_before,
@@ -413,6 +434,8 @@ def summarise(
         formation_after=formations["after"],
         slots=slots,
         settled=settled,
+        window_before=before,
+        window_after=after,
     )
 
 
@@ -444,9 +467,12 @@ def listening(files: LoopFiles, recorder: DemoRecorder, namespace: str) -> Itera
 
         worker = threading.Thread(target=drain, name="demo-recorder", daemon=True)
         worker.start()
+        # Declared after the subscribers: whoever sees it alive can count on them.
+        token = session.liveliness().declare_token(keys.alive(namespace, "demo", "recorder"))
         try:
             yield session
         finally:
+            token.undeclare()
             for subscriber in subscribers:
                 subscriber.undeclare()
             inbox.put(None)
@@ -467,13 +493,19 @@ def run_demo(
 ) -> tuple[DemoSummary, DemoRecorder, Scenario]:
     """Run the closed loop (see the module docstring) and summarise it.
 
+    The simulator's clock waits at 0 for this process's recorder and at ``warmup_s`` for the
+    daemon, so that at any ``speed`` (also ``max``) both windows are recorded and the daemon
+    takes over the fleet as it stands after the warm-up. The windows shrink to a third of what
+    follows the warm-up (down to ``_MIN_WINDOW_S``) in a short run.
+
     ``on_progress`` is called with the recorder about ten times a second; ``connections`` and
     ``policy`` go to :func:`write_loop_files` (a proxy in a vessel's link, other replan settings).
     """
-    if duration_s < warmup_s + 3.0 * window_s:
+    window_s = min(window_s, (duration_s - warmup_s) / 3.0)
+    if window_s < _MIN_WINDOW_S:
         raise DemoError(
             f"--duration {duration_s:g} s leaves no time to re-place the fleet after the "
-            f"{warmup_s:g} s warm-up: give at least {warmup_s + 3.0 * window_s:g} s"
+            f"{warmup_s:g} s warm-up: give at least {warmup_s + 3.0 * _MIN_WINDOW_S:g} s"
         )
     started = time.monotonic()
     scenario = load_scenario(scenario_path)
@@ -482,7 +514,16 @@ def run_demo(
     recorder = DemoRecorder([t.id for t in scenario.targets], [v.id for v in scenario.vessels])
     status = None
     with (
-        LoopProcesses(files, work_dir, speed=speed, duration_s=duration_s) as loop,
+        LoopProcesses(
+            files,
+            work_dir,
+            speed=speed,
+            duration_s=duration_s,
+            holds=[
+                (0.0, keys.alive(namespace, "demo", "recorder")),
+                (warmup_s, keys.alive(namespace, "planner", "planner")),
+            ],
+        ) as loop,
         listening(files, recorder, namespace) as session,
     ):
         loop.start_sim()

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import json
-import math
 import signal
 import subprocess
 import sys
@@ -23,6 +21,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
+from protocol.jsonout import json_document
 from protocol.scenario import Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
 from sim.montecarlo import (
@@ -110,9 +109,33 @@ def _parse_speed(value: str) -> float | None:
     return speed
 
 
-def _status_line(status: WorldStatus, speed: float | None) -> Text:
+def _parse_hold(value: str) -> tuple[float, str]:
+    """``--hold S:KEYEXPR``: a sim time >= 0 and a zenoh key expression."""
+    import zenoh
+
+    at, _, key = value.partition(":")
+    try:
+        at_s = float(at)
+    except ValueError:
+        at_s = float("nan")
+    if not (0.0 <= at_s < float("inf")) or not key:
+        raise typer.BadParameter(
+            f"{value!r} is not S:KEYEXPR (S sim seconds >= 0)", param_hint="--hold"
+        )
+    try:
+        zenoh.KeyExpr(key)
+    except zenoh.ZError as exc:
+        raise typer.BadParameter(
+            f"{key!r} is not a key expression: {exc}", param_hint="--hold"
+        ) from None
+    return at_s, key
+
+
+def _status_line(status: WorldStatus, speed: float | None, waiting_for: str | None = None) -> Text:
     """One line: sim time, each vessel's mode (armed marked), mean EKF error, ranges."""
     pace = "max" if speed is None else f"x{speed:g}"
+    if waiting_for is not None:
+        pace += f", held for {waiting_for}"
     vessels = "  ".join(
         f"{vessel} {mode}{' armed' if status.armed[vessel] else ''}"
         for vessel, mode in status.modes.items()
@@ -152,16 +175,33 @@ def run_command(
         list[str] | None,
         typer.Option("--listen", metavar="ENDPOINT", help="Listen for zenoh peers (repeatable)."),
     ] = None,
+    hold: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--hold",
+            metavar="S:KEYEXPR",
+            help="Hold the clock at sim time S until a zenoh liveliness token matching KEYEXPR "
+            "is alive, e.g. 60:auvloc/alive/planner/* (repeatable).",
+        ),
+    ] = None,
 ) -> None:
     """Run the simulator: vessels on their MAVLink endpoints, ranges and estimates on zenoh."""
     import zenoh
 
     from protocol import keys
     from protocol.zenoh_config import DEFAULT_ENDPOINT, zenoh_config
-    from sim.runner import RunOptions, Wakeup, ZenohPublisher, open_links, run_world
+    from sim.runner import (
+        LivelinessHolds,
+        RunOptions,
+        Wakeup,
+        ZenohPublisher,
+        open_links,
+        run_world,
+    )
     from sim.world import World
 
     pace = _parse_speed(speed)
+    holds = [_parse_hold(value) for value in hold or ()]
     try:
         _, scenario = load_named_scenario(scenario_arg)
     except ScenarioError as exc:
@@ -208,7 +248,14 @@ def run_command(
                 )
             except OSError as exc:
                 raise _fail(str(exc), RUN_FAILED) from None
-            live = stack.enter_context(Live(console=console, refresh_per_second=4))
+            gates = stack.enter_context(LivelinessHolds(session, holds, wakeup))
+            on_status = None
+            if console.is_terminal:  # a status line on a terminal; nothing in a pipe or a log
+                live = stack.enter_context(Live(console=console, refresh_per_second=4))
+
+                def on_status(status: WorldStatus) -> None:
+                    live.update(_status_line(status, pace, gates.waiting_for(status.time_s)))
+
             run_world(
                 world,
                 links,
@@ -216,7 +263,8 @@ def run_command(
                 RunOptions(speed=pace, duration_s=duration),
                 stop=stop,
                 wakeup=wakeup,
-                on_status=lambda status: live.update(_status_line(status, pace)),
+                on_status=on_status,
+                hold=gates if holds else None,
             )
     finally:
         for sig, handler in previous.items():
@@ -224,6 +272,18 @@ def run_command(
 
 
 # --- mission-sim montecarlo ---------------------------------------------------------------------
+
+_NO_FILTER = "no filter started: the ranges never gave one unambiguous fix"
+_UNDEFINED = {
+    "objective": "F = -inf: these vessels' ranges do not fix every target (singular information)",
+    "crlb_rmse": "no bound: these vessels' ranges do not fix the target (singular information)",
+    **dict.fromkeys(
+        ("mean_error", "rmse", "nees", "nis", "start_s_mean", "start_s_max", "rejected_fraction"),
+        _NO_FILTER,
+    ),
+    **dict.fromkeys(("optimal_mean_error", "paper_mean_error", "random_average_error"), _NO_FILTER),
+}
+"""Why a --json value can be undefined (null): protocol.jsonout writes the reason beside it."""
 
 PLANNER_TIMEOUT_S = 600.0
 """How long `mission-planner plan` may take for one formation before the study gives up."""
@@ -317,17 +377,6 @@ def _stats_json(stats: FormationStats) -> dict[str, Any]:
         "elapsed_s": stats.elapsed_s,
         "per_target": [asdict(target) for target in stats.per_target],
     }
-
-
-def _json_safe(value: Any) -> Any:
-    """The value with every non-finite float as None (null): JSON has no NaN."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {key: _json_safe(item) for key, item in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(item) for item in value]
-    return value
 
 
 def _inside(value: float, bounds: tuple[float, float]) -> str:
@@ -485,6 +534,6 @@ def montecarlo(
         }
         if comparison is not None:
             document["comparison"] = asdict(comparison)
-        typer.echo(json.dumps(_json_safe(document), allow_nan=False))
+        typer.echo(json_document(document, _UNDEFINED))
     else:
         _print_table(Console(), results, comparison, elapsed_s)

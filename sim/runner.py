@@ -35,6 +35,7 @@ from sim.mission_server import Outgoing
 from sim.world import Tick, World, WorldStatus
 
 __all__ = [
+    "LivelinessHolds",
     "RunOptions",
     "TickSink",
     "Wakeup",
@@ -42,6 +43,10 @@ __all__ = [
     "open_links",
     "run_world",
 ]
+
+
+_HOLD_POLL_S = 0.05
+"""Wall seconds between two looks at a hold that keeps the clock still."""
 
 
 @dataclass(frozen=True)
@@ -140,6 +145,58 @@ class ZenohPublisher:
         self._put(self._clock, tick.clock)
 
 
+class LivelinessHolds:
+    """Holds of the clock for :func:`run_world`: at each ``(sim time, key expression)`` the clock
+    waits until a zenoh liveliness token matching the key expression has been alive (so that a
+    process that must not miss what follows, the demo's recorder or the planner, is up first).
+
+    The callbacks only note the token and wake the runner. Use as a context manager.
+    """
+
+    def __init__(
+        self, session: zenoh.Session, holds: Sequence[tuple[float, str]], wakeup: Wakeup
+    ) -> None:
+        self._holds = sorted(holds)
+        self._wakeup = wakeup
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+        self._subscribers = [
+            session.liveliness().declare_subscriber(key, self._on_token(key), history=True)
+            for key in sorted({key for _, key in holds})
+        ]
+
+    def _on_token(self, key: str) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                with self._lock:
+                    self._alive.add(key)
+                self._wakeup.set()
+
+        return on_sample
+
+    def waiting_for(self, time_s: float) -> str | None:
+        """The key expression the clock waits for at ``time_s``, or None."""
+        with self._lock:
+            return next(
+                (
+                    key
+                    for at_s, key in self._holds
+                    if time_s >= at_s - 1e-9 and key not in self._alive
+                ),
+                None,
+            )
+
+    def __call__(self, time_s: float) -> bool:
+        return self.waiting_for(time_s) is not None
+
+    def __enter__(self) -> LivelinessHolds:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+
+
 def open_links(
     scenario: Scenario,
     session: zenoh.Session | None,
@@ -191,11 +248,14 @@ def run_world(
     stop: threading.Event,
     wakeup: Wakeup,
     on_status: Callable[[WorldStatus], None] | None = None,
+    hold: Callable[[float], bool] | None = None,
     clock: Callable[[], float] = time.monotonic,
 ) -> WorldStatus:
     """Run until ``stop`` is set or ``options.duration_s`` of sim time has passed.
 
-    ``links[i]`` are vessel i's links. Returns the final status.
+    ``links[i]`` are vessel i's links. While ``hold(sim time)`` is true the clock stands still
+    (MAVLink is still served) and the pace goes on from there once it is released. Returns the
+    final status.
     """
     loop = _Loop(world, links, clock)
     try:
@@ -205,6 +265,14 @@ def run_world(
         while not stop.is_set():
             if options.duration_s is not None and world.time_s >= options.duration_s - 1e-9:
                 break
+            if hold is not None and hold(world.time_s):
+                held_at = clock()
+                loop.serve(held_at + _HOLD_POLL_S, stop, wakeup)
+                started += clock() - held_at
+                if on_status is not None and clock() >= next_status:
+                    on_status(world.status())
+                    next_status = clock() + options.status_interval_s
+                continue
             tick = world.step(clock())
             sink.publish(tick)
             for vessel_index, out in tick.mavlink:

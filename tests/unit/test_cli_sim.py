@@ -1,10 +1,15 @@
 """`mission-sim run` as a process: exit codes, errors, status, clean stop on Ctrl-C and SIGTERM."""
 
 import copy
+import os
+import pty
+import re
+import select
 import signal
 import subprocess
 import sys
 import threading
+import time
 import tomllib
 from pathlib import Path
 
@@ -14,12 +19,14 @@ import zenoh
 
 from protocol import keys
 from protocol.messages import SimClock, decode
+from protocol.missions import slot_mission, write_wpl
 from protocol.scenarios import scenario_dir
 from protocol.zenoh_config import zenoh_config
 from tests.support.net import LOOPBACK, free_port, wait_for
 
 SCENARIOS = scenario_dir()
 MISSION_SIM = str(Path(sys.executable).parent / "mission-sim")
+MISSION_PLANNER = str(Path(sys.executable).parent / "mission-planner")
 
 
 def write_scenario(directory: Path, change=lambda data: None) -> Path:
@@ -44,13 +51,68 @@ def mission_sim(*args, timeout=120):
     )
 
 
-def test_a_short_run_at_full_speed_reports_and_exits_0(tmp_path):
+def test_a_short_run_at_full_speed_is_quiet_in_a_pipe_and_exits_0(tmp_path):
     path = write_scenario(tmp_path)
     listen = f"tcp/{LOOPBACK}:{free_port()}"
     result = mission_sim("run", str(path), "--speed", "max", "--duration", "30", "--listen", listen)
     assert result.returncode == 0, result.stderr
-    assert "t      30.0 s (max)" in result.stderr
-    assert "asv1 MANUAL" in result.stderr and "mean error" in result.stderr
+    assert result.stderr == ""
+    assert result.stdout == ""
+
+
+def on_a_terminal(command: list[str], env: dict[str, str], timeout_s: float = 120.0) -> str:
+    """What ``command`` writes to its stderr when that is a terminal (a pseudo-terminal)."""
+    controller, terminal = pty.openpty()
+    process = subprocess.Popen(
+        command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=terminal, env=env
+    )
+    os.close(terminal)
+    output = b""
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([controller], [], [], 0.5)
+            if ready:
+                try:
+                    chunk = os.read(controller, 65536)
+                except OSError:  # the other end closed: the process has ended
+                    break
+                if not chunk:
+                    break
+                output += chunk
+            elif process.poll() is not None:
+                break
+        process.wait(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+        os.close(controller)
+    return output.decode(errors="replace")
+
+
+TERMINAL_ENV = {**os.environ, "TERM": "xterm-256color", "COLUMNS": "200"}
+TERMINAL_ENV.pop("NO_COLOR", None)
+COLOUR = re.compile(r"\x1b\[[0-9;]*(3[0-7]|9[0-7]|38;[25])[0-9;]*m")
+
+
+def test_a_run_at_full_speed_shows_its_status_on_a_terminal(tmp_path):
+    path = write_scenario(tmp_path)
+    listen = f"tcp/{LOOPBACK}:{free_port()}"
+    output = on_a_terminal(
+        [MISSION_SIM, "run", str(path), "--speed", "max", "--duration", "30", "--listen", listen],
+        TERMINAL_ENV,
+    )
+    assert "t      30.0 s (max)" in output
+    assert "asv1 MANUAL" in output and "mean error" in output
+
+
+@pytest.mark.parametrize("no_color", [False, True], ids=["colour", "no-color"])
+def test_no_color_turns_colour_off_on_a_terminal(tmp_path, no_color):
+    env = {**TERMINAL_ENV, **({"NO_COLOR": "1"} if no_color else {})}
+    output = on_a_terminal([MISSION_SIM, "run", str(write_scenario(tmp_path)), "--speed", "x"], env)
+    assert "'x' is neither a positive number nor 'max'" in output
+    assert bool(COLOUR.search(output)) is not no_color
 
 
 @pytest.mark.parametrize(
@@ -131,3 +193,85 @@ def test_a_signal_stops_a_run_cleanly(tmp_path, signum):
     assert process.returncode == 0, stderr
     assert "Traceback" not in stderr
     assert clocks == sorted(clocks)
+
+
+def test_one_vessel_serves_mavlink_and_takes_a_mission(tmp_path):
+    port = free_port(kind=2)
+    scenario = tmp_path / "one-boat.toml"
+    scenario.write_text(
+        tomli_w.dumps(
+            {
+                "datum": {"lat": 47.0, "lon": 8.0},
+                "targets": [{"id": "auv1", "east": 0.0, "north": 0.0, "depth": 30.0, "ve": 0.5}],
+                "vessels": [
+                    {
+                        "id": "asv1",
+                        "sysid": 1,
+                        "mavlink": f"udpin:{LOOPBACK}:{port}",
+                        "east": -50.0,
+                        "north": 0.0,
+                    }
+                ],
+            }
+        )
+    )
+    mission = tmp_path / "asv1.waypoints"
+    write_wpl(mission, slot_mission(47.0001, 8.0002), home=(47.0, 8.0, 0.0))
+    listen = f"tcp/{LOOPBACK}:{free_port()}"
+    process = subprocess.Popen(
+        [MISSION_SIM, "run", str(scenario), "--speed", "5", "--listen", listen],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    upload_command = [MISSION_PLANNER, "upload", "--to", f"udpout:{LOOPBACK}:{port}"]
+    upload_command += ["--wpl", str(mission), "--verify", "--timeout", "20"]
+    try:
+        upload = subprocess.run(
+            upload_command,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+        process.send_signal(signal.SIGTERM)
+        _, stderr = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    assert upload.returncode == 0, upload.stderr
+    assert upload.stderr == (
+        "system 1 accepted 2 items after the home placeholder, downloaded back and identical\n"
+    )
+    assert process.returncode == 0, stderr
+
+
+def test_a_hold_keeps_the_clock_until_its_token_is_alive(tmp_path):
+    endpoint = f"tcp/{LOOPBACK}:{free_port()}"
+    ready, gate = "auvloc/alive/test/ready", "auvloc/alive/test/gate"
+    command = [MISSION_SIM, "run", str(write_scenario(tmp_path)), "--speed", "max"]
+    command += ["--duration", "50", "--hold", f"0:{ready}", "--hold", f"20:{gate}"]
+    process = subprocess.Popen(
+        [*command, "--listen", endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    clocks: list[float] = []
+    try:
+        with zenoh.open(zenoh_config(connect=[endpoint])) as session:
+            session.declare_subscriber(
+                keys.sim_clock("auvloc"),
+                lambda sample: clocks.append(decode(SimClock, sample.payload.to_bytes()).time),
+            )
+            with session.liveliness().declare_token(ready):
+                assert wait_for(lambda: clocks and clocks[-1] >= 20.0, timeout_s=60.0)
+                time.sleep(1.0)  # at full speed the clock would run past 50 s meanwhile
+                held = list(clocks)
+                with session.liveliness().declare_token(gate):
+                    _, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    assert process.returncode == 0, stderr
+    assert held[0] <= 1.0 and max(held) == 20.0
+    assert clocks[-1] == 50.0
