@@ -36,7 +36,7 @@ import zenoh
 
 from mission_planner.formation import crlb_rmse, evaluate
 from mission_planner.plan import objective_options
-from mission_planner.service.bus import ask_status
+from mission_planner.service.bus import BusError, ask_status
 from protocol import keys
 from protocol.messages import (
     DecodeError,
@@ -176,13 +176,13 @@ class LoopProcesses:
         *,
         speed: str,
         duration_s: float,
-        holds: Sequence[tuple[float, str]] = (),
+        waits: Sequence[tuple[float, str]] = (),
     ) -> None:
         self.files = files
         self.work_dir = work_dir
         self._speed = speed
         self._duration_s = duration_s
-        self._holds = list(holds)
+        self._waits = list(waits)
         self.sim: subprocess.Popen | None = None
         self.planner: subprocess.Popen | None = None
         self._logs: list = []
@@ -199,12 +199,13 @@ class LoopProcesses:
         )
 
     def start_sim(self) -> None:
-        """`mission-sim run` on the loop's scenario, listening on the loop's zenoh endpoint, its
-        clock held at each of ``holds`` (sim time, liveliness key) until that token is alive."""
+        """`mission-sim run` on the loop's scenario, listening on the loop's zenoh endpoint,
+        keeping to real time from each of ``waits`` (sim time, liveliness key) until that token
+        is alive."""
         arguments = ["sim", "run", str(self.files.scenario), "--speed", self._speed]
         arguments += ["--duration", str(self._duration_s), "--listen", self.files.sim_endpoint]
-        for at_s, key in self._holds:
-            arguments += ["--hold", f"{at_s:g}:{key}"]
+        for at_s, key in self._waits:
+            arguments += ["--wait-for", f"{at_s:g}:{key}"]
         self.sim = self._spawn("sim", arguments)
 
     def start_planner(self) -> None:
@@ -247,6 +248,7 @@ class LoopProcesses:
 
 _ELLIPSE_EVERY_S = 20.0
 _MIN_WINDOW_S = 10.0
+_TAKEOVER_TIMEOUT_S = 60.0
 
 
 @dataclass
@@ -479,6 +481,37 @@ def listening(files: LoopFiles, recorder: DemoRecorder, namespace: str) -> Itera
             worker.join(10.0)
 
 
+class _Takeover:
+    """Says (a liveliness token) when the daemon has taken the fleet over: its plan's every
+    vessel has its mission uploaded and started, or ``_TAKEOVER_TIMEOUT_S`` have gone by."""
+
+    def __init__(self, session: zenoh.Session, namespace: str, key: str) -> None:
+        self._session = session
+        self._namespace = namespace
+        self._key = key
+        self._started_at: float | None = None
+        self._next_check = 0.0
+        self.token: zenoh.LivelinessToken | None = None
+
+    def start(self) -> None:
+        """The daemon has been started."""
+        self._started_at = time.monotonic()
+
+    def check(self) -> None:
+        """Ask the daemon every half second until it has taken over."""
+        now = time.monotonic()
+        if self._started_at is None or self.token is not None or now < self._next_check:
+            return
+        self._next_check = now + 0.5
+        try:
+            status = ask_status(self._session, self._namespace, timeout_s=1.0)
+            done = status.plan is not None and status.uploads >= len(status.plan.slots)
+        except BusError:
+            done = False
+        if done or now - self._started_at > _TAKEOVER_TIMEOUT_S:
+            self.token = self._session.liveliness().declare_token(self._key)
+
+
 def run_demo(
     scenario_path: Path,
     work_dir: Path,
@@ -493,9 +526,10 @@ def run_demo(
 ) -> tuple[DemoSummary, DemoRecorder, Scenario]:
     """Run the closed loop (see the module docstring) and summarise it.
 
-    The simulator's clock waits at 0 for this process's recorder and at ``warmup_s`` for the
-    daemon, so that at any ``speed`` (also ``max``) both windows are recorded and the daemon
-    takes over the fleet as it stands after the warm-up. The windows shrink to a third of what
+    At ``speed`` max the simulator keeps to real time until this process's recorder is up and,
+    from ``warmup_s``, until the daemon has taken the fleet over (every planned vessel's mission
+    uploaded and started, or ``_TAKEOVER_TIMEOUT_S`` gone by): the daemon then acts in sim time
+    as it would in the field, however fast the rest runs. The windows shrink to a third of what
     follows the warm-up (down to ``_MIN_WINDOW_S``) in a short run.
 
     ``on_progress`` is called with the recorder about ten times a second; ``connections`` and
@@ -512,6 +546,7 @@ def run_demo(
     files = write_loop_files(scenario_path, work_dir, policy=policy, connections=connections)
     namespace = scenario.zenoh.namespace
     recorder = DemoRecorder([t.id for t in scenario.targets], [v.id for v in scenario.vessels])
+    taken_over = keys.alive(namespace, "demo", "taken-over")
     status = None
     with (
         LoopProcesses(
@@ -519,18 +554,20 @@ def run_demo(
             work_dir,
             speed=speed,
             duration_s=duration_s,
-            holds=[
-                (0.0, keys.alive(namespace, "demo", "recorder")),
-                (warmup_s, keys.alive(namespace, "planner", "planner")),
-            ],
+            waits=[(0.0, keys.alive(namespace, "demo", "recorder")), (warmup_s, taken_over)]
+            if speed == "max"
+            else [],
         ) as loop,
         listening(files, recorder, namespace) as session,
     ):
         loop.start_sim()
+        takeover = _Takeover(session, namespace, taken_over)
         while loop.sim.poll() is None:
             loop.check()
             if loop.planner is None and recorder.time_s >= warmup_s:
                 loop.start_planner()
+                takeover.start()
+            takeover.check()
             if on_progress is not None:
                 on_progress(recorder)
             if loop.planner is not None and recorder.time_s >= duration_s - 1.0:

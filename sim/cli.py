@@ -109,8 +109,8 @@ def _parse_speed(value: str) -> float | None:
     return speed
 
 
-def _parse_hold(value: str) -> tuple[float, str]:
-    """``--hold S:KEYEXPR``: a sim time >= 0 and a zenoh key expression."""
+def _parse_wait(value: str) -> tuple[float, str]:
+    """``--wait-for S:KEYEXPR``: a sim time >= 0 and a zenoh key expression."""
     import zenoh
 
     at, _, key = value.partition(":")
@@ -120,13 +120,13 @@ def _parse_hold(value: str) -> tuple[float, str]:
         at_s = float("nan")
     if not (0.0 <= at_s < float("inf")) or not key:
         raise typer.BadParameter(
-            f"{value!r} is not S:KEYEXPR (S sim seconds >= 0)", param_hint="--hold"
+            f"{value!r} is not S:KEYEXPR (S sim seconds >= 0)", param_hint="--wait-for"
         )
     try:
         zenoh.KeyExpr(key)
     except zenoh.ZError as exc:
         raise typer.BadParameter(
-            f"{key!r} is not a key expression: {exc}", param_hint="--hold"
+            f"{key!r} is not a key expression: {exc}", param_hint="--wait-for"
         ) from None
     return at_s, key
 
@@ -135,7 +135,7 @@ def _status_line(status: WorldStatus, speed: float | None, waiting_for: str | No
     """One line: sim time, each vessel's mode (armed marked), mean EKF error, ranges."""
     pace = "max" if speed is None else f"x{speed:g}"
     if waiting_for is not None:
-        pace += f", held for {waiting_for}"
+        pace += f", real time until {waiting_for}"
     vessels = "  ".join(
         f"{vessel} {mode}{' armed' if status.armed[vessel] else ''}"
         for vessel, mode in status.modes.items()
@@ -175,13 +175,13 @@ def run_command(
         list[str] | None,
         typer.Option("--listen", metavar="ENDPOINT", help="Listen for zenoh peers (repeatable)."),
     ] = None,
-    hold: Annotated[
+    wait_for: Annotated[
         list[str] | None,
         typer.Option(
-            "--hold",
+            "--wait-for",
             metavar="S:KEYEXPR",
-            help="Hold the clock at sim time S until a zenoh liveliness token matching KEYEXPR "
-            "is alive, e.g. 60:auvloc/alive/planner/* (repeatable).",
+            help="From sim time S keep to real time until a zenoh liveliness token matching "
+            "KEYEXPR is alive, e.g. 60:auvloc/alive/planner/* (repeatable).",
         ),
     ] = None,
 ) -> None:
@@ -191,7 +191,7 @@ def run_command(
     from protocol import keys
     from protocol.zenoh_config import DEFAULT_ENDPOINT, zenoh_config
     from sim.runner import (
-        LivelinessHolds,
+        LivelinessWaits,
         RunOptions,
         Wakeup,
         ZenohPublisher,
@@ -201,7 +201,7 @@ def run_command(
     from sim.world import World
 
     pace = _parse_speed(speed)
-    holds = [_parse_hold(value) for value in hold or ()]
+    waits = [_parse_wait(value) for value in wait_for or ()]
     try:
         _, scenario = load_named_scenario(scenario_arg)
     except ScenarioError as exc:
@@ -248,7 +248,7 @@ def run_command(
                 )
             except OSError as exc:
                 raise _fail(str(exc), RUN_FAILED) from None
-            gates = stack.enter_context(LivelinessHolds(session, holds, wakeup))
+            gates = stack.enter_context(LivelinessWaits(session, waits, wakeup))
             on_status = None
             if console.is_terminal:  # a status line on a terminal; nothing in a pipe or a log
                 live = stack.enter_context(Live(console=console, refresh_per_second=4))
@@ -264,7 +264,7 @@ def run_command(
                 stop=stop,
                 wakeup=wakeup,
                 on_status=on_status,
-                hold=gates if holds else None,
+                waiting=gates if waits else None,
             )
     finally:
         for sig, handler in previous.items():

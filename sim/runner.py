@@ -35,7 +35,7 @@ from sim.mission_server import Outgoing
 from sim.world import Tick, World, WorldStatus
 
 __all__ = [
-    "LivelinessHolds",
+    "LivelinessWaits",
     "RunOptions",
     "TickSink",
     "Wakeup",
@@ -43,10 +43,6 @@ __all__ = [
     "open_links",
     "run_world",
 ]
-
-
-_HOLD_POLL_S = 0.05
-"""Wall seconds between two looks at a hold that keeps the clock still."""
 
 
 @dataclass(frozen=True)
@@ -145,24 +141,25 @@ class ZenohPublisher:
         self._put(self._clock, tick.clock)
 
 
-class LivelinessHolds:
-    """Holds of the clock for :func:`run_world`: at each ``(sim time, key expression)`` the clock
-    waits until a zenoh liveliness token matching the key expression has been alive (so that a
-    process that must not miss what follows, the demo's recorder or the planner, is up first).
+class LivelinessWaits:
+    """Waits for :func:`run_world`: from each ``(sim time, key expression)`` on, the clock keeps
+    to real time until a zenoh liveliness token matching the key expression has been alive. A
+    run at full speed thus waits for a process that must not miss what follows (the demo's
+    recorder, the planner taking over the fleet) while the vessels go on sending telemetry.
 
     The callbacks only note the token and wake the runner. Use as a context manager.
     """
 
     def __init__(
-        self, session: zenoh.Session, holds: Sequence[tuple[float, str]], wakeup: Wakeup
+        self, session: zenoh.Session, waits: Sequence[tuple[float, str]], wakeup: Wakeup
     ) -> None:
-        self._holds = sorted(holds)
+        self._waits = sorted(waits)
         self._wakeup = wakeup
         self._lock = threading.Lock()
         self._alive: set[str] = set()
         self._subscribers = [
             session.liveliness().declare_subscriber(key, self._on_token(key), history=True)
-            for key in sorted({key for _, key in holds})
+            for key in sorted({key for _, key in waits})
         ]
 
     def _on_token(self, key: str) -> Callable[[zenoh.Sample], None]:
@@ -175,12 +172,12 @@ class LivelinessHolds:
         return on_sample
 
     def waiting_for(self, time_s: float) -> str | None:
-        """The key expression the clock waits for at ``time_s``, or None."""
+        """The key expression the run waits for at ``time_s``, or None."""
         with self._lock:
             return next(
                 (
                     key
-                    for at_s, key in self._holds
+                    for at_s, key in self._waits
                     if time_s >= at_s - 1e-9 and key not in self._alive
                 ),
                 None,
@@ -189,7 +186,7 @@ class LivelinessHolds:
     def __call__(self, time_s: float) -> bool:
         return self.waiting_for(time_s) is not None
 
-    def __enter__(self) -> LivelinessHolds:
+    def __enter__(self) -> LivelinessWaits:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
@@ -248,37 +245,35 @@ def run_world(
     stop: threading.Event,
     wakeup: Wakeup,
     on_status: Callable[[WorldStatus], None] | None = None,
-    hold: Callable[[float], bool] | None = None,
+    waiting: Callable[[float], bool] | None = None,
     clock: Callable[[], float] = time.monotonic,
 ) -> WorldStatus:
     """Run until ``stop`` is set or ``options.duration_s`` of sim time has passed.
 
-    ``links[i]`` are vessel i's links. While ``hold(sim time)`` is true the clock stands still
-    (MAVLink is still served) and the pace goes on from there once it is released. Returns the
-    final status.
+    ``links[i]`` are vessel i's links. While ``waiting(sim time)`` is true the clock goes no
+    faster than real time. Returns the final status.
     """
     loop = _Loop(world, links, clock)
     try:
         loop.selector.register(wakeup.fileno(), selectors.EVENT_READ, None)
         started = clock()
         next_status = started
+        speed = options.speed
+        anchor_wall, anchor_sim = started, world.time_s  # where the present pace began
         while not stop.is_set():
             if options.duration_s is not None and world.time_s >= options.duration_s - 1e-9:
                 break
-            if hold is not None and hold(world.time_s):
-                held_at = clock()
-                loop.serve(held_at + _HOLD_POLL_S, stop, wakeup)
-                started += clock() - held_at
-                if on_status is not None and clock() >= next_status:
-                    on_status(world.status())
-                    next_status = clock() + options.status_interval_s
-                continue
+            pace = options.speed
+            if waiting is not None and waiting(world.time_s):
+                pace = 1.0 if pace is None else min(pace, 1.0)
+            if pace != speed:
+                speed, anchor_wall, anchor_sim = pace, clock(), world.time_s
             tick = world.step(clock())
             sink.publish(tick)
             for vessel_index, out in tick.mavlink:
                 loop.route(vessel_index, out)
             loop.flush()
-            deadline = None if options.speed is None else started + world.time_s / options.speed
+            deadline = None if speed is None else anchor_wall + (world.time_s - anchor_sim) / speed
             loop.serve(deadline, stop, wakeup)
             if on_status is not None and clock() >= next_status:
                 on_status(world.status())

@@ -247,11 +247,11 @@ def test_one_vessel_serves_mavlink_and_takes_a_mission(tmp_path):
     assert process.returncode == 0, stderr
 
 
-def test_a_hold_keeps_the_clock_until_its_token_is_alive(tmp_path):
+def test_a_wait_keeps_to_real_time_until_its_token_is_alive(tmp_path):
     endpoint = f"tcp/{LOOPBACK}:{free_port()}"
     ready, gate = "auvloc/alive/test/ready", "auvloc/alive/test/gate"
     command = [MISSION_SIM, "run", str(write_scenario(tmp_path)), "--speed", "max"]
-    command += ["--duration", "50", "--hold", f"0:{ready}", "--hold", f"20:{gate}"]
+    command += ["--duration", "200", "--wait-for", f"0:{ready}", "--wait-for", f"20:{gate}"]
     process = subprocess.Popen(
         [*command, "--listen", endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -264,8 +264,8 @@ def test_a_hold_keeps_the_clock_until_its_token_is_alive(tmp_path):
             )
             with session.liveliness().declare_token(ready):
                 assert wait_for(lambda: clocks and clocks[-1] >= 20.0, timeout_s=60.0)
-                time.sleep(1.0)  # at full speed the clock would run past 50 s meanwhile
-                held = list(clocks)
+                time.sleep(2.0)  # at full speed the clock would run to 200 s meanwhile
+                waited = list(clocks)
                 with session.liveliness().declare_token(gate):
                     _, stderr = process.communicate(timeout=60)
     finally:
@@ -273,5 +273,6 @@ def test_a_hold_keeps_the_clock_until_its_token_is_alive(tmp_path):
             process.kill()
             process.communicate()
     assert process.returncode == 0, stderr
-    assert held[0] <= 1.0 and max(held) == 20.0
-    assert clocks[-1] == 50.0
+    assert waited[0] < 15.0  # real time (since the start) until the first token
+    assert 20.0 <= max(waited) <= 25.0  # real time again from 20 s
+    assert clocks[-1] == 200.0
