@@ -76,10 +76,31 @@ class VesselEntry(Table):
 
 
 class TargetEntry(Table):
-    """[[targets]]: a target the daemon plans for, and its weight w_j in F."""
+    """[[targets]]: a target the daemon plans for, and its weight w_j in F.
+
+    Its estimates come from ``{ns}/targets/{id}/estimate`` on zenoh, or, for a vehicle that
+    publishes its own navigation (ArduSub), from MAVLink: ``mavlink`` (a pymavlink connection
+    string) or ``zenoh_prefix`` (MAVLink over zenoh), and its ``sysid``. ``std`` (m) is the
+    horizontal 1-sigma used when the vehicle reports no uncertainty (service/mavlink_targets.py).
+    """
 
     id: Id
     weight: PositiveFloat = 1.0
+    mavlink: str | None = Field(default=None, min_length=1)
+    zenoh_prefix: str | None = Field(default=None, min_length=1)
+    sysid: int | None = Field(default=None, ge=1, le=254)
+    std: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _link(self) -> TargetEntry:
+        if self.mavlink is not None and self.zenoh_prefix is not None:
+            raise ValueError("give at most one of mavlink and zenoh_prefix")
+        linked = self.mavlink is not None or self.zenoh_prefix is not None
+        if linked != (self.sysid is not None):
+            raise ValueError("sysid goes with mavlink or zenoh_prefix, and they with a sysid")
+        if self.std is not None and not linked:
+            raise ValueError("std is only used with mavlink or zenoh_prefix")
+        return self
 
 
 class Policy(Table):

@@ -155,8 +155,9 @@ def _signing(entry: VesselEntry) -> Signing | None:
 
 def open_ports(
     config: PlannerConfig, session: zenoh.Session
-) -> tuple[dict[str, MavlinkVesselPort], list[Transport]]:
-    """A port per configured vessel, and the transports they use (to close after the ports).
+) -> tuple[dict[str, MavlinkVesselPort], dict[str, Transport]]:
+    """A port per configured vessel, and the transports they use by connection (``zenoh:PREFIX``
+    for MAVLink over zenoh), to close after the ports.
 
     Raises ValueError naming the vessel when two vessels share a connection with different
     signing keys (one connection signs with one key).
@@ -196,4 +197,4 @@ def open_ports(
         for transport in transports.values():
             transport.close()
         raise
-    return ports, list(transports.values())
+    return ports, transports

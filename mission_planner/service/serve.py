@@ -17,9 +17,11 @@ from collections.abc import Sequence
 
 import zenoh
 
+from mission_planner.mavlink import Transport
 from mission_planner.service.config import PlannerConfig
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.mavlink_port import open_ports
+from mission_planner.service.mavlink_targets import MavlinkTarget, open_target_sources
 from mission_planner.service.node import PlannerNode
 from mission_planner.service.planlog import PlanLog
 from protocol.messages import FormationPlan
@@ -83,7 +85,16 @@ def serve(
                 node.publish_plan(plan)
 
         daemon = PlannerDaemon(config, ports, planlog, publish_plan=publish)
+        targets: list[MavlinkTarget] = []
+        target_transports: list[Transport] = []
         try:
+            targets, target_transports = open_target_sources(
+                config,
+                session,
+                daemon.ingest_estimate,
+                daemon.rejected.reject,
+                shared=transports,
+            )
             with PlannerNode(session, daemon, namespace=config.zenoh.namespace) as node:
                 nodes.append(node)
                 daemon.start()
@@ -101,8 +112,10 @@ def serve(
                 daemon.stop(config.execution.upload_timeout_s * 2.0)
                 log.info("stopped in %.1f s", time.monotonic() - started)
         finally:
+            for target in targets:
+                target.close()
             for port in ports.values():
                 port.close()
-            for transport in transports:
+            for transport in [*target_transports, *transports.values()]:
                 transport.close()
             planlog.close()
