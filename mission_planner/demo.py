@@ -485,7 +485,8 @@ class _Takeover:
     """Says (a liveliness token) when the daemon has taken the fleet over: its plan's every
     vessel has its mission uploaded and started, or ``_TAKEOVER_TIMEOUT_S`` have gone by."""
 
-    def __init__(self, session: zenoh.Session, namespace: str, key: str) -> None:
+    def __init__(self, session: zenoh.Session, namespace: str, key: str, *, wanted: bool) -> None:
+        self._wanted = wanted  # only a run at full speed waits for the take-over
         self._session = session
         self._namespace = namespace
         self._key = key
@@ -495,7 +496,8 @@ class _Takeover:
 
     def start(self) -> None:
         """The daemon has been started."""
-        self._started_at = time.monotonic()
+        if self._wanted:
+            self._started_at = time.monotonic()
 
     def check(self) -> None:
         """Ask the daemon every half second until it has taken over."""
@@ -561,7 +563,7 @@ def run_demo(
         listening(files, recorder, namespace) as session,
     ):
         loop.start_sim()
-        takeover = _Takeover(session, namespace, taken_over)
+        takeover = _Takeover(session, namespace, taken_over, wanted=speed == "max")
         while loop.sim.poll() is None:
             loop.check()
             if loop.planner is None and recorder.time_s >= warmup_s:
