@@ -14,6 +14,10 @@ Files:
   ``plannedHomePosition``.
 - ``QGC WPL 110`` (MAVProxy, Mission Planner): tab-separated, line 0 is the home position.
 
+Both are read as the tools that write them read them (pymavlink's MAVWPLoader: comments, blank
+lines, CRLF; QGroundControl: the older SimpleItem forms), every number checked against what a
+MISSION_ITEM_INT carries, errors naming the file's line (or item) and the field.
+
 Neither carries the ArduPilot home placeholder as a slot item: the MAVLink client adds item 0 for
 ArduPilot vessels at upload time (DESIGN.md, "MAVLink behaviour").
 """
