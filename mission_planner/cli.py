@@ -592,17 +592,19 @@ def demo_command(
 
 
 class _DemoProgress:
-    """A live status line on stderr (sim time, vessels, estimate errors) when it is a terminal;
-    nothing in a pipe or a log."""
+    """A live status line on stderr (sim time, vessels, estimate errors) where progress is shown
+    (protocol.console); nothing in a pipe or a log."""
 
     def __init__(self, stack: contextlib.ExitStack) -> None:
         from rich.live import Live
         from rich.text import Text
 
+        from protocol.console import progress_console
+
         self._text = Text
-        console = Console(stderr=True)
+        console = progress_console()
         self._live = None
-        if console.is_terminal:
+        if console is not None:
             self._live = stack.enter_context(
                 Live(Text("starting the simulator..."), console=console, refresh_per_second=4)
             )

@@ -2,7 +2,7 @@
 
 Steps: read the file (QGC ``.plan`` or ``QGC WPL 110``; neither carries the ArduPilot home
 placeholder, the client adds it), read the signing key if one is given, open the connection,
-upload (a progress bar on stderr when it is a terminal), optionally download back and compare,
+upload (a progress bar on stderr where progress is shown, protocol.console), optionally download back and compare,
 optionally start the mission. Every failure is an UploadError with one line naming the cause and
 the exit code: 2 for bad input (the file, its items, the key, the connection string), 1 for the
 vessel or the link.
@@ -10,15 +10,14 @@ vessel or the link.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from mission_planner.mavlink import MissionClient, MissionResult, Outcome, Signing, open_transport
 from mission_planner.mavlink.transfer import check_items
+from protocol.console import progress_console
 from protocol.missions import MissionFileError, read_qgc_plan, read_wpl
 from protocol.scenario import read_signing_key
 
@@ -91,7 +90,8 @@ def upload_mission_file(
 
 
 def _upload_with_progress(client: MissionClient, items: list, verify: bool) -> Outcome:
-    if not sys.stderr.isatty():
+    console = progress_console()
+    if console is None:
         return client.upload(items, verify=verify)
     columns = (
         TextColumn("uploading"),
@@ -99,7 +99,7 @@ def _upload_with_progress(client: MissionClient, items: list, verify: bool) -> O
         MofNCompleteColumn(),
         TimeElapsedColumn(),
     )
-    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+    with Progress(*columns, console=console, transient=True) as bar:
         task = bar.add_task("upload", total=None)
         return client.upload(
             items,

@@ -21,6 +21,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
+from protocol.console import progress_console
 from protocol.jsonout import json_document
 from protocol.scenario import Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
@@ -227,7 +228,7 @@ def run_command(
         wakeup.set()
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    console = Console(stderr=True)
+    console = progress_console()
     try:
         with contextlib.ExitStack() as stack:
             stack.callback(wakeup.close)
@@ -250,7 +251,7 @@ def run_command(
                 raise _fail(str(exc), RUN_FAILED) from None
             gates = stack.enter_context(LivelinessWaits(session, waits, wakeup))
             on_status = None
-            if console.is_terminal:  # a status line on a terminal; nothing in a pipe or a log
+            if console is not None:  # a status line on a terminal; nothing in a pipe or a log
                 live = stack.enter_context(Live(console=console, refresh_per_second=4))
 
                 def on_status(status: WorldStatus) -> None:
@@ -456,7 +457,7 @@ def _formations(
 
 def _run_with_progress(study: Study, formations: list[Formation]) -> list[FormationStats]:
     """Every formation in turn, with a progress bar on stderr when it is a terminal."""
-    console = Console(stderr=True)
+    console = progress_console()
     progress = Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -464,7 +465,7 @@ def _run_with_progress(study: Study, formations: list[Formation]) -> list[Format
         TimeRemainingColumn(),
         console=console,
         transient=True,
-        disable=not console.is_terminal,
+        disable=console is None,
     )
     with progress:
         task = progress.add_task("montecarlo", total=len(study.times_s) * len(formations))

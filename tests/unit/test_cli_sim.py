@@ -108,11 +108,17 @@ def test_a_run_at_full_speed_shows_its_status_on_a_terminal(tmp_path):
 
 
 @pytest.mark.parametrize("no_color", [False, True], ids=["colour", "no-color"])
-def test_no_color_turns_colour_off_on_a_terminal(tmp_path, no_color):
+def test_no_color_turns_colour_and_progress_off_on_a_terminal(tmp_path, no_color):
     env = {**TERMINAL_ENV, **({"NO_COLOR": "1"} if no_color else {})}
-    output = on_a_terminal([MISSION_SIM, "run", str(write_scenario(tmp_path)), "--speed", "x"], env)
-    assert "'x' is neither a positive number nor 'max'" in output
-    assert bool(COLOUR.search(output)) is not no_color
+    path = str(write_scenario(tmp_path))
+    refused = on_a_terminal([MISSION_SIM, "run", path, "--speed", "x"], env)
+    assert "'x' is neither a positive number nor 'max'" in refused
+    assert bool(COLOUR.search(refused)) is not no_color
+    listen = f"tcp/{LOOPBACK}:{free_port()}"
+    ran = on_a_terminal(
+        [MISSION_SIM, "run", path, "--speed", "max", "--duration", "10", "--listen", listen], env
+    )
+    assert ("t      10.0 s (max)" in ran) is not no_color
 
 
 @pytest.mark.parametrize(
