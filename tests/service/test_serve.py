@@ -12,6 +12,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from typer.testing import CliRunner
 
 from mission_planner.cli import app
+from protocol import keys
+from protocol.geo import Datum, enu2geodetic
+from protocol.missions import deg_to_e7
 from protocol.zenoh_config import zenoh_config
 from tests.support.hosts import UdpVessel
 from tests.support.net import wait_for
@@ -146,3 +149,49 @@ def test_serve_replans_without_a_vessel_that_falls_silent(tmp_path):
             assert [s["vessel"] for s in status["plan"]["slots"]] == ["asv1", "asv3"]
             assert "lost asv2" in status["plan"]["reason"]
             assert vessels["asv2"].uploads_accepted == 1
+
+
+def test_serve_takes_a_targets_estimates_from_its_mavlink_over_zenoh(tmp_path, fleet_on_udp):
+    """A [[targets]] entry with zenoh_prefix and sysid: an ArduSub-like vehicle whose MAVLink
+    comes over zenoh (BlueOS's mavlink-server) is an estimate like those from the bus."""
+    _, hosts = fleet_on_udp
+    endpoint = free_endpoint()
+    config = write_config(
+        tmp_path / "planner.toml", {v: h.port for v, h in hosts.items()}, endpoint
+    )
+    prefix = "auvloc/rovs/rov1"
+    config.write_text(
+        config.read_text().replace(
+            '[[targets]]\nid = "auv1"\n',
+            f'[[targets]]\nid = "auv1"\nzenoh_prefix = "{prefix}"\nsysid = 7\nstd = 1.5\n',
+        )
+    )
+    east, north = 12.0, -30.0
+    lat, lon = enu2geodetic(east, north, Datum(47.0, 8.0))
+    sub = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    frame = mavlink.MAVLink_global_position_int_message(
+        0, deg_to_e7(float(lat)), deg_to_e7(float(lon)), -45_000, -45_000, 0, 0, 0, 0
+    ).pack(sub)
+    others = {target: TARGETS[target] for target in ("auv2", "auv3")}
+    log = tmp_path / "serve.log"
+    with (
+        serving(config, log),
+        zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as session,
+    ):
+
+        def estimated() -> bool:
+            session.put(keys.mavlink_raw_out(prefix), frame)
+            result = CliRunner().invoke(app, ["status", "--json", "--connect", endpoint])
+            if result.exit_code != 0:
+                return False
+            status = json.loads(result.stdout)
+            target = next(t for t in status["targets"] if t["target"] == "auv1")
+            return target["east"] is not None and status["plan"] is not None
+
+        assert publish_until(session, others, 1.0, estimated), log.read_text()
+        status = json.loads(
+            CliRunner().invoke(app, ["status", "--json", "--connect", endpoint]).stdout
+        )
+    target = next(t for t in status["targets"] if t["target"] == "auv1")
+    assert (target["east"], target["north"]) == pytest.approx((east, north), abs=0.02)
+    assert status["rejected"]["total"] == 0
