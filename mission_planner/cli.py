@@ -17,6 +17,7 @@ import numpy as np
 import typer
 from rich.console import Console
 
+from protocol.console import version_callback
 from protocol.jsonout import json_document
 from protocol.scenario import ScenarioError
 from protocol.scenarios import load_named_scenario
@@ -24,6 +25,7 @@ from protocol.scenarios import load_named_scenario
 if TYPE_CHECKING:
     from mission_planner.demo import DemoRecorder, DemoSummary
     from mission_planner.formation import FormationResult
+    from mission_planner.service.config import PlannerConfig
     from protocol.messages import FormationPlan
 
 app = typer.Typer(
@@ -38,20 +40,15 @@ BAD_INPUT = 2
 CONFIG_PACKAGE = "mission_planner.configs"
 
 
-def _print_version(value: bool) -> None:
-    if value:
-        from importlib.metadata import version
-
-        typer.echo(f"mission-planner {version('auvloc')}")
-        raise typer.Exit()
-
-
 @app.callback()
 def _root(
     _version: Annotated[
         bool,
         typer.Option(
-            "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+            "--version",
+            callback=version_callback("mission-planner"),
+            is_eager=True,
+            help="Print the version and exit.",
         ),
     ] = False,
 ) -> None:
@@ -338,7 +335,7 @@ def serve_command(
         raise fail(f"mission-planner serve: {exc}", 1) from None
 
 
-def _load_config(value: str):
+def _load_config(value: str) -> PlannerConfig:
     """A --config argument: a file, or a built-in config whose relative paths (the plan log) are
     taken from the current directory rather than from inside the installed package."""
     from mission_planner.service.config import ConfigError, load_config, parse_config

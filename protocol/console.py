@@ -1,18 +1,21 @@
-"""Where the commands show progress: a terminal's stderr, unless NO_COLOR asks for plain output.
+"""What both command lines share about the terminal: where progress goes, and ``--version``.
 
-Shared by both command lines, so that `mission-planner` and `mission-sim` agree: a status line
-or a progress bar goes to stderr only when it is a terminal and ``NO_COLOR`` is not set (to any
-non-empty value, https://no-color.org); in a pipe, a log or under ``NO_COLOR`` a long run prints
-nothing but its result. rich's Console already drops colour in the same cases.
+So that `mission-planner` and `mission-sim` agree, a status line or a progress bar goes to stderr
+only when it is a terminal and ``NO_COLOR`` is not set (to a non-empty value, https://no-color.org);
+in a pipe, a log or under ``NO_COLOR`` a long run prints nothing but its result. rich's Console
+drops colour in the same cases.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from importlib.metadata import version
 
+import typer
 from rich.console import Console
 
-__all__ = ["progress_console"]
+__all__ = ["progress_console", "version_callback"]
 
 
 def progress_console() -> Console | None:
@@ -21,3 +24,14 @@ def progress_console() -> Console | None:
     if not console.is_terminal or os.environ.get("NO_COLOR"):
         return None
     return console
+
+
+def version_callback(command: str) -> Callable[[bool], None]:
+    """The eager ``--version`` option's callback: print ``{command} {version}`` and exit."""
+
+    def print_version(value: bool) -> None:
+        if value:
+            typer.echo(f"{command} {version('auvloc')}")
+            raise typer.Exit()
+
+    return print_version

@@ -21,7 +21,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
-from protocol.console import progress_console
+from protocol.console import progress_console, version_callback
 from protocol.jsonout import json_document
 from protocol.scenario import Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
@@ -49,20 +49,15 @@ app = typer.Typer(
 )
 
 
-def _print_version(value: bool) -> None:
-    if value:
-        from importlib.metadata import version
-
-        typer.echo(f"mission-sim {version('auvloc')}")
-        raise typer.Exit()
-
-
 @app.callback()
 def _commands(
     _version: Annotated[
         bool,
         typer.Option(
-            "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+            "--version",
+            callback=version_callback("mission-sim"),
+            is_eager=True,
+            help="Print the version and exit.",
         ),
     ] = False,
 ) -> None:
