@@ -48,17 +48,18 @@ def upload_mission_file(
     signing_key: Path | None,
 ) -> str:
     """Upload the mission in ``plan`` or ``wpl`` to vessel ``sysid``; the line that says so."""
-    if (plan is None) == (wpl is None):
+    source = plan if wpl is None else wpl
+    if source is None or (plan is not None and wpl is not None):
         raise UploadError("give exactly one of --plan FILE.plan and --wpl FILE", BAD_INPUT)
     try:
-        items, _home = read_qgc_plan(plan) if plan is not None else read_wpl(wpl)
+        items, _home = read_wpl(source) if source is wpl else read_qgc_plan(source)
     except MissionFileError as exc:
         raise UploadError(str(exc), BAD_INPUT) from None
     if not items:
-        raise UploadError(f"{plan or wpl}: no mission items (only a home position)", BAD_INPUT)
+        raise UploadError(f"{source}: no mission items (only a home position)", BAD_INPUT)
     problem = check_items(items, mavlink.MAV_MISSION_TYPE_MISSION)
     if problem is not None:
-        raise UploadError(f"{plan or wpl}: {problem}", BAD_INPUT)
+        raise UploadError(f"{source}: {problem}", BAD_INPUT)
     signing = None
     if signing_key is not None:
         try:
@@ -77,7 +78,7 @@ def upload_mission_file(
         )
         outcome = _upload_with_progress(client, items, verify)
         if outcome.result is MissionResult.INVALID_INPUT:  # refused before anything was sent
-            raise UploadError(f"{plan or wpl}: {outcome.detail}", BAD_INPUT)
+            raise UploadError(f"{source}: {outcome.detail}", BAD_INPUT)
         if not outcome.ok:
             raise UploadError(str(outcome), LINK_FAILURE)
         summary = _summary(sysid, items, outcome, verify)
