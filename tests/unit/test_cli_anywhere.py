@@ -118,7 +118,10 @@ def test_the_whole_cli_surface_from_an_empty_directory(tmp_path):
     assert sim.returncode == 0, sim.stderr
     assert sim.stderr == ""
 
-    study = run(tmp_path, "mission-sim", "montecarlo", "paper-multi", "--runs", "5", "--json")
+    study = run(
+        tmp_path, "mission-sim", "montecarlo", "paper-multi",
+        "--runs", "5", "--duration", "100", "--random-formations", "2", "--json",
+    )  # fmt: skip
     assert study.returncode == 0, study.stderr
     document = strict_json(study.stdout)
     assert document["runs"] == 5 and document["formations"][0]["name"] == "optimal"
