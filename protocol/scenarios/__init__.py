@@ -32,7 +32,8 @@ _SUFFIX = ".toml"
 
 @dataclass(frozen=True)
 class Builtin:
-    """One shipped TOML file: its name (the file's stem), path and first comment line."""
+    """One shipped TOML file: its name (the file's stem), path and the first sentence of its
+    leading comment."""
 
     name: str
     path: Path
