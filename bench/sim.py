@@ -1,9 +1,9 @@
 """Simulator speed: 10 vessels x 10 AUVs, 1 Hz pings, 1000 simulated seconds at --speed max.
 
-Two runs of scenarios/fleet-10x10.toml, same seed:
+Two runs of the built-in fleet-10x10 (protocol/scenarios/fleet-10x10.toml), same seed:
 - baseline: the world alone (sim.world.World.step in a loop: vessels, autopilots, acoustics, EKFs;
   no MAVLink, no zenoh);
-- the command, twice: `mission-sim run scenarios/fleet-10x10.toml --speed max --duration 1000`
+- the command, twice: `mission-sim run fleet-10x10 --speed max --duration 1000`
   as a process, with its 10 MAVLink UDP endpoints open (no ground station attached), MAVLink over
   zenoh for all 10 vessels (every telemetry frame framed and published), ranges, estimates, truth
   and clock published on zenoh. This process listens as a planner would (estimates and clock),
