@@ -15,7 +15,9 @@ Behaviour (the MAVLink mission microservice; where the spec leaves room, ArduPil
   arriving again after the ACK gets the ACK again (the first one was lost).
 - Count 0 clears the store. Too many items: MAV_MISSION_NO_SPACE. Another peer starting or
   feeding an upload of a type being uploaded: MAV_MISSION_DENIED. An unsupported mission type:
-  MAV_MISSION_UNSUPPORTED. Items are checked as they arrive (command, frame, latitude, longitude).
+  MAV_MISSION_UNSUPPORTED. Items are checked as they arrive, as ArduPilot checks them
+  (:func:`check_item`: only a command it does not know is UNSUPPORTED; frame, latitude,
+  longitude, altitude, NaN or infinite params, DO_JUMP targets).
 - Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT and the legacy
   MISSION_REQUEST are both answered with MISSION_ITEM_INT; a sequence number out of range gets
   MAV_MISSION_INVALID_SEQUENCE; a download of a type being uploaded gets MAV_MISSION_DENIED.
@@ -30,17 +32,20 @@ behaviour"; ArduPilot libraries/GCS_MAVLink/MissionItemProtocol.cpp (behaviour, 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Hashable
 from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from protocol.missions import MissionItem, deg_to_e7, item_from_message, item_message
+from protocol.missions import MissionItem, item_from_message, item_message
 
 __all__ = [
     "GLOBAL_FRAMES",
     "ITEM_TIMEOUT_S",
+    "LOCATION_COMMANDS",
+    "LOCATION_FRAMES",
     "MAX_RETRIES",
     "MISSION_COMMANDS",
     "MissionServer",
@@ -68,8 +73,91 @@ GLOBAL_FRAMES = frozenset(
         mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     }
 )
-MISSION_COMMANDS = frozenset({mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM})
-"""The mission items this vehicle executes; any other command is refused at upload."""
+LOCATION_FRAMES = GLOBAL_FRAMES | {
+    mavlink.MAV_FRAME_MISSION,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+}
+"""The frames ArduPilot takes for an item with a location (anything else: UNSUPPORTED_FRAME)."""
+LOCATION_COMMANDS = frozenset(
+    getattr(mavlink, f"MAV_CMD_{name}")
+    for name in (
+        "NAV_WAYPOINT",
+        "NAV_LOITER_UNLIM",
+        "NAV_LOITER_TURNS",
+        "NAV_LOITER_TIME",
+        "NAV_LAND",
+        "NAV_TAKEOFF",
+        "NAV_CONTINUE_AND_CHANGE_ALT",
+        "NAV_LOITER_TO_ALT",
+        "NAV_SPLINE_WAYPOINT",
+        "NAV_GUIDED_ENABLE",
+        "DO_SET_HOME",
+        "DO_LAND_START",
+        "DO_GO_AROUND",
+        "DO_SET_ROI",
+        "NAV_VTOL_TAKEOFF",
+        "NAV_VTOL_LAND",
+        "NAV_PAYLOAD_PLACE",
+    )
+)
+"""Commands ArduPilot stores with a location: their frame, latitude and longitude are checked."""
+MISSION_COMMANDS = LOCATION_COMMANDS | frozenset(
+    getattr(mavlink, f"MAV_CMD_{name}")
+    for name in (
+        "NAV_RETURN_TO_LAUNCH",
+        "NAV_DELAY",
+        "NAV_ALTITUDE_WAIT",
+        "NAV_SET_YAW_SPEED",
+        "NAV_SCRIPT_TIME",
+        "NAV_ATTITUDE_TIME",
+        "CONDITION_DELAY",
+        "CONDITION_DISTANCE",
+        "CONDITION_YAW",
+        "DO_SET_MODE",
+        "DO_JUMP",
+        "DO_JUMP_TAG",
+        "JUMP_TAG",
+        "DO_CHANGE_SPEED",
+        "DO_SET_RELAY",
+        "DO_REPEAT_RELAY",
+        "DO_SET_SERVO",
+        "DO_REPEAT_SERVO",
+        "DO_DIGICAM_CONFIGURE",
+        "DO_DIGICAM_CONTROL",
+        "DO_MOUNT_CONTROL",
+        "DO_SET_CAM_TRIGG_DIST",
+        "DO_FENCE_ENABLE",
+        "DO_PARACHUTE",
+        "DO_INVERTED_FLIGHT",
+        "DO_GRIPPER",
+        "DO_GUIDED_LIMITS",
+        "DO_AUTOTUNE_ENABLE",
+        "DO_VTOL_TRANSITION",
+        "DO_SET_REVERSE",
+        "DO_ENGINE_CONTROL",
+        "DO_WINCH",
+        "DO_SET_RESUME_REPEAT_DIST",
+        "DO_SEND_SCRIPT_MESSAGE",
+        "DO_PAUSE_CONTINUE",
+        "DO_SPRAYER",
+        "DO_SET_ROI_LOCATION",
+        "DO_SET_ROI_NONE",
+        "DO_AUX_FUNCTION",
+        "DO_GIMBAL_MANAGER_PITCHYAW",
+        "IMAGE_START_CAPTURE",
+        "IMAGE_STOP_CAPTURE",
+        "VIDEO_START_CAPTURE",
+        "VIDEO_STOP_CAPTURE",
+    )
+)
+"""The mission commands ArduPilot knows (its upload refuses any other with UNSUPPORTED); which of
+them the boat runs is the autopilot's business: the rest it skips, as Rover does."""
+_NAN_ALLOWED = {mavlink.MAV_CMD_NAV_WAYPOINT: frozenset({4})}
+"""Params that may be NaN ("unchanged"), by command; any other NaN param is INVALID_PARAMn."""
+_LAT_E7 = 90 * 10**7
+_LON_E7 = 180 * 10**7
+_ALT_MAX_M = 83_000.0  # ArduPilot's LOCATION_ALT_MAX_M
 _COMMANDS_BY_TYPE = {
     mavlink.MAV_MISSION_TYPE_MISSION: MISSION_COMMANDS,
     mavlink.MAV_MISSION_TYPE_FENCE: frozenset(
@@ -83,6 +171,12 @@ _COMMANDS_BY_TYPE = {
     ),
     mavlink.MAV_MISSION_TYPE_RALLY: frozenset({mavlink.MAV_CMD_NAV_RALLY_POINT}),
 }
+_PARAM_RESULTS = (
+    mavlink.MAV_MISSION_INVALID_PARAM1,
+    mavlink.MAV_MISSION_INVALID_PARAM2,
+    mavlink.MAV_MISSION_INVALID_PARAM3,
+    mavlink.MAV_MISSION_INVALID_PARAM4,
+)
 
 
 class Peer(NamedTuple):
@@ -100,33 +194,81 @@ class Outgoing(NamedTuple):
     message: Any
 
 
-def check_item(item: MissionItem, seq: int, mission_type: int) -> int:
-    """The MAV_MISSION_RESULT for storing ``item`` at ``seq``: ACCEPTED or why not.
+def check_item(item: MissionItem, seq: int, mission_type: int, *, count: int | None = None) -> int:
+    """The MAV_MISSION_RESULT for storing ``item`` at ``seq`` of a ``count``-item list.
 
-    Mission item 0 is the home placeholder and is not checked.
+    As ArduPilot checks a mission item (AP_Mission::mavlink_int_to_mission_cmd), in its order:
+    a NaN param (NAV_WAYPOINT's param4 excepted) or an infinite one is INVALID_PARAMn; command 0
+    INVALID; a command ArduPilot does not know UNSUPPORTED; for commands with a location, a
+    latitude beyond +-90 INVALID_PARAM5_X, a longitude beyond +-180 INVALID_PARAM6_Y, a NaN or
+    out-of-range altitude INVALID_PARAM7 and a frame that is not global UNSUPPORTED_FRAME; a
+    DO_JUMP to item 0 or past the end of the list ERROR. Mission item 0 is the home placeholder
+    and is not checked.
     """
     if mission_type == mavlink.MAV_MISSION_TYPE_MISSION and seq == 0:
         return mavlink.MAV_MISSION_ACCEPTED
-    if item.command not in _COMMANDS_BY_TYPE[mission_type]:
+    if mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+        if item.command not in _COMMANDS_BY_TYPE[mission_type]:
+            return mavlink.MAV_MISSION_UNSUPPORTED
+        if item.frame not in GLOBAL_FRAMES:
+            return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+        return _check_position(item)
+    params = (item.param1, item.param2, item.param3, item.param4)
+    may_be_nan = _NAN_ALLOWED.get(item.command, frozenset())
+    for number, (value, result) in enumerate(zip(params, _PARAM_RESULTS, strict=True), start=1):
+        if math.isinf(value) or (math.isnan(value) and number not in may_be_nan):
+            return result
+    if item.command == 0:
+        return mavlink.MAV_MISSION_INVALID
+    if item.command not in MISSION_COMMANDS:
         return mavlink.MAV_MISSION_UNSUPPORTED
-    if item.frame not in GLOBAL_FRAMES:
-        return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
-    if not -90.0 <= item.lat <= 90.0:
+    if item.command in LOCATION_COMMANDS:
+        position = _check_position(item)
+        if position != mavlink.MAV_MISSION_ACCEPTED:
+            return position
+        if not abs(item.z) < _ALT_MAX_M:  # NaN too
+            return mavlink.MAV_MISSION_INVALID_PARAM7
+        if item.frame not in LOCATION_FRAMES:
+            return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+    if item.command == mavlink.MAV_CMD_DO_JUMP:
+        target = int(item.param1)
+        if target <= 0 or (count is not None and target >= count):
+            return mavlink.MAV_MISSION_ERROR
+    return mavlink.MAV_MISSION_ACCEPTED
+
+
+def _check_position(item: MissionItem) -> int:
+    if not -_LAT_E7 <= item.x <= _LAT_E7:
         return mavlink.MAV_MISSION_INVALID_PARAM5_X
-    if not -180.0 <= item.lon <= 180.0:
+    if not -_LON_E7 <= item.y <= _LON_E7:
         return mavlink.MAV_MISSION_INVALID_PARAM6_Y
     return mavlink.MAV_MISSION_ACCEPTED
 
 
+_RAW_XY_COMMANDS = frozenset(
+    {mavlink.MAV_CMD_DO_DIGICAM_CONFIGURE, mavlink.MAV_CMD_DO_DIGICAM_CONTROL}
+)
+_OUT_OF_RANGE_E7 = 2**31 - 1
+
+
 def _item_from_message(msg: Any) -> MissionItem:
-    """A MISSION_ITEM_INT, or a legacy MISSION_ITEM (degrees as floats), as a MissionItem."""
+    """A MISSION_ITEM_INT, or a legacy MISSION_ITEM (degrees as floats), as a MissionItem.
+
+    ArduPilot reads a MISSION_ITEM's x/y as degrees for every command but the two camera ones; a
+    coordinate that is not a finite number becomes one that check_item refuses.
+    """
     if msg.get_type() == "MISSION_ITEM_INT":
         return item_from_message(msg)
-    if msg.frame in GLOBAL_FRAMES:
-        x, y = deg_to_e7(msg.x), deg_to_e7(msg.y)
+    if msg.command in _RAW_XY_COMMANDS:
+        x, y = _e7_or_out_of_range(msg.x, 1.0), _e7_or_out_of_range(msg.y, 1.0)
     else:
-        x, y = round(msg.x), round(msg.y)
+        x, y = _e7_or_out_of_range(msg.x, 1e7), _e7_or_out_of_range(msg.y, 1e7)
     return replace(item_from_message(msg), x=x, y=y)
+
+
+def _e7_or_out_of_range(value: float, scale: float) -> int:
+    scaled = value * scale
+    return round(scaled) if math.isfinite(scaled) and abs(scaled) < 2**31 else _OUT_OF_RANGE_E7
 
 
 @dataclass
@@ -328,7 +470,7 @@ class MissionServer:
             return [self._request(upload, now_s)]
         if seq > upload.next_seq:
             return [self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, upload.mission_type)]
-        result = check_item(item, seq, upload.mission_type)
+        result = check_item(item, seq, upload.mission_type, count=len(upload.staged))
         if result != mavlink.MAV_MISSION_ACCEPTED:
             store.upload = None
             return [self._ack(peer, result, upload.mission_type)]

@@ -1,6 +1,7 @@
 """The vehicle side of the mission protocol (sim.mission_server), in fake time, without sockets."""
 
 import math
+from dataclasses import replace
 
 import pytest
 from hypothesis import given
@@ -174,26 +175,47 @@ def test_no_download_while_uploading():
     assert ack_type(handle(mission_server, clear)) == mavlink.MAV_MISSION_ERROR
 
 
+WAYPOINT = MissionItem(
+    command=mavlink.MAV_CMD_NAV_WAYPOINT, x=deg_to_e7(47.0003), y=deg_to_e7(8.0003)
+)
+BAD_ITEMS = [
+    ("unknown command", replace(WAYPOINT, command=31000), mavlink.MAV_MISSION_UNSUPPORTED),
+    ("command 0", replace(WAYPOINT, command=0), mavlink.MAV_MISSION_INVALID),
+    (
+        "frame",
+        replace(WAYPOINT, frame=mavlink.MAV_FRAME_LOCAL_NED),
+        mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
+    ),
+    ("latitude", replace(WAYPOINT, x=deg_to_e7(91.0)), mavlink.MAV_MISSION_INVALID_PARAM5_X),
+    ("longitude", replace(WAYPOINT, y=deg_to_e7(-181.0)), mavlink.MAV_MISSION_INVALID_PARAM6_Y),
+    ("altitude", replace(WAYPOINT, z=math.nan), mavlink.MAV_MISSION_INVALID_PARAM7),
+    ("NaN param1", replace(WAYPOINT, param1=math.nan), mavlink.MAV_MISSION_INVALID_PARAM1),
+    ("infinite param4", replace(WAYPOINT, param4=math.inf), mavlink.MAV_MISSION_INVALID_PARAM4),
+    (
+        "NaN param3 of a loiter",
+        replace(WAYPOINT, command=mavlink.MAV_CMD_NAV_LOITER_UNLIM, param3=math.nan),
+        mavlink.MAV_MISSION_INVALID_PARAM3,
+    ),
+    (
+        "NaN param2 before the unknown command",
+        replace(WAYPOINT, command=31000, param2=math.nan),
+        mavlink.MAV_MISSION_INVALID_PARAM2,
+    ),
+    (
+        "DO_JUMP to item 0",
+        MissionItem(command=mavlink.MAV_CMD_DO_JUMP, x=0, y=0, param1=0.0, param2=1.0),
+        mavlink.MAV_MISSION_ERROR,
+    ),
+    (
+        "DO_JUMP past the end",
+        MissionItem(command=mavlink.MAV_CMD_DO_JUMP, x=0, y=0, param1=2.0, param2=1.0),
+        mavlink.MAV_MISSION_ERROR,
+    ),
+]
+
+
 @pytest.mark.parametrize(
-    ("item", "result"),
-    [
-        (MissionItem(command=mavlink.MAV_CMD_NAV_LAND, x=0, y=0), mavlink.MAV_MISSION_UNSUPPORTED),
-        (
-            MissionItem(
-                command=mavlink.MAV_CMD_NAV_WAYPOINT, x=0, y=0, frame=mavlink.MAV_FRAME_LOCAL_NED
-            ),
-            mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
-        ),
-        (
-            MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, x=deg_to_e7(91.0), y=0),
-            mavlink.MAV_MISSION_INVALID_PARAM5_X,
-        ),
-        (
-            MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, x=0, y=deg_to_e7(-181.0)),
-            mavlink.MAV_MISSION_INVALID_PARAM6_Y,
-        ),
-    ],
-    ids=["command", "frame", "latitude", "longitude"],
+    ("item", "result"), [b[1:] for b in BAD_ITEMS], ids=[b[0] for b in BAD_ITEMS]
 )
 def test_a_bad_item_ends_the_upload_with_its_reason_and_keeps_the_old_mission(item, result):
     mission_server = server()
@@ -204,6 +226,38 @@ def test_a_bad_item_ends_the_upload_with_its_reason_and_keeps_the_old_mission(it
     out = handle(mission_server, item_message(item, 1))
     assert ack_type(out) == result
     assert mission_server.items() == before and not mission_server.uploading()
+
+
+ROVER_MISSION = [
+    PLACEHOLDER,
+    MissionItem(command=mavlink.MAV_CMD_DO_CHANGE_SPEED, x=0, y=0, param1=1.0, param2=1.5),
+    WAYPOINT,
+    replace(WAYPOINT, param4=math.nan),  # NAV_WAYPOINT's yaw may be NaN
+    MissionItem(command=mavlink.MAV_CMD_DO_SET_SERVO, x=0, y=0, param1=9.0, param2=1500.0),
+    MissionItem(command=mavlink.MAV_CMD_CONDITION_DELAY, x=0, y=0, param1=5.0),
+    MissionItem(command=mavlink.MAV_CMD_DO_JUMP, x=0, y=0, param1=2.0, param2=3.0),
+    replace(WAYPOINT, command=mavlink.MAV_CMD_NAV_LOITER_TURNS, param1=2.0, param3=10.0),
+    replace(WAYPOINT, command=mavlink.MAV_CMD_NAV_TAKEOFF),  # known, skipped when run
+    MissionItem(command=mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, x=0, y=0, frame=2),
+]
+
+
+def test_a_rover_mission_of_commands_ardupilot_knows_is_accepted_whole():
+    mission_server = server()
+    assert ack_type(upload(mission_server, ROVER_MISSION)) == mavlink.MAV_MISSION_ACCEPTED
+    held = download(mission_server)
+    assert len(held) == len(ROVER_MISSION)
+    assert all(a.same_as(b) for a, b in zip(held[1:], ROVER_MISSION[1:], strict=True))
+
+
+def test_a_legacy_mission_item_with_a_nan_latitude_is_refused():
+    mission_server = server()
+    handle(mission_server, count(2))
+    handle(mission_server, item_message(PLACEHOLDER, 0))
+    legacy = mavlink.MAVLink_mission_item_message(
+        1, 1, 1, 3, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, math.nan, 8.0, 0.0, 0
+    )
+    assert ack_type(handle(mission_server, legacy)) == mavlink.MAV_MISSION_INVALID_PARAM5_X
 
 
 def test_the_home_placeholder_is_not_checked():
