@@ -7,32 +7,52 @@ runs once per simulator tick with the vessel's GPS fix: mission progress, then t
 is due. Sim time drives the vehicle (time_boot_ms, hold times, telemetry rates); link time drives
 the mission protocol's timeouts, since those are about the link and not about the simulated world.
 
-What it does, as ArduPilot Rover 4.x does for a boat (FRAME_CLASS = boat):
+What it does, as ArduPilot Rover 4.5 does for a boat (FRAME_CLASS = boat):
 - HEARTBEAT (MAV_TYPE_SURFACE_BOAT, MAV_AUTOPILOT_ARDUPILOTMEGA, Rover custom modes: MANUAL 0,
   HOLD 4, LOITER 5, AUTO 10, GUIDED 15; base_mode with CUSTOM_MODE_ENABLED and SAFETY_ARMED),
   SYS_STATUS, GLOBAL_POSITION_INT and MISSION_CURRENT streamed; SET_MESSAGE_INTERVAL changes rates.
-- COMMAND_LONG and COMMAND_INT: DO_SET_MODE, MISSION_START, DO_SET_MISSION_CURRENT,
-  COMPONENT_ARM_DISARM, REQUEST_MESSAGE (AUTOPILOT_VERSION, HOME_POSITION and the streamed
-  messages), REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION, SET_MESSAGE_INTERVAL, each
-  answered by COMMAND_ACK; any other command: MAV_RESULT_UNSUPPORTED. SET_MODE, MISSION_SET_CURRENT.
+- COMMAND_LONG and COMMAND_INT: DO_SET_MODE, MISSION_START (first/last item 0 only: anything
+  else is DENIED; it switches to AUTO, and so does nothing in AUTO), DO_SET_MISSION_CURRENT
+  (param2 = 1: the DO_JUMP counters reset, and a stopped or completed mission in AUTO resumes
+  from the item), DO_CHANGE_SPEED, COMPONENT_ARM_DISARM, REQUEST_MESSAGE (AUTOPILOT_VERSION,
+  HOME_POSITION and the streamed messages), REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION,
+  SET_MESSAGE_INTERVAL, each answered by COMMAND_ACK; any other command: MAV_RESULT_UNSUPPORTED.
+  SET_MODE; MISSION_SET_CURRENT (no ACK: MISSION_CURRENT echoes it).
 - The mission protocol (sim.mission_server); home is mission item 0 and is reset on arming.
-- Modes: MANUAL and HOLD do not drive (a boat drifts); LOITER keeps station where it was entered;
+  MISSION_CLEAR_ALL is refused (MAV_MISSION_ERROR) while the mission runs.
+- Modes: MANUAL and HOLD do not drive (a boat drifts); LOITER keeps station where the boat stops;
   GUIDED goes to the last SET_POSITION_TARGET_GLOBAL_INT position and keeps station there; AUTO
-  runs the mission and cannot be entered without one ("No Mission. Can't set AUTO.").
-- AUTO: NAV_WAYPOINT (param1 hold time s, param2 acceptance radius m, default WP_RADIUS) is
-  complete when reached and held: MISSION_ITEM_REACHED, then the next item. NAV_LOITER_UNLIM
-  (param3 radius m, default LOIT_RADIUS) drives there, says "Reached waypoint", and keeps station
-  for ever: like ArduPilot it never completes and sends no MISSION_ITEM_REACHED. After the last
-  item the boat stops (MIS_DONE_BEHAVE = HOLD). A new mission uploaded while driving to an item
-  restarts that item from the new mission; while keeping station it does not (ArduPilot), so a
-  planner restarts it with DO_SET_MISSION_CURRENT. Entering AUTO resumes the current item.
+  runs the mission and cannot be entered without one ("No Mission. Can't set AUTO."). Entering
+  AUTO resumes the mission where it was (MIS_RESTART = 0); leaving it stops the mission; disarming
+  outside AUTO resets it to its start. Every mode change resets the speed to WP_SPEED.
+- Station keeping, as Rover's Loiter: the boat holds the point where it stopped (its stopping
+  point when the hold began), drifts freely inside LOIT_RADIUS and drives back from outside.
+- AUTO (sim.rover_mission sequences the items, as AP_Mission does; DO_JUMP loops with their
+  repeat counts): NAV_WAYPOINT (param1 hold time s; reached within WP_RADIUS, param2 ignored as
+  Rover ignores it; with a hold or as the last waypoint the boat stops and keeps station),
+  NAV_LOITER_UNLIM (drives there, says "Reached waypoint", keeps station for ever: never
+  complete, no MISSION_ITEM_REACHED; param3 ignored, LOIT_RADIUS governs), NAV_LOITER_TIME
+  (param1 s of station keeping there), NAV_LOITER_TURNS (param1 turns of a circle of param3 m,
+  CIRC_RADIUS when 0, counter-clockwise when negative), NAV_RETURN_TO_LAUNCH (to home),
+  NAV_DELAY (param1 s of station keeping where the boat is), CONDITION_DELAY (param1 s) and
+  CONDITION_DISTANCE (param1 m to the destination) before the do commands after them,
+  DO_CHANGE_SPEED (param2 m/s, until the next mode change; not while keeping station),
+  DO_SET_HOME (param1 = 1: here, else the item's position), DO_SET_REVERSE (param1 = 1: astern).
+  Servo, relay, camera and gripper commands are accepted without effect; any other command is
+  skipped ("Skipping invalid cmd #N" for a do command). MISSION_ITEM_REACHED when a command the
+  boat verifies is done. After the last item the boat stops (MIS_DONE_BEHAVE = HOLD).
+- A mission uploaded in AUTO is written in place; if the boat is driving to its item (not keeping
+  station) and that item or the next changed, the item now at the current index is started again
+  (Rover's mission change detection): it does not go back to item 1. A planner restarts the
+  mission with DO_SET_MISSION_CURRENT.
 - A disarmed boat runs its logic but does not drive.
 
 References
 ----------
-DESIGN.md, "MAVLink behaviour"; ArduPilot Rover documentation (flight modes, LOIT_RADIUS,
-WP_RADIUS, MIS_DONE_BEHAVE) and Rover/mode_auto.cpp (behaviour, not code); mavlink.io, "Mission
-Protocol", "Command Protocol", "Message Interval Protocol".
+docs/design.md, "MAVLink behaviour" and "Known pitfalls"; ArduPilot Rover documentation (flight
+modes, LOIT_RADIUS, WP_RADIUS, WP_SPEED, CIRC_RADIUS, MIS_DONE_BEHAVE, MIS_RESTART) and
+Rover/mode_auto.cpp, Rover/mode_loiter.cpp, GCS_MAVLink_Rover.cpp (behaviour, not code);
+mavlink.io, "Mission Protocol", "Command Protocol", "Message Interval Protocol".
 """
 
 from __future__ import annotations
@@ -40,7 +60,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import Enum, IntEnum
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -48,6 +68,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from protocol.geo import Datum, enu2geodetic, geodetic2enu
 from protocol.missions import MissionItem, deg_to_e7
 from sim.mission_server import MissionServer, Outgoing, Peer
+from sim.rover_mission import MissionSequencer, MissionState, is_nav_command
 from sim.vessel import GuidanceKind
 
 __all__ = [
@@ -121,6 +142,19 @@ _MISSION_MESSAGES = frozenset(
         "MISSION_ACK",
     }
 )
+_MIN_SPEED = 0.05  # m/s: a smaller DO_CHANGE_SPEED is refused (AR_WPNav)
+_ALWAYS_DONE = frozenset(
+    {
+        mavlink.MAV_CMD_DO_CHANGE_SPEED,
+        mavlink.MAV_CMD_DO_SET_HOME,
+        mavlink.MAV_CMD_DO_SET_CAM_TRIGG_DIST,
+        mavlink.MAV_CMD_DO_SET_ROI,
+        mavlink.MAV_CMD_DO_SET_REVERSE,
+        mavlink.MAV_CMD_DO_FENCE_ENABLE,
+        mavlink.MAV_CMD_DO_GUIDED_LIMITS,
+    }
+)
+"""Do commands Rover completes as soon as they are verified."""
 
 
 @dataclass(frozen=True)
@@ -128,7 +162,8 @@ class AutopilotConfig:
     """One boat's MAVLink ids and the autopilot parameters it uses.
 
     ``cruise_speed`` m/s (WP_SPEED), ``loiter_radius_m`` (LOIT_RADIUS), ``waypoint_radius_m``
-    (WP_RADIUS), ``mission_capacity`` items per mission store.
+    (WP_RADIUS), ``circle_radius_m`` (CIRC_RADIUS), ``max_accel`` m/s^2 (the deceleration its
+    stopping point assumes), ``mission_capacity`` items per mission store.
     """
 
     sysid: int
@@ -136,6 +171,8 @@ class AutopilotConfig:
     cruise_speed: float = 2.0
     loiter_radius_m: float = 2.0
     waypoint_radius_m: float = 2.0
+    circle_radius_m: float = 20.0
+    max_accel: float = 0.5
     mission_capacity: int = 500
 
 
@@ -156,31 +193,65 @@ class Fix:
 
 @dataclass(frozen=True)
 class Guidance:
-    """What the autopilot asks of the hull: a GuidanceKind, a point (ENU m), a radius (m)."""
+    """What the autopilot asks of the hull: a GuidanceKind, a point (ENU m), a radius (m), the
+    speed to drive at (m/s) and whether to drive astern."""
 
     kind: GuidanceKind
     east: float = 0.0
     north: float = 0.0
     radius_m: float = 0.0
+    speed: float = 0.0
+    reverse: bool = False
+
+
+class _Submode(Enum):
+    """What the boat is doing (Rover's ModeAuto submodes, and the same outside AUTO)."""
+
+    STOP = "stop"
+    WP = "wp"  # driving to a point
+    LOITER = "loiter"  # keeping station at a point
+    CIRCLE = "circle"
 
 
 @dataclass
-class _Destination:
-    """Where the boat is going: a point, when it counts as reached, and what to do then.
+class _Drive:
+    """The boat's present task: a submode and its point (ENU m).
 
-    ``seq`` is the mission item (None outside AUTO); ``fast`` drives through the point without
-    slowing; ``hold_s`` is how long to keep station once there before the item is complete.
+    WP: ``fast`` drives through the point without slowing (a waypoint with a successor), and
+    ``origin`` is where the leg began (a point passed counts as reached). CIRCLE: the point is the
+    centre, ``radius_m`` and ``ccw`` the circle, ``turned_rad`` the angle gone round so far.
     """
 
-    east: float
-    north: float
-    acceptance_m: float
-    loiter_radius_m: float
-    seq: int | None = None
-    command: int = mavlink.MAV_CMD_NAV_WAYPOINT
+    submode: _Submode
+    east: float = 0.0
+    north: float = 0.0
     fast: bool = False
+    origin: tuple[float, float] = (0.0, 0.0)
+    radius_m: float = 0.0
+    ccw: bool = False
+    turned_rad: float = 0.0
+    last_angle_rad: float | None = None
+
+
+@dataclass
+class _NavCommand:
+    """ModeAuto's record of the navigation command running: when its point was reached, how long
+    to keep station there, and the extra state of delays and circles."""
+
+    index: int
+    command: int
     hold_s: float = 0.0
     reached_at_s: float | None = None
+    delay_until_s: float | None = None
+    turns: float = 0.0
+
+
+@dataclass
+class _Condition:
+    """A CONDITION_DELAY (until ``until_s``) or CONDITION_DISTANCE (within ``distance_m``)."""
+
+    until_s: float | None = None
+    distance_m: float | None = None
 
 
 class RoverAutopilot:
@@ -202,10 +273,17 @@ class RoverAutopilot:
         self.mode = RoverMode.MANUAL
         self.armed = False
         self.server = MissionServer(config.sysid, config.compid, capacity=config.mission_capacity)
+        self.mission = MissionSequencer(
+            self.server.items, self._start_command, self._verify_command, self._mission_complete
+        )
         self._fix = fix
-        self._seq = 0
-        self._complete = False
-        self._destination: _Destination | None = None
+        self._now_s = 0.0
+        self._drive = _Drive(_Submode.STOP)
+        self._speed = config.cruise_speed
+        self._reversed = False
+        self._nav: _NavCommand | None = None
+        self._condition: _Condition | None = None
+        self._reported_seq = 0
         self._intervals_s = dict(DEFAULT_INTERVALS_S)
         self._next_due_s = dict.fromkeys(self._intervals_s, 0.0)
         self._events: list[Outgoing] = []
@@ -219,6 +297,7 @@ class RoverAutopilot:
         }
         self._set_home()
         self._mission_revision = self.server.revision
+        self._mission_items = self.server.items()
 
     def position_due(self, sim_time_s: float) -> bool:
         """True if :meth:`update` at ``sim_time_s`` will report the position (it needs WGS84)."""
@@ -228,24 +307,30 @@ class RoverAutopilot:
 
     @property
     def mission_seq(self) -> int:
-        """The current mission item (0: none started)."""
-        return self._seq
+        """The current mission item, as MISSION_CURRENT reports it (0: none started)."""
+        index = self.mission.nav_index
+        return 0 if index is None else index
 
     @property
     def guidance(self) -> Guidance:
         """What the hull should do now."""
-        destination = self._destination
-        if not self.armed or destination is None:
+        drive = self._drive
+        if not self.armed or drive.submode == _Submode.STOP:
             return Guidance(GuidanceKind.STOP)
-        if destination.reached_at_s is not None:
+        if drive.submode == _Submode.LOITER:
             return Guidance(
                 GuidanceKind.LOITER,
-                destination.east,
-                destination.north,
-                destination.loiter_radius_m,
+                drive.east,
+                drive.north,
+                self.config.loiter_radius_m,
+                self._speed,
+                self._reversed,
             )
-        kind = GuidanceKind.GOTO if destination.fast else GuidanceKind.GOTO_STOP
-        return Guidance(kind, destination.east, destination.north)
+        if drive.submode == _Submode.CIRCLE:
+            east, north = self._circle_carrot(drive)
+            return Guidance(GuidanceKind.GOTO, east, north, 0.0, self._speed, self._reversed)
+        kind = GuidanceKind.GOTO if drive.fast else GuidanceKind.GOTO_STOP
+        return Guidance(kind, drive.east, drive.north, 0.0, self._speed, self._reversed)
 
     def handle(
         self, msg: Any, link: Hashable, sim_time_s: float, link_time_s: float
@@ -258,35 +343,39 @@ class RoverAutopilot:
             self.config.compid,
         ):
             return []
+        self._now_s = sim_time_s
         peer = Peer(link, msg.get_srcSystem(), msg.get_srcComponent())
         kind = msg.get_type()
         out: list[Outgoing] = []
         if kind in _MISSION_MESSAGES:
-            self.server.current_seq = self._seq
+            self.server.current_seq = self.mission_seq
             out = self.server.handle(msg, peer, link_time_s)
         elif kind == "MISSION_CLEAR_ALL":
             out = self._clear_all(msg, peer, link_time_s)
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             out = self._command(msg, peer, sim_time_s)
         elif kind == "SET_MODE":
-            result = self._set_mode_flags(msg.base_mode, msg.custom_mode, sim_time_s)
+            result = self._set_mode_flags(msg.base_mode, msg.custom_mode)
             out = [self._command_ack(peer, mavlink.MAVLINK_MSG_ID_SET_MODE, result)]
         elif kind == "MISSION_SET_CURRENT":
-            self._set_current(msg.seq, sim_time_s)
+            if self.mission.set_current(msg.seq):
+                self._mission_current_now()
         elif kind == "SET_POSITION_TARGET_GLOBAL_INT":
             self._guided_target(msg)
         if self.server.revision != self._mission_revision:
             self._mission_revision = self.server.revision
-            self._mission_changed(sim_time_s)
+            self._mission_changed()
+        self._report_progress()
         return out + self._drain_events()
 
     def update(self, fix: Fix, sim_time_s: float, link_time_s: float) -> list[Outgoing]:
         """One tick with the latest GPS fix: mission progress, protocol timeouts, telemetry due."""
         self._fix = fix
+        self._now_s = sim_time_s
+        self._progress_drive()
         if self.mode == RoverMode.AUTO:
-            self._run_mission(sim_time_s)
-        elif self._destination is not None:
-            self._check_reached(self._destination, sim_time_s)
+            self.mission.update()
+        self._report_progress()
         out = self.server.poll(link_time_s)
         for msg_id, interval in self._intervals_s.items():
             if interval is None or sim_time_s < self._next_due_s[msg_id]:
@@ -348,20 +437,21 @@ class RoverAutopilot:
 
     def _mission_current(self, _sim_time_s: float) -> Any:
         count = len(self.server.items())
+        state = self.mission.state
         if count <= 1:
-            state = mavlink.MISSION_STATE_NO_MISSION
-        elif self._complete:
-            state = mavlink.MISSION_STATE_COMPLETE
-        elif self.mode == RoverMode.AUTO:
-            state = mavlink.MISSION_STATE_ACTIVE
-        elif self._seq == 0:
-            state = mavlink.MISSION_STATE_NOT_STARTED
+            mission_state = mavlink.MISSION_STATE_NO_MISSION
+        elif state == MissionState.COMPLETE:
+            mission_state = mavlink.MISSION_STATE_COMPLETE
+        elif self.mode == RoverMode.AUTO and state == MissionState.RUNNING:
+            mission_state = mavlink.MISSION_STATE_ACTIVE
+        elif self.mission.nav_index is None:
+            mission_state = mavlink.MISSION_STATE_NOT_STARTED
         else:
-            state = mavlink.MISSION_STATE_PAUSED
+            mission_state = mavlink.MISSION_STATE_PAUSED
         return mavlink.MAVLink_mission_current_message(
-            self._seq,
+            self.mission_seq,
             count - 1 if count > 1 else 0xFFFF,
-            state,
+            mission_state,
             1 if self.mode == RoverMode.AUTO else 2,
         )
 
@@ -403,8 +493,14 @@ class RoverAutopilot:
             Outgoing(None, mavlink.MAVLink_statustext_message(severity, text.encode()[:50]))
         )
 
-    def _mission_current_now(self, sim_time_s: float) -> None:
-        self._events.append(Outgoing(None, self._mission_current(sim_time_s)))
+    def _mission_current_now(self) -> None:
+        self._reported_seq = self.mission_seq
+        self._events.append(Outgoing(None, self._mission_current(self._now_s)))
+
+    def _report_progress(self) -> None:
+        """Volunteer MISSION_CURRENT when the current item changed."""
+        if self.mission_seq != self._reported_seq:
+            self._mission_current_now()
 
     def _drain_events(self) -> list[Outgoing]:
         events, self._events = self._events, []
@@ -423,12 +519,17 @@ class RoverAutopilot:
         p1, p2 = msg.param1, msg.param2
         replies: list[Any] = []
         if command == mavlink.MAV_CMD_DO_SET_MODE:
-            result = self._set_mode_flags(int(p1), int(p2), sim_time_s)
+            result = self._set_mode_flags(int(p1), int(p2))
         elif command == mavlink.MAV_CMD_MISSION_START:
-            result = self._mission_start(int(p1), sim_time_s)
+            result = self._mission_start(p1, p2)
         elif command == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
-            accepted = self._set_current(int(p1), sim_time_s)
-            result = mavlink.MAV_RESULT_ACCEPTED if accepted else mavlink.MAV_RESULT_DENIED
+            result = self._do_set_mission_current(p1, p2)
+        elif command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+            result = (
+                mavlink.MAV_RESULT_ACCEPTED
+                if self.mode in (RoverMode.AUTO, RoverMode.GUIDED) and self._change_speed(p2)
+                else mavlink.MAV_RESULT_FAILED
+            )
         elif command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             self._arm(p1 == 1.0)
             result = mavlink.MAV_RESULT_ACCEPTED
@@ -466,82 +567,74 @@ class RoverAutopilot:
         self._next_due_s[msg_id] = sim_time_s
         return mavlink.MAV_RESULT_ACCEPTED
 
-    def _set_mode_flags(self, base_mode: int, custom_mode: int, sim_time_s: float) -> int:
+    def _set_mode_flags(self, base_mode: int, custom_mode: int) -> int:
         if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return mavlink.MAV_RESULT_DENIED
         try:
             mode = RoverMode(custom_mode)
         except ValueError:
             return mavlink.MAV_RESULT_FAILED
-        if not self._set_mode(mode, sim_time_s):
+        if not self._set_mode(mode):
             return mavlink.MAV_RESULT_FAILED
         return mavlink.MAV_RESULT_ACCEPTED
 
-    def _set_mode(self, mode: RoverMode, sim_time_s: float) -> bool:
+    def _set_mode(self, mode: RoverMode) -> bool:
         """Enter ``mode``; False (and a STATUSTEXT) if it cannot be entered. Same mode: no-op."""
         if mode == self.mode:
             return True
         if mode == RoverMode.AUTO and len(self.server.items()) <= 1:
             self._statustext(mavlink.MAV_SEVERITY_NOTICE, "No Mission. Can't set AUTO.")
             return False
+        if self.mode == RoverMode.AUTO:
+            self.mission.stop()
         self.mode = mode
-        self._destination = None
-        if mode in (RoverMode.LOITER, RoverMode.GUIDED):
-            self._destination = self._station_here(sim_time_s)
-        elif mode == RoverMode.AUTO:
-            if self._complete or self._seq == 0:
-                self._seq = 1
-                self._complete = False
-            self._start_item(sim_time_s)
-            self._mission_current_now(sim_time_s)
+        self._speed = self.config.cruise_speed
+        self._nav = None
+        self._condition = None
+        if mode in (RoverMode.LOITER, RoverMode.GUIDED, RoverMode.AUTO):
+            self._keep_station()
+        else:
+            self._drive = _Drive(_Submode.STOP)
+        if mode == RoverMode.AUTO:
+            self.mission.resume()
+            self._mission_current_now()
         return True
 
-    def _station_here(self, sim_time_s: float) -> _Destination:
-        return _Destination(
-            self._fix.east,
-            self._fix.north,
-            self.config.waypoint_radius_m,
-            self.config.loiter_radius_m,
-            reached_at_s=sim_time_s,
-        )
-
-    def _mission_start(self, first_seq: int, sim_time_s: float) -> int:
-        count = len(self.server.items())
-        if count <= 1:
-            self._statustext(mavlink.MAV_SEVERITY_NOTICE, "No Mission. Can't set AUTO.")
-            return mavlink.MAV_RESULT_FAILED
-        if 1 <= first_seq < count:
-            self._seq = first_seq
-            self._complete = False
-            if self.mode == RoverMode.AUTO:
-                self._start_item(sim_time_s)
+    def _mission_start(self, first: float, last: float) -> int:
+        """MAV_CMD_MISSION_START: Rover takes no first/last item; it switches to AUTO."""
+        if first != 0.0 or last != 0.0:  # NaN too
+            return mavlink.MAV_RESULT_DENIED
         return (
             mavlink.MAV_RESULT_ACCEPTED
-            if self._set_mode(RoverMode.AUTO, sim_time_s)
-            else mavlink.MAV_RESULT_FAILED
+            if self._set_mode(RoverMode.AUTO)
+            else (mavlink.MAV_RESULT_FAILED)
         )
 
-    def _set_current(self, seq: int, sim_time_s: float) -> bool:
-        """Make ``seq`` the current item (0 means the first after home); False if out of range."""
-        count = len(self.server.items())
-        if count <= 1 or not 0 <= seq < count:
-            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Mission item {seq} out of range")
-            return False
-        self._seq = max(seq, 1)
-        self._complete = False
-        if self.mode == RoverMode.AUTO:
-            self._start_item(sim_time_s)
-        self._mission_current_now(sim_time_s)
-        return True
+    def _do_set_mission_current(self, seq: float, reset: float) -> int:
+        """MAV_CMD_DO_SET_MISSION_CURRENT; param2 = 1 (Rover 4.5+) also resets the DO_JUMP
+        counters and resumes a stopped or completed mission in AUTO."""
+        if not math.isfinite(seq) or seq < 0:
+            return mavlink.MAV_RESULT_FAILED
+        restart = int(reset) == 1
+        if restart:
+            self.mission.reset_jumps()
+        if not self.mission.set_current(int(seq)):
+            return mavlink.MAV_RESULT_FAILED
+        if restart and self.mode == RoverMode.AUTO and self.mission.state == MissionState.STOPPED:
+            self.mission.resume()
+        self._mission_current_now()
+        return mavlink.MAV_RESULT_ACCEPTED
 
     def _arm(self, arm: bool) -> None:
         if arm and not self.armed:
             self._set_home()
+        if not arm and self.armed and self.mode != RoverMode.AUTO:
+            self.mission.reset()  # AP_Arming_Rover::disarm: the next AUTO starts from item 1
         self.armed = arm
 
-    def _set_home(self) -> None:
-        """Home where the fix is (at start and on arming, as ArduPilot does)."""
-        lat, lon = self._fix_geodetic()
+    def _set_home(self, lat_lon: tuple[float, float] | None = None) -> None:
+        """Home at ``lat_lon`` (degrees), or where the fix is (at start and on arming)."""
+        lat, lon = self._fix_geodetic() if lat_lon is None else lat_lon
         self.server.set_home(
             MissionItem(
                 command=mavlink.MAV_CMD_NAV_WAYPOINT,
@@ -552,9 +645,15 @@ class RoverAutopilot:
             )
         )
 
+    def _home_en(self) -> tuple[float, float]:
+        home = self.server.home
+        assert home is not None  # set in __init__
+        east, north = geodetic2enu(home.lat, home.lon, self.datum)
+        return float(east), float(north)
+
     def _clear_all(self, msg: Any, peer: Peer, link_time_s: float) -> list[Outgoing]:
-        if self.mode == RoverMode.AUTO and not self._complete:
-            # ArduPilot does not clear a mission it is running (an empty upload does).
+        if self.mission.state == MissionState.RUNNING:
+            # AP_Mission::clear: not while the mission runs (an empty upload does clear it).
             return [
                 Outgoing(
                     peer.link,
@@ -573,98 +672,202 @@ class RoverAutopilot:
         ):
             return
         east, north = geodetic2enu(msg.lat_int / 1e7, msg.lon_int / 1e7, self.datum)
-        self._destination = _Destination(
-            float(east), float(north), self.config.waypoint_radius_m, self.config.loiter_radius_m
-        )
+        self._drive_to(float(east), float(north), fast=False)
 
-    # -- mission --------------------------------------------------------------------------------
-
-    def _mission_changed(self, sim_time_s: float) -> None:
-        """A new mission arrived: restart the item being driven to, or start from scratch.
-
-        Outside AUTO the next AUTO starts from the first item; in AUTO without items the boat stops.
-        """
-        if self.mode != RoverMode.AUTO:
-            self._seq, self._complete = 0, False
-        elif len(self.server.items()) <= 1:
-            self._seq, self._complete, self._destination = 0, True, None
-        elif self._destination is not None and self._destination.reached_at_s is None:
-            self._start_item(sim_time_s)
-
-    def _start_item(self, sim_time_s: float) -> None:
-        """Head for the current item (or finish: the mission has no more items)."""
-        items = self.server.items()
-        if self._seq >= len(items):
-            self._finish(len(items), sim_time_s)
-        else:
-            self._destination = self._load(items, self._seq)
-
-    def _run_mission(self, sim_time_s: float) -> None:
-        if self._complete:
-            return
-        if self._destination is None:
-            self._start_item(sim_time_s)
-        destination = self._destination
-        if destination is None or not self._check_reached(destination, sim_time_s):
-            return
-        assert destination.reached_at_s is not None
-        held = sim_time_s - destination.reached_at_s >= destination.hold_s
-        if destination.command == mavlink.MAV_CMD_NAV_WAYPOINT and held:
-            self._events.append(
-                Outgoing(None, mavlink.MAVLink_mission_item_reached_message(self._seq))
-            )
-            self._seq += 1
-            self._start_item(sim_time_s)
-            if not self._complete:
-                self._mission_current_now(sim_time_s)
-
-    def _finish(self, count: int, sim_time_s: float) -> None:
-        """Past the last item: the mission is complete and the boat stops (MIS_DONE_BEHAVE 0)."""
-        self._complete = True
-        self._destination = None
-        self._seq = max(count - 1, 0)
-        self._statustext(mavlink.MAV_SEVERITY_NOTICE, "Mission Complete")
-        self._mission_current_now(sim_time_s)
-
-    def _load(self, items: list[MissionItem], seq: int) -> _Destination:
-        item = items[seq]
-        east, north = geodetic2enu(item.lat, item.lon, self.datum)
-        if item.command == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
-            radius = abs(item.param3) if item.param3 and not math.isnan(item.param3) else None
-            return _Destination(
-                float(east),
-                float(north),
-                self.config.waypoint_radius_m,
-                radius or self.config.loiter_radius_m,
-                seq=seq,
-                command=item.command,
-            )
-        hold_s = max(item.param1, 0.0) if not math.isnan(item.param1) else 0.0
-        acceptance = item.param2 if item.param2 > 0.0 else self.config.waypoint_radius_m
-        return _Destination(
-            float(east),
-            float(north),
-            acceptance,
-            self.config.loiter_radius_m,
-            seq=seq,
-            command=item.command,
-            fast=hold_s == 0.0 and seq + 1 < len(items),
-            hold_s=hold_s,
-        )
-
-    def _check_reached(self, destination: _Destination, sim_time_s: float) -> bool:
-        """True once the boat has been within the acceptance radius; says so the first time."""
-        if destination.reached_at_s is not None:
-            return True
-        distance = math.hypot(
-            destination.east - self._fix.east, destination.north - self._fix.north
-        )
-        if distance > destination.acceptance_m:
+    def _change_speed(self, speed_m_s: float) -> bool:
+        """DO_CHANGE_SPEED: a new cruise speed while driving; refused while keeping station."""
+        if self._drive.submode == _Submode.LOITER or not speed_m_s >= _MIN_SPEED:
             return False
-        destination.reached_at_s = sim_time_s
-        if destination.seq is not None:
-            self._statustext(mavlink.MAV_SEVERITY_INFO, f"Reached waypoint #{destination.seq}")
+        self._speed = float(speed_m_s)
+        self._statustext(mavlink.MAV_SEVERITY_INFO, f"speed: {self._speed:.1f} m/s")
         return True
+
+    # -- driving --------------------------------------------------------------------------------
+
+    def _drive_to(self, east: float, north: float, *, fast: bool) -> None:
+        self._drive = _Drive(
+            _Submode.WP, east, north, fast=fast, origin=(self._fix.east, self._fix.north)
+        )
+
+    def _keep_station(self) -> None:
+        """Keep station at the stopping point: where the boat stops, braking at max_accel."""
+        fix = self._fix
+        speed = math.hypot(fix.ve, fix.vn)
+        ahead_s = speed / (2.0 * self.config.max_accel)
+        self._drive = _Drive(
+            _Submode.LOITER, fix.east + fix.ve * ahead_s, fix.north + fix.vn * ahead_s
+        )
+
+    def _reached(self, drive: _Drive) -> bool:
+        """Within WP_RADIUS of the point, or past it along the leg (AR_WPNav)."""
+        fix = self._fix
+        to_east, to_north = drive.east - fix.east, drive.north - fix.north
+        if math.hypot(to_east, to_north) <= self.config.waypoint_radius_m:
+            return True
+        leg_east, leg_north = drive.east - drive.origin[0], drive.north - drive.origin[1]
+        return leg_east * to_east + leg_north * to_north < 0.0
+
+    def _progress_drive(self) -> None:
+        """Reach points (and keep station there unless passing through), go round circles."""
+        drive = self._drive
+        if drive.submode == _Submode.CIRCLE:
+            angle = math.atan2(self._fix.north - drive.north, self._fix.east - drive.east)
+            if drive.last_angle_rad is not None:
+                step = math.remainder(angle - drive.last_angle_rad, math.tau)
+                drive.turned_rad += step if drive.ccw else -step
+            drive.last_angle_rad = angle
+            return
+        if drive.submode != _Submode.WP or not self._reached(drive):
+            return
+        nav = self._nav
+        if self.mode == RoverMode.AUTO and nav is not None and nav.reached_at_s is None:
+            nav.reached_at_s = self._now_s
+            if nav.command != mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+                held = f". Loiter for {nav.hold_s:.0f} seconds" if nav.hold_s > 0 else ""
+                self._statustext(mavlink.MAV_SEVERITY_INFO, f"Reached waypoint #{nav.index}{held}")
+        if not drive.fast:
+            self._keep_station()
+
+    def _circle_carrot(self, drive: _Drive) -> tuple[float, float]:
+        """A point ahead of the boat on the circle, for it to chase round."""
+        fix = self._fix
+        angle = math.atan2(fix.north - drive.north, fix.east - drive.east)
+        lead = min(math.pi / 4.0, 2.0 * self.config.waypoint_radius_m / drive.radius_m)
+        ahead = angle + (lead if drive.ccw else -lead)
+        return (
+            drive.east + drive.radius_m * math.cos(ahead),
+            drive.north + drive.radius_m * math.sin(ahead),
+        )
+
+    # -- the mission (ModeAuto's start and verify of each command) ------------------------------
+
+    def _mission_changed(self) -> None:
+        """A new mission was written: in AUTO, restart the item the boat is driving to if it
+        changed (Rover's mission change detection); an emptied mission stops the boat."""
+        before, self._mission_items = self._mission_items, self.server.items()
+        if self.mode != RoverMode.AUTO:
+            return
+        if len(self._mission_items) <= 1:
+            self.mission.abandon()
+            self._nav = None
+            self._drive = _Drive(_Submode.STOP)
+            return
+        index = self.mission.nav_index
+        if (
+            index is None
+            or self.mission.state != MissionState.RUNNING
+            or self._drive.submode != _Submode.WP
+        ):
+            return
+        window = slice(index, index + 2)
+        if before[window] != self._mission_items[window] and self.mission.restart_nav():
+            self._statustext(
+                mavlink.MAV_SEVERITY_CRITICAL, "Auto mission changed, restarted command"
+            )
+
+    def _item_en(self, item: MissionItem) -> tuple[float, float]:
+        east, north = geodetic2enu(item.lat, item.lon, self.datum)
+        return float(east), float(north)
+
+    def _start_command(self, index: int, item: MissionItem) -> bool:
+        command = item.command
+        if is_nav_command(command):
+            return self._start_nav(index, item)
+        if command == mavlink.MAV_CMD_CONDITION_DELAY:
+            self._condition = _Condition(until_s=self._now_s + max(item.param1, 0.0))
+        elif command == mavlink.MAV_CMD_CONDITION_DISTANCE:
+            self._condition = _Condition(distance_m=item.param1)
+        elif command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+            self._change_speed(item.param2)
+        elif command == mavlink.MAV_CMD_DO_SET_HOME:
+            self._set_home(None if item.param1 == 1.0 else (item.lat, item.lon))
+        elif command == mavlink.MAV_CMD_DO_SET_REVERSE:
+            self._reversed = item.param1 == 1.0
+        else:
+            return False
+        return True
+
+    def _start_nav(self, index: int, item: MissionItem) -> bool:
+        command = item.command
+        nav = _NavCommand(index, command)
+        if command == mavlink.MAV_CMD_NAV_WAYPOINT:
+            nav.hold_s = max(item.param1, 0.0)
+            fast = nav.hold_s == 0.0 and self.mission.next_nav_index(index + 1) is not None
+            self._drive_to(*self._item_en(item), fast=fast)
+        elif command in (mavlink.MAV_CMD_NAV_LOITER_UNLIM, mavlink.MAV_CMD_NAV_LOITER_TIME):
+            if command == mavlink.MAV_CMD_NAV_LOITER_TIME:
+                nav.hold_s = max(item.param1, 0.0)
+            self._drive_to(*self._item_en(item), fast=False)
+        elif command == mavlink.MAV_CMD_NAV_LOITER_TURNS:
+            nav.turns = max(item.param1, 0.0)
+            radius = abs(item.param3) or self.config.circle_radius_m
+            east, north = self._item_en(item)
+            self._drive = _Drive(_Submode.CIRCLE, east, north, radius_m=radius, ccw=item.param3 < 0)
+        elif command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self._drive_to(*self._home_en(), fast=False)
+        elif command == mavlink.MAV_CMD_NAV_DELAY:
+            # A delay until a time of day (param1 < 0) needs a clock the simulator does not keep.
+            nav.delay_until_s = self._now_s + max(item.param1, 0.0)
+            self._keep_station()
+            self._statustext(mavlink.MAV_SEVERITY_INFO, f"Delaying {max(item.param1, 0.0):.0f} sec")
+        else:
+            return False
+        self._nav = nav
+        return True
+
+    def _verify_command(self, index: int, item: MissionItem) -> bool:
+        done = self._verified(item.command)
+        if done:
+            self._events.append(Outgoing(None, mavlink.MAVLink_mission_item_reached_message(index)))
+        return done
+
+    def _verified(self, command: int) -> bool:
+        nav = self._nav
+        if command in (
+            mavlink.MAV_CMD_NAV_WAYPOINT,
+            mavlink.MAV_CMD_NAV_LOITER_TIME,
+            mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+        ):
+            if nav is None or nav.reached_at_s is None:
+                return False
+            if self._now_s - nav.reached_at_s < nav.hold_s:
+                return False
+            if command == mavlink.MAV_CMD_NAV_LOITER_TIME:
+                self._statustext(mavlink.MAV_SEVERITY_WARNING, "Finished active loiter")
+            return True
+        if command == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
+            return False
+        if command == mavlink.MAV_CMD_NAV_LOITER_TURNS:
+            return self._drive.turned_rad >= math.tau * (0.0 if nav is None else nav.turns)
+        if command == mavlink.MAV_CMD_NAV_DELAY:
+            return nav is None or nav.delay_until_s is None or self._now_s > nav.delay_until_s
+        if command in (mavlink.MAV_CMD_CONDITION_DELAY, mavlink.MAV_CMD_CONDITION_DISTANCE):
+            return self._condition_met()
+        if command in _ALWAYS_DONE:
+            return True
+        self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Skipping invalid cmd #{command}")
+        return True
+
+    def _condition_met(self) -> bool:
+        condition = self._condition
+        if condition is None:
+            return True
+        if condition.until_s is not None:
+            met = self._now_s > condition.until_s
+        else:
+            drive = self._drive
+            distance = math.hypot(drive.east - self._fix.east, drive.north - self._fix.north)
+            met = drive.submode != _Submode.WP or distance < (condition.distance_m or 0.0)
+        if met:
+            self._condition = None
+        return met
+
+    def _mission_complete(self) -> None:
+        """Past the last item (MIS_DONE_BEHAVE = HOLD): the boat stops."""
+        self._nav = None
+        self._drive = _Drive(_Submode.STOP)
+        self._statustext(mavlink.MAV_SEVERITY_NOTICE, "Mission Complete")
+        self._mission_current_now()
 
 
 def _time_boot_ms(sim_time_s: float) -> int:

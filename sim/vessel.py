@@ -1,7 +1,7 @@
 """Surface-vessel kinematics and guidance: plain functions over arrays of vessels.
 
 A vessel is a point with a heading (degrees clockwise from north) and a speed through the water
-(m/s, forward only). Each step turns it towards a demanded heading at no more than its turn rate,
+(m/s; negative when it drives astern). Each step turns it towards a demanded heading at no more than its turn rate,
 changes its speed towards a demanded speed at no more than its acceleration, and moves it by its
 own velocity plus the water current. The guidance turns what an autopilot asks (stop, go to a
 point, go to a point and stop there, keep station) into that demanded heading and speed, from the
@@ -63,7 +63,8 @@ class VesselLimits:
 
 @dataclass(frozen=True)
 class VesselStates:
-    """Per-vessel true state: ENU position (m), heading (deg from north), speed in water (m/s)."""
+    """Per-vessel true state: ENU position (m), heading (deg from north), speed in water (m/s,
+    negative astern)."""
 
     east: np.ndarray
     north: np.ndarray
@@ -106,7 +107,7 @@ def step(
     """Advance every vessel by ``dt_s`` seconds towards its demanded heading and speed.
 
     The heading changes by at most ``max_turn_rate * dt`` the short way round, the speed by at most
-    ``max_accel * dt`` and stays in [0, max_speed]; the position moves by the new velocity plus the
+    ``max_accel * dt`` and stays in [-max_speed, max_speed]; the position moves by the new velocity plus the
     current (east, north, m/s) times ``dt`` (semi-implicit Euler).
     """
     # np.minimum/np.maximum rather than np.clip: this runs every tick on a few elements.
@@ -114,7 +115,7 @@ def step(
     turn = _wrap_deg(desired_heading_deg - states.heading_deg)
     heading = np.mod(states.heading_deg + np.minimum(np.maximum(turn, -max_turn), max_turn), 360.0)
     max_dv = limits.max_accel * dt_s
-    target_speed = np.minimum(np.maximum(desired_speed, 0.0), limits.max_speed)
+    target_speed = np.minimum(np.maximum(desired_speed, -limits.max_speed), limits.max_speed)
     change = np.minimum(np.maximum(target_speed - states.speed, -max_dv), max_dv)
     speed = states.speed + change
     radians = np.radians(heading)
@@ -136,6 +137,7 @@ def steer(
     radius_m: np.ndarray,
     cruise_speed: np.ndarray,
     max_accel: np.ndarray,
+    reverse: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The demanded (heading in degrees, speed in m/s) of every vessel, from its GPS fix.
 
@@ -143,7 +145,9 @@ def steer(
     sqrt(2 a d) so that it can stop at the point, LOITER at LOITER_SPEED_GAIN * (d - radius) when
     outside the radius and not at all inside it; STOP does not drive. The speed is scaled by the
     cosine of the heading error (nothing while facing away), so that the vessel turns before it
-    drives. The heading of a vessel that does not drive is its present heading.
+    drives. The heading of a vessel that does not drive is its present heading. Where
+    ``reverse`` is set (ArduPilot's DO_SET_REVERSE) the vessel drives astern: its stern towards
+    the point, the speed negative.
     """
     distance = np.hypot(target_east - fix_east, target_north - fix_north)
     bearing = bearing_deg(fix_east, fix_north, target_east, target_north)
@@ -158,9 +162,11 @@ def steer(
         np.minimum(LOITER_SPEED_GAIN * np.maximum(distance - radius_m, 0.0), cruise_speed),
         speed,
     )
-    heading = np.where(speed > 0.0, bearing, heading_deg)
+    astern = np.zeros(np.shape(kind), dtype=bool) if reverse is None else np.asarray(reverse)
+    facing = np.where(astern, np.mod(bearing + 180.0, 360.0), bearing)
+    heading = np.where(speed > 0.0, facing, heading_deg)
     alignment = np.maximum(np.cos(np.radians(heading - heading_deg)), 0.0)
-    return heading, speed * alignment
+    return heading, np.where(astern, -1.0, 1.0) * speed * alignment
 
 
 def gps_fix(states: VesselStates, gps_std_m: float, normal_draws: np.ndarray) -> np.ndarray:

@@ -166,6 +166,7 @@ class World:
                     cruise_speed=v.max_speed,
                     loiter_radius_m=v.loiter_radius,
                     waypoint_radius_m=v.waypoint_radius,
+                    max_accel=v.max_accel,
                 ),
                 self.datum,
                 fix,
@@ -292,8 +293,9 @@ class World:
             np.array([g.east for g in guidance]),
             np.array([g.north for g in guidance]),
             np.array([g.radius_m for g in guidance]),
-            self.limits.max_speed,
+            np.array([g.speed for g in guidance]),
             self.limits.max_accel,
+            np.array([g.reverse for g in guidance]),
         )
 
     def _ping(self, t_s: float) -> None:

@@ -55,8 +55,9 @@ class Boat:
                 np.array([g.east]),
                 np.array([g.north]),
                 np.array([g.radius_m]),
-                self.limits.max_speed,
+                np.array([g.speed]),
                 self.limits.max_accel,
+                np.array([g.reverse]),
             )
             self.states = vessel.step(self.states, heading, speed, self.limits, self.current, DT)
             self.t += DT
@@ -84,7 +85,7 @@ class Boat:
         out = self.send(mavlink.MAVLink_mission_count_message(1, 1, len(items), 0))
         for seq, item in enumerate(items):
             out = self.send(item_message(item, seq))
-        assert types(out) == ["MISSION_ACK"] and out[0].message.type == 0
+        assert types(out)[0] == "MISSION_ACK" and out[0].message.type == 0
 
     def command(self, command, *params):
         out = self.send(command_long(command, *params))
@@ -102,6 +103,40 @@ class Boat:
 
 def slot(east, north, **kwargs):
     return [PLACEHOLDER, *slot_mission(*lat_lon(east, north), **kwargs)]
+
+
+WAYPOINT = mavlink.MAV_CMD_NAV_WAYPOINT
+LOITER = mavlink.MAV_CMD_NAV_LOITER_UNLIM
+
+
+def item_at(east, north, command=WAYPOINT, **params):
+    lat, lon = lat_lon(east, north)
+    return MissionItem(command=command, x=deg_to_e7(lat), y=deg_to_e7(lon), **params)
+
+
+def do(command, **params):
+    return MissionItem(command=command, x=0, y=0, frame=mavlink.MAV_FRAME_MISSION, **params)
+
+
+def texts(boat):
+    return [msg.text for msg in boat.of_type("STATUSTEXT")]
+
+
+def reached(boat):
+    return [msg.seq for msg in boat.of_type("MISSION_ITEM_REACHED")]
+
+
+def running(items, **boat_options):
+    """A boat armed in AUTO on ``items`` (after the home placeholder)."""
+    boat = Boat(**boat_options)
+    boat.upload([PLACEHOLDER, *items])
+    boat.arm()
+    assert boat.set_mode(RoverMode.AUTO) == mavlink.MAV_RESULT_ACCEPTED
+    return boat
+
+
+def distance(boat, east, north):
+    return float(np.hypot(boat.position[0] - east, boat.position[1] - north))
 
 
 def test_it_says_it_is_an_ardupilot_boat_in_its_custom_mode():
@@ -207,12 +242,16 @@ def test_a_mission_drives_to_the_slot_reaches_the_waypoint_and_keeps_station():
     assert "Reached waypoint #1" in texts and "Reached waypoint #2" in texts
     assert boat.autopilot.mission_seq == 2
     guidance = boat.autopilot.guidance
-    assert guidance.kind == vessel.GuidanceKind.LOITER and guidance.radius_m == 4.0
+    # LOIT_RADIUS governs, not the item's param3; the point held is where the boat stopped.
+    assert guidance.kind == vessel.GuidanceKind.LOITER and guidance.radius_m == 2.0
+    held = (guidance.east, guidance.north)
+    assert np.hypot(held[0], held[1] - 60.0) < 2.0 + 1.0
     distances = []
     for _ in range(40):
         boat.run(5.0)
-        distances.append(np.hypot(boat.position[0], boat.position[1] - 60.0))
-    assert max(distances) < 4.0 + 1.0
+        distances.append(np.hypot(boat.position[0] - held[0], boat.position[1] - held[1]))
+    assert max(distances) < 2.0 + 0.5
+    assert boat.of_type("MISSION_ITEM_REACHED")[-1].seq == 1
     assert boat.of_type("MISSION_CURRENT")[-1].mission_state == mavlink.MISSION_STATE_ACTIVE
 
 
@@ -255,14 +294,14 @@ def test_a_waypoint_holds_for_param1_seconds_before_it_is_complete():
     assert boat.autopilot.guidance.kind == vessel.GuidanceKind.STOP
 
 
-def test_set_current_restarts_the_mission_and_a_bad_item_is_denied():
+def test_set_current_restarts_the_mission_and_a_bad_item_fails():
     boat = Boat()
     boat.upload(slot(0.0, 40.0))
     boat.arm()
     boat.set_mode(RoverMode.AUTO)
     boat.run(40.0)
     assert boat.autopilot.mission_seq == 2
-    assert boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 5.0) == mavlink.MAV_RESULT_DENIED
+    assert boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 5.0) == mavlink.MAV_RESULT_FAILED
     assert boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 1.0) == 0
     assert boat.of_type("MISSION_CURRENT")[-1].seq == 1
     boat.run(15.0)
@@ -282,9 +321,24 @@ def test_a_new_mission_restarts_the_item_being_driven_to_but_not_a_station_being
     boat.upload(slot(-50.0, 0.0))
     boat.run(30.0)
     assert np.hypot(boat.position[0] - 100.0, boat.position[1]) < 3.0  # still where it was
-    boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 1.0)
+    boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 1.0, 1.0)
     boat.run(100.0)
     assert np.hypot(boat.position[0] + 50.0, boat.position[1]) < 3.0
+
+
+def test_an_upload_while_driving_reruns_the_item_now_at_the_current_index_not_item_1():
+    boat = Boat()
+    boat.upload([PLACEHOLDER, item_at(0.0, 10.0), item_at(0.0, 100.0, LOITER)])
+    boat.arm()
+    boat.set_mode(RoverMode.AUTO)
+    boat.run(20.0)
+    assert boat.autopilot.mission_seq == 2
+    boat.upload([PLACEHOLDER, item_at(80.0, 0.0), item_at(-60.0, 60.0, LOITER)])
+    assert "Auto mission changed, restarted command" in texts(boat)
+    assert boat.autopilot.mission_seq == 2
+    boat.run(120.0)
+    assert np.hypot(boat.position[0] + 60.0, boat.position[1] - 60.0) < 4.0
+    assert [m.seq for m in boat.of_type("MISSION_ITEM_REACHED")] == [1]
 
 
 def test_a_running_mission_cannot_be_cleared():
@@ -353,11 +407,12 @@ def test_arming_moves_home_to_where_the_boat_is():
 def test_mission_set_current_answers_by_broadcast_and_set_mode_by_ack():
     boat = Boat()
     boat.upload(slot(0.0, 40.0))
+    boat.sent.clear()
     boat.send(mavlink.MAVLink_mission_set_current_message(1, 1, 2))
     current = boat.of_type("MISSION_CURRENT")[-1]
     assert current.seq == 2 and current.mission_state == mavlink.MISSION_STATE_PAUSED
-    boat.send(mavlink.MAVLink_mission_set_current_message(1, 1, 9))
-    assert boat.of_type("STATUSTEXT")[-1].text == "Mission item 9 out of range"
+    boat.sent.clear()
+    assert boat.send(mavlink.MAVLink_mission_set_current_message(1, 1, 9)) == []
     boat.arm()
     out = boat.send(
         mavlink.MAVLink_set_mode_message(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 10)
@@ -394,3 +449,210 @@ def test_a_mission_upload_or_set_current_leaves_loiter_keeping_station():
     guidance = boat.autopilot.guidance
     assert guidance.kind == vessel.GuidanceKind.LOITER and (guidance.east, guidance.north) == (0, 0)
     assert boat.autopilot.mission_seq == 1
+
+
+def test_mission_start_with_first_or_last_item_is_denied_and_does_nothing_in_auto():
+    boat = Boat()
+    boat.upload(slot(0.0, 30.0))
+    boat.arm()
+    assert boat.command(mavlink.MAV_CMD_MISSION_START, 1.0, 2.0) == mavlink.MAV_RESULT_DENIED
+    assert boat.autopilot.mode == RoverMode.MANUAL
+    assert boat.command(mavlink.MAV_CMD_MISSION_START) == mavlink.MAV_RESULT_ACCEPTED
+    assert boat.autopilot.mode == RoverMode.AUTO
+    boat.run(40.0)
+    assert boat.autopilot.mission_seq == 2
+    boat.upload(slot(60.0, 30.0))
+    assert boat.command(mavlink.MAV_CMD_MISSION_START) == mavlink.MAV_RESULT_ACCEPTED
+    assert boat.command(mavlink.MAV_CMD_MISSION_START, 1.0, 0.0) == mavlink.MAV_RESULT_DENIED
+    boat.run(40.0)
+    assert distance(boat, 0.0, 30.0) < 4.0  # keeps station: nothing restarted the mission
+    assert boat.autopilot.mission_seq == 2
+
+
+def test_disarming_outside_auto_resets_the_mission_to_its_start_but_not_in_auto():
+    boat = running([item_at(0.0, 20.0), item_at(0.0, 20.0, LOITER)])
+    boat.run(30.0)
+    assert boat.autopilot.mission_seq == 2
+    boat.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)  # in AUTO: kept
+    boat.arm()
+    assert boat.autopilot.mission_seq == 2
+    boat.set_mode(RoverMode.HOLD)
+    boat.set_mode(RoverMode.AUTO)
+    assert boat.autopilot.mission_seq == 2  # AUTO resumes where the mission was
+    boat.set_mode(RoverMode.HOLD)
+    boat.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+    boat.arm()
+    boat.set_mode(RoverMode.AUTO)
+    assert boat.autopilot.mission_seq == 1
+
+
+def test_loiter_holds_the_point_where_the_boat_stops_not_where_it_was_asked():
+    boat = Boat()
+    boat.arm()
+    boat.set_mode(RoverMode.GUIDED)
+    lat, lon = lat_lon(0.0, 500.0)
+    boat.send(
+        mavlink.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, 6, 0b110111111000, deg_to_e7(lat), deg_to_e7(lon), 0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
+    boat.run(30.0)
+    entered_at = boat.position
+    assert boat.states.speed[0] == pytest.approx(2.0)
+    boat.set_mode(RoverMode.LOITER)
+    guidance = boat.autopilot.guidance
+    # 2 m/s braking at 0.5 m/s^2 stops 4 m on.
+    assert guidance.north - entered_at[1] == pytest.approx(4.0, abs=0.6)
+    boat.run(60.0)
+    assert distance(boat, guidance.east, guidance.north) < 2.0 + 0.3
+
+
+def test_do_set_mission_current_with_param2_resumes_a_completed_mission_without_it_stays():
+    boat = running([item_at(0.0, 20.0)])
+    boat.run(30.0)
+    assert reached(boat) == [1] and "Mission Complete" in texts(boat)
+    assert boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 1.0, 0.0) == 0
+    boat.upload([PLACEHOLDER, item_at(0.0, 60.0)])
+    boat.run(30.0)
+    assert distance(boat, 0.0, 20.0) < 3.0 and reached(boat) == [1]
+    assert boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 1.0, 1.0) == 0
+    assert boat.of_type("MISSION_CURRENT")[-1].seq == 1
+    boat.run(40.0)
+    assert distance(boat, 0.0, 60.0) < 3.0 and reached(boat) == [1, 1]
+
+
+def test_do_jump_repeats_its_loop_the_given_number_of_times_and_set_current_resets_it():
+    loop = [
+        item_at(0.0, 15.0),
+        item_at(15.0, 15.0),
+        do(mavlink.MAV_CMD_DO_JUMP, param1=1.0, param2=2.0),
+        item_at(15.0, 0.0),
+    ]
+    boat = running(loop)
+    boat.run(200.0)
+    assert reached(boat) == [1, 2, 1, 2, 1, 2, 4]
+    assert "Mission Complete" in texts(boat)
+    boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 1.0, 1.0)
+    boat.run(200.0)
+    assert reached(boat) == [1, 2, 1, 2, 1, 2, 4] * 2
+
+
+def test_do_change_speed_changes_the_measured_speed_until_the_mode_changes():
+    def cruise(items):
+        boat = running(items)
+        boat.run(50.0)  # on the long leg north, well past the speed change
+        return float(np.hypot(*vessel.ground_velocity(boat.states, boat.current)[0])), boat
+
+    legs = [item_at(0.0, 20.0), item_at(0.0, 400.0)]
+    default, _ = cruise(legs)
+    slowed, boat = cruise(
+        [legs[0], do(mavlink.MAV_CMD_DO_CHANGE_SPEED, param1=1.0, param2=0.8), legs[1]]
+    )
+    assert default == pytest.approx(2.0, abs=0.05)
+    assert slowed == pytest.approx(0.8, abs=0.05)
+    assert "speed: 0.8 m/s" in texts(boat)
+    boat.set_mode(RoverMode.HOLD)
+    boat.set_mode(RoverMode.AUTO)
+    boat.run(20.0)
+    assert boat.states.speed[0] == pytest.approx(2.0, abs=0.05)  # WP_SPEED again
+
+
+def test_return_to_launch_drives_home_and_the_mission_ends_there():
+    boat = running([item_at(60.0, 0.0), do(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)])
+    while reached(boat) != [1]:
+        boat.run(DT)
+        assert boat.t < 60.0
+    assert distance(boat, 60.0, 0.0) < 2.0 + 0.5
+    boat.run(80.0)
+    assert distance(boat, 0.0, 0.0) < 2.0 + 1.0
+    assert reached(boat) == [1, 2] and texts(boat)[-1] == "Mission Complete"
+
+
+def test_do_set_home_moves_home_and_rtl_goes_there():
+    boat = running(
+        [
+            item_at(0.0, 30.0),
+            item_at(-40.0, 10.0, mavlink.MAV_CMD_DO_SET_HOME, param1=0.0),
+            item_at(40.0, 30.0),
+            do(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH),
+        ]
+    )
+    boat.run(150.0)
+    assert distance(boat, -40.0, 10.0) < 3.0
+
+
+def test_loiter_time_and_nav_delay_keep_station_for_their_time():
+    boat = running(
+        [
+            item_at(0.0, 20.0, mavlink.MAV_CMD_NAV_LOITER_TIME, param1=30.0),
+            do(mavlink.MAV_CMD_NAV_DELAY, param1=20.0),
+            item_at(0.0, 40.0),
+        ]
+    )
+    boat.run(20.0)
+    assert "Reached waypoint #1. Loiter for 30 seconds" in texts(boat) and reached(boat) == []
+    arrived = boat.t
+    while reached(boat) != [1]:
+        boat.run(DT)
+    assert boat.t - arrived == pytest.approx(30.0, abs=20.0)
+    assert "Finished active loiter" in texts(boat)
+    left_loiter = boat.t
+    while reached(boat) != [1, 2]:
+        boat.run(DT)
+    assert boat.t - left_loiter == pytest.approx(20.0, abs=0.5)
+    assert distance(boat, 0.0, 20.0) < 3.0
+    boat.run(30.0)
+    assert reached(boat) == [1, 2, 3]
+
+
+def test_loiter_turns_circles_the_point_the_given_number_of_times():
+    boat = running([item_at(0.0, 30.0, mavlink.MAV_CMD_NAV_LOITER_TURNS, param1=2.0, param3=15.0)])
+    radii = []
+    while not reached(boat):
+        boat.run(1.0)
+        radii.append(distance(boat, 0.0, 30.0))
+        assert boat.t < 300.0
+    circling = radii[30:]
+    assert min(circling) > 15.0 - 3.0 and max(circling) < 15.0 + 3.0
+    # Two turns of 94 m at 2 m/s, after 15 m to the circle.
+    assert boat.t == pytest.approx(2 * 2 * np.pi * 15.0 / 2.0 + 15.0 / 2.0, rel=0.25)
+
+
+def test_condition_distance_holds_back_the_do_commands_after_it():
+    boat = running(
+        [
+            item_at(0.0, 10.0),
+            do(mavlink.MAV_CMD_CONDITION_DISTANCE, param1=50.0),
+            do(mavlink.MAV_CMD_DO_CHANGE_SPEED, param1=1.0, param2=1.0),
+            item_at(0.0, 210.0),
+        ]
+    )
+    boat.run(60.0)  # on the leg to the second waypoint, about 90 m to go: not yet
+    assert boat.states.speed[0] == pytest.approx(2.0, abs=0.05)
+    while "speed: 1.0 m/s" not in texts(boat):
+        boat.run(DT)
+        assert boat.t < 120.0
+    assert distance(boat, 0.0, 210.0) == pytest.approx(50.0, abs=1.0)
+
+
+def test_do_set_reverse_drives_astern():
+    boat = running([do(mavlink.MAV_CMD_DO_SET_REVERSE, param1=1.0), item_at(0.0, -60.0)])
+    boat.run(60.0)
+    assert distance(boat, 0.0, -60.0) < 3.0
+    assert boat.states.heading_deg[0] == pytest.approx(0.0, abs=10.0)  # bow north, went south
+
+
+def test_commands_rover_cannot_run_are_skipped_and_servo_commands_accepted_without_effect():
+    boat = running(
+        [
+            item_at(0.0, 10.0, mavlink.MAV_CMD_NAV_TAKEOFF),
+            do(mavlink.MAV_CMD_DO_SET_SERVO, param1=9.0, param2=1900.0),
+            item_at(0.0, 20.0),
+            do(mavlink.MAV_CMD_DO_MOUNT_CONTROL, param1=10.0),
+            item_at(0.0, 30.0, LOITER),
+        ]
+    )
+    boat.run(60.0)
+    assert boat.autopilot.mission_seq == 5 and distance(boat, 0.0, 30.0) < 3.0
+    assert "Skipping invalid cmd #205" in texts(boat)
+    assert reached(boat) == [3, 4]  # the waypoint, and the mount command skipped
