@@ -7,7 +7,7 @@
         outcome = client.upload(items, verify=True, progress=lambda done, total: ...)
         if not outcome.ok:
             print(outcome)      # one line naming the cause, e.g. "MAV_MISSION_DENIED: ..."
-        client.start()          # ArduPilot: mode AUTO, then MAV_CMD_MISSION_START
+        client.start()          # ArduPilot: DO_SET_MISSION_CURRENT(1, 1), then AUTO
         client.state            # VesselState: heartbeat, position, mode, current item
 
 Every operation returns an Outcome (results.py) and never raises for what the vessel or the link
@@ -46,7 +46,13 @@ from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission_planner.mavlink.command import RoverMode, arm, mission_start, set_mode
+from mission_planner.mavlink.command import (
+    RoverMode,
+    SetMissionCurrentCommand,
+    arm,
+    mission_start,
+    set_mode,
+)
 from mission_planner.mavlink.items import (
     first_difference,
     needs_home_placeholder,
@@ -231,16 +237,32 @@ class MissionClient:
             CommandResult, lambda: self._run(arm(armed, **self._target())), timeout_s
         )
 
-    def start(self, *, timeout_s: float | None = None) -> Outcome:
-        """Start the mission: ArduPilot vessels are switched to AUTO first, then
-        MAV_CMD_MISSION_START (what MAVSDK does against ArduPilot)."""
+    def start(self, first_seq: int | None = None, *, timeout_s: float | None = None) -> Outcome:
+        """Run the mission from item ``first_seq`` (default: the first after ArduPilot's home
+        placeholder, else 0), whatever the vessel was doing.
+
+        ArduPilot: MAV_CMD_DO_SET_MISSION_CURRENT(first_seq, param2 = 1) (Rover 4.5+: it resets
+        the jump counters and resumes a stopped or completed mission), done once the vessel
+        answered ACCEPTED and its MISSION_CURRENT named the item; a vessel that answers
+        UNSUPPORTED (older firmware) gets MISSION_SET_CURRENT, confirmed by MISSION_CURRENT alone;
+        then AUTO (a no-op when in AUTO already). Not MISSION_START: Rover denies it with a first
+        item, and in AUTO it restarts nothing, so a boat keeping station on an old mission stays.
+        Other autopilots: MAV_CMD_MISSION_START from ``first_seq``.
+        """
 
         def body() -> Outcome:
-            if self._state.is_ardupilot:
-                auto = self._run(set_mode(RoverMode.AUTO, **self._target()))
-                if not auto.ok:
-                    return auto
-            return self._run(mission_start(**self._target()))
+            if not self._state.is_ardupilot:
+                return self._run(mission_start(first_seq or 0, **self._target()))
+            seq = 1 if first_seq is None else first_seq
+            current = self._run(SetMissionCurrentCommand(seq, **self._target()))
+            if current.result is CommandResult.UNSUPPORTED:
+                current = self._run(SetCurrentTransfer(seq, **self._target()))
+            if not current.ok:
+                return current
+            auto = self._run(set_mode(RoverMode.AUTO, **self._target()))
+            if not auto.ok:
+                return auto
+            return Outcome(CommandResult.ACCEPTED, f"{current.detail}, in AUTO", auto.step)
 
         return self._operate(CommandResult, body, timeout_s)
 

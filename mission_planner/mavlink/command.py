@@ -26,6 +26,7 @@ __all__ = [
     "CommandStep",
     "CommandTransfer",
     "RoverMode",
+    "SetMissionCurrentCommand",
     "arm",
     "mission_start",
     "set_mode",
@@ -44,10 +45,12 @@ class RoverMode(IntEnum):
 
 
 class CommandStep(Enum):
-    """Where a command is: sent and waiting for COMMAND_ACK, or acknowledged as in progress."""
+    """Where a command is: sent and waiting for COMMAND_ACK, acknowledged as in progress, or
+    accepted and waiting for the vessel to show its effect."""
 
     SEND_COMMAND = auto()
     IN_PROGRESS = auto()
+    AWAIT_EFFECT = auto()
 
 
 def _command_name(command: int) -> str:
@@ -113,18 +116,80 @@ class CommandTransfer(Transfer):
                 self.deadline = now + IN_PROGRESS_TIMEOUT_S
             return []
         if result is CommandResult.ACCEPTED:
-            self._finish(result, f"vessel accepted {self.name}")
+            self._accepted(now)
         elif result is CommandResult.UNKNOWN_RESULT:
             self._finish(result, f"vessel answered {self.name} with MAV_RESULT {msg.result}")
         else:
             self._finish(result, f"vessel answered {self.name} with {result.value}")
         return []
 
+    def _accepted(self, now: float) -> None:
+        """The vessel answered ACCEPTED: done (subclasses may wait for the effect)."""
+        self._finish(CommandResult.ACCEPTED, f"vessel accepted {self.name}")
+
     def _timed_out(self) -> None:
         attempts = self.timeouts.retries + 1
         self._finish(
             CommandResult.TIMEOUT, f"no COMMAND_ACK for {self.name} after {attempts} tries"
         )
+
+
+class SetMissionCurrentCommand(CommandTransfer):
+    """MAV_CMD_DO_SET_MISSION_CURRENT(seq, param2 = 1) -> COMMAND_ACK, then MISSION_CURRENT.
+
+    ArduPilot 4.5+ with param2 = 1 makes ``seq`` the current item, resets the DO_JUMP counters and
+    resumes a stopped or completed mission; it answers COMMAND_ACK and volunteers MISSION_CURRENT.
+    The command is done once both came (in either order): ACCEPTED alone is not enough, since it
+    is MISSION_CURRENT that shows the vessel heading for ``seq``. After the ACK the vessel's
+    MISSION_CURRENT stream is waited for as long as ``retries + 1`` answer timeouts, without
+    sending the command again.
+    """
+
+    def __init__(
+        self,
+        seq: int,
+        *,
+        target_system: int,
+        target_component: int,
+        timeouts: Timeouts = DEFAULT_TIMEOUTS,
+    ) -> None:
+        super().__init__(
+            mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
+            (seq, 1, 0, 0, 0, 0, 0),
+            target_system=target_system,
+            target_component=target_component,
+            timeouts=timeouts,
+        )
+        self.seq = seq
+        self._echoed = False
+
+    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+        if self.outcome is None and msg.get_type() == "MISSION_CURRENT" and msg.seq == self.seq:
+            self._echoed = True
+            if self.step is CommandStep.AWAIT_EFFECT:
+                self._done()
+            return []
+        return super().handle(msg, now)
+
+    def poll(self, now: float) -> list:
+        if self.step is CommandStep.AWAIT_EFFECT:
+            if self.outcome is None and now >= self.deadline:
+                self._finish(
+                    CommandResult.TIMEOUT,
+                    f"vessel accepted {self.name} but no MISSION_CURRENT named item {self.seq}",
+                )
+            return []
+        return super().poll(now)
+
+    def _accepted(self, now: float) -> None:
+        self.step = CommandStep.AWAIT_EFFECT
+        if self._echoed:
+            self._done()
+        else:
+            self.deadline = now + self.timeouts.timeout_s * (self.timeouts.retries + 1)
+
+    def _done(self) -> None:
+        self._finish(CommandResult.ACCEPTED, f"vessel runs the mission from item {self.seq}")
 
 
 def set_mode(
@@ -145,12 +210,17 @@ def set_mode(
 
 
 def mission_start(
-    *, target_system: int, target_component: int, timeouts: Timeouts = DEFAULT_TIMEOUTS
+    first_item: int = 0,
+    *,
+    target_system: int,
+    target_component: int,
+    timeouts: Timeouts = DEFAULT_TIMEOUTS,
 ) -> CommandTransfer:
-    """MAV_CMD_MISSION_START from the first item to the last (params 0, 0)."""
+    """MAV_CMD_MISSION_START from ``first_item`` to the last (param2 0). ArduPilot denies any
+    first or last item but 0, and in AUTO it does nothing."""
     return CommandTransfer(
         mavlink.MAV_CMD_MISSION_START,
-        (0, 0, 0, 0, 0, 0, 0),
+        (first_item, 0, 0, 0, 0, 0, 0),
         target_system=target_system,
         target_component=target_component,
         timeouts=timeouts,

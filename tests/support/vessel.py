@@ -160,7 +160,14 @@ class ScriptedVessel:
             and result == mavlink.MAV_RESULT_ACCEPTED
         ):
             self.armed = msg.param1 == 1
-        return [mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, *gcs)]
+        ack = mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, *gcs)
+        if (
+            msg.command == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT
+            and result == mavlink.MAV_RESULT_ACCEPTED
+        ):
+            self.current_seq = int(msg.param1)
+            return [ack, self._mission_current()]  # ArduPilot volunteers it after the ACK
+        return [ack]
 
     def telemetry(self) -> list:
         out = [
@@ -194,4 +201,6 @@ class ScriptedVessel:
         return mavlink.MAVLink_mission_ack_message(*gcs, result, mission_type)
 
     def _mission_current(self) -> mavlink.MAVLink_message:
-        return mavlink.MAVLink_mission_current_message(self.current_seq, len(self.missions[0]))
+        count = len(self.missions[0])
+        total = count - 1 if count > 1 else 0xFFFF  # home (item 0) is not counted
+        return mavlink.MAVLink_mission_current_message(self.current_seq, total)

@@ -72,9 +72,10 @@ def test_verify_and_start(plan_file):
     )
     assert vessel.custom_mode == 10  # AUTO
     assert [m.command for m in vessel.received if m.get_type() == "COMMAND_LONG"] == [
+        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
         mavlink.MAV_CMD_DO_SET_MODE,
-        mavlink.MAV_CMD_MISSION_START,
     ]
+    assert vessel.current_seq == 1
 
 
 def test_signing_key_from_a_file(plan_file, tmp_path):

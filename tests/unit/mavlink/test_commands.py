@@ -7,6 +7,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink import CommandResult, RoverMode
 from mission_planner.mavlink.command import IN_PROGRESS_TIMEOUT_S, CommandStep
+from protocol.missions import slot_mission
 from tests.support.fake_link import client_for
 from tests.support.vessel import ScriptedVessel
 
@@ -69,10 +70,10 @@ def test_a_refused_command_names_the_mav_result_and_the_command(code, name):
 
 
 def test_an_unknown_mav_result_is_named_by_its_number():
-    vessel = ScriptedVessel(command_results={mavlink.MAV_CMD_MISSION_START: 6})
+    vessel = ScriptedVessel(command_results={mavlink.MAV_CMD_COMPONENT_ARM_DISARM: 6})
     client, _ = client_for(vessel)
 
-    outcome = client.start()
+    outcome = client.arm()
 
     assert outcome.result is CommandResult.UNKNOWN_RESULT
     assert "MAV_RESULT 6" in outcome.detail
@@ -169,18 +170,60 @@ def test_an_ack_for_another_command_is_not_the_answer():
     assert client.set_mode(RoverMode.LOITER).ok
 
 
-def test_start_switches_ardupilot_to_auto_then_starts_the_mission():
+def test_start_sets_the_first_slot_item_current_then_switches_ardupilot_to_auto():
     vessel = ScriptedVessel()
+    vessel.current_seq = 2  # keeping station on the old mission's loiter
     client, link = client_for(vessel)
 
     outcome = client.start()
 
     assert outcome.ok, outcome
-    assert [c.command for c in link.sent_of("COMMAND_LONG")] == [
+    commands = link.sent_of("COMMAND_LONG")
+    assert [c.command for c in commands] == [
+        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
         mavlink.MAV_CMD_DO_SET_MODE,
-        mavlink.MAV_CMD_MISSION_START,
     ]
-    assert vessel.custom_mode == RoverMode.AUTO
+    assert (commands[0].param1, commands[0].param2) == (1.0, 1.0)
+    assert vessel.custom_mode == RoverMode.AUTO and vessel.current_seq == 1
+    assert outcome.detail == "vessel runs the mission from item 1, in AUTO"
+
+
+def test_start_falls_back_on_mission_set_current_where_the_command_is_unsupported():
+    vessel = ScriptedVessel(
+        command_results={mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: mavlink.MAV_RESULT_UNSUPPORTED}
+    )
+    vessel.missions[0] = [*slot_mission(47.0, 8.0)] * 2  # it sets only items it holds
+    client, link = client_for(vessel)
+
+    outcome = client.start()
+
+    assert outcome.ok, outcome
+    assert [m.seq for m in link.sent_of("MISSION_SET_CURRENT")] == [1]
+    assert [c.command for c in link.sent_of("COMMAND_LONG")] == [
+        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
+        mavlink.MAV_CMD_DO_SET_MODE,
+    ]
+    assert vessel.current_seq == 1 and vessel.custom_mode == RoverMode.AUTO
+
+
+class AcceptsWithoutEcho(ScriptedVessel):
+    def on_command(self, gcs, msg):
+        return super().on_command(gcs, msg)[:1]
+
+
+def test_start_is_not_done_until_mission_current_names_the_item():
+    client, link = client_for(AcceptsWithoutEcho())
+    started = link.clock.now()
+
+    outcome = client.start()
+
+    assert outcome.result is CommandResult.TIMEOUT
+    assert outcome.detail == (
+        "vessel accepted MAV_CMD_DO_SET_MISSION_CURRENT but no MISSION_CURRENT named item 1"
+    )
+    assert outcome.step is CommandStep.AWAIT_EFFECT
+    assert len(link.sent_of("COMMAND_LONG")) == 1  # accepted: not sent again
+    assert link.clock.now() - started == pytest.approx(1.5 * 6, abs=0.3)
 
 
 def test_start_on_other_autopilots_only_starts_the_mission():
@@ -199,7 +242,10 @@ def test_start_stops_when_auto_is_refused():
     outcome = client.start()
 
     assert outcome.result is CommandResult.DENIED
-    assert [c.command for c in link.sent_of("COMMAND_LONG")] == [mavlink.MAV_CMD_DO_SET_MODE]
+    assert [c.command for c in link.sent_of("COMMAND_LONG")] == [
+        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
+        mavlink.MAV_CMD_DO_SET_MODE,
+    ]
 
 
 def test_commands_need_a_heartbeat_first():
