@@ -123,7 +123,7 @@ def apply_message(state: VesselState, msg: mavlink.MAVLink_message, now_s: float
             heading_deg=None if msg.hdg == _HEADING_UNKNOWN else msg.hdg / 100.0,
         )
     if kind == "MISSION_CURRENT":
-        return replace(state, mission_current_seq=msg.seq, mission_total=msg.total or None)
+        return replace(state, mission_current_seq=msg.seq, mission_total=msg.total)
     if kind == "MISSION_ITEM_REACHED":
         return replace(state, last_reached_seq=msg.seq)
     return state

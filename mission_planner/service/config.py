@@ -58,6 +58,8 @@ class VesselEntry(Table):
 
     Exactly one of ``connection`` (a pymavlink connection string, e.g. ``udpout:127.0.0.1:14561``)
     and ``zenoh_prefix`` (MAVLink over zenoh under ``{prefix}/mavlink_raw/in|out``).
+    ``max_speed`` (m/s) times arrivals; ``loiter_radius`` is the boat's LOIT_RADIUS (m), within
+    which it keeps station (Rover ignores the mission's own radius).
     """
 
     id: Id
@@ -67,6 +69,7 @@ class VesselEntry(Table):
     zenoh_prefix: str | None = Field(default=None, min_length=1)
     signing_key: str | None = Field(default=None, min_length=1)
     max_speed: PositiveFloat = 2.0
+    loiter_radius: PositiveFloat = 2.0
 
     @model_validator(mode="after")
     def _one_link(self) -> VesselEntry:
@@ -106,17 +109,16 @@ class TargetEntry(Table):
 class Policy(Table):
     """[policy]: when to replan.
 
-    A drift replan happens when the newly optimal F exceeds the current formation's F (both for the
-    latest estimates) by more than ``replan_threshold`` (nats), at most once per
-    ``min_interval_s``; after it, drift must first fall below ``replan_threshold * rearm_fraction``
-    before it can trigger again (hysteresis). Estimates older than ``estimate_timeout_s`` are not
-    used. ``check_interval_s`` bounds how often drift is evaluated. The first plan waits up to
+    A drift replan happens when what re-placing the fleet would gain in F (for the targets where
+    they will be when it arrives) exceeds by more than ``replan_threshold`` (nats) the least it
+    gained since the current plan was made (hysteresis that re-arms with every plan), at most
+    once per ``min_interval_s`` (service/policy.py). Estimates older than ``estimate_timeout_s``
+    are not used. ``check_interval_s`` bounds how often drift is evaluated. The first plan waits up to
     ``first_plan_grace_s`` (wall seconds since start) for every vessel to come online, then plans
     with the ``min_online_vessels`` or more that are.
     """
 
     replan_threshold: PositiveFloat = 0.1
-    rearm_fraction: float = Field(default=0.5, ge=0.0, le=1.0)
     min_interval_s: NonNegativeFloat = 20.0
     check_interval_s: NonNegativeFloat = 0.25
     estimate_timeout_s: PositiveFloat = 60.0
@@ -130,8 +132,12 @@ class Execution(Table):
 
     Each call to a vessel is bounded by ``upload_timeout_s``; a failed vessel is retried
     ``retries`` times, the wait doubling from ``backoff_initial_s`` to ``backoff_max_s``. With
-    ``auto_start`` the mission is started after the upload (AUTO, MISSION_START), arming a disarmed
-    vessel first when ``arm`` is set (an ArduPilot boat drives only armed).
+    ``auto_start`` the mission is started after the upload (DO_SET_MISSION_CURRENT to its first
+    slot item, then AUTO), arming a disarmed vessel first when ``arm`` is set (an ArduPilot boat
+    drives only armed). A vessel whose mission stops matching the plan's (its MISSION_CURRENT
+    counts other items; or, checked by a download every ``verify_interval_s``, 0 never, other
+    items) is uploaded to again. A vessel is on station within its ``loiter_radius`` plus
+    ``gps_slack_m`` of its slot.
     """
 
     upload_timeout_s: PositiveFloat = 10.0
@@ -141,6 +147,8 @@ class Execution(Table):
     backoff_max_s: PositiveFloat = 30.0
     auto_start: bool = True
     arm: bool = True
+    verify_interval_s: NonNegativeFloat = 30.0
+    gps_slack_m: NonNegativeFloat = 3.0
 
 
 class LogTable(Table):

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mission_planner.formation import FormationError
+from mission_planner.formation import FormationError, FormationResult
 from mission_planner.plan import formation_plan, solve
 from mission_planner.service.config import PlannerConfig
 from mission_planner.service.planlog import PlanLog
@@ -34,8 +34,9 @@ from mission_planner.service.policy import (
     PolicyState,
     arrival_time,
     decide,
-    drift,
+    measure_drift,
     predict_positions,
+    re_place,
 )
 from mission_planner.service.vessels import LinkState, VesselError, VesselPort, VesselSnapshot
 from protocol import keys
@@ -104,12 +105,21 @@ class _Assignment:
     check_held: bool = False
 
 
+_MONITOR_INTERVAL_S = 1.0
+_SETTLE_S = 3.0  # after a transfer: MISSION_CURRENT from before it may still be in the state
+
+
 class VesselWorker:
-    """One vessel's executor: uploads the latest assigned mission, starts it, retries with backoff.
+    """One vessel's executor: uploads the latest assigned mission, starts it, retries with backoff,
+    and keeps watching that the vessel still holds it.
 
     A new assignment supersedes an old one between transfers; a transfer in flight is always
     finished (or timed out) and logged, also at shutdown. After ``retries`` failed retries the
-    vessel shows as failed until it is given another mission.
+    vessel shows as failed until it is given another mission. Once a mission is held, the worker
+    looks at the vessel every second: when its MISSION_CURRENT counts other items than the
+    mission's (a reboot or restart that lost it, someone else's upload) or, every
+    ``verify_interval_s`` (0: never), a download shows other items, the mission is uploaded and
+    started again.
     """
 
     def __init__(
@@ -122,6 +132,7 @@ class VesselWorker:
         backoff_initial_s: float,
         backoff_max_s: float,
         auto_start: bool,
+        verify_interval_s: float = 0.0,
         on_change: Callable[[], None] = lambda: None,
     ) -> None:
         self.port = port
@@ -131,12 +142,15 @@ class VesselWorker:
         self._backoff_initial_s = backoff_initial_s
         self._backoff_max_s = backoff_max_s
         self._auto_start = auto_start
+        self._verify_interval_s = verify_interval_s
         self._on_change = on_change
         self._wake = threading.Condition()
         self._desired: _Assignment | None = None
-        self._held: str | None = None
+        self._held: _Assignment | None = None
         self._given_up: _Assignment | None = None
         self._stopping = False
+        self._settled_at = 0.0
+        self._verified_at = 0.0
         self.state = "idle"
         self.last_error: str | None = None
         self.uploads = 0
@@ -166,7 +180,14 @@ class VesselWorker:
     @property
     def held_plan(self) -> str | None:
         """The plan id whose mission the vessel is known to hold."""
-        return self._held
+        held = self._held
+        return None if held is None else held.plan_id
+
+    @property
+    def held_items(self) -> int | None:
+        """How many items the held mission has (None: none held)."""
+        held = self._held
+        return None if held is None else len(held.items)
 
     def _set_state(self, state: str, error: str | None = None) -> None:
         self.state = state
@@ -174,14 +195,19 @@ class VesselWorker:
         self._on_change()
 
     def _next(self) -> _Assignment | None:
+        """The next assignment to carry out; None when stopping, or when a second has passed."""
         with self._wake:
-            while not self._stopping and (
-                self._desired is None
-                or self._desired.plan_id == self._held
-                or self._desired is self._given_up
-            ):
-                self._wake.wait()
-            return None if self._stopping else self._desired
+            if self._idle():
+                self._wake.wait(_MONITOR_INTERVAL_S)
+            if self._stopping or self._idle():
+                return None
+            return self._desired
+
+    def _idle(self) -> bool:
+        desired = self._desired
+        return not self._stopping and (
+            desired is None or desired is self._held or desired is self._given_up
+        )
 
     def _pause(self, seconds: float, assignment: _Assignment) -> bool:
         """Wait ``seconds`` unless stopped or superseded; True if the wait ran out."""
@@ -195,8 +221,12 @@ class VesselWorker:
         return False
 
     def _run(self) -> None:
-        while (assignment := self._next()) is not None:
-            self._execute(assignment)
+        while not self._stopping:
+            assignment = self._next()
+            if assignment is not None:
+                self._execute(assignment)
+            elif not self._stopping:
+                self._watch_held()
 
     def _execute(self, assignment: _Assignment) -> None:
         backoff = self._backoff_initial_s
@@ -209,8 +239,7 @@ class VesselWorker:
             try:
                 if assignment.check_held and self._holds(assignment.items):
                     self._planlog.end_upload(upload_id, "already_held", "mission matches the plan")
-                    self._held = assignment.plan_id
-                    self._set_state("held")
+                    self._now_held(assignment, "held")
                     return
                 self._set_state("uploading")
                 self.port.upload_mission(assignment.items, timeout_s=self._upload_timeout_s)
@@ -226,21 +255,50 @@ class VesselWorker:
                 continue
             self._planlog.end_upload(upload_id, "ok")
             self.uploads += 1
-            self._held = assignment.plan_id
             log.info("%s: mission of plan %s accepted", self.port.vessel_id, assignment.plan_id)
-            self._set_state("started" if self._auto_start else "uploaded")
+            self._now_held(assignment, "started" if self._auto_start else "uploaded")
             return
         self._given_up = assignment  # until the next assignment
         self._set_state("failed", self.last_error)
 
-    def _holds(self, items: list[MissionItem]) -> bool:
+    def _now_held(self, assignment: _Assignment, state: str) -> None:
+        self._held = assignment
+        self._settled_at = self._verified_at = time.monotonic()
+        self._set_state(state)
+
+    def _watch_held(self) -> None:
+        """Upload the held mission again if the vessel no longer holds it."""
+        held = self._held
+        now = time.monotonic()
+        if held is None or held is not self._desired or now - self._settled_at < _SETTLE_S:
+            return
+        snapshot = self.port.snapshot()
+        if snapshot.link != LinkState.ONLINE:
+            return
+        if snapshot.mission_count is not None and snapshot.mission_count != len(held.items):
+            why = f"it holds {snapshot.mission_count} mission items, the plan {len(held.items)}"
+        elif self._verify_interval_s > 0 and now - self._verified_at >= self._verify_interval_s:
+            self._verified_at = now
+            if self._holds(held.items) is not False:
+                return
+            why = "its mission differs from the plan's"
+        else:
+            return
+        log.warning("%s: %s: uploading the mission again", self.port.vessel_id, why)
+        self._held = None
+        held.check_held = False
+        self._execute(held)
+
+    def _holds(self, items: list[MissionItem]) -> bool | None:
+        """Whether the vessel holds ``items`` (None: the download failed). Items compare by what
+        drives the boat (command and position): ArduPilot keeps only some params of an item."""
         try:
             held = self.port.download_mission(timeout_s=self._upload_timeout_s)
         except VesselError as exc:
-            log.info("%s: could not download its mission (%s); uploading", self.port.vessel_id, exc)
-            return False
+            log.info("%s: could not download its mission (%s)", self.port.vessel_id, exc)
+            return None
         return len(held) == len(items) and all(
-            a.same_as(b) for a, b in zip(held, items, strict=True)
+            (a.command, a.x, a.y) == (b.command, b.x, b.y) for a, b in zip(held, items, strict=True)
         )
 
 
@@ -275,6 +333,9 @@ class PlannerDaemon:
         self._target_ids = [t.id for t in config.targets]
         self._weights = {t.id: t.weight for t in config.targets}
         self._speeds = {v.id: v.max_speed for v in config.vessels}
+        self._station_radius_m = {
+            v.id: v.loiter_radius + config.execution.gps_slack_m for v in config.vessels
+        }
         self.rejected = RejectionCounter(clock)
         self._lock = threading.Lock()
         self._wake = threading.Event()
@@ -297,6 +358,7 @@ class PlannerDaemon:
                 backoff_initial_s=execution.backoff_initial_s,
                 backoff_max_s=execution.backoff_max_s,
                 auto_start=execution.auto_start,
+                verify_interval_s=execution.verify_interval_s,
                 on_change=self._wake.set,
             )
             for vessel_id, port in ports.items()
@@ -409,7 +471,13 @@ class PlannerDaemon:
                     slot_east=None if slot is None else slot.east,
                     slot_north=None if slot is None else slot.north,
                     distance_to_slot=distance,
-                    mission=self._mission_state(worker, snapshot, plan),
+                    mission=self._mission_state(
+                        worker,
+                        snapshot,
+                        None if slot is None or plan is None else plan.plan_id,
+                        distance,
+                        self._station_radius_m[vessel_id],
+                    ),
                     last_error=worker.last_error,
                 )
             )
@@ -438,11 +506,34 @@ class PlannerDaemon:
 
     @staticmethod
     def _mission_state(
-        worker: VesselWorker, snapshot: VesselSnapshot, plan: FormationPlan | None
+        worker: VesselWorker,
+        snapshot: VesselSnapshot,
+        plan_id: str | None,
+        distance_m: float | None,
+        station_radius_m: float,
     ) -> str:
-        if plan is None or worker.held_plan != plan.plan_id or snapshot.mode != "AUTO":
+        """What the vessel does with the plan's mission, from what it reports.
+
+        ``on station`` only within ``station_radius_m`` of its slot with the loiter item current;
+        ``off station`` with the loiter item current but outside it (it drifted or was pushed
+        off); ``to slot`` with the waypoint current; ``no mission`` when it reports other items
+        than the mission's (lost or replaced); ``stopped in MODE`` outside AUTO; otherwise what
+        the worker is doing (``uploading``, ``retrying in ...``, ``failed``, ...).
+        """
+        if plan_id is None or worker.held_plan != plan_id:
             return worker.state
-        return {0: "to slot", 1: "on station"}.get(snapshot.mission_current, worker.state)
+        count = snapshot.mission_count
+        if count is not None and count != worker.held_items:
+            return "no mission"
+        if snapshot.mode != "AUTO":
+            return worker.state if snapshot.mode is None else f"stopped in {snapshot.mode}"
+        if snapshot.mission_current == 0:
+            return "to slot"
+        if snapshot.mission_current == 1:
+            if distance_m is not None and distance_m <= station_radius_m:
+                return "on station"
+            return "off station"
+        return worker.state
 
     # The loop ----------------------------------------------------------------------------------
 
@@ -512,7 +603,7 @@ class PlannerDaemon:
             with self._lock:
                 self._dirty = False
             self._last_check = wall
-            self._last_gap = self._drift(plan, online, fresh, now)
+            self._last_gap = self._drift(plan, online, positions, fresh, now)
         decision = decide(
             now=now,
             policy=policy,
@@ -521,12 +612,22 @@ class PlannerDaemon:
             online=online,
             planned=None if plan is None else [slot.vessel for slot in plan.slots],
             gap=self._last_gap,
+            plan_id=None if plan is None else plan.plan_id,
             configured=len(self._ports),
             waited_s=wall - self._started_at,
         )
         self._policy_state = decision.state
         if decision.replan:
-            self._replan_now(decision.reason, online, positions, fresh, missing, now, dry_run=False)
+            self._replan_now(
+                decision.reason,
+                online,
+                positions,
+                fresh,
+                missing,
+                now,
+                dry_run=False,
+                from_plan=plan if decision.drift else None,
+            )
 
     def _estimates_list(self, fresh: dict[str, TargetEstimate]) -> list[TargetEstimate]:
         return [fresh[target] for target in self._target_ids]
@@ -535,24 +636,27 @@ class PlannerDaemon:
         self,
         plan: FormationPlan,
         online: list[str],
+        positions: dict[str, tuple[float | None, float | None]],
         fresh: dict[str, TargetEstimate],
         now: float,
     ) -> float | None:
-        slots = np.array([[s.east, s.north] for s in plan.slots if s.vessel in online])
-        if slots.shape[0] < 2:
+        planned = [s for s in plan.slots if s.vessel in online]
+        if len(planned) < 2:
             return None
         estimates = self._estimates_list(fresh)
-        present, adjusted = drift(
-            slots,
-            predict_positions(estimates, now),
+        drift = measure_drift(
+            np.array([[s.east, s.north] for s in planned]),
+            np.array([positions[s.vessel] for s in planned], dtype=float),
+            np.array([self._speeds[s.vessel] for s in planned]),
+            estimates,
+            now,
             np.array([e.depth for e in estimates]),
             self._noise,
             self.config.planner,
             weights=np.array([self._weights[e.target] for e in estimates]),
+            predict_arrival=self.config.policy.predict_arrival,
         )
-        if not np.isfinite(adjusted):
-            return None
-        return float(adjusted - present) if np.isfinite(present) else float("inf")
+        return drift.gain if np.isfinite(drift.adjusted) else None
 
     def _replan_now(
         self,
@@ -564,7 +668,10 @@ class PlannerDaemon:
         now: float,
         *,
         dry_run: bool,
+        from_plan: FormationPlan | None = None,
     ) -> FormationPlan | ReplanError:
+        """Plan for the online vessels (globally; or, for drift, re-placing ``from_plan``'s
+        slots locally), log it, and unless ``dry_run`` make it the plan and dispatch it."""
         if missing:
             return ReplanError(error=f"no estimate of {', '.join(missing)}")
         if len(online) < self.config.policy.min_online_vessels:
@@ -574,18 +681,24 @@ class PlannerDaemon:
         depth = np.array([e.depth for e in estimates])
         weights = np.array([self._weights[e.target] for e in estimates])
         speeds = np.array([self._speeds[vessel_id] for vessel_id in online])
-        targets = predict_positions(estimates, now)
+        predict = self.config.policy.predict_arrival
         try:
-            result = solve(
-                self.config.planner, self._noise, vessels, targets, depth, weights=weights
-            )
-            moving = any((e.ve or 0.0) or (e.vn or 0.0) for e in estimates)
-            if self.config.policy.predict_arrival and moving:
-                arrival = arrival_time(now, vessels, result.slots, speeds)
-                targets = predict_positions(estimates, arrival)
-                result = solve(
-                    self.config.planner, self._noise, vessels, targets, depth, weights=weights
+            if from_plan is not None:
+                slots = {slot.vessel: (slot.east, slot.north) for slot in from_plan.slots}
+                result, targets = re_place(
+                    np.array([slots[vessel_id] for vessel_id in online]),
+                    vessels,
+                    speeds,
+                    estimates,
+                    now,
+                    depth,
+                    self._noise,
+                    self.config.planner,
+                    weights=weights,
+                    predict_arrival=predict,
                 )
+            else:
+                result, targets = self._solve(estimates, vessels, speeds, depth, weights, now)
         except FormationError as exc:
             log.error("replan (%s) failed: %s", reason, exc)
             return ReplanError(error=str(exc))
@@ -623,14 +736,35 @@ class PlannerDaemon:
         with self._lock:
             self._plan = plan
             self._replans += 1
-            # Measure drift against the new plan at once: it re-arms the drift trigger when the
-            # new formation has closed the gap, also if no new estimate comes for a while.
+            # Measure drift against the new plan at once: it sets the new plan's floor, also if
+            # no new estimate comes for a while.
             self._dirty = True
         self._last_gap = None
         self._last_check = -np.inf
         self._dispatch(plan, check_held=False)
         self._publish_plan(plan)
         return plan
+
+    def _solve(
+        self,
+        estimates: list[TargetEstimate],
+        vessels: np.ndarray,
+        speeds: np.ndarray,
+        depth: np.ndarray,
+        weights: np.ndarray,
+        now: float,
+    ) -> tuple[FormationResult, np.ndarray]:
+        """The global plan for the targets where they will be when the vessels arrive."""
+        targets = predict_positions(estimates, now)
+        result = solve(self.config.planner, self._noise, vessels, targets, depth, weights=weights)
+        moving = any((e.ve or 0.0) or (e.vn or 0.0) for e in estimates)
+        if self.config.policy.predict_arrival and moving:
+            arrival = arrival_time(now, vessels, result.slots, speeds)
+            targets = predict_positions(estimates, arrival)
+            result = solve(
+                self.config.planner, self._noise, vessels, targets, depth, weights=weights
+            )
+        return result, targets
 
     def _dispatch(self, plan: FormationPlan, *, check_held: bool) -> None:
         planner = self.config.planner

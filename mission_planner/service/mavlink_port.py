@@ -81,6 +81,7 @@ class MavlinkVesselPort:
             mode=mode,
             armed=state.armed,
             mission_current=current,
+            mission_count=_slot_items(state.mission_total, ardupilot=state.is_ardupilot),
         )
 
     def upload_mission(self, items: list[MissionItem], *, timeout_s: float) -> None:
@@ -145,6 +146,18 @@ class MavlinkVesselPort:
                 with self._turn:
                     self._operating = False
                     self._turn.notify_all()
+
+
+def _slot_items(total: int | None, *, ardupilot: bool) -> int | None:
+    """How many slot items a MISSION_CURRENT total means (None: no MISSION_CURRENT yet, or an
+    autopilot that does not say). The total is the last item's seq, ArduPilot's home (item 0)
+    not counted, so ArduPilot's home alone is 0; UINT16_MAX is no mission; elsewhere 0 is "not
+    supported"."""
+    if total is None or (total == 0 and not ardupilot):
+        return None
+    if total == 0xFFFF:
+        return 0
+    return total if ardupilot else total + 1
 
 
 def _signing(entry: VesselEntry) -> Signing | None:

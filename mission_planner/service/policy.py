@@ -1,26 +1,36 @@
-"""When to replan, as pure functions of what the daemon knows.
+"""When to replan, and where to re-place a drifting fleet, as pure functions of what the daemon knows.
 
 Replan when the operator asks; when there is no plan yet and every configured target has an
 estimate and enough vessels are online; when the set of online vessels differs from the plan's
-(a vessel dropped out or came back); and on drift: when the newly optimal F exceeds the present
-formation's F, both for the latest estimates, by more than a threshold, with hysteresis (after a
-drift replan, drift must fall below ``threshold * rearm_fraction`` before it can trigger again)
-and a minimum interval between drift replans.
+(a vessel dropped out or came back); and on drift.
 
-Moving targets are planned for where they will be when the vessels arrive.
+Drift is what re-placing the fleet now would gain (:func:`measure_drift`): F of the local optimum
+reached from the plan's slots minus F of the slots, both for the targets where they will be when
+re-placed vessels would arrive (moving targets, with ``predict_arrival``). The rule: replan when
+that gain exceeds, by more than ``replan_threshold``, the smallest gain measured against the same
+plan since it was made (its floor), and not within ``min_interval_s`` of the last drift replan.
+The floor is the hysteresis, and it re-arms with every plan: a new plan starts a new floor, so a
+drift that keeps growing (targets that keep moving) triggers again as soon as it has grown by the
+threshold since the newest plan, however large it was before; estimate noise, which moves the
+gain by far less than the threshold around its floor, never does. A drift replan re-places the
+fleet with a local solve from the plan's slots (:func:`re_place`), which is what the drift measure
+promised, keeps the formation the last global plan chose (no swing to an equivalent optimum
+elsewhere) and takes milliseconds.
 
 References
 ----------
-MATH.md, "Going further than the paper" (moving targets: evaluate at the predicted position).
+docs/math.md, "Going further than the paper" (moving targets: evaluate at the predicted
+position); README, "When it replans".
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mission_planner.formation import NoiseModel, evaluate, optimize_formation
+from mission_planner.formation import FormationResult, NoiseModel, evaluate, optimize_formation
 from mission_planner.plan import constraint_options, objective_options
 from mission_planner.service.config import Policy
 from protocol.messages import TargetEstimate
@@ -28,11 +38,13 @@ from protocol.scenario import Planner
 
 __all__ = [
     "Decision",
+    "Drift",
     "PolicyState",
     "arrival_time",
     "decide",
-    "drift",
+    "measure_drift",
     "predict_positions",
+    "re_place",
 ]
 
 
@@ -52,24 +64,20 @@ def arrival_time(
     return now + float(np.max(travel / np.asarray(max_speed_m_s), initial=0.0))
 
 
-def drift(
+def _moving(estimates: list[TargetEstimate]) -> bool:
+    return any((e.ve or 0.0) or (e.vn or 0.0) for e in estimates)
+
+
+def _local_optimum(
     slots: np.ndarray,
     targets: np.ndarray,
     depth_m: np.ndarray,
     noise: NoiseModel,
     planner: Planner,
-    *,
-    weights: np.ndarray | None = None,
-) -> tuple[float, float]:
-    """(F of the present slots, F of the local optimum reached from them) for the targets.
-
-    The local solve (one start, no hops) is a lower bound on the newly optimal F: cheap enough to
-    run on every new estimate, and it is what the fleet would gain by adjusting.
-    """
-    present = evaluate(
-        slots, targets, depth_m, noise, weights=weights, **objective_options(planner)
-    )
-    adjusted = optimize_formation(
+    weights: np.ndarray | None,
+) -> FormationResult:
+    """One local solve from ``slots`` (no other starts, no hops)."""
+    return optimize_formation(
         slots,
         targets,
         depth_m,
@@ -80,25 +88,116 @@ def drift(
         **objective_options(planner),
         **constraint_options(planner),
     )
-    return present, adjusted.objective
+
+
+@dataclass(frozen=True)
+class Drift:
+    """What re-placing the fleet now would gain.
+
+    ``time`` is when the gain is measured (when re-placed vessels would arrive; the estimates'
+    time base), ``present`` F of the plan's slots and ``adjusted`` F of the local optimum from
+    them, both for the targets predicted to ``time``; ``gain`` = adjusted - present (nats; +inf
+    when the present slots observe a target no more).
+    """
+
+    time: float
+    present: float
+    adjusted: float
+
+    @property
+    def gain(self) -> float:
+        if not math.isfinite(self.present):
+            return math.inf
+        return self.adjusted - self.present
+
+
+def measure_drift(
+    slots: np.ndarray,
+    vessels: np.ndarray,
+    max_speed_m_s: np.ndarray,
+    estimates: list[TargetEstimate],
+    now: float,
+    depth_m: np.ndarray,
+    noise: NoiseModel,
+    planner: Planner,
+    *,
+    weights: np.ndarray | None = None,
+    predict_arrival: bool = True,
+) -> Drift:
+    """The drift of the plan's ``slots`` (m, 2) for the latest ``estimates`` at ``now``.
+
+    ``vessels`` are the vessels' present positions (m, 2), row for row with ``slots``. For moving
+    targets (with ``predict_arrival``) the local optimum for the targets now says where the fleet
+    would go and, at ``max_speed_m_s``, when it would be there; the drift is measured for the
+    targets at that time. The local solve (one start, no hops) is a lower bound on the newly
+    optimal F, cheap enough to run on every new estimate.
+    """
+    at = now
+    if predict_arrival and _moving(estimates):
+        towards = _local_optimum(
+            slots, predict_positions(estimates, now), depth_m, noise, planner, weights
+        )
+        at = arrival_time(now, vessels, towards.slots, max_speed_m_s)
+    targets = predict_positions(estimates, at)
+    present = evaluate(
+        slots, targets, depth_m, noise, weights=weights, **objective_options(planner)
+    )
+    adjusted = _local_optimum(slots, targets, depth_m, noise, planner, weights)
+    return Drift(at, float(present), float(adjusted.objective))
+
+
+def re_place(
+    slots: np.ndarray,
+    vessels: np.ndarray,
+    max_speed_m_s: np.ndarray,
+    estimates: list[TargetEstimate],
+    now: float,
+    depth_m: np.ndarray,
+    noise: NoiseModel,
+    planner: Planner,
+    *,
+    weights: np.ndarray | None = None,
+    predict_arrival: bool = True,
+) -> tuple[FormationResult, np.ndarray]:
+    """The drift replan: the local optimum from the plan's ``slots`` for the targets where they
+    will be when the vessels (at ``vessels``) arrive there, and those target positions.
+
+    Slot i stays vessel i's; the result's ``travel`` and ``start_objective`` are from the vessels'
+    present positions.
+    """
+    targets = predict_positions(estimates, now)
+    result = _local_optimum(slots, targets, depth_m, noise, planner, weights)
+    if predict_arrival and _moving(estimates):
+        arrival = arrival_time(now, vessels, result.slots, max_speed_m_s)
+        targets = predict_positions(estimates, arrival)
+        result = _local_optimum(result.slots, targets, depth_m, noise, planner, weights)
+    start = evaluate(
+        vessels, targets, depth_m, noise, weights=weights, **objective_options(planner)
+    )
+    travel = np.linalg.norm(result.slots - vessels, axis=1)
+    return replace(result, travel=travel, start_objective=float(start)), targets
 
 
 @dataclass(frozen=True)
 class PolicyState:
-    """What the policy remembers: whether drift may trigger, and when the last drift replan was."""
+    """What the policy remembers: the plan its floor belongs to, the smallest drift gain measured
+    against that plan (None: none yet), and when the last drift replan was."""
 
-    armed: bool = True
+    plan_id: str | None = None
+    floor: float | None = None
     last_drift_replan: float | None = None
 
 
 @dataclass(frozen=True)
 class Decision:
-    """Whether to replan now, why, and the state to keep."""
+    """Whether to replan now, why, and the state to keep. ``drift``: the replan is for drift
+    (a local re-placement), not a new global plan."""
 
     replan: bool
     reason: str
     state: PolicyState
     gap: float | None = None
+    drift: bool = False
 
 
 def decide(
@@ -110,6 +209,7 @@ def decide(
     online: list[str],
     planned: list[str] | None,
     gap: float | None,
+    plan_id: str | None = None,
     operator: str | None = None,
     configured: int | None = None,
     waited_s: float = float("inf"),
@@ -125,13 +225,17 @@ def decide(
     online, planned : list of str
         The vessels online now, and those of the current plan (None: no plan yet).
     gap : float, optional
-        Newly optimal F minus the present formation's F, for the latest estimates.
+        The drift gain (:class:`Drift`) of the current plan for the latest estimates.
+    plan_id : str, optional
+        The current plan's id: a new one starts a new floor.
     operator : str, optional
         The operator's reason, when the operator asked for a replan.
     configured, waited_s : int, float
         How many vessels the daemon commands, and how long it has been up (s): the first plan
         waits up to ``policy.first_plan_grace_s`` for all of them to come online.
     """
+    if state.plan_id != plan_id:
+        state = replace(state, plan_id=plan_id, floor=None)
     if operator is not None:
         return Decision(True, f"operator: {operator}" if operator else "operator", state, gap)
     if missing_targets:
@@ -161,21 +265,24 @@ def decide(
         return Decision(True, "fleet changed: " + "; ".join(parts), state, gap)
     if gap is None:
         return Decision(False, "holding", state, gap)
-    if not state.armed and gap < policy.replan_threshold * policy.rearm_fraction:
-        state = replace(state, armed=True)
-    if state.armed and gap > policy.replan_threshold:
-        since = None if state.last_drift_replan is None else now - state.last_drift_replan
-        if since is not None and since < policy.min_interval_s:
-            return Decision(
-                False,
-                f"drift {gap:.3f}, next replan in {policy.min_interval_s - since:.0f} s",
-                state,
-                gap,
-            )
+    if math.isfinite(gap):
+        state = replace(state, floor=gap if state.floor is None else min(state.floor, gap))
+    excess = gap - (state.floor if state.floor is not None else 0.0)
+    if excess <= policy.replan_threshold:
+        return Decision(False, "holding", state, gap)
+    since = None if state.last_drift_replan is None else now - state.last_drift_replan
+    if since is not None and since < policy.min_interval_s:
         return Decision(
-            True,
-            f"drift: F can gain {gap:.3f} > {policy.replan_threshold:g}",
-            PolicyState(armed=False, last_drift_replan=now),
+            False,
+            f"drift {excess:.3f}, next replan in {policy.min_interval_s - since:.0f} s",
+            state,
             gap,
         )
-    return Decision(False, "holding", state, gap)
+    return Decision(
+        True,
+        f"drift: F can gain {gap:.3f}, {excess:.3f} more than after the plan "
+        f"(> {policy.replan_threshold:g})",
+        replace(state, last_drift_replan=now),
+        gap,
+        drift=True,
+    )

@@ -30,7 +30,8 @@ class VesselSnapshot:
     """A vessel's last reported state; positions in WGS84 degrees, None until reported.
 
     ``mission_current`` indexes the slot items (0: going to the slot, 1: holding it), any home
-    placeholder not counted.
+    placeholder not counted; ``mission_count`` is how many such items the vessel says it holds
+    (MISSION_CURRENT's total; 0: no mission; None: not reported).
     """
 
     vessel: str
@@ -40,6 +41,7 @@ class VesselSnapshot:
     mode: str | None = None
     armed: bool = False
     mission_current: int | None = None
+    mission_count: int | None = None
 
 
 class VesselError(RuntimeError):
@@ -70,7 +72,9 @@ class VesselPort(Protocol):
         ...
 
     def start_mission(self, *, timeout_s: float) -> None:
-        """Switch to AUTO and start the mission from its first item; raise VesselError."""
+        """Run the mission from its first slot item, whatever the vessel was doing (ArduPilot:
+        DO_SET_MISSION_CURRENT, then AUTO), arming it first if so configured; raise
+        VesselError."""
         ...
 
     def close(self) -> None:

@@ -65,10 +65,20 @@ class FakeVessel:
         self.failures = 0
         self.cause = "MAV_MISSION_DENIED"
         self.upload_delay_s = 0.0
+        self.mode = "HOLD"
+        self.current: int | None = None
         self._lock = threading.Lock()
 
     def snapshot(self) -> VesselSnapshot:
-        return VesselSnapshot(self.vessel_id, self.link, self.lat, self.lon, mode="HOLD")
+        return VesselSnapshot(
+            self.vessel_id,
+            self.link,
+            self.lat,
+            self.lon,
+            mode=self.mode,
+            mission_current=self.current,
+            mission_count=len(self.mission),
+        )
 
     def upload_mission(self, items, *, timeout_s):
         time.sleep(self.upload_delay_s)
@@ -88,6 +98,7 @@ class FakeVessel:
 
     def start_mission(self, *, timeout_s):
         self.starts += 1
+        self.mode, self.current = "AUTO", 0
 
     def close(self):
         pass

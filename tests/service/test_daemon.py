@@ -1,6 +1,7 @@
 """The planner daemon's core against scripted vessels and published estimates (no sockets)."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -8,10 +9,11 @@ import pytest
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog
 from mission_planner.service.vessels import LinkState
+from protocol.geo import enu2geodetic
 from protocol.messages import FormationPlan, ReplanError, ReplanRequest
 from tests.support.net import wait_for
 
-from .fakes import TARGETS, estimate_payload, fleet, make_config
+from .fakes import DATUM, TARGETS, estimate_payload, fleet, make_config
 
 
 @pytest.fixture
@@ -253,3 +255,60 @@ def test_shutdown_finishes_the_transfer_in_flight_and_logs_it(running):
     uploads = log.uploads()
     assert all(u.result == "ok" and u.ended_at is not None for u in uploads)
     assert all(len(v.uploads) == 1 for v in vessels.values())
+
+
+def vessel_status(daemon, vessel_id):
+    return next(v for v in daemon.status().vessels if v.vessel == vessel_id)
+
+
+def put_at(vessel, east, north):
+    lat, lon = enu2geodetic(east, north, DATUM)
+    vessel.lat, vessel.lon = float(lat), float(lon)
+
+
+def test_status_says_on_station_only_on_the_loiter_item_within_the_loiter_radius(running):
+    daemon, vessels, _ = running()
+    publish_all(daemon)
+    assert wait_for(lambda: all(v.starts for v in vessels.values()))
+    slot = next(s for s in current_plan(daemon).slots if s.vessel == "asv1")
+    asv1 = vessels["asv1"]
+    assert vessel_status(daemon, "asv1").mission == "to slot"  # MISSION_CURRENT: the waypoint
+    put_at(asv1, slot.east + 3.0, slot.north)
+    assert vessel_status(daemon, "asv1").mission == "to slot"
+    asv1.current = 1  # the loiter item: 3 m off is inside LOIT_RADIUS (2 m) plus GPS slack (3 m)
+    assert vessel_status(daemon, "asv1").mission == "on station"
+    put_at(asv1, slot.east + 19.0, slot.north)
+    status = vessel_status(daemon, "asv1")
+    assert status.mission == "off station"
+    assert status.distance_to_slot == pytest.approx(19.0, abs=0.01)
+    asv1.mode = "HOLD"
+    assert vessel_status(daemon, "asv1").mission == "stopped in HOLD"
+
+
+def test_a_vessel_that_lost_its_mission_shows_it_and_is_uploaded_to_again(running):
+    daemon, vessels, log = running()
+    publish_all(daemon)
+    assert wait_for(lambda: all(len(v.uploads) == 1 for v in vessels.values()))
+    plan = current_plan(daemon)
+    vessels["asv2"].mission = []  # rebooted, or the simulator restarted: MISSION_CURRENT total 0
+    vessels["asv2"].failures, vessels["asv2"].cause = 1, "TIMEOUT"
+    assert wait_for(lambda: vessel_status(daemon, "asv2").mission in ("no mission", "uploading"))
+    assert wait_for(lambda: len(vessels["asv2"].uploads) == 2, timeout_s=15.0)
+    assert vessels["asv2"].mission == vessels["asv2"].uploads[0]
+    assert vessels["asv2"].starts == 2
+    results = [u.result for u in log.uploads(plan.plan_id) if u.vessel == "asv2"]
+    assert results == ["ok", "TIMEOUT", "ok"]
+    assert current_plan(daemon).plan_id == plan.plan_id  # the same plan, not a new one
+    assert all(len(vessels[v].uploads) == 1 for v in ("asv1", "asv3"))
+
+
+def test_a_mission_someone_else_replaced_is_found_by_download_and_uploaded_again(running):
+    daemon, vessels, _ = running(make_config(execution={"verify_interval_s": 0.5}))
+    publish_all(daemon)
+    assert wait_for(lambda: all(len(v.uploads) == 1 for v in vessels.values()))
+    ours = vessels["asv3"].mission
+    elsewhere = [replace(item, x=item.x + 1000) for item in ours]  # same count, 11 m north
+    vessels["asv3"].mission = elsewhere
+    assert wait_for(lambda: len(vessels["asv3"].uploads) == 2, timeout_s=15.0)
+    assert vessels["asv3"].mission == ours
+    assert all(len(vessels[v].uploads) == 1 for v in ("asv1", "asv2"))

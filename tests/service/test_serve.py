@@ -62,17 +62,20 @@ def test_serve_plans_uploads_starts_replans_and_resumes_after_a_restart(tmp_path
         serving(config, log) as process,
         zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as session,
     ):
-        # First plan: every vessel gets home + go-to-slot + hold-slot, is armed, set to AUTO, started.
+        # First plan: every vessel gets home + go-to-slot + hold-slot, is armed, started, set to AUTO.
         assert publish_until(
             session, TARGETS, 1.0, lambda: all(v.uploads_accepted == 1 for v in vessels.values())
         ), log.read_text()
         assert wait_for(
-            lambda: all(commands(v, mavlink.MAV_CMD_MISSION_START) for v in vessels.values())
+            lambda: all(commands(v, mavlink.MAV_CMD_DO_SET_MODE) for v in vessels.values())
         )
         for vessel in vessels.values():
             assert [item.command for item in vessel.missions[0]] == [16, 16, 17]
             assert commands(vessel, mavlink.MAV_CMD_COMPONENT_ARM_DISARM)[0].param1 == 1
+            current = commands(vessel, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT)[0]
+            assert (current.param1, current.param2) == (1, 1)  # the first slot item, and reset
             assert commands(vessel, mavlink.MAV_CMD_DO_SET_MODE)[0].param2 == 10  # AUTO
+            assert commands(vessel, mavlink.MAV_CMD_MISSION_START) == []
 
         status = CliRunner().invoke(app, ["status", "--json", "--connect", endpoint])
         assert status.exit_code == 0, status.stderr

@@ -1,0 +1,139 @@
+"""The replan policy as a table: noise, steady drift and a step, through the policy's own functions.
+
+Each case runs the policy in a loop of its own, without a daemon: the targets move as the case
+says, the estimates are the truth plus seeded noise, the vessels sit on their slots, and every
+drift replan re-places them as the daemon would (service.policy.re_place).
+"""
+
+import functools
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from mission_planner.formation import NoiseModel, evaluate, optimize_formation
+from mission_planner.service.config import Policy
+from mission_planner.service.policy import PolicyState, decide, measure_drift, re_place
+from protocol.messages import TargetEstimate
+from protocol.scenario import Planner
+
+NOISE = NoiseModel(sigma=0.1, eta=0.05, gamma=1.0)
+PLANNER = Planner()
+START = np.array([[-20.0, -20.0], [10.0, -15.0], [5.0, 25.0]])
+DEPTH = np.full(3, 50.0)
+SPEEDS = np.full(3, 2.5)
+VESSELS = ["asv1", "asv2", "asv3"]
+HEADING = np.array([0.8, 0.6])  # the direction of steady drift
+
+
+@functools.cache
+def optimal_slots():
+    """The optimal formation for the targets at their start."""
+    return optimize_formation(
+        np.array([[-20.0, -70.0], [0.0, -80.0], [20.0, -70.0]]), START, DEPTH, NOISE, seed=0
+    ).slots
+
+
+def run(
+    *,
+    speed_m_s=0.0,
+    step_at_s=None,
+    step_m=(0.0, 0.0),
+    position_std_m=0.5,
+    velocity_std_m_s=0.02,
+    duration_s,
+    dt_s,
+    min_interval_s=0.0,
+    seed=0,
+):
+    """The times of the drift replans over ``duration_s``."""
+    policy = Policy(replan_threshold=0.1, min_interval_s=min_interval_s)
+    rng = np.random.default_rng(seed)
+    velocity = speed_m_s * HEADING
+    slots = optimal_slots()
+    state, plan, replans = PolicyState(), 0, []
+    for t in np.arange(dt_s, duration_s + dt_s / 2, dt_s):
+        truth = START + velocity * t
+        if step_at_s is not None and t >= step_at_s:
+            truth = truth + np.asarray(step_m)
+        seen = truth + rng.normal(0.0, position_std_m, truth.shape)
+        seen_velocity = velocity + rng.normal(0.0, velocity_std_m_s, truth.shape)
+        estimates = [
+            TargetEstimate(
+                target=f"auv{j + 1}",
+                time=float(t),
+                east=float(e),
+                north=float(n),
+                depth=50.0,
+                covariance=((position_std_m**2, 0.0), (0.0, position_std_m**2)),
+                ve=float(ve),
+                vn=float(vn),
+            )
+            for j, ((e, n), (ve, vn)) in enumerate(zip(seen, seen_velocity, strict=True))
+        ]
+        drift = measure_drift(slots, slots, SPEEDS, estimates, float(t), DEPTH, NOISE, PLANNER)
+        decision = decide(
+            now=float(t),
+            policy=policy,
+            state=state,
+            missing_targets=[],
+            online=VESSELS,
+            planned=VESSELS,
+            gap=drift.gain,
+            plan_id=str(plan),
+        )
+        state = decision.state
+        if decision.replan:
+            assert decision.drift
+            result, _ = re_place(slots, slots, SPEEDS, estimates, float(t), DEPTH, NOISE, PLANNER)
+            slots, plan = result.slots, plan + 1
+            replans.append(float(t))
+    return replans
+
+
+def drift_distance_at_threshold(threshold=0.1):
+    """How far the targets move along HEADING before the optimal formation loses ``threshold``."""
+    slots = optimal_slots()
+    best = evaluate(slots, START, DEPTH, NOISE)
+
+    def loss(distance):
+        return best - evaluate(slots, START + distance * HEADING, DEPTH, NOISE) - threshold
+
+    return brentq(loss, 0.1, 30.0)
+
+
+CASES = [
+    # (id, options, check)
+    ("noise only", {"duration_s": 900.0, "dt_s": 10.0, "position_std_m": 1.0}, "none"),
+    ("steady 0.5 m/s", {"speed_m_s": 0.5, "duration_s": 200.0, "dt_s": 2.0}, "rate"),
+    ("steady 1.5 m/s", {"speed_m_s": 1.5, "duration_s": 100.0, "dt_s": 1.0}, "rate"),
+    (
+        "steady 1.5 m/s, 20 s apart at least",
+        {"speed_m_s": 1.5, "duration_s": 200.0, "dt_s": 4.0, "min_interval_s": 20.0},
+        "interval",
+    ),
+    (
+        "step of 60 m",
+        {"step_at_s": 300.0, "step_m": (0.0, 60.0), "duration_s": 600.0, "dt_s": 10.0},
+        "one",
+    ),
+]
+
+
+@pytest.mark.parametrize(("options", "check"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_the_policy_replans_for_drift_and_never_for_noise(options, check):
+    replans = run(**options)
+    if check == "none":
+        assert replans == []
+    elif check == "one":
+        assert len(replans) == 1
+        assert options["step_at_s"] <= replans[0] <= options["step_at_s"] + options["dt_s"]
+    elif check == "rate":
+        # A replan each time the targets have moved the threshold's distance past the formation.
+        expected_s = drift_distance_at_threshold() / options["speed_m_s"]
+        intervals = np.diff(replans)
+        assert len(replans) >= options["duration_s"] / expected_s * 0.6
+        assert np.mean(intervals) == pytest.approx(expected_s, rel=0.3)
+    else:
+        assert np.diff(replans).min() >= options["min_interval_s"]
+        assert len(replans) >= options["duration_s"] / options["min_interval_s"] - 2
