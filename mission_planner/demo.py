@@ -146,6 +146,7 @@ def write_loop_files(
                 "sysid": v.sysid,
                 "compid": v.compid,
                 "max_speed": v.max_speed,
+                "loiter_radius": v.loiter_radius,
                 "connection": (connections or {}).get(v.id, planner_connection(endpoints[v.id])),
                 **({"signing_key": v.signing_key} if v.signing_key else {}),
             }

@@ -37,6 +37,7 @@ from mission_planner.service.policy import (
     measure_drift,
     predict_positions,
     re_place,
+    targets_move,
 )
 from mission_planner.service.vessels import LinkState, VesselError, VesselPort, VesselSnapshot
 from protocol import keys
@@ -151,6 +152,7 @@ class VesselWorker:
         self._stopping = False
         self._settled_at = 0.0
         self._verified_at = 0.0
+        self._uploads_again = 0
         self.state = "idle"
         self.last_error: str | None = None
         self.uploads = 0
@@ -267,10 +269,12 @@ class VesselWorker:
         self._set_state(state)
 
     def _watch_held(self) -> None:
-        """Upload the held mission again if the vessel no longer holds it."""
+        """Upload the held mission again if the vessel no longer holds it; each time in a row
+        wait twice as long before looking again (a vessel that keeps reporting other items)."""
         held = self._held
         now = time.monotonic()
-        if held is None or held is not self._desired or now - self._settled_at < _SETTLE_S:
+        settle_s = _SETTLE_S * 2.0 ** min(self._uploads_again, 4)
+        if held is None or held is not self._desired or now - self._settled_at < settle_s:
             return
         snapshot = self.port.snapshot()
         if snapshot.link != LinkState.ONLINE:
@@ -280,11 +284,14 @@ class VesselWorker:
         elif self._verify_interval_s > 0 and now - self._verified_at >= self._verify_interval_s:
             self._verified_at = now
             if self._holds(held.items) is not False:
+                self._uploads_again = 0
                 return
             why = "its mission differs from the plan's"
         else:
+            self._uploads_again = 0
             return
         log.warning("%s: %s: uploading the mission again", self.port.vessel_id, why)
+        self._uploads_again += 1
         self._held = None
         held.check_held = False
         self._execute(held)
@@ -655,8 +662,16 @@ class PlannerDaemon:
             self.config.planner,
             weights=np.array([self._weights[e.target] for e in estimates]),
             predict_arrival=self.config.policy.predict_arrival,
+            planned_targets=self._planned_targets(plan),
         )
         return drift.gain if np.isfinite(drift.adjusted) else None
+
+    def _planned_targets(self, plan: FormationPlan) -> np.ndarray | None:
+        """Where ``plan`` expected each configured target (m, 2), or None if it did not say."""
+        planned = {target.id: (target.east, target.north) for target in plan.targets}
+        if any(target not in planned for target in self._target_ids):
+            return None
+        return np.array([planned[target] for target in self._target_ids])
 
     def _replan_now(
         self,
@@ -682,6 +697,7 @@ class PlannerDaemon:
         weights = np.array([self._weights[e.target] for e in estimates])
         speeds = np.array([self._speeds[vessel_id] for vessel_id in online])
         predict = self.config.policy.predict_arrival
+        lead = self.config.policy.min_interval_s / 2.0
         try:
             if from_plan is not None:
                 slots = {slot.vessel: (slot.east, slot.north) for slot in from_plan.slots}
@@ -696,9 +712,13 @@ class PlannerDaemon:
                     self.config.planner,
                     weights=weights,
                     predict_arrival=predict,
+                    planned_targets=self._planned_targets(from_plan),
+                    lead_s=lead,
                 )
             else:
-                result, targets = self._solve(estimates, vessels, speeds, depth, weights, now)
+                result, targets = self._solve(
+                    estimates, vessels, speeds, depth, weights, now, lead_s=lead
+                )
         except FormationError as exc:
             log.error("replan (%s) failed: %s", reason, exc)
             return ReplanError(error=str(exc))
@@ -753,14 +773,16 @@ class PlannerDaemon:
         depth: np.ndarray,
         weights: np.ndarray,
         now: float,
+        *,
+        lead_s: float,
     ) -> tuple[FormationResult, np.ndarray]:
-        """The global plan for the targets where they will be when the vessels arrive."""
+        """The global plan for the targets where they will be ``lead_s`` after the vessels
+        arrive."""
         targets = predict_positions(estimates, now)
         result = solve(self.config.planner, self._noise, vessels, targets, depth, weights=weights)
-        moving = any((e.ve or 0.0) or (e.vn or 0.0) for e in estimates)
-        if self.config.policy.predict_arrival and moving:
+        if self.config.policy.predict_arrival and targets_move(estimates):
             arrival = arrival_time(now, vessels, result.slots, speeds)
-            targets = predict_positions(estimates, arrival)
+            targets = predict_positions(estimates, arrival + lead_s)
             result = solve(
                 self.config.planner, self._noise, vessels, targets, depth, weights=weights
             )

@@ -17,6 +17,10 @@ fleet with a local solve from the plan's slots (:func:`re_place`), which is what
 promised, keeps the formation the last global plan chose (no swing to an equivalent optimum
 elsewhere) and takes milliseconds.
 
+Every plan for moving targets is made for where they will be half a ``min_interval_s`` after the
+fleet arrives: the formation then lags as much before its next re-placement as it led after this
+one, instead of lagging a whole interval.
+
 References
 ----------
 docs/math.md, "Going further than the paper" (moving targets: evaluate at the predicted
@@ -45,6 +49,7 @@ __all__ = [
     "measure_drift",
     "predict_positions",
     "re_place",
+    "targets_move",
 ]
 
 
@@ -64,7 +69,8 @@ def arrival_time(
     return now + float(np.max(travel / np.asarray(max_speed_m_s), initial=0.0))
 
 
-def _moving(estimates: list[TargetEstimate]) -> bool:
+def targets_move(estimates: list[TargetEstimate]) -> bool:
+    """True if any estimate has a velocity."""
     return any((e.ve or 0.0) or (e.vn or 0.0) for e in estimates)
 
 
@@ -75,19 +81,31 @@ def _local_optimum(
     noise: NoiseModel,
     planner: Planner,
     weights: np.ndarray | None,
+    planned_targets: np.ndarray | None = None,
 ) -> FormationResult:
-    """One local solve from ``slots`` (no other starts, no hops)."""
-    return optimize_formation(
-        slots,
-        targets,
-        depth_m,
-        noise,
-        weights=weights,
-        starts=1,
-        hops=0,
-        **objective_options(planner),
-        **constraint_options(planner),
-    )
+    """The better of two local solves (one start each, no hops): from ``slots``, and from
+    ``slots`` moved as the targets moved on average since ``planned_targets`` (F is translation
+    invariant: targets that moved together leave the moved formation optimal, however far)."""
+
+    def from_(start: np.ndarray) -> FormationResult:
+        return optimize_formation(
+            start,
+            targets,
+            depth_m,
+            noise,
+            weights=weights,
+            starts=1,
+            hops=0,
+            **objective_options(planner),
+            **constraint_options(planner),
+        )
+
+    here = from_(slots)
+    if planned_targets is None:
+        return here
+    moved = from_(slots + np.mean(targets - planned_targets, axis=0))
+    better = moved if moved.success and moved.objective > here.objective else here
+    return replace(better, travel=np.linalg.norm(better.slots - slots, axis=1))
 
 
 @dataclass(frozen=True)
@@ -123,26 +141,34 @@ def measure_drift(
     *,
     weights: np.ndarray | None = None,
     predict_arrival: bool = True,
+    planned_targets: np.ndarray | None = None,
 ) -> Drift:
     """The drift of the plan's ``slots`` (m, 2) for the latest ``estimates`` at ``now``.
 
-    ``vessels`` are the vessels' present positions (m, 2), row for row with ``slots``. For moving
-    targets (with ``predict_arrival``) the local optimum for the targets now says where the fleet
-    would go and, at ``max_speed_m_s``, when it would be there; the drift is measured for the
-    targets at that time. The local solve (one start, no hops) is a lower bound on the newly
-    optimal F, cheap enough to run on every new estimate.
+    ``vessels`` are the vessels' present positions (m, 2), row for row with ``slots``;
+    ``planned_targets`` where the plan expected the targets (m, 2). For moving targets (with
+    ``predict_arrival``) the local optimum for the targets now says where the fleet would go and,
+    at ``max_speed_m_s``, when it would be there; the drift is measured for the targets at that
+    time. The local solves are a lower bound on the newly optimal F, cheap enough to run on every
+    new estimate.
     """
     at = now
-    if predict_arrival and _moving(estimates):
+    if predict_arrival and targets_move(estimates):
         towards = _local_optimum(
-            slots, predict_positions(estimates, now), depth_m, noise, planner, weights
+            slots,
+            predict_positions(estimates, now),
+            depth_m,
+            noise,
+            planner,
+            weights,
+            planned_targets,
         )
         at = arrival_time(now, vessels, towards.slots, max_speed_m_s)
     targets = predict_positions(estimates, at)
     present = evaluate(
         slots, targets, depth_m, noise, weights=weights, **objective_options(planner)
     )
-    adjusted = _local_optimum(slots, targets, depth_m, noise, planner, weights)
+    adjusted = _local_optimum(slots, targets, depth_m, noise, planner, weights, planned_targets)
     return Drift(at, float(present), float(adjusted.objective))
 
 
@@ -158,19 +184,22 @@ def re_place(
     *,
     weights: np.ndarray | None = None,
     predict_arrival: bool = True,
+    planned_targets: np.ndarray | None = None,
+    lead_s: float = 0.0,
 ) -> tuple[FormationResult, np.ndarray]:
-    """The drift replan: the local optimum from the plan's ``slots`` for the targets where they
-    will be when the vessels (at ``vessels``) arrive there, and those target positions.
+    """The drift replan: the local optimum from the plan's ``slots`` (see :func:`measure_drift`)
+    for the targets where they will be ``lead_s`` after the vessels (at ``vessels``) arrive
+    there, and those target positions.
 
     Slot i stays vessel i's; the result's ``travel`` and ``start_objective`` are from the vessels'
     present positions.
     """
     targets = predict_positions(estimates, now)
-    result = _local_optimum(slots, targets, depth_m, noise, planner, weights)
-    if predict_arrival and _moving(estimates):
+    result = _local_optimum(slots, targets, depth_m, noise, planner, weights, planned_targets)
+    if predict_arrival and targets_move(estimates):
         arrival = arrival_time(now, vessels, result.slots, max_speed_m_s)
-        targets = predict_positions(estimates, arrival)
-        result = _local_optimum(result.slots, targets, depth_m, noise, planner, weights)
+        targets = predict_positions(estimates, arrival + lead_s)
+        result = _local_optimum(slots, targets, depth_m, noise, planner, weights, planned_targets)
     start = evaluate(
         vessels, targets, depth_m, noise, weights=weights, **objective_options(planner)
     )

@@ -50,7 +50,7 @@ def run(
     policy = Policy(replan_threshold=0.1, min_interval_s=min_interval_s)
     rng = np.random.default_rng(seed)
     velocity = speed_m_s * HEADING
-    slots = optimal_slots()
+    slots, planned = optimal_slots(), START
     state, plan, replans = PolicyState(), 0, []
     for t in np.arange(dt_s, duration_s + dt_s / 2, dt_s):
         truth = START + velocity * t
@@ -71,7 +71,17 @@ def run(
             )
             for j, ((e, n), (ve, vn)) in enumerate(zip(seen, seen_velocity, strict=True))
         ]
-        drift = measure_drift(slots, slots, SPEEDS, estimates, float(t), DEPTH, NOISE, PLANNER)
+        drift = measure_drift(
+            slots,
+            slots,
+            SPEEDS,
+            estimates,
+            float(t),
+            DEPTH,
+            NOISE,
+            PLANNER,
+            planned_targets=planned,
+        )
         decision = decide(
             now=float(t),
             policy=policy,
@@ -85,7 +95,18 @@ def run(
         state = decision.state
         if decision.replan:
             assert decision.drift
-            result, _ = re_place(slots, slots, SPEEDS, estimates, float(t), DEPTH, NOISE, PLANNER)
+            result, planned = re_place(
+                slots,
+                slots,
+                SPEEDS,
+                estimates,
+                float(t),
+                DEPTH,
+                NOISE,
+                PLANNER,
+                planned_targets=planned,
+                lead_s=min_interval_s / 2.0,  # as the daemon does
+            )
             slots, plan = result.slots, plan + 1
             replans.append(float(t))
     return replans
