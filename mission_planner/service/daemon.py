@@ -3,7 +3,7 @@
 :class:`PlannerDaemon` is fed raw estimate payloads (``ingest_estimate``, from any thread), reads
 its vessels through :class:`~mission_planner.service.vessels.VesselPort` objects, decides on one
 loop thread when to replan, and hands each vessel's mission to that vessel's worker thread, which
-uploads it, starts it and retries with backoff. The zenoh adapter (service/node.py) only moves bytes
+uploads it, starts it, retries with backoff, and uploads it again if the vessel stops holding it. The zenoh adapter (service/node.py) only moves bytes
 between the bus and this object.
 
 Threads: the loop thread (policy and planning), one worker per vessel (blocking MAVLink
