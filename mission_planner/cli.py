@@ -477,7 +477,7 @@ def upload_command(
         int, typer.Option("--compid", min=1, max=255, help="Its autopilot's component id.")
     ] = 1,
     start: Annotated[
-        bool, typer.Option("--start", help="Then start it (ArduPilot: AUTO, MISSION_START).")
+        bool, typer.Option("--start", help="Then run it from its first item.")
     ] = False,
     verify: Annotated[
         bool, typer.Option("--verify", help="Then download it back and compare.")
