@@ -123,10 +123,6 @@ class MissionSequencer:
         """The navigation command running (or to resume at); None before any."""
         return None if self._nav is None else self._nav.index
 
-    def jumps_done(self, index: int) -> int:
-        """How many times the DO_JUMP at ``index`` has jumped since the counters were reset."""
-        return self._jumps.get(index, 0)
-
     def start(self) -> None:
         """Run from the first item, with fresh DO_JUMP counters."""
         self.state = MissionState.RUNNING
