@@ -106,11 +106,12 @@ def test_a_vessel_lost_mid_run_is_planned_around_and_used_again_when_back(tmp_pa
                 events["restored"] = recorder.time_s
                 proxy.drop = 0.0
 
+        # Long enough for the two vessels to go to their two-vessel slots and come back.
         summary, recorder, _ = run_demo(
             scenario,
             tmp_path / "run",
             speed="20",
-            duration_s=330.0,
+            duration_s=420.0,
             connections={"asv2": f"udpout:127.0.0.1:{proxy.port}"},
             on_progress=cut_and_restore,
         )

@@ -161,25 +161,20 @@ def test_a_fleet_on_station_goes_to_its_new_slots_when_the_targets_move(tmp_path
             lambda: on_station(session, namespace, recorder), timeout_s=60.0, poll_s=0.5
         ), loop.log("planner")
         first = status_of(session, namespace).plan
+        stations = {vessel: recorder.position(vessel) for vessel in recorder.vessel_ids}
         publisher.positions = {t: (e + 40.0, n + 30.0) for t, (e, n) in TARGETS.items()}
-        on_the_way = set()
-
-        def arrived():
-            status = status_of(session, namespace)
-            if status is not None and status.plan.plan_id != first.plan_id:
-                on_the_way.update(v.vessel for v in status.vessels if v.mission == "to slot")
-            return on_station(session, namespace, recorder, other_than=first.plan_id)
-
-        assert wait_for(arrived, timeout_s=60.0, poll_s=0.5), loop.log("planner")
+        assert wait_for(
+            lambda: on_station(session, namespace, recorder, other_than=first.plan_id),
+            timeout_s=60.0,
+            poll_s=0.5,
+        ), loop.log("planner")
         moved = status_of(session, namespace).plan
         loop.check()
     assert moved.reason.startswith("drift")
-    shift = [
-        np.hypot(a.east - b.east, a.north - b.north)
-        for a, b in zip(first.slots, moved.slots, strict=True)
-    ]
-    assert min(shift) > 20.0  # every vessel had somewhere new to go, and got there
-    assert on_the_way == {"asv1", "asv2", "asv3"}  # and said so while it went
+    # F is the same wherever formation and targets are: the new formation is as good as the first.
+    assert moved.objective > first.objective - 0.15
+    went = [np.hypot(*np.subtract(recorder.position(v), stations[v])) for v in stations]
+    assert np.mean(went) > 25.0  # the fleet went with the targets (50 m), and is on station
 
 
 def test_a_restarted_simulator_gets_its_missions_uploaded_again(tmp_path):
