@@ -30,13 +30,14 @@ sys.path.insert(0, str(ROOT))
 from mission_planner.demo import run_demo  # noqa: E402
 from mission_planner.formation import optimize_formation  # noqa: E402
 from mission_planner.plan import constraint_options, objective_options  # noqa: E402
+from protocol.scenarios import scenario_dir  # noqa: E402
 
 WINDOW_S = 300.0
 
 
 def scenario(path: Path, speed_m_s: float, duration_s: float) -> Path:
     """paper-multi with its AUVs moving at ``speed_m_s`` and an area they stay in."""
-    document = tomllib.loads((ROOT / "scenarios" / "paper-multi.toml").read_text())
+    document = tomllib.loads((scenario_dir() / "paper-multi.toml").read_text())
     for target in document["targets"]:
         target["ve"], target["vn"] = 0.8 * speed_m_s, 0.6 * speed_m_s
     for vessel in document["vessels"]:

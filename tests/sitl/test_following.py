@@ -10,7 +10,6 @@ import signal
 import sqlite3
 import threading
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,12 +28,12 @@ from mission_planner.service.bus import ask_status
 from protocol import keys
 from protocol.messages import TargetEstimate, encode
 from protocol.scenario import load_scenario
+from protocol.scenarios import scenario_dir
 from tests.support.net import wait_for
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(420)]
 
-ROOT = Path(__file__).resolve().parents[2]
-PAPER_MULTI = ROOT / "scenarios" / "paper-multi.toml"
+PAPER_MULTI = scenario_dir() / "paper-multi.toml"
 STATION_M = 2.0 + 3.0  # LOIT_RADIUS, plus the GPS slack the status allows
 
 
