@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import signal
-import subprocess
-import sys
 import threading
 import time
 from dataclasses import asdict
@@ -14,7 +12,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import typer
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import TypeAdapter, ValidationError
 from rich.console import Console
 from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -36,6 +34,7 @@ from sim.montecarlo import (
     run_formation,
     study_from_scenario,
 )
+from sim.planner_call import PlannedFormation, PlannerInputError, planner_formation
 
 if TYPE_CHECKING:
     from sim.world import WorldStatus
@@ -281,68 +280,15 @@ _UNDEFINED = {
 }
 """Why a --json value can be undefined (null): protocol.jsonout writes the reason beside it."""
 
-PLANNER_TIMEOUT_S = 600.0
-"""How long `mission-planner plan` may take for one formation before the study gives up."""
-
-
-class _Slot(BaseModel):
-    """One vessel's place in a formation, ENU metres (the planner's JSON carries more: ignored)."""
-
-    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
-
-    vessel: str | None = None
-    east: float
-    north: float
-
-
-class _PlannedFormation(BaseModel):
-    """A formation as `mission-planner plan --json` prints it, or as a --formations file lists it."""
-
-    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
-
-    name: str = Field(default="", pattern=r"^[A-Za-z0-9_.\-]*$", max_length=64)
-    slots: list[_Slot] = Field(min_length=1)
-
-    def positions(self) -> np.ndarray:
-        """The slots' (east, north), shape (n, 2), metres."""
-        return np.array([[slot.east, slot.north] for slot in self.slots])
-
 
 class _StudyInputError(Exception):
     """An input the study cannot use (exit RUN_BAD_INPUT), its message naming the file and key."""
 
 
-def _planner_formation(scenario_path: Path, method: str) -> np.ndarray:
-    """The slots of `mission-planner plan SCENARIO --method METHOD --json`, run as its own program."""
-    command = [sys.executable, "-m", "mission_planner", "plan", str(scenario_path)]
-    command += ["--method", method, "--json"]
-    try:
-        done = subprocess.run(
-            command, capture_output=True, text=True, timeout=PLANNER_TIMEOUT_S, check=False
-        )
-    except subprocess.TimeoutExpired:
-        raise RuntimeError(
-            f"`mission-planner plan --method {method}` took more than {PLANNER_TIMEOUT_S:g} s"
-        ) from None
-    if done.returncode == 2:  # the planner refused the scenario: bad input here too
-        raise _StudyInputError(done.stderr.strip())
-    if done.returncode != 0:
-        raise RuntimeError(
-            f"`mission-planner plan --method {method}` failed (exit {done.returncode}): "
-            f"{done.stderr.strip() or done.stdout.strip()}"
-        )
-    try:
-        return _PlannedFormation.model_validate_json(done.stdout).positions()
-    except ValidationError as exc:
-        raise RuntimeError(
-            f"`mission-planner plan --method {method} --json` printed no formation: {exc}"
-        ) from None
-
-
 def _file_formations(path: Path) -> list[tuple[str, np.ndarray]]:
     """(name, positions) of every formation in a --formations JSON file (a list of formations)."""
     try:
-        entries = TypeAdapter(list[_PlannedFormation]).validate_json(path.read_bytes())
+        entries = TypeAdapter(list[PlannedFormation]).validate_json(path.read_bytes())
     except OSError as exc:
         raise _StudyInputError(f"{path}: cannot read: {exc.strerror}") from None
     except ValidationError as exc:
@@ -429,7 +375,7 @@ def _formations(
     """The planner's optimal and paper-method formations (or the file's), then the random ones."""
     if formations_file is None:
         named = [
-            (name, _planner_formation(scenario_path, method))
+            (name, planner_formation(scenario_path, method))
             for name, method in (("optimal", "global"), ("paper", "paper"))
         ]
     else:
@@ -506,7 +452,7 @@ def montecarlo(
             scenario, runs=runs, duration_s=duration, seed=seed, source=str(scenario_path)
         )
         formations = _formations(scenario_path, scenario, study, formations_file, random_count)
-    except (ScenarioError, _StudyInputError) as exc:
+    except (ScenarioError, _StudyInputError, PlannerInputError) as exc:
         raise _fail(str(exc)) from None
     except ValueError as exc:
         raise _fail(f"montecarlo: {exc}") from None

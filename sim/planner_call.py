@@ -1,0 +1,85 @@
+"""The planner's formation for a scenario, asked of `mission-planner plan --json` as its own program.
+
+`sim` never imports `mission_planner` (docs/design.md, "Layout"): the Monte Carlo study and the
+sweep run the planner as a process and read its JSON, the contract the planner documents in the
+README.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+__all__ = [
+    "PLANNER_TIMEOUT_S",
+    "PlannedFormation",
+    "PlannerInputError",
+    "Slot",
+    "planner_formation",
+]
+
+PLANNER_TIMEOUT_S = 600.0
+"""How long `mission-planner plan` may take for one formation before the study gives up."""
+
+
+class PlannerInputError(ValueError):
+    """The planner refused the scenario (its exit 2): its own message, naming the file and key."""
+
+
+class Slot(BaseModel):
+    """One vessel's place in a formation, ENU metres (the planner's JSON carries more: ignored)."""
+
+    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
+
+    vessel: str | None = None
+    east: float
+    north: float
+
+
+class PlannedFormation(BaseModel):
+    """A formation as `mission-planner plan --json` prints it, or as a --formations file lists it."""
+
+    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
+
+    name: str = Field(default="", pattern=r"^[A-Za-z0-9_.\-]*$", max_length=64)
+    slots: list[Slot] = Field(min_length=1)
+
+    def positions(self) -> np.ndarray:
+        """The slots' (east, north), shape (n, 2), metres."""
+        return np.array([[slot.east, slot.north] for slot in self.slots])
+
+
+def planner_formation(scenario_path: Path, method: str | None = None) -> np.ndarray:
+    """The slots (n, 2), ENU metres, of `mission-planner plan SCENARIO [--method METHOD] --json`.
+
+    Without ``method`` the scenario's [planner] table decides. Raises PlannerInputError when the
+    planner refuses the scenario (bad input here too), RuntimeError, with the planner's own
+    message, when it fails, times out or prints no formation.
+    """
+    options = [] if method is None else ["--method", method]
+    name = " ".join(["`mission-planner plan", *options]) + "`"
+    command = [sys.executable, "-m", "mission_planner", "plan", str(scenario_path), *options]
+    try:
+        done = subprocess.run(
+            [*command, "--json"],
+            capture_output=True,
+            text=True,
+            timeout=PLANNER_TIMEOUT_S,
+            check=False,
+        )
+    except subprocess.TimeoutExpired:
+        raise RuntimeError(f"{name} took more than {PLANNER_TIMEOUT_S:g} s") from None
+    if done.returncode == 2:
+        raise PlannerInputError(done.stderr.strip())
+    if done.returncode != 0:
+        raise RuntimeError(
+            f"{name} failed (exit {done.returncode}): {done.stderr.strip() or done.stdout.strip()}"
+        )
+    try:
+        return PlannedFormation.model_validate_json(done.stdout).positions()
+    except ValidationError as exc:
+        raise RuntimeError(f"{name} printed no formation: {exc}") from None
