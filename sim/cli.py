@@ -479,3 +479,54 @@ def montecarlo(
         typer.echo(json_document(document, _UNDEFINED))
     else:
         _print_table(Console(), results, comparison, elapsed_s)
+
+
+# --- mission-sim sweep: sim/sweep_cli.py --------------------------------------------------------
+
+
+@app.command("sweep")
+def sweep(
+    sweep_path: Annotated[
+        Path,
+        typer.Argument(metavar="SWEEP.toml", help="Sweep file: base scenario, [axes], [study]."),
+    ],
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            metavar="ADDRESS",
+            help="An existing Dask scheduler, tcp://HOST:8786 (default: a local cluster).",
+        ),
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(min=1, help="Worker processes of the local cluster (default: the cores)."),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="FILE.parquet", help="The results table (default: SWEEP.parquet beside it)."
+        ),
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Complete an existing results file.")
+    ] = False,
+    plot: Annotated[
+        Path | None,
+        typer.Option(metavar="DIR", help="Write metric-against-axis plots and heat maps here."),
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+) -> None:
+    """Run the Monte Carlo study on every cell of a grid of scenarios, on a Dask cluster."""
+    from sim.sweep_cli import SweepError, print_summary, run_sweep
+
+    try:
+        summary, code = run_sweep(
+            sweep_path, scheduler=scheduler, workers=workers, out=out, resume=resume, plot_dir=plot
+        )
+    except SweepError as exc:
+        raise _fail(str(exc), RUN_BAD_INPUT if exc.bad_input else RUN_FAILED) from None
+    if as_json:
+        typer.echo(json.dumps(_json_safe(summary), allow_nan=False))
+    else:
+        print_summary(Console(), summary)
+    raise typer.Exit(code)

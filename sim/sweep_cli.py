@@ -1,0 +1,156 @@
+"""`mission-sim sweep`: read and check the sweep, run what is missing, then the summary and plots.
+
+The command's options are declared in :mod:`sim.cli`; everything it does is here, so that the
+heavy imports (Dask, pyarrow, matplotlib) happen only when a sweep runs.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from rich.console import Console
+from rich.table import Table
+
+from protocol.scenario import ScenarioError
+from sim.sweep import Sweep, load_sweep, marginals
+
+if TYPE_CHECKING:
+    from sim.sweep_engine import SweepRun
+
+__all__ = ["EXIT_CELLS_FAILED", "EXIT_INTERRUPTED", "SweepError", "print_summary", "run_sweep"]
+
+EXIT_CELLS_FAILED = 1
+"""Some cells failed (each recorded with its error), or some are still missing."""
+
+EXIT_INTERRUPTED = 130
+"""Stopped by Ctrl-C: what was done is kept, --resume runs the rest (128 + SIGINT)."""
+
+FAILURES_SHOWN = 10
+"""Failed cells listed in the text summary (--json lists them all)."""
+
+
+class SweepError(Exception):
+    """The sweep cannot run: bad input (exit 2) or a cluster that cannot be had (exit 1)."""
+
+    def __init__(self, message: str, *, bad_input: bool) -> None:
+        super().__init__(message)
+        self.bad_input = bad_input
+
+
+def run_sweep(
+    sweep_path: Path,
+    *,
+    scheduler: str | None,
+    workers: int | None,
+    out: Path | None,
+    resume: bool,
+    plot_dir: Path | None,
+) -> tuple[dict[str, Any], int]:
+    """Run the sweep file's missing cells; the summary and the exit code (0: every cell done).
+
+    The summary holds the counts (cells, done, failed, missing, ran, done_before), whether it was
+    interrupted, the axes, the study, ``by_axis`` (:func:`sim.sweep.marginals`) and the failures.
+    """
+    from sim.sweep_engine import ClusterError, dask_client, run_cells
+    from sim.sweep_store import ResultStore, SweepFileError
+
+    if scheduler is not None and workers is not None:
+        raise SweepError(
+            "--workers: an existing cluster (--scheduler) has its own workers", bad_input=True
+        )
+    try:
+        sweep = load_sweep(sweep_path)
+    except ScenarioError as exc:
+        raise SweepError(str(exc), bad_input=True) from None
+    out = out or sweep_path.with_suffix(".parquet")
+    try:
+        store = ResultStore(out, sweep, resume=resume)
+    except SweepFileError as exc:
+        raise SweepError(str(exc), bad_input=True) from None
+    stderr = Console(stderr=True, highlight=False)
+    run = None
+    interrupted = False
+    done_before = len(store.done & {cell.key for cell in sweep.cells})
+    if done_before < len(sweep.cells):
+        try:
+            with dask_client(scheduler, workers) as client:
+                run = run_cells(client, sweep, store, console=stderr)
+        except ClusterError as exc:
+            raise SweepError(str(exc), bad_input=False) from None
+        except KeyboardInterrupt:  # while the cluster started: nothing ran
+            interrupted = True
+        interrupted = interrupted or (run is not None and run.interrupted)
+    summary = _summary(sweep, store.rows(), out, run, interrupted)
+    summary["done_before"] = done_before
+    if plot_dir is not None:
+        from sim.sweep_plot import plot_sweep  # matplotlib is slow to import: only when asked
+
+        plot_sweep(sweep, store.rows(), plot_dir)
+    if interrupted:
+        stderr.print(
+            f"interrupted: {summary['done']} of {summary['cells']} cells done, kept in {out}; "
+            "--resume runs the rest",
+            markup=False,
+        )
+        return summary, EXIT_INTERRUPTED
+    return summary, 0 if summary["done"] == summary["cells"] else EXIT_CELLS_FAILED
+
+
+def _summary(
+    sweep: Sweep, rows: list[dict[str, Any]], out: Path, run: SweepRun | None, interrupted: bool
+) -> dict[str, Any]:
+    grid = {cell.key for cell in sweep.cells}
+    rows = [row for row in rows if row["cell"] in grid]
+    failures = [{"cell": row["cell"], "error": row["error"]} for row in rows if row["error"]]
+    done = sum(row["status"] == "done" for row in rows)
+    by_axis: dict[str, list[dict[str, Any]]] = {axis.key: [] for axis in sweep.axes}
+    for marginal in marginals(sweep, rows):
+        entry = asdict(marginal)
+        del entry["axis"]
+        by_axis[marginal.axis].append(entry)
+    return {
+        "sweep": sweep.source,
+        "base": str(sweep.base),
+        "out": str(out),
+        "cells": len(sweep.cells),
+        "done": done,
+        "failed": len(failures),
+        "missing": len(sweep.cells) - len(rows),
+        "ran": 0 if run is None else run.ran,
+        "interrupted": interrupted,
+        "elapsed_s": 0.0 if run is None else run.elapsed_s,
+        "axes": {axis.key: list(axis.values) for axis in sweep.axes},
+        "study": sweep.study.model_dump(),
+        "by_axis": by_axis,
+        "failures": failures,
+    }
+
+
+def print_summary(console: Console, summary: dict[str, Any]) -> None:
+    table = Table(title="Mean error by axis (m), averaged over the other axes' cells done")
+    for column in ("axis", "value", "cells", "planned", "random", "planned / random"):
+        table.add_column(column, justify="left" if column in ("axis", "value") else "right")
+    for axis, entries in summary["by_axis"].items():
+        for entry in entries:
+            table.add_row(
+                axis,
+                json.dumps(entry["value"]),
+                str(entry["cells"]),
+                f"{entry['planned_mean_error']:.4f}",
+                f"{entry['random_mean_error']:.4f}",
+                f"{entry['error_ratio']:.3f}",
+            )
+    console.print(table)
+    for failure in summary["failures"][:FAILURES_SHOWN]:
+        console.print(f"failed: {failure['cell']}: {failure['error']}", markup=False)
+    if len(summary["failures"]) > FAILURES_SHOWN:
+        console.print(f"... and {len(summary['failures']) - FAILURES_SHOWN} more failed cells")
+    console.print(
+        f"{summary['cells']} cells: {summary['done']} done, {summary['failed']} failed, "
+        f"{summary['missing']} not run; {summary['ran']} run now, {summary['done_before']} done "
+        f"before; {summary['elapsed_s']:.1f} s; results in {summary['out']}",
+        markup=False,
+    )
