@@ -106,7 +106,7 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
     """A Client of the scheduler at ``scheduler`` (``tcp://HOST:8786``), or of a LocalCluster.
 
     The LocalCluster has ``workers`` processes (default: the cores) of one thread each, on
-    loopback, without a dashboard. Both are closed on leaving, with SIGINT ignored meanwhile (a
+    loopback (its HTTP server, and dashboard where bokeh is installed, on a free port). Both are closed on leaving, with SIGINT ignored meanwhile (a
     second Ctrl-C must not cut that short). Raises ClusterError.
     """
     with contextlib.ExitStack() as stack:
@@ -127,7 +127,7 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
                             threads_per_worker=1,
                             processes=True,
                             host="127.0.0.1",
-                            dashboard_address=None,
+                            dashboard_address="127.0.0.1:0",
                             silence_logs=logging.CRITICAL,  # a failing cell is reported in its row
                         )
                     )
