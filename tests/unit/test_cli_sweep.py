@@ -1,0 +1,193 @@
+"""`mission-sim sweep` as its users run it: a LocalCluster of worker processes, the summary, the
+plots, --resume, Ctrl-C, and bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+import pytest
+import tomli_w
+from typer.testing import CliRunner
+
+from protocol.scenario import read_toml
+from sim import sweep_engine
+from sim.cli import app
+from sim.sweep import METRICS
+from tests.support.net import LOOPBACK, free_port, wait_for
+
+MULTI = Path(__file__).resolve().parents[2] / "scenarios" / "paper-multi.toml"
+AXES = {"noise.eta": [0.05, 0.08, 0.1, 0.15], "noise.gamma": [1.0, 1.2]}
+STUDY = {"runs": 10, "duration": 20.0, "random_formations": 2, "seed": 3}
+RUN_TIMEOUT_S = 240.0
+
+
+def write_sweep(directory: Path, axes: dict[str, Any] = AXES) -> Path:
+    """A sweep of the paper's example with a quick planner (2 starts, 1 hop): small cells."""
+    base = read_toml(MULTI)
+    base["planner"].update(starts=2, hops=1)
+    (directory / "base.toml").write_text(tomli_w.dumps(base))
+    path = directory / "sweep.toml"
+    path.write_text(tomli_w.dumps({"base": "base.toml", "axes": axes, "study": STUDY}))
+    return path
+
+
+def mission_sim(*arguments: object) -> list[str]:
+    return [sys.executable, "-m", "sim", *map(str, arguments)]
+
+
+def numbers(path: Path) -> dict[str, dict[str, Any]]:
+    """Each cell's numbers (what does not depend on where or when it ran), by cell."""
+    return {
+        row["cell"]: {name: row[name] for name in ("seed", "status", *METRICS)}
+        for row in pq.read_table(path).to_pylist()
+    }
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One whole sweep, as a user runs it: 8 cells on 2 worker processes, --json and --plot."""
+    directory = tmp_path_factory.mktemp("sweep")
+    sweep = write_sweep(directory)
+    done = subprocess.run(
+        mission_sim("sweep", sweep, "--workers", 2, "--json", "--plot", directory / "plots"),
+        capture_output=True,
+        text=True,
+        timeout=RUN_TIMEOUT_S,
+        check=False,
+    )
+    return {"sweep": sweep, "out": directory / "sweep.parquet", "done": done}
+
+
+def test_a_sweep_writes_one_row_per_cell_and_prints_its_summary(full_run: dict[str, Any]) -> None:
+    done = full_run["done"]
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == ""  # no progress bar off a terminal, no worker's logging
+    summary = json.loads(done.stdout)
+    counts = [summary[key] for key in ("cells", "done", "failed", "missing")]
+    assert counts == [8, 8, 0, 0]
+    assert (summary["ran"], summary["done_before"], summary["interrupted"]) == (8, 0, False)
+    assert summary["out"] == str(full_run["out"])
+    assert summary["axes"] == AXES
+    table = pq.read_table(full_run["out"]).to_pylist()
+    assert sorted(row["cell"] for row in table) == sorted(
+        f"noise.eta={eta},noise.gamma={gamma}" for eta in AXES["noise.eta"] for gamma in (1.0, 1.2)
+    )
+    assert len({row["worker"] for row in table}) == 2  # both workers took cells
+    for row in table:
+        assert row["status"] == "done" and row["error"] is None
+        assert 0.0 < row["planned_crlb_rmse"] < row["planned_mean_error"]
+        assert row["planned_objective"] > row["random_objective"]
+    eta_005 = [row for row in table if row["noise.eta"] == 0.05]
+    entry = summary["by_axis"]["noise.eta"][0]
+    assert (entry["value"], entry["cells"]) == (0.05, 2)
+    assert entry["planned_mean_error"] == pytest.approx(
+        sum(row["planned_mean_error"] for row in eta_005) / 2
+    )
+
+
+def test_plot_writes_a_figure_per_axis_and_a_heat_map_per_pair(full_run: dict[str, Any]) -> None:
+    plots = full_run["out"].parent / "plots"
+    names = sorted(path.name for path in plots.iterdir())
+    assert names == ["noise.eta--noise.gamma.png", "noise.eta.png", "noise.gamma.png"]
+    for name in names:
+        assert (plots / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (plots / name).stat().st_size > 30_000
+
+
+def test_resume_of_a_complete_sweep_runs_nothing(full_run: dict[str, Any]) -> None:
+    before = pq.read_table(full_run["out"])
+    result = CliRunner().invoke(app, ["sweep", str(full_run["sweep"]), "--resume", "--json"])
+    assert result.exit_code == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert (summary["done"], summary["ran"], summary["done_before"]) == (8, 0, 8)
+    assert pq.read_table(full_run["out"]).equals(before)
+
+
+def test_ctrl_c_keeps_what_is_done_and_resume_runs_the_rest(
+    tmp_path: Path, full_run: dict[str, Any]
+) -> None:
+    """Ctrl-C reaches the sweep's whole process group, as from a terminal."""
+    out = tmp_path / "interrupted.parquet"
+    sweep = full_run["sweep"]
+    process = subprocess.Popen(
+        mission_sim("sweep", sweep, "--workers", 2, "--out", out),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        assert wait_for(out.exists, timeout_s=RUN_TIMEOUT_S, poll_s=0.05), "no cell finished"
+        os.killpg(process.pid, signal.SIGINT)
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait(10)
+    assert process.returncode == 130, stderr
+    assert "interrupted: keeping the cells done, stopping the others" in stderr
+    assert "--resume runs the rest" in stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr
+    kept = numbers(out)
+    assert 1 <= len(kept) < 8
+    assert {row["status"] for row in kept.values()} == {"done"}  # no cell failed of the Ctrl-C
+
+    resumed = subprocess.run(
+        mission_sim("sweep", sweep, "--out", out, "--resume", "--json", "--workers", 2),
+        capture_output=True,
+        text=True,
+        timeout=RUN_TIMEOUT_S,
+        check=False,
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    assert json.loads(resumed.stdout)["ran"] == 8 - len(kept)
+    assert pq.read_table(out).num_rows == 8
+    assert numbers(out) == numbers(full_run["out"])  # same seed, same numbers, in any order
+
+
+def invoke(*arguments: object):
+    return CliRunner().invoke(app, ["sweep", *map(str, arguments)])
+
+
+def test_a_bad_cell_exits_2_naming_the_file_the_cell_and_the_key(tmp_path: Path) -> None:
+    sweep = write_sweep(tmp_path, {"noise.eta": [0.05, -0.1], "noise.gamma": [1.0]})
+    result = invoke(sweep)
+    assert result.exit_code == 2
+    assert result.stderr.strip() == (
+        f"{sweep}: cell (noise.eta=-0.1, noise.gamma=1.0): noise.eta: "
+        "Input should be greater than or equal to 0"
+    )
+    assert result.stdout == ""
+    assert not (tmp_path / "sweep.parquet").exists()  # nothing ran
+
+
+def test_an_existing_results_file_needs_resume(tmp_path: Path) -> None:
+    sweep = write_sweep(tmp_path)
+    (tmp_path / "sweep.parquet").write_bytes(b"results of last week")
+    result = invoke(sweep)
+    assert result.exit_code == 2
+    assert "sweep.parquet: exists; --resume to complete it" in result.stderr
+    assert (tmp_path / "sweep.parquet").read_bytes() == b"results of last week"
+
+
+def test_workers_are_for_the_local_cluster_only(tmp_path: Path) -> None:
+    result = invoke(write_sweep(tmp_path), "--scheduler", "tcp://127.0.0.1:8786", "--workers", 2)
+    assert result.exit_code == 2
+    assert "--workers: an existing cluster (--scheduler) has its own workers" in result.stderr
+
+
+def test_a_scheduler_that_does_not_answer_exits_1(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(sweep_engine, "CONNECT_TIMEOUT_S", 1.0)
+    address = f"tcp://{LOOPBACK}:{free_port()}"
+    result = invoke(write_sweep(tmp_path), "--scheduler", address)
+    assert result.exit_code == 1
+    assert f"cannot reach the Dask scheduler at {address}" in result.stderr
