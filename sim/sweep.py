@@ -14,7 +14,7 @@ and the cell's key alone, so its numbers do not depend on where or in which orde
 
 References
 ----------
-docs/design.md, "Sweeps"; README.md, "Parameter sweeps: mission-sim sweep".
+README.md, "Parameter sweeps: mission-sim sweep".
 """
 
 from __future__ import annotations
@@ -35,17 +35,12 @@ import numpy as np
 import tomli_w
 from pydantic import (
     Field,
-    StrictBool,
-    StrictFloat,
-    StrictInt,
-    StrictStr,
     ValidationError,
     model_validator,
 )
 
 from protocol.scenario import (
     KeyedError,
-    PositiveFloat,
     Scenario,
     ScenarioError,
     Table,
@@ -82,7 +77,7 @@ __all__ = [
     "run_cell",
 ]
 
-AxisValue = StrictBool | StrictInt | StrictFloat | StrictStr
+AxisValue = bool | int | float | str
 """One value of an axis: a number, a string or a boolean (TOML's scalars but dates)."""
 
 AXIS_KEY = r"^[a-z_]+(\.[a-z_]+)+$"
@@ -109,7 +104,7 @@ class StudyTable(Table):
     """[study]: what every cell runs, as `mission-sim montecarlo` options of the same names."""
 
     runs: int = Field(default=200, ge=1)
-    duration: PositiveFloat = 1000.0
+    duration: float = Field(default=1000.0, gt=0.0)
     random_formations: int = Field(default=10, ge=0)
     seed: int = Field(default=0, ge=0)
 
@@ -122,7 +117,7 @@ class SweepFile(Table):
     """
 
     base: str = Field(min_length=1)
-    axes: dict[str, Annotated[list[AxisValue], Field(min_length=1)]] = Field(min_length=1)
+    axes: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(min_length=1)
     study: StudyTable = Field(default_factory=StudyTable)
 
     @model_validator(mode="before")
@@ -150,7 +145,7 @@ def _flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-def _check_axis(key: str, values: list[AxisValue]) -> None:
+def _check_axis(key: str, values: list[Any]) -> None:
     where = f"axes.{key}"
     if not re.match(AXIS_KEY, key):
         raise KeyedError(where, "an axis is a dotted scenario key, such as noise.eta")
@@ -161,13 +156,17 @@ def _check_axis(key: str, values: list[AxisValue]) -> None:
             "(it reads noise, targets, planner, ekf, sim.ping_interval, vessels.count, "
             "vessels.east and vessels.north)",
         )
-    kinds = {_kind(value) for value in values}
-    if len(kinds) > 1:
+    for index, value in enumerate(values):
+        if not isinstance(value, AxisValue):
+            raise KeyedError(f"{where}[{index}]", "a value is a number, a string or a boolean")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise KeyedError(f"{where}[{index}]", "Input should be a finite number")
+    if len({_kind(value) for value in values}) > 1:
         raise KeyedError(
             where, "the values of an axis are all numbers, all strings or all booleans"
         )
     for index, value in enumerate(values):
-        if values.index(value) != index or (kinds == {"number"} and _is_nan(value)):
+        if values.index(value) != index:
             raise KeyedError(f"{where}[{index}]", f"duplicate value {value!r}")
     if key == VESSEL_COUNT and not all(type(value) is int for value in values):
         raise KeyedError(where, "a vessel count is an integer")
@@ -177,10 +176,6 @@ def _kind(value: AxisValue) -> str:
     if isinstance(value, bool):
         return "boolean"
     return "string" if isinstance(value, str) else "number"
-
-
-def _is_nan(value: AxisValue) -> bool:
-    return isinstance(value, float) and math.isnan(value)
 
 
 @dataclass(frozen=True)
@@ -204,11 +199,6 @@ class Cell:
     values: tuple[tuple[str, AxisValue], ...]
     scenario: Scenario
     seed: int
-
-    @property
-    def label(self) -> str:
-        """The key for people: ``noise.eta=0.05, planner.method="paper"``."""
-        return self.key.replace(",", ", ")
 
 
 @dataclass(frozen=True)

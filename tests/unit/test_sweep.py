@@ -194,6 +194,8 @@ def test_a_bad_cell_is_named_with_the_scenarios_message(
     [
         ({"axes": {"noise.eta": [0.1, 0.1]}}, "axes.noise.eta[1]: duplicate value 0.1"),
         ({"axes": {"noise.eta": [0.1, "x"]}}, "axes.noise.eta: the values of an axis are all"),
+        ({"axes": {"noise.eta": [0.1, [1, 2]]}}, "axes.noise.eta[1]: a value is a number, a"),
+        ({"axes": {"noise.eta": [math.inf]}}, "axes.noise.eta[0]: Input should be a finite number"),
         ({"axes": {"vessels.count": [3.5]}}, "axes.vessels.count: a vessel count is an integer"),
         ({"axes": {"sim.dropout": [0.1]}}, "axes.sim.dropout: the Monte Carlo study does not read"),
         ({"axes": {"eta": [0.1]}}, "axes.eta: an axis is a dotted scenario key"),
@@ -205,6 +207,8 @@ def test_a_bad_cell_is_named_with_the_scenarios_message(
     ids=[
         "duplicate",
         "mixed",
+        "a-list",
+        "infinite",
         "fractional-count",
         "not-read",
         "not-dotted",
