@@ -89,6 +89,12 @@ def run_sweep(
         from sim.sweep_plot import plot_sweep  # matplotlib is slow to import: only when asked
 
         plot_sweep(sweep, store.rows(), plot_dir)
+    if run is not None and run.lost:
+        stderr.print(
+            f"the cluster lost {run.lost} cells before they finished (did its scheduler stop?); "
+            "--resume runs them",
+            markup=False,
+        )
     if interrupted:
         stderr.print(
             f"interrupted: {summary['done']} of {summary['cells']} cells done, kept in {out}; "

@@ -48,7 +48,7 @@ from rich.progress import (
 from sim.sweep import Cell, CellResult, StudyTable, Sweep, run_cell
 from sim.sweep_store import ResultStore
 
-__all__ = ["STARTED_TOPIC", "ClusterError", "SweepRun", "dask_client", "run_cells"]
+__all__ = ["STARTED_TOPIC", "ClusterError", "SweepRun", "Work", "dask_client", "run_cells"]
 
 STARTED_TOPIC = "auvloc-sweep-started"
 """The Dask event topic on which a worker says it has started a cell (for the progress bar)."""
@@ -57,6 +57,7 @@ CONNECT_TIMEOUT_S = 10.0
 """How long to try to reach an existing scheduler."""
 
 Work = Callable[[Cell, StudyTable], CellResult]
+"""What a cell is: :func:`sim.sweep.run_cell`, or (benchmarks, tests) anything shaped like it."""
 
 
 class ClusterError(RuntimeError):
@@ -65,12 +66,14 @@ class ClusterError(RuntimeError):
 
 @dataclass(frozen=True)
 class SweepRun:
-    """What one run of a sweep did: cells done before it, finished and failed in it, interrupted."""
+    """What one run of a sweep did: cells done before it, finished and failed in it, ``lost``
+    (cancelled by the cluster, not by us: the scheduler went away), and whether interrupted."""
 
     total: int
     skipped: int
     ran: int
     failed: int
+    lost: int
     interrupted: bool
     elapsed_s: float
 
@@ -112,6 +115,8 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
     with contextlib.ExitStack() as stack:
         stack.callback(signal.signal, signal.SIGINT, signal.getsignal(signal.SIGINT))
         if scheduler is not None:
+            # The client logs a traceback for each reconnection attempt; the sweep says it once.
+            logging.getLogger("distributed.client").setLevel(logging.CRITICAL)
             try:
                 client = stack.enter_context(Client(scheduler, timeout=CONNECT_TIMEOUT_S))
             except (OSError, TimeoutError, ValueError) as exc:
@@ -193,7 +198,7 @@ def run_cells(
     lock = threading.Lock()
     running: set[str] = set()
     finished: set[str] = set()
-    ran = failed = 0
+    ran = failed = lost = 0
     interrupted = False
     progress = _progress(console or Console(stderr=True))
     task = progress.add_task(
@@ -231,6 +236,8 @@ def run_cells(
                         results.append(future.result())
                     elif future.status == "error":
                         results.append(_failure(cell, future.exception()))
+                    else:
+                        lost += 1
                     future.release()  # a result held by a worker that dies is not recomputed
                 store.add(results)
                 with lock:
@@ -255,6 +262,7 @@ def run_cells(
         skipped=len(sweep.cells) - len(todo),
         ran=ran,
         failed=failed,
+        lost=lost,
         interrupted=interrupted,
         elapsed_s=time.perf_counter() - started,
     )
