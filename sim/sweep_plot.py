@@ -1,8 +1,9 @@
 """Pictures of a sweep's results (matplotlib, no display): each metric against each axis, heat maps.
 
 For every axis, ``DIR/{axis}.png``: the mean error of the planned formation (solid) and the random
-formations' average (dashed) against the axis, their ratio, the planned formation's final RMSE
-beside its posterior CRLB, and its NEES inside the 95 % bounds. When the other axes make at most
+formations' average (dashed) and median (dotted) against the axis, the ratio of the planned to
+the average, the planned formation's final RMSE beside its posterior CRLB, and its NEES inside the
+95 % bounds. When the other axes make at most
 :data:`MAX_SLICES` combinations each gets its own curve (``noise.eta`` with one curve per
 ``noise.gamma``); beyond that the curve is the mean over them and a band their range. For every
 pair of axes, ``DIR/{axis}--{other}.png``: heat maps of the two mean errors and their ratio, each
@@ -24,6 +25,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.ticker import NullLocator
 
 from sim.sweep import Axis, AxisValue, Sweep
 
@@ -34,6 +37,7 @@ MAX_SLICES = 6
 
 _LOG_SPAN = 10.0  # positive values spanning at least this ratio are drawn on a log scale
 _MEAN_LABEL = "mean over the other axes"
+_MAX_TICKS = 12  # axes with at most this many values are labelled at each
 
 
 def plot_sweep(sweep: Sweep, rows: Sequence[dict[str, Any]], directory: Path) -> list[Path]:
@@ -76,8 +80,9 @@ def _set_scale(ax: Axes, axis: Axis) -> None:
     x = _positions(axis)
     if axis.numeric and np.all(x > 0) and x.max() / x.min() >= _LOG_SPAN:
         ax.set_xscale("log")
-    if not axis.numeric:
+    if not axis.numeric or len(x) <= _MAX_TICKS:
         ax.set_xticks(x, [_text(value) for value in axis.values])
+        ax.xaxis.set_minor_locator(NullLocator())
     ax.set_xlabel(axis.key)
 
 
@@ -125,64 +130,71 @@ def _curves(
 
 
 def _axis_figure(sweep: Sweep, axis: Axis, rows: list[dict[str, Any]]) -> Figure:
-    figure = Figure(figsize=(12.0, 8.0), layout="constrained")
+    figure = Figure(figsize=(12.0, 8.5), layout="constrained")
     (errors, ratio), (efficiency, nees) = figure.subplots(2, 2)
     x = _positions(axis)
-    colours = [f"C{k}" for k in range(10)]
-    planned = _curves(sweep, axis, rows, "planned_mean_error")
-    random = _curves(sweep, axis, rows, "random_mean_error")
-    for colour, (label, mean, low, high), (_, r_mean, r_low, r_high) in zip(
-        itertools.cycle(colours), planned, random, strict=False
-    ):
-        suffix = f" ({label})" if label else ""
-        errors.plot(x, mean, "-o", color=colour, label=f"planned{suffix}")
-        errors.plot(x, r_mean, "--s", color=colour, mfc="none", label=f"random average{suffix}")
-        if label == _MEAN_LABEL:
-            errors.fill_between(x, low, high, color=colour, alpha=0.15)
-            errors.fill_between(x, r_low, r_high, color=colour, alpha=0.08)
-    values = np.concatenate([c[1] for c in planned] + [c[1] for c in random])
-    _log_if_wide(errors, values)
+    metrics = (
+        "planned_mean_error",
+        "random_mean_error",
+        "random_median_error",
+        "_ratio",
+        "planned_rmse",
+        "planned_crlb_rmse",
+        "planned_nees",
+    )
+    curves = {metric: _curves(sweep, axis, rows, metric) for metric in metrics}
+    slices = [label for label, *_ in curves["planned_mean_error"]]
+    colours = [f"C{index % 10}" for index in range(len(slices))]
+
+    def draw(ax: Axes, metric: str, style: str, **options: Any) -> None:
+        for colour, (label, mean, low, high) in zip(colours, curves[metric], strict=True):
+            ax.plot(x, mean, style, color=colour, **options)
+            if label == _MEAN_LABEL:
+                ax.fill_between(x, low, high, color=colour, alpha=0.12)
+
+    def styles(ax: Axes, entries: Sequence[tuple[str, str, str]]) -> None:
+        handles = [Line2D([], [], color="k", ls=ls, marker=m, mfc="none") for ls, m, _ in entries]
+        ax.legend(handles, [label for *_, label in entries], fontsize="small")
+
+    draw(errors, "planned_mean_error", "-o")
+    draw(errors, "random_mean_error", "--s", mfc="none")
+    draw(errors, "random_median_error", ":")
+    shown = [curve[1] for metric in metrics[:3] for curve in curves[metric]]
+    _log_if_wide(errors, np.concatenate(shown))
     errors.set_ylabel("mean EKF error (m)")
-    errors.set_title("Mean error: planned formation (solid) and random ones (dashed)")
-    errors.legend(fontsize="small")
+    errors.set_title("Mean error of the planned formation and of random ones")
+    styles(
+        errors,
+        [("-", "o", "planned"), ("--", "s", "random, average"), (":", "", "random, median")],
+    )
 
-    for colour, (label, mean, _, _) in zip(
-        itertools.cycle(colours), _curves(sweep, axis, rows, "_ratio"), strict=False
-    ):
-        ratio.plot(x, mean, "-o", color=colour, label=label or None)
+    draw(ratio, "_ratio", "-o")
     ratio.axhline(1.0, color="grey", lw=0.8)
-    ratio.set_ylabel("planned / random mean error")
-    ratio.set_title("What the planned formation saves (below 1: better)")
-    if len(planned) > 1:
-        ratio.legend(fontsize="small")
+    ratio.set_ylabel("planned / random average")
+    ratio.set_title("Planned over random, mean error (below 1: planned better)")
 
-    rmse = _curves(sweep, axis, rows, "planned_rmse")
-    crlb = _curves(sweep, axis, rows, "planned_crlb_rmse")
-    for colour, (label, mean, _, _), (_, bound, _, _) in zip(
-        itertools.cycle(colours), rmse, crlb, strict=False
-    ):
-        suffix = f" ({label})" if label else ""
-        efficiency.plot(x, mean, "-o", color=colour, label=f"final RMSE{suffix}")
-        efficiency.plot(x, bound, ":", color=colour, label=f"posterior CRLB{suffix}")
-    _log_if_wide(efficiency, np.concatenate([c[1] for c in rmse] + [c[1] for c in crlb]))
+    draw(efficiency, "planned_rmse", "-o")
+    draw(efficiency, "planned_crlb_rmse", ":")
+    shown = [curve[1] for metric in metrics[4:6] for curve in curves[metric]]
+    _log_if_wide(efficiency, np.concatenate(shown))
     efficiency.set_ylabel("m")
-    efficiency.set_title("Planned formation: final RMSE against the CRLB")
-    efficiency.legend(fontsize="small")
+    efficiency.set_title("Planned formation: final RMSE and the posterior CRLB")
+    styles(efficiency, [("-", "o", "final RMSE"), (":", "", "posterior CRLB")])
 
-    for colour, (label, mean, _, _) in zip(
-        itertools.cycle(colours), _curves(sweep, axis, rows, "planned_nees"), strict=False
-    ):
-        nees.plot(x, mean, "-o", color=colour, label=label or None)
+    draw(nees, "planned_nees", "-o")
     if rows:
         low = min(row["planned_nees_low"] for row in rows)
         high = max(row["planned_nees_high"] for row in rows)
         nees.axhspan(low, high, color="grey", alpha=0.2, label="95 % bounds")
+        nees.legend(fontsize="small")
     nees.set_ylabel("NEES (2-dof position)")
-    nees.set_title("Planned formation: consistency")
-    nees.legend(fontsize="small")
+    nees.set_title("Planned formation: consistency of the EKF")
     for ax in (errors, ratio, efficiency, nees):
         _set_scale(ax, axis)
         ax.grid(alpha=0.3)
+    if any(slices):
+        handles = [Line2D([], [], color=c, lw=2) for c in colours]
+        figure.legend(handles, slices, loc="outside lower center", ncols=min(len(slices), 4))
     figure.suptitle(f"{sweep.source}: {len(rows)} cells done, against {axis.key}")
     return figure
 
@@ -227,5 +239,5 @@ def _heat_map_figure(first: Axis, second: Axis, rows: list[dict[str, Any]]) -> F
         ax.set_xlabel(first.key)
         ax.set_ylabel(second.key)
         ax.set_title(title)
-    figure.suptitle(f"{len(rows)} cells done; other axes averaged")
+    figure.suptitle(f"{len(rows)} cells done; any other axes averaged")
     return figure
