@@ -83,8 +83,7 @@ def run_sweep(
         except KeyboardInterrupt:  # while the cluster started: nothing ran
             interrupted = True
         interrupted = interrupted or (run is not None and run.interrupted)
-    summary = _summary(sweep, store.rows(), out, run, interrupted)
-    summary["done_before"] = done_before
+    summary = _summary(sweep, store.rows(), out, run, done_before, interrupted)
     if plot_dir is not None:
         from sim.sweep_plot import plot_sweep  # matplotlib is slow to import: only when asked
 
@@ -106,7 +105,12 @@ def run_sweep(
 
 
 def _summary(
-    sweep: Sweep, rows: list[dict[str, Any]], out: Path, run: SweepRun | None, interrupted: bool
+    sweep: Sweep,
+    rows: list[dict[str, Any]],
+    out: Path,
+    run: SweepRun | None,
+    done_before: int,
+    interrupted: bool,
 ) -> dict[str, Any]:
     grid = {cell.key for cell in sweep.cells}
     rows = [row for row in rows if row["cell"] in grid]
@@ -126,6 +130,7 @@ def _summary(
         "failed": len(failures),
         "missing": len(sweep.cells) - len(rows),
         "ran": 0 if run is None else run.ran,
+        "done_before": done_before,
         "interrupted": interrupted,
         "elapsed_s": 0.0 if run is None else run.elapsed_s,
         "axes": {axis.key: list(axis.values) for axis in sweep.axes},
@@ -136,6 +141,7 @@ def _summary(
 
 
 def print_summary(console: Console, summary: dict[str, Any]) -> None:
+    """The summary for people: the mean errors by axis value, the failures, the counts."""
     table = Table(title="Mean error by axis (m), averaged over the other axes' cells done")
     for column in ("axis", "value", "cells", "planned", "random", "planned / random"):
         table.add_column(column, justify="left" if column in ("axis", "value") else "right")

@@ -132,9 +132,9 @@ class ResultStore:
             self._rows[result.key] = _row(result, self._values[result.key])
             added = True
         if added:
-            self.write()
+            self._write()
 
-    def write(self) -> None:
+    def _write(self) -> None:
         """Write the table to a temporary file beside ``path``, then put it in its place."""
         table = pa.Table.from_pylist(self.rows(), schema=self._schema)
         temporary = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
