@@ -5,7 +5,9 @@ The sweep: the paper's three-target example over noise.eta x noise.gamma x vesse
 study of the planned and 3 random formations (30 runs x 100 s). Each configuration runs ROUNDS
 times, interleaved (1, 2, 1, 2, ...) so that the load of the shared machine falls on both alike;
 the times are of the sweep itself (`sim.sweep_engine.run_cells`, Parquet writes included) on a
-LocalCluster already started (its start-up, 1 to 3 s, is a fixed cost per sweep). The numbers of
+LocalCluster already started (its start-up, 1 to 3 s, is a fixed cost per sweep), beside the CPU
+time its workers and their planners used: CPU over wall time is how many of the 2 cores the
+machine, shared with other work, gave them. The numbers of
 the 1-worker and 2-worker runs must be identical. Then the per-cell overhead of the engine: 200
 cells of zero work on one worker (scheduling, shipping the cell, the start event, the result,
 the Parquet rewrite), the wall time divided by the cells.
@@ -26,6 +28,7 @@ from pathlib import Path
 # bench/sim.py instead of the simulator package.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
+import psutil  # noqa: E402
 import tomli_w  # noqa: E402
 
 from protocol.scenario import read_toml  # noqa: E402
@@ -59,15 +62,30 @@ def zero_work(cell: Cell, study: StudyTable) -> CellResult:
     return CellResult(cell.key, cell.seed, {}, None, 0.0, 0.0)
 
 
-def timed_run(sweep: Sweep, workers: int, out: Path, work: Work = run_cell) -> tuple[float, Path]:
-    """Seconds of run_cells on a fresh LocalCluster of ``workers`` processes, and the results."""
+def cpu_s(pids: list[int]) -> float:
+    """CPU seconds used by these processes and the children they have waited for (the planners)."""
+    total = 0.0
+    for pid in pids:
+        times = psutil.Process(pid).cpu_times()
+        total += times.user + times.system + times.children_user + times.children_system
+    return total
+
+
+def timed_run(
+    sweep: Sweep, workers: int, out: Path, work: Work = run_cell
+) -> tuple[float, float, Path]:
+    """Wall and worker CPU seconds of run_cells on a fresh LocalCluster of ``workers`` processes,
+    and the results: CPU / wall is how many cores the shared machine gave the workers."""
     with dask_client(None, workers) as client:
+        pids = list(client.run(os.getpid).values())
         store = ResultStore(out, sweep, resume=False)
+        cpu_before = cpu_s(pids)
         started = time.perf_counter()
         run = run_cells(client, sweep, store, work=work)
         elapsed = time.perf_counter() - started
+        cpu = cpu_s(pids) - cpu_before
     assert run.ran == len(sweep.cells) and not run.interrupted, run
-    return elapsed, out
+    return elapsed, cpu, out
 
 
 def numbers(store_path: Path, sweep: Sweep) -> dict[str, tuple[float, ...]]:
@@ -95,10 +113,11 @@ def main() -> None:
         for round_index in range(ROUNDS):
             for workers in (1, 2):
                 out = work / f"w{workers}-r{round_index}.parquet"
-                elapsed, results[workers] = timed_run(sweep, workers, out)
+                elapsed, cpu, results[workers] = timed_run(sweep, workers, out)
                 times[workers].append(elapsed)
                 print(
-                    f"  round {round_index + 1}, {workers} worker(s): {elapsed:6.1f} s, load {load()}"
+                    f"  round {round_index + 1}, {workers} worker(s): {elapsed:6.1f} s, workers' "
+                    f"CPU {cpu:5.1f} s ({cpu / elapsed:.2f} cores), load {load()}"
                 )
         same = numbers(results[1], sweep) == numbers(results[2], sweep)
         one, two = (statistics.median(times[w]) for w in (1, 2))
@@ -119,7 +138,7 @@ def main() -> None:
         per_cell = []
         for round_index in range(ZERO_WORK_ROUNDS):
             out = work / f"zero-{round_index}.parquet"
-            elapsed, _ = timed_run(zero, 1, out, work=zero_work)
+            elapsed, _, _ = timed_run(zero, 1, out, work=zero_work)
             per_cell.append(elapsed / ZERO_WORK_CELLS)
         overhead = statistics.median(per_cell)
         spread = ", ".join(f"{1000 * t:.1f}" for t in per_cell)
