@@ -228,10 +228,15 @@ def run_cells(
                 for index, cell in enumerate(todo)
             ]
             cell_of = {future.key: cell for future, cell in zip(futures, todo, strict=True)}
-            for batch in as_completed(futures).batches():
+            completed = as_completed(futures)
+            for batch in completed.batches():
                 results = []
                 for future in batch:
                     cell = cell_of[future.key]
+                    if future.status in ("pending", "lost"):
+                        # Its result died with a worker before we had it: it is run again.
+                        completed.add(future)
+                        continue
                     if future.status == "finished":
                         results.append(future.result())
                     elif future.status == "error":

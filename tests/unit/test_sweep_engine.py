@@ -103,7 +103,13 @@ def test_a_cell_that_kills_its_worker_every_time_is_recorded_and_the_rest_go_on(
 ) -> None:
     out = tmp_path / "results.parquet"
     with (
-        dask.config.set({"distributed.scheduler.allowed-failures": 1}),
+        # One cell on the worker at a time, so that only the killer is there when it dies.
+        dask.config.set(
+            {
+                "distributed.scheduler.allowed-failures": 1,
+                "distributed.scheduler.worker-saturation": 1.0,
+            }
+        ),
         LocalCluster(
             n_workers=1, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0"
         ) as cluster,
