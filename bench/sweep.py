@@ -36,7 +36,6 @@ from sim.sweep import METRICS, Cell, CellResult, StudyTable, Sweep, load_sweep, 
 from sim.sweep_engine import Work, dask_client, run_cells  # noqa: E402
 from sim.sweep_store import ResultStore  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
 AXES = {
     "noise.eta": [0.05, 0.08, 0.1, 0.15],
     "noise.gamma": [1.0, 1.1, 1.2],
@@ -52,8 +51,7 @@ OVERHEAD_TARGET_S = 0.050
 
 def write_sweep(directory: Path, axes: dict[str, list[object]]) -> Sweep:
     path = directory / "sweep.toml"
-    base = str(ROOT / "scenarios" / "paper-multi.toml")
-    path.write_text(tomli_w.dumps({"base": base, "axes": axes, "study": STUDY}))
+    path.write_text(tomli_w.dumps({"base": "paper-multi", "axes": axes, "study": STUDY}))
     return load_sweep(path)
 
 

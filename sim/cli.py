@@ -526,7 +526,7 @@ def sweep(
     except SweepError as exc:
         raise _fail(str(exc), RUN_BAD_INPUT if exc.bad_input else RUN_FAILED) from None
     if as_json:
-        typer.echo(json.dumps(_json_safe(summary), allow_nan=False))
+        typer.echo(json_document(summary))
     else:
         print_summary(Console(), summary)
     raise typer.Exit(code)

@@ -24,6 +24,7 @@ import hashlib
 import itertools
 import json
 import math
+import os
 import re
 import tempfile
 import time
@@ -49,6 +50,7 @@ from protocol.scenario import (
     read_toml,
     validation_problems,
 )
+from protocol.scenarios import builtin_files, resolve_scenario
 from sim.montecarlo import (
     Formation,
     FormationStats,
@@ -215,13 +217,14 @@ class Sweep:
 
 
 def base_scenario_path(base: str, sweep_dir: Path) -> Path:
-    """The scenario file a sweep's ``base`` names: a path, relative to the sweep file's directory.
-
-    The one place that turns ``base`` into a file, so that built-in scenario names, when the
-    scenario model has them, are learnt here.
-    """
-    path = Path(base).expanduser()
-    return path if path.is_absolute() else sweep_dir / path
+    """The scenario file a sweep's ``base`` names: a path relative to the sweep file's directory
+    (or absolute) when it exists or has a directory part, else a built-in scenario's name
+    (:func:`protocol.scenarios.resolve_scenario`), else that path, which then does not exist."""
+    path = sweep_dir / Path(base).expanduser()
+    if path.exists() or any(separator in base for separator in {"/", os.sep}):
+        return path
+    builtin = resolve_scenario(base)
+    return builtin if builtin.is_file() else path
 
 
 def cell_key(values: tuple[tuple[str, AxisValue], ...]) -> str:
@@ -334,6 +337,10 @@ def load_sweep(path: str | Path) -> Sweep:
     except ValidationError as exc:
         raise ScenarioError(source, validation_problems(exc)) from None
     base_path = base_scenario_path(sweep_file.base, Path(path).parent)
+    if not base_path.exists():
+        names = ", ".join(builtin.name for builtin in builtin_files())
+        message = f"no such file {str(base_path)!r}, nor a built-in scenario ({names})"
+        raise ScenarioError(source, [("base", message)])
     load_scenario(base_path)  # the base's own problems, named by its file
     study = sweep_file.study
     base_data = read_toml(base_path)

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 from rich.console import Console
 from rich.table import Table
 
+from protocol.console import progress_console
 from protocol.scenario import ScenarioError
 from sim.sweep import Sweep, load_sweep, marginals
 
@@ -77,7 +78,7 @@ def run_sweep(
     if done_before < len(sweep.cells):
         try:
             with dask_client(scheduler, workers) as client:
-                run = run_cells(client, sweep, store, console=stderr)
+                run = run_cells(client, sweep, store, console=progress_console())
         except ClusterError as exc:
             raise SweepError(str(exc), bad_input=False) from None
         except KeyboardInterrupt:  # while the cluster started: nothing ran

@@ -161,7 +161,7 @@ def _failure(cell: Cell, exc: BaseException) -> CellResult:
     return CellResult(cell.key, cell.seed, {}, message, 0.0, 0.0)
 
 
-def _progress(console: Console) -> Progress:
+def _progress(console: Console | None) -> Progress:
     return Progress(
         TextColumn("sweep"),
         BarColumn(),
@@ -170,9 +170,9 @@ def _progress(console: Console) -> Progress:
         TimeElapsedColumn(),
         TextColumn("left"),
         TimeRemainingColumn(),
-        console=console,
+        console=console or Console(stderr=True),  # messages go to stderr all the same
         transient=True,
-        disable=not console.is_terminal,
+        disable=console is None,
         speed_estimate_period=3600.0,  # cells may take minutes each
     )
 
@@ -188,7 +188,7 @@ def run_cells(
     """Run every cell of ``sweep`` that ``store`` does not hold as done, on ``client``'s cluster.
 
     Each finished batch is written to ``store`` before the next is awaited. A progress bar goes to
-    ``console`` (default stderr) when it is a terminal. Ctrl-C (KeyboardInterrupt) cancels the
+    ``console`` if there is one (:func:`protocol.console.progress_console`). Ctrl-C (KeyboardInterrupt) cancels the
     cells not finished and returns with ``interrupted``.
     """
     started = time.perf_counter()
@@ -200,7 +200,7 @@ def run_cells(
     finished: set[str] = set()
     ran = failed = lost = 0
     interrupted = False
-    progress = _progress(console or Console(stderr=True))
+    progress = _progress(console)
     task = progress.add_task(
         "sweep",
         total=len(sweep.cells),

@@ -24,12 +24,13 @@ import tomli_w
 from distributed import Client
 
 from protocol.scenario import read_toml
+from protocol.scenarios import scenario_dir
 from sim.sweep import METRICS, load_sweep
 from tests.support.net import LOOPBACK, free_port, wait_for
 
 pytestmark = pytest.mark.timeout(300)
 
-MULTI = Path(__file__).resolve().parents[2] / "scenarios" / "paper-multi.toml"
+MULTI = scenario_dir() / "paper-multi.toml"
 AXES = {"noise.eta": [0.05, 0.08, 0.1, 0.15], "noise.gamma": [1.0, 1.1, 1.2]}
 STUDY = {"runs": 20, "duration": 30.0, "random_formations": 3, "seed": 11}
 START_TIMEOUT_S = 60.0

@@ -17,12 +17,13 @@ import tomli_w
 from typer.testing import CliRunner
 
 from protocol.scenario import read_toml
+from protocol.scenarios import scenario_dir
 from sim import sweep_engine
 from sim.cli import app
 from sim.sweep import METRICS
 from tests.support.net import LOOPBACK, free_port, wait_for
 
-MULTI = Path(__file__).resolve().parents[2] / "scenarios" / "paper-multi.toml"
+MULTI = scenario_dir() / "paper-multi.toml"
 AXES = {"noise.eta": [0.05, 0.08, 0.1, 0.15], "noise.gamma": [1.0, 1.2]}
 STUDY = {"runs": 10, "duration": 20.0, "random_formations": 2, "seed": 3}
 RUN_TIMEOUT_S = 240.0

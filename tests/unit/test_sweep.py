@@ -11,6 +11,7 @@ import pytest
 import tomli_w
 
 from protocol.scenario import ScenarioError, read_toml
+from protocol.scenarios import scenario_dir
 from sim import sweep as sweep_module
 from sim.montecarlo import Formation, random_formations, run_formation, study_from_scenario
 from sim.planner_call import planner_formation
@@ -24,7 +25,7 @@ from sim.sweep import (
     run_cell,
 )
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS = scenario_dir()
 MULTI = SCENARIOS / "paper-multi.toml"
 STUDY = {"runs": 10, "duration": 20.0, "random_formations": 2, "seed": 7}
 
@@ -93,6 +94,19 @@ def test_the_base_is_relative_to_the_sweep_file(tmp_path: Path) -> None:
     path = tmp_path / "sweeps" / "sweep.toml"
     path.write_text('base = "../scenario.toml"\n[axes]\n"noise.eta" = [0.1]\n')
     assert load_sweep(path).base == tmp_path / "sweeps" / ".." / "scenario.toml"
+
+
+def test_the_base_may_be_a_built_in_scenario(tmp_path: Path) -> None:
+    path = tmp_path / "sweep.toml"
+    path.write_text('base = "paper-multi"\n[axes]\n"noise.eta" = [0.1]\n')
+    sweep = load_sweep(path)
+    assert sweep.base == MULTI
+    (tmp_path / "paper-multi.toml").write_text(
+        MULTI.read_text().replace("depth = 50.0", "depth = 40.0")
+    )
+    assert load_sweep(path).base == MULTI  # "paper-multi" names no file here: the built-in
+    path.write_text('base = "paper-multi.toml"\n[axes]\n"noise.eta" = [0.1]\n')
+    assert load_sweep(path).cells[0].scenario.targets[0].depth == 40.0  # a file beside it wins
 
 
 def test_a_key_through_an_array_of_tables_sets_every_entry_and_tables_are_created() -> None:
@@ -236,7 +250,7 @@ def test_a_bad_base_is_named_by_its_own_file(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError, match=r"base\.toml: targets\[0\]\.depth"):
         load_sweep(path)
     path.write_text(tomli_w.dumps({"base": "nowhere.toml", "axes": {"noise.eta": [0.1]}}))
-    with pytest.raises(ScenarioError, match=r"nowhere\.toml: \(file\): no such file"):
+    with pytest.raises(ScenarioError, match=r"sweep\.toml: base: no such file .*nowhere\.toml"):
         load_sweep(path)
 
 

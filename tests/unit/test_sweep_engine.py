@@ -17,11 +17,12 @@ import tomli_w
 from distributed import Client, LocalCluster
 from rich.console import Console
 
+from protocol.scenarios import scenario_dir
 from sim.sweep import METRICS, Cell, CellResult, StudyTable, Sweep, load_sweep
 from sim.sweep_engine import run_cells
 from sim.sweep_store import ResultStore, read_results
 
-MULTI = Path(__file__).resolve().parents[2] / "scenarios" / "paper-multi.toml"
+MULTI = scenario_dir() / "paper-multi.toml"
 FAILING = "noise.eta=0.3"
 
 
@@ -122,16 +123,20 @@ def test_a_cell_that_kills_its_worker_every_time_is_recorded_and_the_rest_go_on(
     assert sum(row["status"] == "done" for row in by_key.values()) == 5
 
 
-def test_the_progress_bar_is_drawn_on_a_terminal_only(
-    tmp_path: Path, sweep: Sweep, client: Client
+def test_the_progress_bar_is_drawn_on_the_console_given_only(
+    tmp_path: Path, sweep: Sweep, client: Client, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    for terminal, name in ((True, "a.parquet"), (False, "b.parquet")):
-        screen = io.StringIO()
-        console = Console(file=screen, force_terminal=terminal, width=120)
-        store = ResultStore(tmp_path / name, sweep, resume=False)
-        run_cells(client, sweep, store, work=echo, console=console)
-        if terminal:
-            assert "cells," in screen.getvalue()
-            assert "1 failed" in screen.getvalue()
-        else:
-            assert screen.getvalue() == ""
+    screen = io.StringIO()
+    console = Console(file=screen, force_terminal=True, width=120)
+    run_cells(
+        client,
+        sweep,
+        ResultStore(tmp_path / "a.parquet", sweep, resume=False),
+        work=echo,
+        console=console,
+    )
+    assert "cells," in screen.getvalue()
+    assert "1 failed" in screen.getvalue()
+    capsys.readouterr()
+    run_cells(client, sweep, ResultStore(tmp_path / "b.parquet", sweep, resume=False), work=echo)
+    assert capsys.readouterr() == ("", "")

@@ -10,11 +10,12 @@ import pyarrow.parquet as pq
 import pytest
 import tomli_w
 
+from protocol.scenarios import scenario_dir
 from sim import sweep_store
 from sim.sweep import METRICS, CellResult, Sweep, load_sweep
 from sim.sweep_store import METADATA_KEY, ResultStore, SweepFileError, read_results
 
-MULTI = Path(__file__).resolve().parents[2] / "scenarios" / "paper-multi.toml"
+MULTI = scenario_dir() / "paper-multi.toml"
 
 
 def make_sweep(tmp_path: Path, **study: object) -> Sweep:
