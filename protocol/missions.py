@@ -32,6 +32,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from protocol.files import InputFileError, check_nesting, read_text
+
 __all__ = [
     "DEFAULT_ACCEPTANCE_RADIUS_M",
     "DEFAULT_LOITER_RADIUS_M",
@@ -338,13 +340,12 @@ class _FieldError(Exception):
 
 
 def _read_text(path: Path) -> str:
-    """The text of a mission file (the one place both readers read one)."""
+    """The text of a mission file (the one place both readers read one), through the project's
+    safe reader: a regular file, at most 4 MiB, UTF-8 (protocol.files)."""
     try:
-        return path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise MissionFileError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionFileError(f"{path}: cannot read: {exc}") from None
+        return read_text(path)
+    except InputFileError as exc:
+        raise MissionFileError(str(exc)) from None
 
 
 def _lines(text: str) -> list[str]:
@@ -552,8 +553,13 @@ def _plan_params(raw: dict, where: str) -> list[tuple[object, str]]:
 def _parse_qgc_plan(path: Path, text: str) -> tuple[list[MissionItem], tuple[float, float, float]]:
     try:
         document = json.loads(text.removeprefix("\ufeff"))
+        check_nesting(document, path)
     except json.JSONDecodeError as exc:
         raise MissionFileError(f"{path}: line {exc.lineno}: not valid JSON: {exc.msg}") from None
+    except InputFileError as exc:
+        raise MissionFileError(str(exc)) from None
+    except RecursionError:
+        raise MissionFileError(f"{path}: nested too deep to be a .plan file") from None
     if not isinstance(document, dict) or document.get("fileType") != "Plan":
         raise MissionFileError(f'{path}: not a QGroundControl plan ("fileType" is not "Plan")')
     mission = document.get("mission")

@@ -22,6 +22,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from shapely.geometry import LinearRing, Point, Polygon
 
+from protocol.files import MAX_NESTING, InputFileError, check_nesting, read_bytes, read_text
 from protocol.geo import Datum as GeoDatum
 from protocol.keys import DEFAULT_NAMESPACE
 from protocol.noise import NoiseModel
@@ -49,6 +50,7 @@ __all__ = [
 ]
 
 SIGNING_KEY_BYTES = 32
+_SIGNING_KEY_FILE_CAP = 4096  # read no more of a "key file" than this, to say how long it is
 
 Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=64)]
 Point2 = Annotated[list[float], Field(min_length=2, max_length=2)]
@@ -343,27 +345,30 @@ def parse_scenario(data: dict[str, Any], *, source: str = "<scenario>") -> Scena
 
 
 def read_toml(path: str | Path, error: type[ScenarioError] = ScenarioError) -> dict[str, Any]:
-    """The TOML document at ``path``; ``error`` (naming the file) if it is missing or not TOML."""
-    path = Path(path)
+    """The TOML document at ``path``; ``error`` (naming the file) if it is missing, not a regular
+    file, too large, not UTF-8, not TOML or nested too deep (protocol.files)."""
     try:
-        with path.open("rb") as handle:
-            return tomllib.load(handle)
-    except FileNotFoundError:
-        raise error(str(path), [("(file)", "no such file")]) from None
-    except OSError as exc:
-        raise error(str(path), [("(file)", f"cannot read: {exc.strerror}")]) from None
+        text = read_text(path)
+        try:
+            document = tomllib.loads(text)
+        except RecursionError:
+            raise InputFileError(
+                path, f"nests tables or arrays more than {MAX_NESTING} deep"
+            ) from None
+        check_nesting(document, path)
+    except InputFileError as exc:
+        raise error(str(path), [("(file)", exc.reason)]) from None
     except tomllib.TOMLDecodeError as exc:
         raise error(str(path), [("(file)", f"not valid TOML: {exc}")]) from None
+    return document
 
 
 def read_signing_key(path: str | Path) -> bytes:
     """The MAVLink 2 signing key in file ``path``: exactly 32 raw bytes, else ValueError."""
     try:
-        key = Path(path).read_bytes()
-    except FileNotFoundError:
-        raise ValueError(f"no such file {str(path)!r}") from None
-    except OSError as exc:
-        raise ValueError(f"cannot read {str(path)!r}: {exc.strerror}") from None
+        key = read_bytes(path, max_bytes=_SIGNING_KEY_FILE_CAP)
+    except InputFileError as exc:
+        raise ValueError(f"{exc.reason} ({path})") from None
     if len(key) != SIGNING_KEY_BYTES:
         raise ValueError(
             f"{str(path)!r} holds {len(key)} bytes, a signing key is {SIGNING_KEY_BYTES}"

@@ -20,6 +20,7 @@ from rich.table import Table
 from rich.text import Text
 
 from protocol.console import progress_console, version_callback
+from protocol.files import InputFileError, read_bytes
 from protocol.jsonout import json_document
 from protocol.scenario import Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
@@ -288,9 +289,9 @@ class _StudyInputError(Exception):
 def _file_formations(path: Path) -> list[tuple[str, np.ndarray]]:
     """(name, positions) of every formation in a --formations JSON file (a list of formations)."""
     try:
-        entries = TypeAdapter(list[PlannedFormation]).validate_json(path.read_bytes())
-    except OSError as exc:
-        raise _StudyInputError(f"{path}: cannot read: {exc.strerror}") from None
+        entries = TypeAdapter(list[PlannedFormation]).validate_json(read_bytes(path))
+    except InputFileError as exc:
+        raise _StudyInputError(str(exc)) from None
     except ValidationError as exc:
         problems = "; ".join(
             f"{path}: [{']['.join(str(p) for p in error['loc'])}]: {error['msg']}"

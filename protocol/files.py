@@ -1,0 +1,120 @@
+"""Reading the project's input files safely: one reader that every loader uses.
+
+Scenario and planner configs (TOML), zenoh configs (JSON5), signing keys, mission files and the
+Monte Carlo formations file all come through :func:`read_bytes` or :func:`read_text`, so that each
+refuses the same hostile files the same way, with one line that names the file:
+
+- anything but a regular file (a directory, a FIFO, a device such as /dev/zero or /dev/null, a
+  socket): refused before a byte is read, and a FIFO is opened without blocking, so nothing hangs;
+- a file larger than its cap (:data:`MAX_FILE_BYTES` unless the loader says less): refused, and
+  never read past the cap, also when it grows while being read;
+- text that is not UTF-8: refused (``read_text``);
+- documents nested deeper than :data:`MAX_NESTING` (``check_nesting``, after parsing): refused,
+  so that no validator or error message recurses without bound.
+
+References
+----------
+README.md, "Security: hostile input".
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "MAX_FILE_BYTES",
+    "MAX_NESTING",
+    "InputFileError",
+    "check_nesting",
+    "read_bytes",
+    "read_text",
+]
+
+MAX_FILE_BYTES = 4 * 1024 * 1024
+"""The default cap: far above any scenario, config or mission a fleet needs (a 10-vessel
+scenario is about 3 KiB; a QGroundControl plan of 1000 items about 400 KiB)."""
+
+MAX_NESTING = 32
+"""Deepest nesting of tables and arrays in a parsed document (our formats need 4)."""
+
+_KIND = {
+    stat.S_IFDIR: "a directory",
+    stat.S_IFIFO: "a FIFO",
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+    stat.S_IFSOCK: "a socket",
+}
+
+
+class InputFileError(ValueError):
+    """A file that cannot be used as input; ``reason`` says why without naming the file."""
+
+    def __init__(self, path: str | Path, reason: str) -> None:
+        super().__init__(f"{path}: {reason}")
+        self.path = str(path)
+        self.reason = reason
+
+
+def read_bytes(path: str | Path, *, max_bytes: int = MAX_FILE_BYTES) -> bytes:
+    """The bytes of the regular file at ``path``, at most ``max_bytes``; InputFileError otherwise."""
+    try:
+        # O_NONBLOCK: opening a FIFO with no writer returns at once (then it is refused below).
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise InputFileError(path, "no such file") from None
+    except OSError as exc:
+        raise InputFileError(path, f"cannot read: {exc.strerror}") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            kind = _KIND.get(stat.S_IFMT(info.st_mode), "not a regular file")
+            raise InputFileError(path, f"is {kind}, not a regular file")
+        if info.st_size > max_bytes:
+            raise InputFileError(
+                path, f"is {info.st_size} bytes, more than the {max_bytes} allowed"
+            )
+        os.set_blocking(fd, True)
+        chunks = []
+        left = max_bytes + 1
+        while left > 0 and (chunk := os.read(fd, min(left, 1 << 20))):
+            chunks.append(chunk)
+            left -= len(chunk)
+    except OSError as exc:
+        raise InputFileError(path, f"cannot read: {exc.strerror}") from None
+    finally:
+        os.close(fd)
+    data = b"".join(chunks)
+    if len(data) > max_bytes:
+        raise InputFileError(path, f"grew past the {max_bytes} bytes allowed while being read")
+    return data
+
+
+def read_text(path: str | Path, *, max_bytes: int = MAX_FILE_BYTES) -> str:
+    """The UTF-8 text of the regular file at ``path`` (see :func:`read_bytes`)."""
+    data = read_bytes(path, max_bytes=max_bytes)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputFileError(path, f"is not UTF-8 text (byte {exc.start})") from None
+
+
+def check_nesting(document: Any, path: str | Path, *, limit: int = MAX_NESTING) -> None:
+    """InputFileError if ``document`` (parsed dicts and lists) nests deeper than ``limit``.
+
+    Level by level, without recursion: a flat table is depth 1.
+    """
+    level = [document] if isinstance(document, dict | list) else []
+    depth = 0
+    while level:
+        depth += 1
+        if depth > limit:
+            raise InputFileError(path, f"nests tables or arrays more than {limit} deep")
+        level = [
+            child
+            for value in level
+            for child in (value.values() if isinstance(value, dict) else value)
+            if isinstance(child, dict | list)
+        ]
