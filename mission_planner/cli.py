@@ -282,16 +282,36 @@ ListenOption = Annotated[
 NamespaceOption = Annotated[
     str, typer.Option("--namespace", help="Key namespace prefix of the deployment.")
 ]
+ZenohConfigOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--zenoh-config",
+        metavar="FILE",
+        help="zenoh JSON5 config file (TLS, user/password, ...); the other options lie over it.",
+    ),
+]
 
 
-def _operator_session(connect: list[str] | None, listen: list[str] | None):
-    from mission_planner.service.bus import open_session
+@contextlib.contextmanager
+def _operator_session(
+    connect: list[str] | None, listen: list[str] | None, zenoh_config_file: Path | None
+):
+    from mission_planner.service.bus import BusError, open_session
 
     # A client reaches the daemon through whatever peer or router it connects to; with --listen
     # it becomes a peer that the daemon can reach directly.
-    return open_session(
-        mode="peer" if listen else "client", listen=listen or (), connect=connect or ()
-    )
+    try:
+        with open_session(
+            mode="peer" if listen else None,
+            listen=listen or (),
+            connect=connect or (),
+            config_file=zenoh_config_file,
+        ) as session:
+            yield session
+    except ValueError as exc:  # a bad --zenoh-config file or endpoint
+        raise fail(f"zenoh: {exc}") from None
+    except BusError as exc:
+        raise fail(str(exc), 1) from None
 
 
 @app.command("serve")
@@ -309,6 +329,7 @@ def serve_command(
     log_format: Annotated[
         str | None, typer.Option("--log-format", help="text (default) or json lines.")
     ] = None,
+    zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
     """Run the planner daemon: watch the estimates and the vessels, re-place the fleet."""
     import signal
@@ -318,6 +339,7 @@ def serve_command(
 
     from mission_planner.service.config import ConfigError
     from mission_planner.service.serve import configure_logging, serve
+    from protocol.zenoh_config import ZenohConfigError
 
     try:
         config = _load_config(config_arg)
@@ -330,7 +352,9 @@ def serve_command(
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
     try:
-        serve(config, stop, listen=listen, connect=connect)
+        serve(config, stop, listen=listen, connect=connect, zenoh_config_file=zenoh_config_file)
+    except ZenohConfigError as exc:
+        raise fail(f"zenoh: {exc}") from None
     except (OSError, ValueError, zenoh.ZError) as exc:
         raise fail(f"mission-planner serve: {exc}", 1) from None
 
@@ -348,6 +372,47 @@ def _load_config(value: str) -> PlannerConfig:
     return parse_config(read_toml(path, ConfigError), source=str(path), base=Path.cwd())
 
 
+@app.command("router")
+def router_command(
+    zenoh_config_file: Annotated[
+        Path,
+        typer.Option(
+            "--zenoh-config",
+            metavar="FILE",
+            help="zenoh JSON5 router config: TLS, users, access control (configs/secure/).",
+        ),
+    ],
+    listen: ListenOption = None,
+) -> None:
+    """A zenoh router (zenohd's job, for hosts without it) until SIGTERM or Ctrl-C."""
+    import signal
+    import threading
+
+    import zenoh
+
+    from protocol.zenoh_config import ZenohConfigError, session_endpoints, zenoh_config
+
+    try:
+        conf = zenoh_config(mode="router", listen=listen or (), config_file=zenoh_config_file)
+    except ZenohConfigError as exc:
+        raise fail(f"zenoh: {exc}") from None
+    endpoints = session_endpoints(conf)[1]
+    if not endpoints:
+        raise fail(f"{zenoh_config_file}: a router must listen: give listen endpoints or --listen")
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        reason = str(exc).split(" at /")[0]  # zenoh appends its Rust source location
+        raise fail(f"cannot open the router on {', '.join(endpoints)}: {reason}", 1) from None
+    with session:
+        Console(stderr=True, highlight=False).print(f"router up on {', '.join(endpoints)}")
+        while not stop.wait(0.5):
+            pass
+
+
 @app.command("status")
 def status_command(
     as_json: Annotated[
@@ -359,16 +424,17 @@ def status_command(
     timeout: Annotated[
         float, typer.Option("--timeout", help="Seconds to wait for the daemon.")
     ] = 3.0,
+    zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
     """Ask the planner daemon for vessels, targets, the current plan and rejected input."""
     from mission_planner.service.bus import BusError, ask_status
     from mission_planner.views import status_view
 
-    try:
-        with _operator_session(connect, listen) as session:
+    with _operator_session(connect, listen, zenoh_config_file) as session:
+        try:
             status = ask_status(session, namespace, timeout_s=timeout)
-    except BusError as exc:
-        raise fail(str(exc), 1) from None
+        except BusError as exc:
+            raise fail(str(exc), 1) from None
     if as_json:
         sys.stdout.write(status.model_dump_json(by_alias=True) + "\n")
         return
@@ -390,6 +456,7 @@ def replan_command(
     timeout: Annotated[
         float, typer.Option("--timeout", help="Seconds to wait for the plan.")
     ] = 30.0,
+    zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
     """Ask the planner daemon to replan now and print the new formation."""
     from pydantic import ValidationError
@@ -402,11 +469,11 @@ def replan_command(
         request = ReplanRequest(reason=reason, dry_run=dry_run)
     except ValidationError as exc:
         raise fail(f"--reason: {exc.errors()[0]['msg']}") from None
-    try:
-        with _operator_session(connect, listen) as session:
+    with _operator_session(connect, listen, zenoh_config_file) as session:
+        try:
             plan = ask_replan(session, namespace, request, timeout_s=timeout)
-    except BusError as exc:
-        raise fail(str(exc), 1) from None
+        except BusError as exc:
+            raise fail(str(exc), 1) from None
     if as_json:
         sys.stdout.write(plan.model_dump_json(by_alias=True) + "\n")
         return
@@ -422,6 +489,7 @@ def watch_command(
         float | None, typer.Option("--duration", help="Stop after this many seconds.")
     ] = None,
     interval: Annotated[float, typer.Option("--interval", help="Seconds between updates.")] = 1.0,
+    zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
     """A live view of the planner's status (Ctrl-C to leave)."""
     import time
@@ -435,7 +503,7 @@ def watch_command(
     deadline = None if duration is None else time.monotonic() + duration
     try:
         with (
-            _operator_session(connect, listen) as session,
+            _operator_session(connect, listen, zenoh_config_file) as session,
             Live(Text("waiting for the planner..."), refresh_per_second=4, transient=False) as live,
         ):
             while deadline is None or time.monotonic() < deadline:
@@ -446,8 +514,6 @@ def watch_command(
                 except BusError as exc:
                     live.update(Text(str(exc)))
                 time.sleep(interval)
-    except BusError as exc:
-        raise fail(str(exc), 1) from None
     except KeyboardInterrupt:
         return
 
@@ -490,6 +556,7 @@ def upload_command(
         Path | None,
         typer.Option("--signing-key", metavar="FILE", help="File with the 32-byte signing key."),
     ] = None,
+    zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
     """Upload one mission file to one vessel; exit 0 once the vessel accepted it."""
     from mission_planner.upload import UploadError, upload_mission_file
@@ -505,6 +572,7 @@ def upload_command(
             verify=verify,
             heartbeat_timeout_s=timeout,
             signing_key=signing_key,
+            zenoh_config_file=zenoh_config_file,
         )
     except UploadError as exc:
         raise fail(str(exc), exc.code) from None

@@ -46,8 +46,12 @@ def upload_mission_file(
     verify: bool,
     heartbeat_timeout_s: float,
     signing_key: Path | None,
+    zenoh_config_file: Path | None = None,
 ) -> str:
-    """Upload the mission in ``plan`` or ``wpl`` to vessel ``sysid``; the line that says so."""
+    """Upload the mission in ``plan`` or ``wpl`` to vessel ``sysid``; the line that says so.
+
+    ``zenoh_config_file`` (zenoh JSON5: TLS, credentials) is for a ``zenoh:`` connection.
+    """
     source = plan if wpl is None else wpl
     if source is None or (plan is not None and wpl is not None):
         raise UploadError("give exactly one of --plan FILE.plan and --wpl FILE", BAD_INPUT)
@@ -67,7 +71,7 @@ def upload_mission_file(
         except ValueError as exc:
             raise UploadError(f"--signing-key: {exc}", BAD_INPUT) from None
     try:
-        transport = open_transport(connection, signing=signing)
+        transport = open_transport(connection, signing=signing, zenoh_config_file=zenoh_config_file)
     except ValueError as exc:
         raise UploadError(f"--to: {exc}", BAD_INPUT) from None
     except OSError as exc:
@@ -80,7 +84,10 @@ def upload_mission_file(
         if outcome.result is MissionResult.INVALID_INPUT:  # refused before anything was sent
             raise UploadError(f"{source}: {outcome.detail}", BAD_INPUT)
         if not outcome.ok:
-            raise UploadError(str(outcome), LINK_FAILURE)
+            problem = transport.signing_problem(sysid)
+            raise UploadError(
+                f"{outcome}" + ("" if problem is None else f" ({problem})"), LINK_FAILURE
+            )
         summary = _summary(sysid, items, outcome, verify)
         if start:
             started = client.start()

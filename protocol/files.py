@@ -20,15 +20,19 @@ README.md, "Security: hostile input".
 from __future__ import annotations
 
 import os
+import re
 import stat
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 __all__ = [
     "MAX_FILE_BYTES",
     "MAX_NESTING",
     "InputFileError",
     "check_nesting",
+    "nests_deeper",
     "read_bytes",
     "read_text",
 ]
@@ -47,6 +51,14 @@ _KIND = {
     stat.S_IFBLK: "a block device",
     stat.S_IFSOCK: "a socket",
 }
+
+
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.DOTALL)
+_JSON5_SKIPPED = re.compile(
+    rb'"(?:[^"\\]|\\.)*"|\'(?:[^\'\\]|\\.)*\'|//[^\n]*|/\*.*?\*/', re.DOTALL
+)
+_NOT_BRACKET = re.compile(rb"[^\[\]{}]")
+_STEPS = bytes.maketrans(b"[]{}", b"\x01\xff\x01\xff")  # +1 and -1 as int8
 
 
 class InputFileError(ValueError):
@@ -118,3 +130,18 @@ def check_nesting(document: Any, path: str | Path, *, limit: int = MAX_NESTING) 
             for child in (value.values() if isinstance(value, dict) else value)
             if isinstance(child, dict | list)
         ]
+
+
+def nests_deeper(text: str | bytes, *, limit: int = MAX_NESTING, json5: bool = False) -> bool:
+    """True if the objects and arrays of JSON (or JSON5) ``text`` nest deeper than ``limit``.
+
+    Decided without parsing, so that no parser recurses on it. Brackets inside strings (and JSON5
+    comments) do not count; for a malformed text the answer may be off, which only matters for
+    texts that the parser then refuses anyway.
+    """
+    raw = text.encode() if isinstance(text, str) else bytes(text)
+    if raw.count(b"[") + raw.count(b"{") <= limit:  # the usual case, at C speed
+        return False
+    brackets = _NOT_BRACKET.sub(b"", (_JSON5_SKIPPED if json5 else _JSON_STRING).sub(b"", raw))
+    steps = np.frombuffer(brackets.translate(_STEPS), dtype=np.int8)
+    return bool(steps.size) and int(np.cumsum(steps, dtype=np.int64).max()) > limit

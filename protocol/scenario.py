@@ -19,9 +19,17 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from shapely.geometry import LinearRing, Point, Polygon
 
+from protocol.connections import check_connection
 from protocol.files import MAX_NESTING, InputFileError, check_nesting, read_bytes, read_text
 from protocol.geo import Datum as GeoDatum
 from protocol.keys import DEFAULT_NAMESPACE
@@ -52,11 +60,27 @@ __all__ = [
 SIGNING_KEY_BYTES = 32
 _SIGNING_KEY_FILE_CAP = 4096  # read no more of a "key file" than this, to say how long it is
 
+# Ranges: what is physically meaningful for a fleet of surface vessels and AUVs, with room to
+# spare; a value outside is an error naming the key, so that nothing downstream meets 1e308.
+MAX_OFFSET_M = 100_000.0
+"""Farthest east/north offset from the datum (the ENU plane is a local approximation)."""
+MAX_DEPTH_M = 11_000.0
+MAX_TARGET_SPEED_M_S = 20.0
+MAX_VESSEL_SPEED_M_S = 30.0
+MAX_RADIUS_M = 1000.0
+MAX_SEED = 2**32 - 1
+MAX_STARTS = 256
+MAX_WEIGHT = 1000.0
+MAX_TARGETS = 1000
+
 Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=64)]
-Point2 = Annotated[list[float], Field(min_length=2, max_length=2)]
-PositiveFloat = Annotated[float, Field(gt=0.0)]
-NonNegativeFloat = Annotated[float, Field(ge=0.0)]
+Offset = Annotated[float, Field(ge=-MAX_OFFSET_M, le=MAX_OFFSET_M)]
+Point2 = Annotated[list[Offset], Field(min_length=2, max_length=2)]
 Probability = Annotated[float, Field(ge=0.0, lt=1.0)]
+Radius = Annotated[float, Field(gt=0.0, le=MAX_RADIUS_M)]
+Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
+Weight = Annotated[float, Field(gt=0.0, le=MAX_WEIGHT)]
+TargetVelocity = Annotated[float, Field(ge=-MAX_TARGET_SPEED_M_S, le=MAX_TARGET_SPEED_M_S)]
 
 
 class Table(BaseModel):
@@ -70,7 +94,7 @@ class Datum(Table):
 
     lat: float = Field(ge=-90.0, le=90.0)
     lon: float = Field(ge=-180.0, le=180.0)
-    alt: float = 0.0
+    alt: float = Field(default=0.0, ge=-500.0, le=6000.0)
 
     def geo(self) -> GeoDatum:
         """This datum for protocol.geo."""
@@ -80,9 +104,9 @@ class Datum(Table):
 class Noise(Table):
     """[noise]: range noise std s(r) = sigma * (1 + eta * r^gamma), metres (MATH.md)."""
 
-    sigma: PositiveFloat = 0.1
-    eta: NonNegativeFloat = 0.05
-    gamma: NonNegativeFloat = 1.0
+    sigma: float = Field(default=0.1, gt=0.0, le=100.0)
+    eta: float = Field(default=0.05, ge=0.0, le=10.0)
+    gamma: float = Field(default=1.0, ge=0.0, le=3.0)
 
     def model(self) -> NoiseModel:
         """This table as the shared noise model."""
@@ -93,14 +117,14 @@ class Target(Table):
     """[[targets]]: an AUV at depth; static, constant velocity (ve, vn), or along waypoints."""
 
     id: Id
-    east: float
-    north: float
-    depth: PositiveFloat
-    ve: float = 0.0
-    vn: float = 0.0
-    weight: PositiveFloat = 1.0
-    waypoints: list[Point2] | None = None
-    speed: PositiveFloat | None = None
+    east: Offset
+    north: Offset
+    depth: float = Field(gt=0.0, le=MAX_DEPTH_M)
+    ve: TargetVelocity = 0.0
+    vn: TargetVelocity = 0.0
+    weight: Weight = 1.0
+    waypoints: list[Point2] | None = Field(default=None, max_length=10_000)
+    speed: float | None = Field(default=None, gt=0.0, le=MAX_TARGET_SPEED_M_S)
 
     @model_validator(mode="after")
     def _motion(self) -> Target:
@@ -132,71 +156,90 @@ class Vessel(Table):
     id: Id
     sysid: int = Field(ge=1, le=254)
     compid: int = Field(default=1, ge=1, le=255)
-    east: float
-    north: float
-    heading: float = 0.0
-    max_speed: PositiveFloat = 2.0
-    max_accel: PositiveFloat = 0.5
-    max_turn_rate: PositiveFloat = 30.0
+    east: Offset
+    north: Offset
+    heading: float = Field(default=0.0, ge=-360.0, le=360.0)
+    max_speed: float = Field(default=2.0, gt=0.0, le=MAX_VESSEL_SPEED_M_S)
+    max_accel: float = Field(default=0.5, gt=0.0, le=20.0)
+    max_turn_rate: float = Field(default=30.0, gt=0.0, le=360.0)
     mavlink: str | None = Field(default=None, min_length=1)
     mavlink_zenoh: bool = False
     signing_key: str | None = Field(default=None, min_length=1)
-    loiter_radius: PositiveFloat = 2.0
-    waypoint_radius: PositiveFloat = 2.0
+    loiter_radius: Radius = 2.0
+    waypoint_radius: Radius = 2.0
+
+    @field_validator("mavlink")
+    @classmethod
+    def _documented_form(cls, value: str | None) -> str | None:
+        return None if value is None else check_connection(value)
 
 
 class Planner(Table):
-    """[planner]: how the formation is chosen and what constrains it."""
+    """[planner]: how the formation is chosen and what constrains it.
+
+    Without an ``area``, slots stay within ``max_distance`` (m) of the targets' bounding box.
+    """
 
     method: Literal["global", "paper"] = "global"
     criterion: Literal["D", "A", "E"] = "D"
     full_gaussian: bool = False
-    min_separation: NonNegativeFloat = 0.0
-    area: list[Point2] | None = None
-    max_range: PositiveFloat | None = None
-    starts: int = Field(default=16, ge=1, le=10_000)
-    seed: int = Field(default=0, ge=0)
-    mu: float = Field(default=0.999, gt=0.0, lt=1.0)
-    hops: int | None = Field(default=None, ge=0, le=10_000)
-    acceptance_radius: PositiveFloat = 2.0
-    loiter_radius: PositiveFloat = 5.0
+    min_separation: float = Field(default=0.0, ge=0.0, le=10_000.0)
+    area: list[Point2] | None = Field(default=None, max_length=1000)
+    max_range: float | None = Field(default=None, gt=0.0, le=MAX_OFFSET_M)
+    max_distance: float = Field(default=2000.0, gt=0.0, le=MAX_OFFSET_M)
+    starts: int = Field(default=16, ge=1, le=MAX_STARTS)
+    seed: Seed = 0
+    mu: float = Field(default=0.999, gt=0.0, le=0.99999)
+    hops: int | None = Field(default=None, ge=0, le=MAX_STARTS)
+    acceptance_radius: Radius = 2.0
+    loiter_radius: Radius = 5.0
 
 
 class Sim(Table):
     """[sim]: the simulator's acoustics, environment and clock."""
 
-    ping_interval: PositiveFloat = 1.0
-    sound_speed: PositiveFloat = 1500.0
+    ping_interval: float = Field(default=1.0, ge=0.1, le=3600.0)
+    sound_speed: float = Field(default=1500.0, ge=1300.0, le=1800.0)
     dropout: Probability = 0.0
     outlier_probability: Probability = 0.0
-    outlier_std: PositiveFloat = 10.0
-    gps_std: NonNegativeFloat = 0.0
-    current_east: float = 0.0
-    current_north: float = 0.0
-    seed: int = Field(default=0, ge=0)
+    outlier_std: float = Field(default=10.0, gt=0.0, le=10_000.0)
+    gps_std: float = Field(default=0.0, ge=0.0, le=100.0)
+    current_east: float = Field(default=0.0, ge=-5.0, le=5.0)
+    current_north: float = Field(default=0.0, ge=-5.0, le=5.0)
+    seed: Seed = 0
 
 
 class Ekf(Table):
     """[ekf]: the simulator's range-only tracker."""
 
-    process_noise: NonNegativeFloat = 1e-4
-    gate_probability: float = Field(default=0.999, gt=0.0, lt=1.0)
-    initial_velocity_std: NonNegativeFloat = 0.5
+    process_noise: float = Field(default=1e-4, ge=0.0, le=100.0)
+    gate_probability: float = Field(default=0.999, gt=0.0, le=0.999999)
+    initial_velocity_std: float = Field(default=0.5, ge=0.0, le=MAX_TARGET_SPEED_M_S)
 
 
 class ZenohTable(Table):
-    """[zenoh]: the session the tools open: namespace prefix, mode and endpoints.
+    """[zenoh]: the session the tools open: namespace prefix, mode, endpoints, zenoh config file.
 
-    A ``peer`` that other processes should reach must listen; a ``client`` reaches everything
-    through the peer or router it connects to.
+    ``config_file`` is a zenoh JSON5 config (TLS, user/password authentication, access control
+    and anything else zenoh offers; relative to this file), and ``mode``, ``listen`` and
+    ``connect`` are laid over it (protocol.zenoh_config). ``mode`` defaults to the file's, else
+    ``peer``. A ``peer`` that other processes should reach must listen; a ``client`` reaches
+    everything through the peer or router it connects to.
     """
 
-    mode: Literal["peer", "client"] = "peer"
+    mode: Literal["peer", "client"] | None = None
     namespace: str = Field(
         default=DEFAULT_NAMESPACE, pattern=r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$"
     )
     listen: list[str] = Field(default_factory=list)
     connect: list[str] = Field(default_factory=list)
+    config_file: str | None = Field(default=None, min_length=1)
+
+    def resolved(self, base: Path) -> ZenohTable:
+        """This table with ``config_file`` taken from directory ``base`` and made absolute."""
+        if self.config_file is None:
+            return self
+        return self.model_copy(update={"config_file": str((base / self.config_file).resolve())})
 
 
 class Scenario(Table):
@@ -204,8 +247,8 @@ class Scenario(Table):
 
     datum: Datum
     noise: Noise = Field(default_factory=Noise)
-    targets: list[Target] = Field(min_length=1)
-    vessels: list[Vessel] = Field(min_length=1)
+    targets: list[Target] = Field(min_length=1, max_length=MAX_TARGETS)
+    vessels: list[Vessel] = Field(min_length=1, max_length=254)
     planner: Planner = Field(default_factory=Planner)
     sim: Sim = Field(default_factory=Sim)
     ekf: Ekf = Field(default_factory=Ekf)
@@ -397,7 +440,9 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file; raise ScenarioError naming the file and the keys.
 
     Signing-key paths are resolved against the file's directory, checked (32 bytes), and come
-    back absolute.
+    back absolute; so does ``[zenoh] config_file``.
     """
     scenario = parse_scenario(read_toml(path), source=str(path))
-    return _resolve_signing_keys(scenario, Path(path).parent, str(path))
+    base = Path(path).parent
+    scenario = scenario.model_copy(update={"zenoh": scenario.zenoh.resolved(base)})
+    return _resolve_signing_keys(scenario, base, str(path))

@@ -180,12 +180,20 @@ def run_command(
             "KEYEXPR is alive, e.g. 60:auvloc/alive/planner/* (repeatable).",
         ),
     ] = None,
+    zenoh_config_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--zenoh-config",
+            metavar="FILE",
+            help="zenoh JSON5 config (TLS, authentication, ...) under the scenario's [zenoh].",
+        ),
+    ] = None,
 ) -> None:
     """Run the simulator: vessels on their MAVLink endpoints, ranges and estimates on zenoh."""
     import zenoh
 
     from protocol import keys
-    from protocol.zenoh_config import DEFAULT_ENDPOINT, zenoh_config
+    from protocol.zenoh_config import session_endpoints, zenoh_config
     from sim.runner import (
         LivelinessWaits,
         RunOptions,
@@ -202,17 +210,17 @@ def run_command(
         _, scenario = load_named_scenario(scenario_arg)
     except ScenarioError as exc:
         raise _fail(str(exc)) from None
-    mode = scenario.zenoh.mode
-    connect_endpoints = connect or scenario.zenoh.connect
-    listen_endpoints = listen or scenario.zenoh.listen
-    if mode == "peer" and not listen_endpoints and not connect_endpoints:
-        listen_endpoints = [DEFAULT_ENDPOINT]  # the embedded session the other tools connect to
-    if mode == "client" and not connect_endpoints:
-        connect_endpoints = [DEFAULT_ENDPOINT]
     try:
-        conf = zenoh_config(mode=mode, listen=listen_endpoints, connect=connect_endpoints)
+        conf = zenoh_config(
+            mode=scenario.zenoh.mode,
+            listen=listen or scenario.zenoh.listen,
+            connect=connect or scenario.zenoh.connect,
+            config_file=zenoh_config_file or scenario.zenoh.config_file,
+            default_endpoints=True,  # the embedded session the other tools connect to
+        )
     except ValueError as exc:
-        raise _fail(f"--listen/--connect: {exc}") from None
+        raise _fail(f"zenoh: {exc}") from None
+    mode = session_endpoints(conf)[0]
     world = World(scenario, seed=seed)
     namespace = scenario.zenoh.namespace
     stop = threading.Event()

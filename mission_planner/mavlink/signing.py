@@ -9,10 +9,12 @@ the raw digest::
 
     python3 -c "import hashlib, sys; sys.stdout.buffer.write(hashlib.sha256(b'passphrase').digest())" > vessel.key
 
-With a key, every outgoing frame is signed. Incoming frames: by default unsigned (and wrongly
-signed) ones are still accepted, so that a signing ground station can talk to a vessel that does
-not sign; ``accept_unsigned=False`` refuses them (pymavlink turns them into BAD_DATA, which a
-transport drops and counts in ``bad_frames``).
+With a key, every outgoing frame is signed. Incoming frames: by default unsigned ones are still
+accepted, so that a signing ground station can talk to a vessel that does not sign;
+``accept_unsigned=False`` refuses them (on a bare pymavlink object they become BAD_DATA). A
+transport (transport.py) judges every frame by its source system instead: a wrong signature is
+always dropped and counted, and unsigned frames too from a system that must sign
+(``require_signed``).
 
 References
 ----------

@@ -21,16 +21,26 @@ ENDPOINT, by default protocol.zenoh_config.DEFAULT_ENDPOINT ``tcp/127.0.0.1:7447
 scouting off), or else a pymavlink connection string.
 
 A transport's links queue at most LINK_QUEUE_SIZE messages; when full, the oldest go.
+
+Trust, per source system (``frame_counts``): with a signing key, a frame whose signature fails
+(another key, a replayed timestamp) is dropped and counted, and for a system given to
+``require_signed`` so is every unsigned frame: neither ever reaches a link. A ``udpout`` (and
+``tcp``) connection takes datagrams only from the address it sends to; others are dropped and
+counted in ``foreign_datagrams``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import queue
+import socket
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import zenoh
 from pymavlink import mavutil
@@ -39,7 +49,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mission_planner.mavlink.link import LinkClosedError
 from mission_planner.mavlink.signing import Signing, apply_signing
 from protocol import keys
-from protocol.zenoh_config import DEFAULT_ENDPOINT, zenoh_config
+from protocol.connections import check_connection
+from protocol.zenoh_config import DEFAULT_ENDPOINT, session_endpoints, zenoh_config
 
 __all__ = [
     "DEFAULT_SOURCE_COMPONENT",
@@ -47,6 +58,7 @@ __all__ = [
     "GCS_HEARTBEAT_PERIOD_S",
     "LINK_QUEUE_SIZE",
     "ConnectionTransport",
+    "FrameCounts",
     "Transport",
     "TransportLink",
     "ZenohTransport",
@@ -59,8 +71,25 @@ GCS_HEARTBEAT_PERIOD_S = 1.0
 LINK_QUEUE_SIZE = 1000
 _CHECKSUM_LEN = 2
 _READ_CHUNK = 4096  # bytes, at most, of one read from a stream connection
+_UDP_MAX = 65535
 _READ_WAIT_S = 0.05  # longest blocking read, so that close() is noticed promptly
 _LINKS_QUIET_AFTER_S = 2 * _READ_WAIT_S  # no link has taken a turn for this long: none waits
+
+
+@dataclass
+class FrameCounts:
+    """What one source system sent us, by how far it could be trusted."""
+
+    accepted: int = 0
+    signed: int = 0  # accepted with a good signature
+    bad_signature: int = 0  # dropped: signed, but not with our key (or replayed)
+    unsigned_dropped: int = 0  # dropped: unsigned from a system that must sign
+    signed_unchecked: int = 0  # accepted signed frames we have no key to check
+
+    @property
+    def rejected(self) -> int:
+        """Frames dropped for their signature."""
+        return self.bad_signature + self.unsigned_dropped
 
 
 def _is_one_frame(data: bytes) -> bool:
@@ -158,6 +187,11 @@ class Transport:
         self.source_component = source_component
         self.heartbeat_period_s = heartbeat_period_s
         self.bad_frames = 0
+        self.foreign_datagrams = 0
+        self._checks_signatures = False
+        self._require_all_signed = False
+        self._require_signed: set[int] = set()
+        self._counts: dict[int, FrameCounts] = {}
         # Tuples replaced whole under the lock, so that the reader iterates them without it.
         self._links: dict[int, tuple[TransportLink, ...]] = {}
         self._links_lock = threading.Lock()
@@ -185,6 +219,38 @@ class Transport:
             self._links[system_id] = (*self._links.get(system_id, ()), link)
         return link
 
+    def require_signed(self, system_id: int) -> None:
+        """From now on drop (and count) every unsigned frame of ``system_id``."""
+        if not self._checks_signatures:
+            raise ValueError(f"system {system_id}: require_signed needs a signing key")
+        self._require_signed.add(system_id)
+
+    def frame_counts(self, system_id: int) -> FrameCounts:
+        """The counts of ``system_id``'s frames so far (a copy)."""
+        return replace(self._counts.get(system_id) or FrameCounts())
+
+    def signing_problem(self, system_id: int) -> str | None:
+        """Why ``system_id`` may not be hearing us or we it, by its frames' signatures."""
+        counts = self._counts.get(system_id)
+        if counts is None:
+            return None
+        if counts.bad_signature and not counts.signed:
+            return (
+                f"system {system_id} signs with another key: {counts.bad_signature} of its "
+                "frames failed our signature check"
+            )
+        if counts.unsigned_dropped and not counts.accepted:
+            return (
+                f"system {system_id} does not sign its frames: {counts.unsigned_dropped} "
+                "unsigned frames dropped"
+            )
+        if counts.signed_unchecked and not self._checks_signatures:
+            return (
+                f"system {system_id} signs its frames and we have no key: a signing vessel "
+                "ignores unsigned commands (give the signing key)"
+            )
+        return None
+
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """Pack (and sign) ``msg`` as this ground station and send it."""
         if self._closed:
@@ -210,6 +276,38 @@ class Transport:
 
     def _start(self) -> None:
         self._reader.start()
+
+    def _apply_signing(self, mav: mavlink.MAVLink, signing: Signing | None) -> None:
+        """Sign what ``mav`` sends; let every incoming frame through pymavlink, to be judged by
+        its source system in ``_trusted``."""
+        if signing is None:
+            return
+        self._checks_signatures = True
+        self._require_all_signed = not signing.accept_unsigned
+        apply_signing(mav, replace(signing, accept_unsigned=True))
+
+    def _trusted(self, msg: mavlink.MAVLink_message) -> bool:
+        """Count ``msg`` for its source system; False if it must be dropped for its signature."""
+        system_id = msg.get_srcSystem()
+        counts = self._counts.get(system_id)
+        if counts is None:
+            counts = self._counts[system_id] = FrameCounts()
+        buffer = msg.get_msgbuf()
+        carries_signature = (
+            buffer[0] == mavlink.PROTOCOL_MARKER_V2 and buffer[2] & mavlink.MAVLINK_IFLAG_SIGNED
+        )
+        if msg.get_signed():
+            counts.signed += 1
+        elif carries_signature and self._checks_signatures:
+            counts.bad_signature += 1
+            return False
+        elif carries_signature:
+            counts.signed_unchecked += 1
+        elif self._require_all_signed or system_id in self._require_signed:
+            counts.unsigned_dropped += 1
+            return False
+        counts.accepted += 1
+        return True
 
     def _forget(self, link: TransportLink) -> None:
         with self._links_lock:
@@ -258,6 +356,8 @@ class Transport:
                 if msg.get_type() == "BAD_DATA":
                     self.bad_frames += 1
                     continue
+                if not self._trusted(msg):
+                    continue
                 for link in links.get(msg.get_srcSystem(), ()):
                     link._queue.append(msg)
         finally:
@@ -294,16 +394,21 @@ class ConnectionTransport(Transport):
             source_component=source_component,
             heartbeat_period_s=heartbeat_period_s,
         )
-        self.connection = connection
+        self.connection = check_connection(connection)
+        device, comma, baud_text = connection.partition(",")
         self._conn = mavutil.mavlink_connection(
-            connection,
-            baud=baud,
+            device,
+            baud=int(baud_text) if comma else baud,
             source_system=source_system,
             source_component=source_component,
             dialect="ardupilotmega",
         )
-        if signing is not None:
-            apply_signing(self._conn.mav, signing)
+        self._apply_signing(self._conn.mav, signing)
+        # udpout: the one address we send to is the one we hear from (pymavlink takes anyone's).
+        self._peer: tuple[str, int] | None = None
+        if isinstance(self._conn, mavutil.mavudp) and not self._conn.udp_server:
+            host, port = self._conn.destination_addr
+            self._peer = (socket.gethostbyname(host), port)
         self._start()
 
     def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
@@ -313,10 +418,21 @@ class ConnectionTransport(Transport):
         # frame is still being sent. A UDP read takes one datagram whatever the size; a stream
         # (TCP, serial) read takes what is there up to _READ_CHUNK, not a frame in two reads.
         conn = self._conn
-        data = conn.recv(_READ_CHUNK)
+        receive = conn.recv if self._peer is None else self._recv_from_peer
+        data = receive(_READ_CHUNK)
         if not data and conn.select(timeout_s):
-            data = conn.recv(_READ_CHUNK)
+            data = receive(_READ_CHUNK)
         return _parse(conn.mav, data)
+
+    def _recv_from_peer(self, _size: int) -> bytes:
+        try:
+            data, address = self._conn.port.recvfrom(_UDP_MAX)
+        except (BlockingIOError, ConnectionRefusedError):
+            return b""
+        if address != self._peer:
+            self.foreign_datagrams += 1
+            return b""
+        return data
 
     def _write(self, msg: mavlink.MAVLink_message) -> None:
         self._conn.mav.send(msg)
@@ -366,8 +482,7 @@ class ZenohTransport(Transport):
             _Publication(self._publisher), srcSystem=source_system, srcComponent=source_component
         )
         self._mav.robust_parsing = True
-        if signing is not None:
-            apply_signing(self._mav, signing)
+        self._apply_signing(self._mav, signing)
         # The callback runs on a zenoh thread: it only queues the bytes (never block zenoh).
         self._subscriber = session.declare_subscriber(
             keys.mavlink_raw_out(prefix),
@@ -392,13 +507,28 @@ class ZenohTransport(Transport):
             self._session.close()
 
 
-def open_transport(connection: str, *, signing: Signing | None = None) -> Transport:
-    """A transport for ``connection``: ``zenoh:PREFIX[@ENDPOINT]`` or a pymavlink string."""
+def open_transport(
+    connection: str,
+    *,
+    signing: Signing | None = None,
+    zenoh_config_file: str | Path | None = None,
+) -> Transport:
+    """A transport for ``connection``: ``zenoh:PREFIX[@ENDPOINT]`` or a pymavlink string.
+
+    A zenoh connection's session is a peer (or what ``zenoh_config_file`` says) that connects to
+    ENDPOINT, else to the file's endpoints, else to DEFAULT_ENDPOINT.
+    """
     if connection.startswith("zenoh:"):
         prefix, _, endpoint = connection.removeprefix("zenoh:").partition("@")
         if not prefix:
             raise ValueError(f"{connection!r}: no key prefix after 'zenoh:'")
-        session = zenoh.open(zenoh_config(connect=[endpoint or DEFAULT_ENDPOINT]))
+        conf = zenoh_config(connect=[endpoint] if endpoint else [], config_file=zenoh_config_file)
+        if not session_endpoints(conf)[2]:
+            conf.insert_json5("connect/endpoints", json.dumps([DEFAULT_ENDPOINT]))
+        try:
+            session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            raise OSError(f"cannot open a zenoh session: {str(exc).split(' at /')[0]}") from None
         try:
             return ZenohTransport(session, prefix, signing=signing, owns_session=True)
         except Exception:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 
 import zenoh
 
@@ -22,7 +23,7 @@ from protocol.messages import (
     decode,
     encode,
 )
-from protocol.zenoh_config import DEFAULT_ENDPOINT, zenoh_config
+from protocol.zenoh_config import ZenohMode, session_endpoints, zenoh_config
 
 __all__ = ["BusError", "ask_replan", "ask_status", "open_session"]
 
@@ -33,21 +34,33 @@ class BusError(RuntimeError):
 
 @contextmanager
 def open_session(
-    *, mode: str = "client", listen: Sequence[str] = (), connect: Sequence[str] = ()
+    *,
+    mode: ZenohMode | None = None,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    config_file: str | Path | None = None,
 ) -> Iterator[zenoh.Session]:
     """A zenoh session (scouting off), closed on exit; BusError if it cannot be opened.
 
-    A client with no endpoint connects to the default one (:data:`DEFAULT_ENDPOINT`).
+    ``config_file`` is a zenoh JSON5 config (credentials, TLS) under the other settings. The mode
+    defaults to the file's, else ``client``; a client with no endpoint connects to the default
+    one (:data:`DEFAULT_ENDPOINT`). A bad file or endpoint raises ZenohConfigError (a ValueError).
     """
-    if mode == "client" and not connect:
-        connect = [DEFAULT_ENDPOINT]
+    conf = zenoh_config(
+        mode=mode,
+        listen=listen,
+        connect=connect,
+        config_file=config_file,
+        default_mode="client",
+        default_endpoints=True,
+    )
+    mode_used, listening, connecting = session_endpoints(conf)
     try:
-        conf = zenoh_config(mode=mode, listen=listen, connect=connect)  # type: ignore[arg-type]
         session = zenoh.open(conf)
-    except (ValueError, zenoh.ZError) as exc:
-        where = ", ".join([*connect, *listen]) or "no endpoint"
+    except zenoh.ZError as exc:
+        where = ", ".join([*connecting, *listening]) or "no endpoint"
         reason = str(exc).split(" at /")[0]  # zenoh appends its Rust source location
-        raise BusError(f"cannot open a zenoh {mode} session at {where}: {reason}") from None
+        raise BusError(f"cannot open a zenoh {mode_used} session at {where}: {reason}") from None
     with session:
         yield session
 

@@ -16,17 +16,22 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
+from protocol.connections import check_connection
 from protocol.scenario import (
+    MAX_OFFSET_M,
+    MAX_TARGET_SPEED_M_S,
+    MAX_VESSEL_SPEED_M_S,
     Datum,
     Id,
     KeyedError,
     Noise,
     Planner,
-    PositiveFloat,
+    Radius,
     ScenarioError,
     Table,
+    Weight,
     ZenohTable,
     check_unique,
     read_signing_key,
@@ -46,7 +51,9 @@ __all__ = [
     "parse_config",
 ]
 
-NonNegativeFloat = Annotated[float, Field(ge=0.0)]
+_DAY_S = 86_400.0
+Seconds = Annotated[float, Field(ge=0.0, le=_DAY_S)]
+Timeout = Annotated[float, Field(gt=0.0, le=600.0)]
 
 
 class ConfigError(ScenarioError):
@@ -60,26 +67,40 @@ class VesselEntry(Table):
     and ``zenoh_prefix`` (MAVLink over zenoh under ``{prefix}/mavlink_raw/in|out``).
     ``max_speed`` (m/s) times arrivals; ``loiter_radius`` is the boat's LOIT_RADIUS (m), within
     which it keeps station (Rover ignores the mission's own radius).
+    ``signing_key`` signs every frame sent to it; with ``require_signed`` its frames that are
+    unsigned or fail the signature are dropped (and counted), never used.
     """
 
     id: Id
     sysid: int = Field(ge=1, le=254)
     compid: int = Field(default=1, ge=1, le=255)
     connection: str | None = Field(default=None, min_length=1)
-    zenoh_prefix: str | None = Field(default=None, min_length=1)
+    zenoh_prefix: str | None = Field(
+        default=None, pattern=r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$"
+    )
     signing_key: str | None = Field(default=None, min_length=1)
-    max_speed: PositiveFloat = 2.0
-    loiter_radius: PositiveFloat = 2.0
+    require_signed: bool = False
+    max_speed: float = Field(default=2.0, gt=0.0, le=MAX_VESSEL_SPEED_M_S)
+    loiter_radius: Radius = 2.0
+
+    @field_validator("connection")
+    @classmethod
+    def _documented_form(cls, value: str | None) -> str | None:
+        return None if value is None else check_connection(value)
 
     @model_validator(mode="after")
     def _one_link(self) -> VesselEntry:
         if (self.connection is None) == (self.zenoh_prefix is None):
             raise ValueError("give exactly one of connection and zenoh_prefix")
+        if self.require_signed and self.signing_key is None:
+            raise KeyedError("require_signed", "needs a signing_key")
         return self
 
 
 class TargetEntry(Table):
-    """[[targets]]: a target the daemon plans for, and its weight w_j in F.
+    """[[targets]]: a target the daemon plans for, its weight w_j in F, and the fastest it can
+    move (m/s): an estimate that jumps farther than that speed and both covariances explain is
+    refused (``jump``).
 
     Its estimates come from ``{ns}/targets/{id}/estimate`` on zenoh, or, for a vehicle that
     publishes its own navigation (ArduSub), from MAVLink: ``mavlink`` (a pymavlink connection
@@ -88,11 +109,17 @@ class TargetEntry(Table):
     """
 
     id: Id
-    weight: PositiveFloat = 1.0
+    weight: Weight = 1.0
+    max_speed: float = Field(default=3.0, gt=0.0, le=MAX_TARGET_SPEED_M_S)
     mavlink: str | None = Field(default=None, min_length=1)
     zenoh_prefix: str | None = Field(default=None, min_length=1)
     sysid: int | None = Field(default=None, ge=1, le=254)
-    std: PositiveFloat | None = None
+    std: float | None = Field(default=None, gt=0.0, le=MAX_OFFSET_M)
+
+    @field_validator("mavlink")
+    @classmethod
+    def _documented_form(cls, value: str | None) -> str | None:
+        return None if value is None else check_connection(value)
 
     @model_validator(mode="after")
     def _link(self) -> TargetEntry:
@@ -118,13 +145,13 @@ class Policy(Table):
     with the ``min_online_vessels`` or more that are.
     """
 
-    replan_threshold: PositiveFloat = 0.1
-    min_interval_s: NonNegativeFloat = 20.0
-    check_interval_s: NonNegativeFloat = 0.25
-    estimate_timeout_s: PositiveFloat = 60.0
+    replan_threshold: float = Field(default=0.1, gt=0.0, le=1000.0)
+    min_interval_s: Seconds = 20.0
+    check_interval_s: float = Field(default=0.25, ge=0.0, le=60.0)
+    estimate_timeout_s: float = Field(default=60.0, gt=0.0, le=_DAY_S)
     predict_arrival: bool = True
-    min_online_vessels: int = Field(default=2, ge=2)
-    first_plan_grace_s: NonNegativeFloat = 5.0
+    min_online_vessels: int = Field(default=2, ge=2, le=254)
+    first_plan_grace_s: float = Field(default=5.0, ge=0.0, le=3600.0)
 
 
 class Execution(Table):
@@ -140,15 +167,15 @@ class Execution(Table):
     ``gps_slack_m`` of its slot.
     """
 
-    upload_timeout_s: PositiveFloat = 10.0
-    heartbeat_timeout_s: PositiveFloat = 5.0
+    upload_timeout_s: Timeout = 10.0
+    heartbeat_timeout_s: Timeout = 5.0
     retries: int = Field(default=5, ge=0, le=100)
-    backoff_initial_s: PositiveFloat = 1.0
-    backoff_max_s: PositiveFloat = 30.0
+    backoff_initial_s: float = Field(default=1.0, gt=0.0, le=3600.0)
+    backoff_max_s: float = Field(default=30.0, gt=0.0, le=3600.0)
     auto_start: bool = True
     arm: bool = True
-    verify_interval_s: NonNegativeFloat = 30.0
-    gps_slack_m: NonNegativeFloat = 3.0
+    verify_interval_s: float = Field(default=30.0, ge=0.0, le=_DAY_S)
+    gps_slack_m: float = Field(default=3.0, ge=0.0, le=100.0)
 
 
 class LogTable(Table):
@@ -209,7 +236,9 @@ def parse_config(
     if problems:
         raise ConfigError(source, problems)
     log = config.log.model_copy(update={"plan_log": str((base / config.log.plan_log).resolve())})
-    return config.model_copy(update={"vessels": vessels, "log": log})
+    return config.model_copy(
+        update={"vessels": vessels, "log": log, "zenoh": config.zenoh.resolved(base)}
+    )
 
 
 def load_config(path: str | Path) -> PlannerConfig:

@@ -14,6 +14,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import zenoh
 
@@ -68,12 +69,17 @@ def serve(
     *,
     listen: Sequence[str] | None = None,
     connect: Sequence[str] | None = None,
+    zenoh_config_file: str | Path | None = None,
 ) -> None:
-    """Run the planner daemon until ``stop`` is set (see the module docstring)."""
+    """Run the planner daemon until ``stop`` is set (see the module docstring).
+
+    ``listen``, ``connect`` and ``zenoh_config_file`` replace the config's [zenoh] settings.
+    """
     conf = zenoh_config(
         mode=config.zenoh.mode,
         listen=list(listen) if listen else config.zenoh.listen,
         connect=list(connect) if connect else config.zenoh.connect,
+        config_file=zenoh_config_file or config.zenoh.config_file,
     )
     with zenoh.open(conf) as session:
         ports, transports = open_ports(config, session)

@@ -92,6 +92,21 @@ def test_signing_key_from_a_file(plan_file, tmp_path):
     assert holds_the_file(vessel)
 
 
+def test_a_vessel_that_signs_with_another_key_is_named_as_such(plan_file, tmp_path):
+    key_file = tmp_path / "old.key"
+    key_file.write_bytes(bytes(32))
+    with UdpVessel(ScriptedVessel(), signing_key=KEY) as host:
+        result = invoke(
+            "--to", f"udpout:127.0.0.1:{host.port}", "--plan", plan_file,
+            "--signing-key", key_file, "--timeout", 1.5,
+        )  # fmt: skip
+
+    assert result.exit_code == 1
+    assert result.stderr.count("\n") == 1
+    assert "(system 1 signs with another key: " in result.stderr
+    assert "frames failed our signature check)" in result.stderr
+
+
 def test_no_heartbeat_is_one_line_and_exit_1(plan_file):
     vessel = ScriptedVessel(system_id=2)
     with UdpVessel(vessel) as host:

@@ -23,6 +23,7 @@ from mission_planner.mavlink import (
 from protocol import keys
 from tests.support.hosts import LossyUdpProxy, TcpVessel, UdpVessel, ZenohVessel, zenoh_pair
 from tests.support.missions import mission
+from tests.support.net import wait_for
 from tests.support.vessel import ScriptedVessel
 
 KEY = bytes(range(1, 33))
@@ -155,30 +156,91 @@ def test_a_zenoh_sample_may_carry_several_frames():
 
 
 @pytest.mark.parametrize(
-    ("signing", "accepted"),
-    [(Signing(KEY), True), (Signing(bytes(32)), False), (None, False)],
+    ("signing", "result", "problem"),
+    [
+        (Signing(KEY), None, None),
+        (Signing(bytes(32)), MissionResult.NO_HEARTBEAT, "system 1 signs with another key"),
+        (None, MissionResult.TIMEOUT, "system 1 signs its frames and we have no key"),
+    ],
     ids=["right-key", "wrong-key", "no-key"],
 )
-def test_a_vessel_that_requires_signing_takes_only_the_right_key(signing, accepted):
+def test_a_vessel_that_requires_signing_takes_only_the_right_key(signing, result, problem):
     vessel = ScriptedVessel()
     with (
         UdpVessel(vessel, signing_key=KEY) as host,
         ConnectionTransport(f"udpout:127.0.0.1:{host.port}", signing=signing) as transport,
     ):
-        client = MissionClient(transport.link(1), 1, timeouts=QUICK)
+        client = MissionClient(transport.link(1), 1, heartbeat_timeout_s=1.5, timeouts=QUICK)
 
         outcome = client.upload(mission())
         rejected = host.rejected
+        said = transport.signing_problem(1)
 
-    if accepted:
+    if result is None:
         assert outcome.ok, outcome
         assert holds(vessel, outcome.items)
         assert rejected == 0
+        assert said is None
     else:
-        assert outcome.result is MissionResult.TIMEOUT
-        assert outcome.detail == "no MISSION_REQUEST after 3 MISSION_COUNT"
+        # Its frames fail our check (another key: we never hear it), or ours fail its (no key).
+        assert outcome.result is result, outcome
         assert vessel.missions[0] == []
-        assert rejected > 0
+        assert said.startswith(problem), said
+        assert rejected > 0 or result is MissionResult.NO_HEARTBEAT
+
+
+def forged_position(system_id: int) -> bytes:
+    """An unsigned HEARTBEAT and GLOBAL_POSITION_INT of ``system_id`` (MANUAL, far away)."""
+    mav = mavlink.MAVLink(None, system_id, 1)
+    return b"".join(
+        msg.pack(mav)
+        for msg in (
+            mavlink.MAVLink_heartbeat_message(11, 3, 1, 0, 4, 3),
+            mavlink.MAVLink_global_position_int_message(0, 10**8, 10**8, 0, 0, 0, 0, 0, 0),
+        )
+    )
+
+
+def test_unsigned_frames_of_a_system_that_must_sign_never_reach_its_link():
+    with (
+        UdpVessel(ScriptedVessel(), signing_key=KEY) as host,
+        ConnectionTransport(f"udpout:127.0.0.1:{host.port}", signing=Signing(KEY)) as transport,
+    ):
+        transport.require_signed(1)
+        link = transport.link(1)
+        assert MissionClient(link, 1, timeouts=QUICK).upload(mission()).ok
+        # Forged frames from the vessel's own address (as a spoofed source would be).
+        for _ in range(20):
+            host._sock.sendto(forged_position(1), host._peer)
+        assert wait_for(lambda: transport.frame_counts(1).unsigned_dropped >= 40, timeout_s=5.0)
+        received = [msg for _ in range(40) if (msg := link.recv(0.05)) is not None]
+        counts = transport.frame_counts(1)
+
+    assert received  # its signed telemetry goes on
+    assert all(msg.get_signed() for msg in received)
+    assert counts.unsigned_dropped == 40
+    assert counts.signed == counts.accepted > 0
+
+
+def test_a_udpout_link_takes_frames_only_from_its_peer():
+    with (
+        UdpVessel(ScriptedVessel()) as host,
+        ConnectionTransport(f"udpout:127.0.0.1:{host.port}") as transport,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger,
+    ):
+        link = transport.link(1)
+        assert MissionClient(link, 1, timeouts=QUICK).upload(mission()).ok
+        ours = transport._conn.port.getsockname()
+        for _ in range(20):
+            stranger.sendto(forged_position(1), ours)
+        assert wait_for(lambda: transport.foreign_datagrams >= 20, timeout_s=5.0)
+        positions = []
+        while (msg := link.recv(0.05)) is not None:
+            if msg.get_type() == "GLOBAL_POSITION_INT":
+                positions.append(msg.lat)
+
+    assert transport.foreign_datagrams == 20
+    assert 10**8 not in positions
 
 
 def test_a_client_that_requires_signing_ignores_an_unsigned_vessel():
@@ -193,7 +255,8 @@ def test_a_client_that_requires_signing_ignores_an_unsigned_vessel():
         outcome = client.upload(mission())
 
     assert outcome.result is MissionResult.NO_HEARTBEAT
-    assert transport.bad_frames > 0
+    assert transport.frame_counts(1).unsigned_dropped > 0
+    assert transport.signing_problem(1).startswith("system 1 does not sign its frames")
 
 
 @pytest.mark.timeout(20)
