@@ -38,8 +38,13 @@ def objective_options(planner: Planner) -> dict[str, Any]:
 
 
 def constraint_options(planner: Planner) -> dict[str, Any]:
-    """The constraint keywords (area, separation) from a [planner] table."""
-    return {"area": planner.area, "min_separation": planner.min_separation}
+    """The constraint keywords (area, separation, distance from the targets) from a [planner]
+    table."""
+    return {
+        "area": planner.area,
+        "min_separation": planner.min_separation,
+        "max_distance": planner.max_distance,
+    }
 
 
 def solve(

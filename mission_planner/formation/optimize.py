@@ -107,7 +107,16 @@ class _Problem:
     full_gaussian: bool
     max_range: float | None
     constraints: Constraints
+    box: tuple[np.ndarray, np.ndarray] | None = None  # (lower, upper) corner of every vessel
     evaluations: int = 0
+
+    def bounds(self, n_vessels: int) -> list[tuple[float, float]] | None:
+        """The box as per-coordinate bounds of a flattened formation, or None."""
+        if self.box is None:
+            return None
+        return list(
+            zip(np.tile(self.box[0], n_vessels), np.tile(self.box[1], n_vessels), strict=True)
+        )
 
     def value_and_grad(self, formation: np.ndarray) -> tuple[float, np.ndarray]:
         self.evaluations += 1
@@ -200,6 +209,7 @@ def optimize_formation(
     max_range: float | None = None,
     area: list[list[float]] | np.ndarray | None = None,
     min_separation: float = 0.0,
+    max_distance: float | None = None,
     starts: int = 16,
     hops: int | None = None,
     seed: int = 0,
@@ -233,6 +243,10 @@ def optimize_formation(
         Polygon the vessels must stay in (global method).
     min_separation : float
         Least distance between any two vessels, metres; 0 for none (global method).
+    max_distance : float, optional
+        Without an ``area``: every vessel stays within this many metres (east and north) of the
+        targets' bounding box, so that no estimate or geometry sends a fleet far away. Bounds of
+        the global method's local solves; the paper method's steps are clipped to it.
     starts : int
         Local solves of the global method from diverse starts: the present positions and random
         formations around the targets (or in the area).
@@ -283,6 +297,8 @@ def optimize_formation(
             raise FormationError(f"weights must be {targets.shape[0]} numbers > 0")
     if max_range is not None and not (np.isfinite(max_range) and max_range > 0.0):
         raise FormationError(f"max_range must be finite and > 0, got {max_range!r}")
+    if max_distance is not None and not (np.isfinite(max_distance) and max_distance > 0.0):
+        raise FormationError(f"max_distance must be finite and > 0, got {max_distance!r}")
     if not (isinstance(starts, int) and starts >= 1):
         raise FormationError(f"starts must be an integer >= 1, got {starts!r}")
     if hops is None:
@@ -305,6 +321,9 @@ def optimize_formation(
         full_gaussian=full_gaussian,
         max_range=max_range,
         constraints=constraints,
+        box=None
+        if area is not None or max_distance is None
+        else (targets.min(axis=0) - max_distance, targets.max(axis=0) + max_distance),
     )
     start_objective = problem.value(vessels)
     with single_blas_thread():
@@ -358,6 +377,8 @@ def _optimize_paper(
     exponent = 1  # lambda[0] = 1
     for iteration in range(max_iter):
         candidate = formation + mu**exponent * grad  # step 3, eq. (11)
+        if problem.box is not None:
+            candidate = np.clip(candidate, *problem.box)
         candidate_value, candidate_grad = problem.value_and_grad(candidate)  # step 4
         if not candidate_value > value:  # step 6: stop at the first step that does not improve F
             return formation, iteration, "F stopped increasing", np.array([value])
@@ -434,11 +455,13 @@ def _local_solve(
 ) -> OptimizeResult:
     """Quasi-Newton ascent of F from ``start``: L-BFGS-B; with constraints, SLSQP unless the
     unconstrained ascent already ends feasible (an interior maximum is a constrained one too)."""
+    bounds = problem.bounds(start.shape[0])
     free = minimize(
         problem.negative,
         start.ravel(),
         jac=True,
         method="L-BFGS-B",
+        bounds=bounds,
         options={"maxiter": max_iter, "ftol": 1e-14, "gtol": 1e-9, "maxcor": 20},
     )
     if not scipy_constraints or (
@@ -451,6 +474,7 @@ def _local_solve(
         start.ravel(),
         jac=True,
         method="SLSQP",
+        bounds=bounds,
         constraints=scipy_constraints,
         options={"maxiter": max_iter, "ftol": 1e-12},
     )

@@ -221,3 +221,17 @@ def test_bad_inputs_raise_errors_that_name_them(arguments, match):
     inputs.update(arguments)
     with pytest.raises(FormationError, match=match):
         optimize_formation(**inputs)
+
+
+@pytest.mark.parametrize("method", ["global", "paper"])
+def test_without_an_area_the_slots_stay_within_max_distance_of_the_targets(method):
+    # The optimum is 56.25 m out; a 30 m bound holds the fleet closer, from a start 200 m away.
+    start = np.array([[200.0, 0.0], [210.0, 0.0], [200.0, 10.0]])
+    options = {"method": method, "starts": 4, "max_iter": 2000}
+    result = optimize_formation(
+        start, np.array([[0.0, 0.0]]), 50.0, PAPER, max_distance=30.0, **options
+    )
+    free = optimize_formation(start, np.array([[0.0, 0.0]]), 50.0, PAPER, **options)
+
+    assert np.all(np.abs(result.slots) <= 30.0 + 1e-9)
+    assert np.max(np.abs(free.slots)) > 30.0
