@@ -57,6 +57,7 @@ def main() -> None:
             endpoint,
             starts=8,
             area=AREA,
+            limits={"operator_requests_per_minute": 600},  # the bench asks every second
         )
         with (
             serving(config, Path(scratch) / "serve.log"),
@@ -84,7 +85,7 @@ def main() -> None:
                 count = len(vessels["asv1"].accepted_at)
                 moved = {**TARGETS, "auv3": (5.0, 95.0 if index % 2 == 0 else 25.0)}
                 started = time.monotonic()
-                put(moved, float(index + 1))
+                put(moved, 40.0 * (index + 1))  # 70 m in 40 s: an AUV at 1.75 m/s
                 if not wait_for(lambda c=count: acked(c + 1), timeout_s=30.0, poll_s=0.001):
                     raise SystemExit(f"round {index}: no replan")
                 drift_ms.append(

@@ -338,7 +338,7 @@ def serve_command(
     import zenoh
 
     from mission_planner.service.config import ConfigError
-    from mission_planner.service.serve import configure_logging, serve
+    from mission_planner.service.serve import DaemonError, configure_logging, serve
     from protocol.zenoh_config import ZenohConfigError
 
     try:
@@ -355,6 +355,8 @@ def serve_command(
         serve(config, stop, listen=listen, connect=connect, zenoh_config_file=zenoh_config_file)
     except ZenohConfigError as exc:
         raise fail(f"zenoh: {exc}") from None
+    except DaemonError as exc:
+        raise fail(f"mission-planner serve: {exc}", exc.code) from None
     except (OSError, ValueError, zenoh.ZError) as exc:
         raise fail(f"mission-planner serve: {exc}", 1) from None
 

@@ -18,11 +18,15 @@ from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from protocol.files import MAX_NESTING, nests_deeper
+from protocol.limits import MAX_DEPTH_M, MAX_OFFSET_M, MAX_TARGET_SPEED_M_S
+
 __all__ = [
     "ENCODING",
     "MAX_PAYLOAD_BYTES",
     "SCHEMA_VERSION",
     "DecodeError",
+    "EstimateCounts",
     "FormationPlan",
     "Message",
     "Part",
@@ -37,6 +41,7 @@ __all__ = [
     "TargetEstimate",
     "TargetStatus",
     "TargetTruth",
+    "ThreadStatus",
     "VesselState",
     "VesselStatus",
     "decode",
@@ -49,6 +54,9 @@ MAX_PAYLOAD_BYTES = 64 * 1024
 
 Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=64)]
 Cov2 = tuple[tuple[float, float], tuple[float, float]]
+Offset = Annotated[float, Field(ge=-MAX_OFFSET_M, le=MAX_OFFSET_M)]
+Velocity = Annotated[float, Field(ge=-MAX_TARGET_SPEED_M_S, le=MAX_TARGET_SPEED_M_S)]
+Text = Annotated[str, Field(max_length=1000)]
 
 
 class Part(BaseModel):
@@ -81,12 +89,12 @@ class TargetEstimate(Message):
 
     target: Id
     time: float
-    east: float
-    north: float
-    depth: float = Field(gt=0.0)
+    east: Offset
+    north: Offset
+    depth: float = Field(gt=0.0, le=MAX_DEPTH_M)
     covariance: Cov2
-    ve: float | None = None
-    vn: float | None = None
+    ve: Velocity | None = None
+    vn: Velocity | None = None
     velocity_covariance: Cov2 | None = None
 
     @field_validator("covariance", "velocity_covariance")
@@ -117,10 +125,10 @@ class RangeMeasurement(Message):
     target: Id
     time: float
     sent_time: float
-    vessel_east: float
-    vessel_north: float
-    range_m: float = Field(gt=0.0)
-    std_m: float = Field(gt=0.0)
+    vessel_east: Offset
+    vessel_north: Offset
+    range_m: float = Field(gt=0.0, le=MAX_OFFSET_M)
+    std_m: float = Field(gt=0.0, le=MAX_OFFSET_M)
 
 
 class VesselState(Message):
@@ -181,7 +189,11 @@ class FormationPlan(Message):
 
 
 class ReplanRequest(Message):
-    """Ask the planner to replan now; ``dry_run`` plans without uploading anything."""
+    """Ask the planner to replan now; ``dry_run`` plans without uploading anything.
+
+    Operator requests are rate-limited (the daemon's ``[limits]``); one over the limit is
+    answered with a ReplanError that says so.
+    """
 
     reason: str = Field(default="operator", max_length=200)
     dry_run: bool = False
@@ -190,7 +202,7 @@ class ReplanRequest(Message):
 class ReplanError(Message):
     """The planner's answer when it cannot replan."""
 
-    error: str
+    error: Text
 
 
 class RejectedCounts(Part):
@@ -213,6 +225,7 @@ class VesselStatus(Part):
     distance_to_slot: float | None = None
     mission: str = "none"
     last_error: str | None = None
+    rejected_frames: int = 0
 
 
 class TargetStatus(Part):
@@ -225,8 +238,30 @@ class TargetStatus(Part):
     crlb_rmse: float | None = None
 
 
+class EstimateCounts(Part):
+    """Valid estimates by what became of them: used, ignored as older than the latest of their
+    target (``stale``), or taken as the start of a restarted source (``restarted``)."""
+
+    accepted: int = 0
+    stale: int = 0
+    restarted: int = 0
+
+
+class ThreadStatus(Part):
+    """One of the daemon's threads: alive, and the faults it caught and carried on after."""
+
+    name: str
+    alive: bool
+    errors: int = 0
+    last_error: str | None = None
+
+
 class PlannerStatus(Message):
-    """The planner daemon's state, published and answered on ``{ns}/planner/status``."""
+    """The planner daemon's state, published and answered on ``{ns}/planner/status``.
+
+    ``pid``, ``host`` and ``plan_log`` say which process it is (a second daemon for the same
+    vessels is refused, naming it).
+    """
 
     time: float
     state: str
@@ -234,15 +269,21 @@ class PlannerStatus(Message):
     targets: list[TargetStatus] = Field(default_factory=list)
     plan: FormationPlan | None = None
     rejected: RejectedCounts = Field(default_factory=RejectedCounts)
+    estimates: EstimateCounts = Field(default_factory=EstimateCounts)
+    threads: list[ThreadStatus] = Field(default_factory=list)
     replans: int = 0
     uploads: int = 0
+    pid: int | None = None
+    host: str | None = None
+    plan_log: str | None = None
 
 
 class DecodeError(ValueError):
     """A payload that is not a valid message; ``cause`` is a short name for the kind of fault.
 
-    Causes: ``oversize``, ``not_json``, ``schema`` (missing or other schema version),
-    ``non_finite``, ``not_positive_definite``, ``invalid`` (anything else the model refuses).
+    Causes: ``oversize``, ``too_deep`` (objects or arrays nested more than MAX_NESTING deep),
+    ``not_json``, ``schema`` (missing or other schema version), ``non_finite``,
+    ``not_positive_definite``, ``invalid`` (anything else the model refuses).
     """
 
     def __init__(self, cause: str, detail: str) -> None:
@@ -280,10 +321,15 @@ def decode(kind: type[M], payload: bytes | bytearray | memoryview | str) -> M:
     raw = payload.encode() if isinstance(payload, str) else bytes(payload)
     if len(raw) > MAX_PAYLOAD_BYTES:
         raise DecodeError("oversize", f"{len(raw)} bytes > {MAX_PAYLOAD_BYTES}")
+    # Bounded before parsing: json and the validators recurse once per level.
+    if nests_deeper(raw):
+        raise DecodeError("too_deep", f"nested more than {MAX_NESTING} deep")
     try:
         data = json.loads(raw, parse_constant=_reject_constant)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DecodeError("not_json", str(exc)) from None
+    except RecursionError:  # brackets hidden from nests_deeper by a malformed string
+        raise DecodeError("too_deep", "nested too deep to parse") from None
     if not isinstance(data, dict):
         raise DecodeError("not_json", "payload is not a JSON object")
     if data.get("schema") != SCHEMA_VERSION:

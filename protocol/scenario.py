@@ -33,6 +33,17 @@ from protocol.connections import check_connection
 from protocol.files import MAX_NESTING, InputFileError, check_nesting, read_bytes, read_text
 from protocol.geo import Datum as GeoDatum
 from protocol.keys import DEFAULT_NAMESPACE
+from protocol.limits import (
+    MAX_DEPTH_M,
+    MAX_OFFSET_M,
+    MAX_RADIUS_M,
+    MAX_SEED,
+    MAX_STARTS,
+    MAX_TARGET_SPEED_M_S,
+    MAX_TARGETS,
+    MAX_VESSEL_SPEED_M_S,
+    MAX_WEIGHT,
+)
 from protocol.noise import NoiseModel
 
 __all__ = [
@@ -59,19 +70,6 @@ __all__ = [
 
 SIGNING_KEY_BYTES = 32
 _SIGNING_KEY_FILE_CAP = 4096  # read no more of a "key file" than this, to say how long it is
-
-# Ranges: what is physically meaningful for a fleet of surface vessels and AUVs, with room to
-# spare; a value outside is an error naming the key, so that nothing downstream meets 1e308.
-MAX_OFFSET_M = 100_000.0
-"""Farthest east/north offset from the datum (the ENU plane is a local approximation)."""
-MAX_DEPTH_M = 11_000.0
-MAX_TARGET_SPEED_M_S = 20.0
-MAX_VESSEL_SPEED_M_S = 30.0
-MAX_RADIUS_M = 1000.0
-MAX_SEED = 2**32 - 1
-MAX_STARTS = 256
-MAX_WEIGHT = 1000.0
-MAX_TARGETS = 1000
 
 Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=64)]
 Offset = Annotated[float, Field(ge=-MAX_OFFSET_M, le=MAX_OFFSET_M)]

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import queue
 import socket
@@ -64,6 +65,8 @@ __all__ = [
     "ZenohTransport",
     "open_transport",
 ]
+
+log = logging.getLogger("auvloc.mavlink")
 
 DEFAULT_SOURCE_SYSTEM = 255
 DEFAULT_SOURCE_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER
@@ -186,8 +189,10 @@ class Transport:
         self.source_system = source_system
         self.source_component = source_component
         self.heartbeat_period_s = heartbeat_period_s
+        self.name = "mavlink"  # what it connects to, for logs
         self.bad_frames = 0
         self.foreign_datagrams = 0
+        self.read_faults = 0
         self._checks_signatures = False
         self._require_all_signed = False
         self._require_signed: set[int] = set()
@@ -211,6 +216,11 @@ class Transport:
     @property
     def closed(self) -> bool:
         return self._closed
+
+    @property
+    def reader(self) -> threading.Thread:
+        """The background reading thread (to watch its health)."""
+        return self._reader
 
     def link(self, system_id: int) -> TransportLink:
         """A new Link that receives the messages of system ``system_id``."""
@@ -337,6 +347,11 @@ class Transport:
                 self._read_or_wait(_READ_WAIT_S)
             except OSError:
                 self._stop.wait(_READ_WAIT_S)
+            except Exception:  # a frame pymavlink cannot take: counted, and reading goes on
+                self.read_faults += 1
+                if self.read_faults == 1 or self.read_faults % 1000 == 0:
+                    log.exception("mavlink reader: fault %d; carrying on", self.read_faults)
+                self._stop.wait(_READ_WAIT_S)
 
     def _read_or_wait(self, wait_s: float) -> None:
         """Read for up to ``wait_s`` and dispatch, or, while another thread reads, wait for its
@@ -394,7 +409,7 @@ class ConnectionTransport(Transport):
             source_component=source_component,
             heartbeat_period_s=heartbeat_period_s,
         )
-        self.connection = check_connection(connection)
+        self.connection = self.name = check_connection(connection)
         device, comma, baud_text = connection.partition(",")
         self._conn = mavutil.mavlink_connection(
             device,
@@ -474,6 +489,7 @@ class ZenohTransport(Transport):
             heartbeat_period_s=heartbeat_period_s,
         )
         self.prefix = prefix
+        self.name = f"zenoh:{prefix}"
         self._session = session
         self._owns_session = owns_session
         self._inbox: queue.Queue[bytes] = queue.Queue()

@@ -19,10 +19,8 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from protocol.connections import check_connection
+from protocol.limits import MAX_OFFSET_M, MAX_TARGET_SPEED_M_S, MAX_TARGETS, MAX_VESSEL_SPEED_M_S
 from protocol.scenario import (
-    MAX_OFFSET_M,
-    MAX_TARGET_SPEED_M_S,
-    MAX_VESSEL_SPEED_M_S,
     Datum,
     Id,
     KeyedError,
@@ -42,6 +40,7 @@ from protocol.scenario import (
 __all__ = [
     "ConfigError",
     "Execution",
+    "Limits",
     "LogTable",
     "PlannerConfig",
     "Policy",
@@ -178,12 +177,35 @@ class Execution(Table):
     gps_slack_m: float = Field(default=3.0, ge=0.0, le=100.0)
 
 
-class LogTable(Table):
-    """[log]: the plan log (SQLite) and the daemon's own log lines."""
+class Limits(Table):
+    """[limits]: how much input the daemon takes, and how far it trusts it.
 
-    plan_log: str = "planner.sqlite"
+    ``operator_requests_per_minute``: replans (and pause, hold, resume) an operator may ask
+    for, on average, in bursts of as many; more are refused with the reason and counted
+    (``rate_limited``). Estimates more than ``future_s`` ahead of the clock (the simulator's,
+    when it publishes one, else UNIX time) are refused (``future``); a target's estimates that go
+    back in time by more than ``restart_s`` mean its source restarted (used from then on); a
+    covariance whose largest standard deviation exceeds ``max_std_m`` is refused
+    (``uncertain``).
+    """
+
+    operator_requests_per_minute: int = Field(default=6, ge=1, le=600)
+    future_s: float = Field(default=5.0, gt=0.0, le=3600.0)
+    restart_s: float = Field(default=10.0, gt=0.0, le=_DAY_S)
+    max_std_m: float = Field(default=1000.0, gt=0.0, le=MAX_OFFSET_M)
+
+
+class LogTable(Table):
+    """[log]: the plan log (SQLite) and the daemon's own log lines.
+
+    Dry runs are logged too, the newest ``dry_runs_kept`` of them (older ones are deleted), so
+    that asking for them cannot grow the log without bound.
+    """
+
+    plan_log: str = Field(default="planner.sqlite", min_length=1)
     format: Literal["text", "json"] = "text"
     level: Literal["debug", "info", "warning", "error"] = "info"
+    dry_runs_kept: int = Field(default=100, ge=0, le=100_000)
 
 
 class PlannerConfig(Table):
@@ -195,9 +217,10 @@ class PlannerConfig(Table):
     zenoh: ZenohTable = Field(default_factory=ZenohTable)
     policy: Policy = Field(default_factory=Policy)
     execution: Execution = Field(default_factory=Execution)
+    limits: Limits = Field(default_factory=Limits)
     log: LogTable = Field(default_factory=LogTable)
-    targets: list[TargetEntry] = Field(min_length=1)
-    vessels: list[VesselEntry] = Field(min_length=2)
+    targets: list[TargetEntry] = Field(min_length=1, max_length=MAX_TARGETS)
+    vessels: list[VesselEntry] = Field(min_length=2, max_length=254)
 
     @model_validator(mode="after")
     def _consistent(self) -> PlannerConfig:
@@ -233,9 +256,13 @@ def parse_config(
                 problems.append((f"vessels[{index}].signing_key", str(exc)))
             vessel = vessel.model_copy(update={"signing_key": str(key_path)})
         vessels.append(vessel)
+    plan_log = (base / config.log.plan_log).resolve()
+    if plan_log.exists() and not plan_log.is_file():
+        kind = "a directory" if plan_log.is_dir() else "not a regular file"
+        problems.append(("log.plan_log", f"{plan_log} is {kind}"))
     if problems:
         raise ConfigError(source, problems)
-    log = config.log.model_copy(update={"plan_log": str((base / config.log.plan_log).resolve())})
+    log = config.log.model_copy(update={"plan_log": str(plan_log)})
     return config.model_copy(
         update={"vessels": vessels, "log": log, "zenoh": config.zenoh.resolved(base)}
     )

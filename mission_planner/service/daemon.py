@@ -9,13 +9,19 @@ between the bus and this object.
 Threads: the loop thread (policy and planning), one worker per vessel (blocking MAVLink
 transfers), and whoever calls ``ingest_estimate``, ``status`` or ``request_replan``. Shared state
 is guarded by one lock that is never held while calling a vessel, the plan log's writer, or a
-callback.
+callback. Every thread is named in ``health`` (service/health.py): a fault is counted and the
+thread goes on; a thread that dies is reported to its ``on_death``.
+
+Valid estimates pass the EstimateGate (service/ingest.py: future, uncertain, jump, stale,
+restarted) before the planner uses them; operator requests pass a RateLimiter.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import queue
+import socket
 import threading
 import time
 import uuid
@@ -29,6 +35,8 @@ import numpy as np
 from mission_planner.formation import FormationError, FormationResult
 from mission_planner.plan import formation_plan, solve
 from mission_planner.service.config import PlannerConfig
+from mission_planner.service.health import ThreadHealth
+from mission_planner.service.ingest import EstimateGate, RateLimiter, Verdict
 from mission_planner.service.planlog import PlanLog
 from mission_planner.service.policy import (
     PolicyState,
@@ -44,11 +52,13 @@ from protocol import keys
 from protocol.geo import geodetic2enu
 from protocol.messages import (
     DecodeError,
+    EstimateCounts,
     FormationPlan,
     PlannerStatus,
     RejectedCounts,
     ReplanError,
     ReplanRequest,
+    SimClock,
     TargetEstimate,
     TargetStatus,
     VesselStatus,
@@ -61,6 +71,8 @@ __all__ = ["PlannerDaemon", "RejectionCounter", "VesselWorker"]
 log = logging.getLogger("auvloc.planner")
 
 _REJECT_LOG_INTERVAL_S = 10.0
+_SIM_CLOCK_FRESH_S = 30.0  # a simulator clock heard this recently is the estimates' time base
+_FAULT_PAUSE_S = 1.0  # a vessel worker that met an unexpected fault waits this before retrying
 
 
 class RejectionCounter:
@@ -135,6 +147,7 @@ class VesselWorker:
         auto_start: bool,
         verify_interval_s: float = 0.0,
         on_change: Callable[[], None] = lambda: None,
+        health: ThreadHealth | None = None,
     ) -> None:
         self.port = port
         self._planlog = planlog
@@ -156,9 +169,9 @@ class VesselWorker:
         self.state = "idle"
         self.last_error: str | None = None
         self.uploads = 0
-        self._thread = threading.Thread(
-            target=self._run, name=f"vessel-{port.vessel_id}", daemon=True
-        )
+        self._health = health or ThreadHealth()
+        self._name = f"vessel-{port.vessel_id}"
+        self._thread = self._health.thread(self._name, self._run)
 
     def start(self) -> None:
         """Start the worker thread."""
@@ -225,10 +238,16 @@ class VesselWorker:
     def _run(self) -> None:
         while not self._stopping:
             assignment = self._next()
-            if assignment is not None:
-                self._execute(assignment)
-            elif not self._stopping:
-                self._watch_held()
+            try:
+                if assignment is not None:
+                    self._execute(assignment)
+                elif not self._stopping:
+                    self._watch_held()
+            except Exception as exc:  # not the vessel's doing (a full disk, a bug): go on
+                self._health.fault(self._name, exc)
+                self._set_state("fault", f"{type(exc).__name__}: {exc}")
+                if assignment is not None:
+                    self._pause(_FAULT_PAUSE_S, assignment)
 
     def _execute(self, assignment: _Assignment) -> None:
         backoff = self._backoff_initial_s
@@ -326,6 +345,8 @@ class PlannerDaemon:
         *,
         publish_plan: Callable[[FormationPlan], None] = lambda plan: None,
         clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+        health: ThreadHealth | None = None,
     ) -> None:
         missing = [v.id for v in config.vessels if v.id not in ports]
         if missing:
@@ -343,7 +364,19 @@ class PlannerDaemon:
         self._station_radius_m = {
             v.id: v.loiter_radius + config.execution.gps_slack_m for v in config.vessels
         }
+        self._wall_clock = wall_clock
+        self.health = health or ThreadHealth()
         self.rejected = RejectionCounter(clock)
+        limits = config.limits
+        self._gate = EstimateGate(
+            {t.id: t.max_speed for t in config.targets},
+            future_s=limits.future_s,
+            restart_s=limits.restart_s,
+            max_std_m=limits.max_std_m,
+        )
+        self._counts = {verdict: 0 for verdict in Verdict if not verdict.refused}
+        self._sim_clock: tuple[float, float] | None = None  # (sim time, our clock when heard)
+        self._operator_limit = RateLimiter(limits.operator_requests_per_minute, clock())
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -367,10 +400,11 @@ class PlannerDaemon:
                 auto_start=execution.auto_start,
                 verify_interval_s=execution.verify_interval_s,
                 on_change=self._wake.set,
+                health=self.health,
             )
             for vessel_id, port in ports.items()
         }
-        self._thread = threading.Thread(target=self._loop, name="planner-loop", daemon=True)
+        self._thread = self.health.thread("planner-loop", self._loop)
         self._started_at = clock()
 
     # Input -------------------------------------------------------------------------------------
@@ -396,11 +430,41 @@ class PlannerDaemon:
             return
         received = self._clock()
         with self._lock:
-            previous = self._estimates.get(target)
-            if previous is None or estimate.time >= previous[0].time:
+            verdict = self._gate.judge(estimate, self._reference_time(received))
+            if verdict.used:
                 self._estimates[target] = (estimate, received)
                 self._dirty = True
-        self._wake.set()
+            if not verdict.refused:
+                self._counts[verdict] += 1
+        if verdict.refused:
+            self.rejected.reject(
+                verdict.value,
+                f"{key}: time {estimate.time:g}, at ({estimate.east:g}, {estimate.north:g})",
+            )
+        elif verdict is Verdict.RESTARTED:
+            log.warning(
+                "%s: its time went back to %g: the source restarted; taking its estimates again",
+                target,
+                estimate.time,
+            )
+        if verdict.used:
+            self._wake.set()
+
+    def ingest_clock(self, payload: bytes) -> None:
+        """Take one SimClock payload: the simulator's time is then the estimates' time base."""
+        try:
+            clock = decode(SimClock, payload)
+        except DecodeError as exc:
+            self.rejected.reject(exc.cause, f"sim clock: {exc.detail}")
+            return
+        with self._lock:
+            self._sim_clock = (clock.time, self._clock())
+
+    def _reference_time(self, now: float) -> float:
+        """Now in the estimates' time base: the simulator's latest clock, else UNIX time."""
+        if self._sim_clock is not None and now - self._sim_clock[1] <= _SIM_CLOCK_FRESH_S:
+            return self._sim_clock[0]
+        return self._wall_clock()
 
     # Lifecycle ---------------------------------------------------------------------------------
 
@@ -420,6 +484,7 @@ class PlannerDaemon:
 
     def stop(self, timeout_s: float = 30.0) -> None:
         """Stop planning, let every transfer in flight finish and be logged, then return."""
+        self.health.stopping()
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout_s)
@@ -442,6 +507,16 @@ class PlannerDaemon:
         """Ask the loop to replan now; the new plan, or why there is none."""
         if self._stop.is_set():
             return ReplanError(error="the planner is shutting down")
+        with self._lock:
+            allowed = self._operator_limit.allow(self._clock())
+            wait_s = self._operator_limit.wait_s()
+        if not allowed:
+            limit = self.config.limits.operator_requests_per_minute
+            self.rejected.reject("rate_limited", f"replan ({request.reason})")
+            return ReplanError(
+                error=f"rate limited: at most {limit} operator requests a minute; "
+                f"the next in {wait_s:.0f} s"
+            )
         pending = _Replan(request)
         self._requests.put(pending)
         self._wake.set()
@@ -457,6 +532,7 @@ class PlannerDaemon:
         with self._lock:
             plan = self._plan
             estimates = dict(self._estimates)
+            counts = dict(self._counts)
             state = "planning" if plan is not None else "waiting"
         slots = {} if plan is None else {slot.vessel: slot for slot in plan.slots}
         bounds = {} if plan is None else {target.id: target.crlb_rmse for target in plan.targets}
@@ -486,6 +562,7 @@ class PlannerDaemon:
                         self._station_radius_m[vessel_id],
                     ),
                     last_error=worker.last_error,
+                    rejected_frames=snapshot.rejected_frames,
                 )
             )
         targets = []
@@ -507,8 +584,17 @@ class PlannerDaemon:
             targets=targets,
             plan=plan,
             rejected=self.rejected.counts(),
+            estimates=EstimateCounts(
+                accepted=counts[Verdict.ACCEPTED],
+                stale=counts[Verdict.STALE],
+                restarted=counts[Verdict.RESTARTED],
+            ),
+            threads=self.health.statuses(),
             replans=self._replans,
             uploads=sum(worker.uploads for worker in self._workers.values()),
+            pid=os.getpid(),
+            host=socket.gethostname(),
+            plan_log=str(self._planlog.path),
         )
 
     @staticmethod
@@ -551,10 +637,8 @@ class PlannerDaemon:
             self._wake.clear()
             if self._stop.is_set():
                 break
-            try:
+            with self.health.guard("planner-loop"):
                 self.step()
-            except Exception:
-                log.exception("planner step failed; carrying on")
 
     def _enu(self, snapshot: VesselSnapshot) -> tuple[float | None, float | None]:
         if snapshot.lat is None or snapshot.lon is None:
@@ -741,7 +825,9 @@ class PlannerDaemon:
             "vessels": {vessel_id: list(p) for vessel_id, p in zip(online, present, strict=True)},
             "dry_run": dry_run,
         }
-        self._planlog.record_plan(plan, inputs, executed=not dry_run)
+        self._planlog.record_plan(
+            plan, inputs, executed=not dry_run, dry_runs_kept=self.config.log.dry_runs_kept
+        )
         log.info(
             "plan %s (%s): F %.4f -> %.4f, %d vessels%s",
             plan.plan_id,

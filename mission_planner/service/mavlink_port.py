@@ -45,13 +45,24 @@ _LINK_STATES = {
 
 
 class MavlinkVesselPort:
-    """One vessel (a VesselPort) over a MissionClient; ``arm`` arms it before a start."""
+    """One vessel (a VesselPort) over a MissionClient; ``arm`` arms it before a start.
+
+    With its ``transport``, the snapshot counts the frames dropped for their signature, and a
+    failure says when signing is why (the vessel signs with another key, or not at all).
+    """
 
     def __init__(
-        self, vessel_id: str, client: MissionClient, *, arm: bool = True, poll_s: float = 0.02
+        self,
+        vessel_id: str,
+        client: MissionClient,
+        *,
+        arm: bool = True,
+        poll_s: float = 0.02,
+        transport: Transport | None = None,
     ) -> None:
         self.vessel_id = vessel_id
         self._client = client
+        self._transport = transport
         self._arm = arm
         self._poll_s = poll_s
         self._turn = threading.Condition()
@@ -82,6 +93,9 @@ class MavlinkVesselPort:
             armed=state.armed,
             mission_current=current,
             mission_count=_slot_items(state.mission_total, ardupilot=state.is_ardupilot),
+            rejected_frames=0
+            if self._transport is None
+            else self._transport.frame_counts(self._client.target_system).rejected,
         )
 
     def upload_mission(self, items: list[MissionItem], *, timeout_s: float) -> None:
@@ -107,10 +121,18 @@ class MavlinkVesselPort:
         self._closed.set()
         self._pump.join(2.0 + self._poll_s)
 
-    @staticmethod
-    def _check(outcome: Outcome) -> Outcome:
+    @property
+    def pump(self) -> threading.Thread:
+        """The telemetry pump thread (to watch its health)."""
+        return self._pump
+
+    def _check(self, outcome: Outcome) -> Outcome:
         if not outcome.ok:
-            raise VesselError(outcome.result.value, outcome.detail)
+            problem = None
+            if self._transport is not None:
+                problem = self._transport.signing_problem(self._client.target_system)
+            detail = outcome.detail if problem is None else f"{outcome.detail} ({problem})"
+            raise VesselError(outcome.result.value, detail)
         return outcome
 
     @contextlib.contextmanager
@@ -197,13 +219,17 @@ def open_ports(
                     transport = open_transport(connection, signing=_signing(entry))
                     transports[connection] = transport
                     keys_by_connection[connection] = entry.signing_key
+            if entry.require_signed:
+                transport.require_signed(entry.sysid)
             client = MissionClient(
                 transport.link(entry.sysid),
                 entry.sysid,
                 entry.compid,
                 heartbeat_timeout_s=config.execution.heartbeat_timeout_s,
             )
-            ports[entry.id] = MavlinkVesselPort(entry.id, client, arm=config.execution.arm)
+            ports[entry.id] = MavlinkVesselPort(
+                entry.id, client, arm=config.execution.arm, transport=transport
+            )
     except Exception:
         for port in ports.values():
             port.close()

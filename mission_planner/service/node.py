@@ -2,12 +2,17 @@
 
 - Estimates: a subscriber on ``{ns}/targets/*/estimate`` whose callback only copies the payload into
   a bounded queue (zenoh's rule: nothing blocks, nothing calls zenoh inside a callback); one ingest
-  thread hands them to the daemon. A full queue counts as rejected input (cause ``overload``).
+  thread hands them to the daemon. A full queue counts as rejected input (cause ``overload``). The
+  simulator's clock (``{ns}/sim/clock``) goes through the same queue, in order with the estimates:
+  the daemon refuses estimates too far ahead of it.
 - Queryables ``{ns}/planner/status`` and ``{ns}/planner/replan``: their callbacks queue the Query;
   one thread answers status, another replans (which may take a while), each on the queryable's
   concrete key, each Query released as soon as it is answered.
 - Publications: every new FormationPlan on ``{ns}/planner/plan``, PlannerStatus on
   ``{ns}/planner/status`` once per ``status_period_s``; a liveliness token ``{ns}/alive/planner/{name}``.
+
+Every thread is one of the daemon's ``health`` threads: a payload or query it cannot handle is
+counted and logged, and the thread goes on with the next.
 """
 
 from __future__ import annotations
@@ -60,6 +65,7 @@ class PlannerNode:
         self._status_period_s = status_period_s
         self._stop = threading.Event()
         self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=inbox_capacity)
+        self._clock_key = keys.sim_clock(namespace)
         self._status_queries: queue.Queue[zenoh.Query] = queue.Queue()
         self._replan_queries: queue.Queue[zenoh.Query] = queue.Queue()
         self._encoding = zenoh.Encoding(ENCODING)
@@ -68,6 +74,7 @@ class PlannerNode:
         self._subscriber = session.declare_subscriber(
             keys.target_estimates_all(namespace), self._on_estimate
         )
+        self._clock_subscriber = session.declare_subscriber(self._clock_key, self._on_estimate)
         self._status_queryable = session.declare_queryable(
             keys.planner_status(namespace), self._status_queries.put_nowait
         )
@@ -75,10 +82,12 @@ class PlannerNode:
             keys.planner_replan(namespace), self._replan_queries.put_nowait
         )
         self._token = session.liveliness().declare_token(keys.alive(namespace, "planner", name))
+        health = daemon.health
+        self._health = health
         self._threads = [
-            threading.Thread(target=self._ingest, name="planner-ingest", daemon=True),
-            threading.Thread(target=self._serve_status, name="planner-status", daemon=True),
-            threading.Thread(target=self._serve_replans, name="planner-replan", daemon=True),
+            health.thread("planner-ingest", self._ingest),
+            health.thread("planner-status", self._serve_status),
+            health.thread("planner-replan", self._serve_replans),
         ]
         for thread in self._threads:
             thread.start()
@@ -103,6 +112,7 @@ class PlannerNode:
         for entity in (
             self._token,
             self._subscriber,
+            self._clock_subscriber,
             self._status_queryable,
             self._replan_queryable,
             self._plan_publisher,
@@ -130,7 +140,11 @@ class PlannerNode:
                 key, payload = self._inbox.get(timeout=_POLL_S)
             except queue.Empty:
                 continue
-            self._daemon.ingest_estimate(key, payload)
+            with self._health.guard("planner-ingest"):
+                if key == self._clock_key:
+                    self._daemon.ingest_clock(payload)
+                else:
+                    self._daemon.ingest_estimate(key, payload)
 
     @contextmanager
     def _next_query(
@@ -149,27 +163,40 @@ class PlannerNode:
         next_publication = time.monotonic()
         while not self._stop.is_set():
             wait_s = min(_POLL_S, max(next_publication - time.monotonic(), 0.0))
-            with self._next_query(self._status_queries, wait_s) as query:
+            with (
+                self._health.guard("planner-status"),
+                self._next_query(self._status_queries, wait_s) as query,
+            ):
                 if query is not None:
                     query.reply(key, encode(self._daemon.status()), encoding=self._encoding)
             if time.monotonic() >= next_publication:
-                self._status_publisher.put(encode(self._daemon.status()), encoding=self._encoding)
                 next_publication = time.monotonic() + self._status_period_s
+                with self._health.guard("planner-status"):
+                    self._status_publisher.put(
+                        encode(self._daemon.status()), encoding=self._encoding
+                    )
 
     def _serve_replans(self) -> None:
-        key = keys.planner_replan(self._namespace)
         while not self._stop.is_set():
-            with self._next_query(self._replan_queries, _POLL_S) as query:
-                if query is None:
-                    continue
-                try:
-                    raw = b"" if query.payload is None else query.payload.to_bytes()
-                    request = decode(ReplanRequest, raw) if raw else ReplanRequest()
-                except DecodeError as exc:
-                    query.reply_err(encode(ReplanError(error=f"bad replan request: {exc}")))
-                    continue
-                answer = self._daemon.request_replan(request, timeout_s=REPLAN_TIMEOUT_S)
-                if isinstance(answer, ReplanError):
-                    query.reply_err(encode(answer), encoding=self._encoding)
-                else:
-                    query.reply(key, encode(answer), encoding=self._encoding)
+            with (
+                self._health.guard("planner-replan"),
+                self._next_query(self._replan_queries, _POLL_S) as query,
+            ):
+                if query is not None:
+                    self._answer_replan(query)
+
+    def _answer_replan(self, query: zenoh.Query) -> None:
+        try:
+            raw = b"" if query.payload is None else query.payload.to_bytes()
+            request = decode(ReplanRequest, raw) if raw else ReplanRequest()
+        except DecodeError as exc:
+            self._daemon.rejected.reject(exc.cause, f"replan request: {exc.detail}")
+            query.reply_err(encode(ReplanError(error=f"bad replan request: {exc}"[:1000])))
+            return
+        answer = self._daemon.request_replan(request, timeout_s=REPLAN_TIMEOUT_S)
+        if isinstance(answer, ReplanError):
+            query.reply_err(encode(answer), encoding=self._encoding)
+        else:
+            query.reply(
+                keys.planner_replan(self._namespace), encode(answer), encoding=self._encoding
+            )

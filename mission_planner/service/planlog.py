@@ -3,21 +3,45 @@
 The standard library's sqlite3 in WAL mode, so that `status` readers never block the daemon and a
 crash loses at most the transaction in flight. One connection per log, guarded by a lock: the
 daemon's threads share it. Upload attempts are written when they start and again when they end, so
-that after a crash an attempt without an end is visible as such.
+that after a crash an attempt without an end is visible as such. Dry runs are kept too, the newest
+``dry_runs_kept`` of them.
+
+One daemon per plan log: the log is locked (``fcntl.flock`` on ``PATH.lock``, released by the
+kernel however the process ends) and the lock file names the process that holds it, so that a
+second daemon says who has it. A path that is not a regular file, or a file that is not an SQLite
+database (corrupt, or something else), is refused with PlanLogError.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
+import socket
 import sqlite3
+import sys
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
-from protocol.messages import FormationPlan, decode, encode
+from protocol.messages import DecodeError, FormationPlan, decode, encode
 
-__all__ = ["PlanLog", "UploadRecord"]
+__all__ = ["PlanLog", "PlanLogError", "UploadRecord"]
+
+BAD_INPUT = 2
+CANNOT_USE = 1
+
+
+class PlanLogError(RuntimeError):
+    """A plan log that cannot be used, in one line; ``code`` 2 when the file is not a plan log
+    (bad input), 1 when it cannot be opened or another process holds it."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
+
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS plans (
@@ -62,23 +86,50 @@ class PlanLog:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.exists() and not self.path.is_file():
+            raise PlanLogError(f"plan log {self.path} is not a regular file", BAD_INPUT)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._holder = _hold(Path(f"{self.path}.lock"))
+        except OSError as exc:
+            raise PlanLogError(
+                f"cannot open plan log {self.path}: {exc.strerror}", CANNOT_USE
+            ) from None
         self._lock = threading.Lock()
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=NORMAL")
-        self._db.executescript(_SCHEMA)
+        try:
+            self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.executescript(_SCHEMA)
+            (verdict,) = self._db.execute("PRAGMA quick_check").fetchone()
+            if verdict != "ok":
+                raise sqlite3.DatabaseError(verdict)
+        except sqlite3.OperationalError as exc:
+            self._holder.close()
+            raise PlanLogError(f"cannot open plan log {self.path}: {exc}", CANNOT_USE) from None
+        except sqlite3.DatabaseError as exc:
+            self._holder.close()
+            raise PlanLogError(
+                f"plan log {self.path} is not a usable SQLite plan log: {exc}", BAD_INPUT
+            ) from None
 
     def close(self) -> None:
-        """Close the database (idempotent)."""
+        """Close the database and let the log go (idempotent)."""
         with self._lock:
             self._db.close()
+            self._holder.close()
 
     def record_plan(
-        self, plan: FormationPlan, inputs: dict[str, object], *, executed: bool = True
+        self,
+        plan: FormationPlan,
+        inputs: dict[str, object],
+        *,
+        executed: bool = True,
+        dry_runs_kept: int = 100,
     ) -> None:
         """Log a plan with the inputs it was computed from (estimates, vessel positions);
-        ``executed`` is False for a dry run, which a restart does not resume."""
+        ``executed`` is False for a dry run, which a restart does not resume, and of which only
+        the newest ``dry_runs_kept`` stay."""
         with self._lock, self._db:
             self._db.execute(
                 "INSERT INTO plans (plan_id, created_at, reason, objective, executed, inputs, plan) "
@@ -93,6 +144,12 @@ class PlanLog:
                     encode(plan).decode(),
                 ),
             )
+            if not executed:
+                self._db.execute(
+                    "DELETE FROM plans WHERE executed = 0 AND rowid NOT IN "
+                    "(SELECT rowid FROM plans WHERE executed = 0 ORDER BY rowid DESC LIMIT ?)",
+                    (dry_runs_kept,),
+                )
 
     def start_upload(self, plan_id: str, vessel: str, attempt: int) -> int:
         """Log that an upload attempt begins; returns its id for :meth:`end_upload`."""
@@ -112,12 +169,20 @@ class PlanLog:
             )
 
     def last_plan(self) -> FormationPlan | None:
-        """The most recent executed plan (not a dry run), or None."""
+        """The most recent executed plan (not a dry run), or None; PlanLogError if it does not
+        decode (a log written by something else, or edited)."""
         with self._lock:
             row = self._db.execute(
                 "SELECT plan FROM plans WHERE executed = 1 ORDER BY created_at DESC, rowid DESC LIMIT 1"
             ).fetchone()
-        return None if row is None else decode(FormationPlan, row[0])
+        if row is None:
+            return None
+        try:
+            return decode(FormationPlan, row[0])
+        except DecodeError as exc:
+            raise PlanLogError(
+                f"plan log {self.path}: its last plan is unreadable: {exc}", BAD_INPUT
+            ) from None
 
     def plans(self) -> list[FormationPlan]:
         """Every plan, oldest first."""
@@ -138,3 +203,27 @@ class PlanLog:
         with self._lock:
             rows = self._db.execute(query + " ORDER BY upload_id", parameters).fetchall()
         return [UploadRecord(*row) for row in rows]
+
+
+def _hold(lock_path: Path) -> IO[str]:
+    """The lock file, locked and naming this process; PlanLogError naming the holder if taken."""
+    handle = lock_path.open("a+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        plan_log = str(lock_path)[: -len(".lock")]
+        raise PlanLogError(
+            f"plan log {plan_log} is held by {holder}: one daemon per plan log", CANNOT_USE
+        ) from None
+    handle.seek(0)
+    handle.truncate()
+    command = " ".join(os.path.basename(arg) if i == 0 else arg for i, arg in enumerate(sys.argv))
+    handle.write(
+        f"process {os.getpid()} on {socket.gethostname()} ({command[:200]}), "
+        f"since {time.strftime('%Y-%m-%d %H:%M:%S')}\n"
+    )
+    handle.flush()
+    return handle

@@ -1,13 +1,15 @@
 """`mission-planner serve`: the daemon's process, from a config to a running node and back.
 
-Opens the zenoh session (the config's [zenoh] table, endpoints from the command line replacing
-its own), a MAVLink port per vessel, the plan log, the daemon and its node; runs until ``stop`` is
-set (SIGTERM, SIGINT); then stops planning, lets every transfer in flight finish and be logged,
-and closes everything in the reverse order.
+Takes the plan log (one daemon per log), opens the zenoh session (the config's [zenoh] table,
+endpoints from the command line replacing its own), makes sure no other daemon in the namespace
+commands the same vessels, opens a MAVLink port per vessel, the daemon and its node; runs until
+``stop`` is set (SIGTERM, SIGINT) or one of its threads dies; then stops planning, lets every
+transfer in flight finish and be logged, and closes everything in the reverse order.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import sys
@@ -18,17 +20,18 @@ from pathlib import Path
 
 import zenoh
 
-from mission_planner.mavlink import Transport
 from mission_planner.service.config import PlannerConfig
 from mission_planner.service.daemon import PlannerDaemon
+from mission_planner.service.health import ThreadHealth
 from mission_planner.service.mavlink_port import open_ports
-from mission_planner.service.mavlink_targets import MavlinkTarget, open_target_sources
+from mission_planner.service.mavlink_targets import open_target_sources
 from mission_planner.service.node import PlannerNode
-from mission_planner.service.planlog import PlanLog
-from protocol.messages import FormationPlan
+from mission_planner.service.planlog import PlanLog, PlanLogError
+from protocol import keys
+from protocol.messages import DecodeError, FormationPlan, PlannerStatus, decode
 from protocol.zenoh_config import zenoh_config
 
-__all__ = ["JsonLinesFormatter", "configure_logging", "serve"]
+__all__ = ["DaemonError", "JsonLinesFormatter", "configure_logging", "serve"]
 
 log = logging.getLogger("auvloc.planner")
 
@@ -63,6 +66,34 @@ def configure_logging(format_name: str, level: str) -> None:
     root.propagate = False
 
 
+class DaemonError(RuntimeError):
+    """Why the daemon did not start, or stopped on its own, in one line; ``code`` the exit code
+    (1: the job failed, 2: bad input)."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def _another_daemon(session: zenoh.Session, config: PlannerConfig) -> str | None:
+    """Who else commands any of our vessels in our namespace (their status says), or None."""
+    ours = {vessel.id for vessel in config.vessels}
+    for reply in session.get(keys.planner_status(config.zenoh.namespace), timeout=1.0):
+        if reply.ok is None:
+            continue
+        try:
+            status = decode(PlannerStatus, reply.ok.payload.to_bytes())
+        except DecodeError:
+            continue
+        shared = sorted(ours & {vessel.vessel for vessel in status.vessels})
+        if shared:
+            return (
+                f"vessels {', '.join(shared)} are commanded by another planner daemon: process "
+                f"{status.pid} on {status.host} (plan log {status.plan_log})"
+            )
+    return None
+
+
 def serve(
     config: PlannerConfig,
     stop: threading.Event,
@@ -74,6 +105,9 @@ def serve(
     """Run the planner daemon until ``stop`` is set (see the module docstring).
 
     ``listen``, ``connect`` and ``zenoh_config_file`` replace the config's [zenoh] settings.
+    Raises ZenohConfigError for a bad zenoh config, and DaemonError when the plan log is held or
+    unusable, another daemon commands the same vessels, or a thread of the daemon died (after a
+    clean stop of the rest).
     """
     conf = zenoh_config(
         mode=config.zenoh.mode,
@@ -81,47 +115,76 @@ def serve(
         connect=list(connect) if connect else config.zenoh.connect,
         config_file=zenoh_config_file or config.zenoh.config_file,
     )
-    with zenoh.open(conf) as session:
-        ports, transports = open_ports(config, session)
+    deaths: list[str] = []
+
+    def on_death(name: str, why: str) -> None:
+        deaths.append(f"thread {name} died: {why}")
+        stop.set()
+
+    health = ThreadHealth(on_death)
+    previous_hook = threading.excepthook
+
+    def unhandled(args: threading.ExceptHookArgs) -> None:
+        previous_hook(args)
+        name = args.thread.name if args.thread is not None else "?"
+        on_death(name, f"{args.exc_type.__name__}: {args.exc_value}")
+
+    try:
         planlog = PlanLog(config.log.plan_log)
+    except PlanLogError as exc:
+        raise DaemonError(str(exc), exc.code) from None
+    threading.excepthook = unhandled
+    with contextlib.ExitStack() as stack:
+        stack.callback(setattr, threading, "excepthook", previous_hook)
+        stack.callback(planlog.close)
+        session = stack.enter_context(zenoh.open(conf))
+        other = _another_daemon(session, config)
+        if other is not None:
+            raise DaemonError(other)
+        ports, transports = open_ports(config, session)
+        for transport in transports.values():
+            stack.callback(transport.close)
+            health.watch(f"mavlink-reader {transport.name}", transport.reader)
+        for vessel_id, port in ports.items():
+            stack.callback(port.close)
+            health.watch(f"mavlink-{vessel_id}", port.pump)
         nodes: list[PlannerNode] = []
 
         def publish(plan: FormationPlan) -> None:
             for node in nodes:
                 node.publish_plan(plan)
 
-        daemon = PlannerDaemon(config, ports, planlog, publish_plan=publish)
-        targets: list[MavlinkTarget] = []
-        target_transports: list[Transport] = []
-        try:
-            targets, target_transports = open_target_sources(
-                config,
-                session,
-                daemon.ingest_estimate,
-                daemon.rejected.reject,
-                shared=transports,
-            )
-            with PlannerNode(session, daemon, namespace=config.zenoh.namespace) as node:
-                nodes.append(node)
+        daemon = PlannerDaemon(config, ports, planlog, publish_plan=publish, health=health)
+        targets, target_transports = open_target_sources(
+            config,
+            session,
+            daemon.ingest_estimate,
+            daemon.rejected.reject,
+            shared=transports,
+        )
+        for target_transport in target_transports:
+            stack.callback(target_transport.close)
+        for target in targets:
+            stack.callback(target.close)
+        with PlannerNode(session, daemon, namespace=config.zenoh.namespace) as node:
+            nodes.append(node)
+            try:
                 daemon.start()
-                log.info(
-                    "planner up: %d vessels, %d targets, namespace %s, plan log %s",
-                    len(config.vessels),
-                    len(config.targets),
-                    config.zenoh.namespace,
-                    config.log.plan_log,
-                )
-                while not stop.wait(0.5):
-                    pass
-                log.info("shutting down: finishing the transfers in flight")
-                started = time.monotonic()
-                daemon.stop(config.execution.upload_timeout_s * 2.0)
-                log.info("stopped in %.1f s", time.monotonic() - started)
-        finally:
-            for target in targets:
-                target.close()
-            for port in ports.values():
-                port.close()
-            for transport in [*target_transports, *transports.values()]:
-                transport.close()
-            planlog.close()
+            except PlanLogError as exc:
+                raise DaemonError(str(exc), exc.code) from None
+            log.info(
+                "planner up: %d vessels, %d targets, namespace %s, plan log %s",
+                len(config.vessels),
+                len(config.targets),
+                config.zenoh.namespace,
+                config.log.plan_log,
+            )
+            while not stop.wait(0.5):
+                for name in health.dead():
+                    on_death(name, "it is no longer running")
+            log.info("shutting down: finishing the transfers in flight")
+            started = time.monotonic()
+            daemon.stop(config.execution.upload_timeout_s * 2.0)
+            log.info("stopped in %.1f s", time.monotonic() - started)
+    if deaths:
+        raise DaemonError(f"{deaths[0]}; the daemon stopped")

@@ -31,7 +31,8 @@ class VesselSnapshot:
 
     ``mission_current`` indexes the slot items (0: going to the slot, 1: holding it), any home
     placeholder not counted; ``mission_count`` is how many such items the vessel says it holds
-    (MISSION_CURRENT's total; 0: no mission; None: not reported).
+    (MISSION_CURRENT's total; 0: no mission; None: not reported). ``rejected_frames``: frames
+    that claimed to be the vessel's and were dropped for their signature.
     """
 
     vessel: str
@@ -42,6 +43,7 @@ class VesselSnapshot:
     armed: bool = False
     mission_current: int | None = None
     mission_count: int | None = None
+    rejected_frames: int = 0
 
 
 class VesselError(RuntimeError):

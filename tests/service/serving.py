@@ -54,6 +54,7 @@ def write_config(
     policy: dict[str, float] | None = None,
     starts: int = 4,
     area: list[list[float]] | None = None,
+    limits: dict[str, float] | None = None,
 ) -> Path:
     """A planner config for the scripted vessels on ``ports``, listening on ``endpoint``."""
     vessels = "\n".join(
@@ -64,6 +65,7 @@ def write_config(
     policy_lines = "\n".join(
         f"{key} = {value!r}" for key, value in {**POLICY, **(policy or {})}.items()
     )
+    limits_lines = "\n".join(f"{key} = {value!r}" for key, value in (limits or {}).items())
     path.write_text(
         f"""
 [datum]
@@ -79,6 +81,9 @@ listen = ["{endpoint}"]
 
 [policy]
 {policy_lines}
+
+[limits]
+{limits_lines}
 
 [execution]
 upload_timeout_s = 5.0

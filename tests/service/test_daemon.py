@@ -108,8 +108,8 @@ def test_drift_triggers_a_replan_and_small_noise_does_not(running):
         daemon.step()
     assert current_plan(daemon).plan_id == first.plan_id
     assert daemon.status().replans == 1
-    moved = {**TARGETS, "auv3": (5.0, 85.0)}
-    publish_all(daemon, moved, time_s=40.0)
+    moved = {**TARGETS, "auv3": (5.0, 85.0)}  # 60 m north in 31 s: an AUV at 1.9 m/s
+    publish_all(daemon, moved, time_s=60.0)
     assert wait_for(lambda: current_plan(daemon).plan_id != first.plan_id)
     second = current_plan(daemon)
     assert second.reason.startswith("drift")
@@ -120,10 +120,10 @@ def test_min_interval_holds_back_a_second_drift_replan(running):
     daemon, _, _ = running(make_config(policy={"min_interval_s": 100.0}))
     publish_all(daemon)
     assert wait_for(lambda: current_plan(daemon) is not None)
-    publish_all(daemon, {**TARGETS, "auv3": (5.0, 85.0)}, time_s=10.0)
+    publish_all(daemon, {**TARGETS, "auv3": (5.0, 85.0)}, time_s=40.0)  # 1.5 m/s
     assert wait_for(lambda: current_plan(daemon).reason.startswith("drift"))
     drifted = current_plan(daemon).plan_id
-    publish_all(daemon, {**TARGETS, "auv3": (5.0, 85.0), "auv1": (-90.0, -20.0)}, time_s=20.0)
+    publish_all(daemon, {**TARGETS, "auv3": (5.0, 85.0), "auv1": (-90.0, -20.0)}, time_s=80.0)
     for _ in range(5):
         daemon.step()
     assert current_plan(daemon).plan_id == drifted

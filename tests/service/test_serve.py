@@ -96,7 +96,7 @@ def test_serve_plans_uploads_starts_replans_and_resumes_after_a_restart(tmp_path
         assert publish_until(
             session,
             {**TARGETS, "auv3": (5.0, 95.0)},
-            2.0,
+            41.0,  # 70 m north in 40 s: an AUV at 1.75 m/s
             lambda: all(v.uploads_accepted == 3 for v in vessels.values()),
         )
         process.send_signal(signal.SIGTERM)
