@@ -11,10 +11,12 @@ import shutil
 import subprocess
 import sys
 import time
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import tomli_w
 import zenoh
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from typer.testing import CliRunner
@@ -53,8 +55,11 @@ def deployment(tmp_path_factory):
     if shutil.which("openssl") is None:
         pytest.skip("make-secrets.sh needs openssl")
     work = tmp_path_factory.mktemp("secure")
-    for name in ("router.json5", "planner.toml", "scenario.toml", "make-secrets.sh"):
+    for name in ("router.json5", "scenario.toml", "make-secrets.sh"):
         shutil.copy(SECURE / name, work / name)
+    planner = tomllib.loads((SECURE / "planner.toml").read_text())
+    planner["log"]["plan_log"] = "planner.sqlite"  # here, not in the compose file's volume
+    (work / "planner.toml").write_text(tomli_w.dumps(planner))
     subprocess.run(
         ["sh", str(work / "make-secrets.sh"), str(work / "secrets"), "localhost", "127.0.0.1"],
         check=True,

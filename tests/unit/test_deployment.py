@@ -1,5 +1,6 @@
 """docker-compose.yml and the Dockerfile, checked by reading them (no Docker engine here)."""
 
+import json
 import tomllib
 from importlib.metadata import version
 from pathlib import Path
@@ -9,8 +10,9 @@ import yaml
 from typer.testing import CliRunner
 
 from mission_planner.cli import app as planner_app
-from mission_planner.service.config import load_config
-from protocol.scenario import load_scenario
+from mission_planner.service.config import load_config, parse_config
+from protocol.scenario import load_scenario, parse_scenario, read_toml
+from protocol.zenoh_config import session_endpoints, zenoh_config
 from sim.cli import app as sim_app
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -75,3 +77,85 @@ def test_dockerfile_installs_the_project_on_python_3_11():
     for package in ("protocol", "mission_planner", "sim"):
         assert f"COPY {package} ./{package}" in dockerfile
     assert "pip install --no-cache-dir ." in dockerfile
+
+
+SECURE = yaml.safe_load((ROOT / "docker-compose.secure.yml").read_text())
+SECURE_DIR = ROOT / "configs" / "secure"
+
+
+def secure_mounts(service):
+    result = {}
+    for volume in SECURE["services"][service].get("volumes", []):
+        source, target, *_ = volume.split(":")
+        if source.startswith((".", "/")):
+            result[target] = ROOT / source
+    return result
+
+
+def in_container(service, path):
+    """The host file behind a container path of a bind-mounted directory."""
+    for target, source in secure_mounts(service).items():
+        if path.startswith(target + "/"):
+            return source / path[len(target) + 1 :]
+    raise AssertionError(f"{service}: {path} is not mounted")
+
+
+def test_the_secure_router_is_zenohd_on_tls_with_its_files_under_its_working_dir():
+    router = SECURE["services"]["zenohd"]
+    assert router["image"] == COMPOSE["services"]["zenohd"]["image"]
+    assert router["command"][0] == "-c"
+    config_path = in_container("zenohd", router["command"][1])
+    assert config_path == SECURE_DIR / "router.json5"
+    assert in_container("zenohd", router["working_dir"] + "/x").parent == SECURE_DIR
+    conf = zenoh_config(config_file=config_path)
+    assert session_endpoints(conf) == ("router", ["tls/0.0.0.0:7447"], [])
+    assert router["ports"] == ["7447:7447"]
+    script = (SECURE_DIR / "make-secrets.sh").read_text()
+    text = config_path.read_text()
+    for name in ("router-key.pem", "router.pem", "users.txt"):
+        assert f'"secrets/{name}"' in text
+        assert f'"$dir/{name}"' in script
+    assert json.loads(conf.get_json("access_control/enabled")) is True
+    assert json.loads(conf.get_json("access_control/default_permission")) == "deny"
+
+
+def test_every_acl_identity_is_made_by_the_secrets_script():
+    conf = zenoh_config(config_file=SECURE_DIR / "router.json5")
+    subjects = json.loads(conf.get_json("access_control/subjects"))
+    users = {user for subject in subjects for user in subject["usernames"]}
+    roles = set(
+        (SECURE_DIR / "make-secrets.sh").read_text().split("for role in ")[1].split(";")[0].split()
+    )
+    assert users == roles == {"planner", "operator", "sim", "tracker", "vessel"}
+
+
+@pytest.mark.parametrize("service", ["sim", "planner"])
+def test_secure_services_are_real_commands_on_the_tls_router(service):
+    command = SECURE["services"][service]["command"]
+    result = CliRunner().invoke(APPS[command[0]], [command[1], "--help"])
+    assert result.exit_code == 0, result.output
+    for option in (arg for arg in command[2:] if arg.startswith("--")):
+        assert option in result.output
+    assert command[command.index("--connect") + 1] == "tls/zenohd:7447"
+
+
+def test_secure_configs_validate_and_sign_every_vessel_with_the_same_keys():
+    sim_command = SECURE["services"]["sim"]["command"]
+    planner_command = SECURE["services"]["planner"]["command"]
+    scenario_path = in_container("sim", sim_command[2])
+    config_path = in_container("planner", planner_command[planner_command.index("--config") + 1])
+    # Read without the secrets (make-secrets.sh makes them; they are not in the repository).
+    scenario = parse_scenario(read_toml(scenario_path))
+    config = parse_config(read_toml(config_path))
+    assert scenario.zenoh.config_file == "secrets/sim.json5"
+    assert config.zenoh.config_file == "secrets/planner.json5"
+    assert [(v.id, v.sysid, v.signing_key) for v in scenario.vessels] == [
+        (v.id, v.sysid, v.signing_key) for v in config.vessels
+    ]
+    assert all(v.mavlink_zenoh for v in scenario.vessels)
+    assert all(
+        v.require_signed and v.zenoh_prefix == f"auvloc/vessels/{v.id}" for v in config.vessels
+    )
+    script = (SECURE_DIR / "make-secrets.sh").read_text()
+    assert "for vessel in " + " ".join(v.id for v in config.vessels) + ";" in script
+    assert config.log.plan_log.startswith("/var/lib/auvloc/")
