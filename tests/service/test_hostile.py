@@ -1,0 +1,238 @@
+"""The daemon against hostile input: every class of bad payload on its keys, then valid estimates
+that it must plan on; bad plan logs; a second daemon on the same log or the same vessels."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+import sqlite3
+import subprocess
+import sys
+
+import pytest
+import zenoh
+from typer.testing import CliRunner
+
+from mission_planner.cli import app
+from mission_planner.service.bus import ask_status
+from mission_planner.service.daemon import PlannerDaemon
+from mission_planner.service.planlog import PlanLog, PlanLogError
+from protocol import keys
+from protocol.messages import ReplanRequest, TargetEstimate, encode
+from protocol.zenoh_config import zenoh_config
+from tests.service.fakes import estimate_payload, fleet, make_config
+from tests.service.serving import (
+    TARGETS,
+    free_endpoint,
+    scripted_vessels,
+    serving,
+    write_config,
+)
+from tests.support.hosts import UdpVessel
+from tests.support.net import wait_for
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def estimate(target: str, **fields) -> bytes:
+    east, north = TARGETS[target]
+    values = {
+        "target": target,
+        "time": 1.0,
+        "east": east,
+        "north": north,
+        "depth": 50.0,
+        "covariance": ((0.25, 0.0), (0.0, 0.25)),
+        **fields,
+    }
+    return encode(TargetEstimate(**values))
+
+
+def hostile_payloads() -> dict[str, tuple[str, bytes]]:
+    """cause -> (target, payload) for every kind of bad estimate we know of."""
+    deep = b'{"schema": 1, "target": "auv1", "time": ' + b"[" * 100_000 + b"]" * 100_000 + b"}"
+    nan = json.loads(estimate("auv1").decode())
+    return {
+        "too_deep": ("auv1", deep[:60_000]),
+        "oversize": ("auv1", b" " * 70_000),
+        "not_json": ("auv1", b"\xff\xfe\x00garbage"),
+        "schema": ("auv1", json.dumps({**nan, "schema": 2}).encode()),
+        "non_finite": ("auv1", estimate("auv1").replace(b'"time":1.0', b'"time":NaN')),
+        "invalid": ("auv1", json.dumps({**nan, "depth": -5.0}).encode()),
+        "future": ("auv1", estimate("auv1", time=1e12)),
+        "uncertain": ("auv2", estimate("auv2", time=2.0, covariance=((1e300, 0.0), (0.0, 1e300)))),
+        "jump": ("auv3", estimate("auv3", time=5.0, east=10_000.0, north=10_000.0)),
+        "key_mismatch": ("auv1", estimate("auv2")),
+        "unknown_target": ("ghost", estimate("auv1").replace(b"auv1", b"ghost")),
+    }
+
+
+def test_no_payload_stops_the_daemon_from_planning_on_the_next_valid_estimates(tmp_path):
+    vessels = scripted_vessels()
+    endpoint = free_endpoint()
+    with contextlib.ExitStack() as stack:
+        hosts = {v: stack.enter_context(UdpVessel(vessel)) for v, vessel in vessels.items()}
+        config = write_config(
+            tmp_path / "planner.toml", {v: h.port for v, h in hosts.items()}, endpoint
+        )
+        with (
+            serving(config, tmp_path / "serve.log") as process,
+            zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as session,
+        ):
+
+            def planned(count: int, targets=TARGETS, time_s: float = 1.0) -> bool:
+                assert process.poll() is None, (tmp_path / "serve.log").read_text()
+                for target, (east, north) in targets.items():
+                    session.put(*estimate_payload(target, east, north, time_s=time_s))
+                return all(v.uploads_accepted == count for v in vessels.values())
+
+            assert wait_for(lambda: planned(1), timeout_s=60.0, poll_s=0.2)
+            sent = hostile_payloads()
+            for target, payload in sent.values():
+                session.put(f"auvloc/targets/{target}/estimate", payload)
+            deep = b'{"schema": 1, "reason": ' + b"[" * 20_000 + b"]" * 20_000 + b"}"
+            replies = list(session.get(keys.planner_replan("auvloc"), payload=deep, timeout=10.0))
+            assert replies and replies[0].err is not None
+
+            def counted() -> bool:
+                by_cause = ask_status(session, "auvloc").rejected.by_cause
+                return all(by_cause.get(cause, 0) >= 1 for cause in sent)
+
+            assert wait_for(counted, timeout_s=20.0), ask_status(session, "auvloc").rejected
+            # auv3 moves 60 m north in 40 s (1.5 m/s), as an AUV does: the fleet follows it.
+            moved = {**TARGETS, "auv3": (5.0, 85.0)}
+            assert wait_for(lambda: planned(2, moved, 41.0), timeout_s=60.0, poll_s=0.2)
+            status = ask_status(session, "auvloc")
+
+    assert status.rejected.by_cause["too_deep"] >= 2  # the estimate and the replan request
+    assert all(thread.alive and thread.errors == 0 for thread in status.threads), status.threads
+    assert {thread.name for thread in status.threads} >= {
+        "planner-ingest",
+        "planner-status",
+        "planner-replan",
+        "planner-loop",
+        "vessel-asv1",
+    }
+    assert status.plan.reason.startswith("drift")
+    target = {t.target: t for t in status.targets}["auv3"]
+    assert (target.east, target.north) == (5.0, 85.0)
+
+
+def test_a_second_daemon_on_the_same_plan_log_names_the_first_and_exits_1(tmp_path):
+    vessels = scripted_vessels()
+    with contextlib.ExitStack() as stack:
+        hosts = {v: stack.enter_context(UdpVessel(vessel)) for v, vessel in vessels.items()}
+        ports = {v: h.port for v, h in hosts.items()}
+        config = write_config(tmp_path / "planner.toml", ports, free_endpoint())
+        with serving(config, tmp_path / "serve.log") as first:
+            assert wait_for(lambda: (tmp_path / "plans.sqlite.lock").exists(), timeout_s=20.0)
+            second = CliRunner().invoke(app, ["serve", "--config", str(config)])
+
+    assert second.exit_code == 1
+    assert re.search(rf"plan log .*plans.sqlite is held by process {first.pid} on ", second.stderr)
+    assert "one daemon per plan log" in second.stderr
+    assert second.stderr.count("\n") == 1
+
+
+def test_a_second_daemon_for_the_same_vessels_names_the_first_and_exits_1(tmp_path):
+    vessels = scripted_vessels()
+    endpoint = free_endpoint()
+    with contextlib.ExitStack() as stack:
+        hosts = {v: stack.enter_context(UdpVessel(vessel)) for v, vessel in vessels.items()}
+        ports = {v: h.port for v, h in hosts.items()}
+        (tmp_path / "first").mkdir()
+        (tmp_path / "second").mkdir()
+        first_config = write_config(tmp_path / "first" / "planner.toml", ports, endpoint)
+        second_config = write_config(tmp_path / "second" / "planner.toml", ports, free_endpoint())
+        text = second_config.read_text().replace(
+            "[zenoh]\n", f'[zenoh]\nconnect = ["{endpoint}"]\n'
+        )
+        second_config.write_text(text)
+        with (
+            serving(first_config, tmp_path / "first.log") as first,
+            zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as session,
+        ):
+            assert wait_for(lambda: _answers(session), timeout_s=20.0)
+            second = subprocess.run(
+                [sys.executable, "-m", "mission_planner", "serve", "--config", str(second_config)],
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
+
+    assert second.returncode == 1, second.stderr
+    assert (
+        f"vessels asv1, asv2, asv3 are commanded by another planner daemon: process {first.pid}"
+        in second.stderr
+    )
+    assert "Traceback" not in second.stderr
+
+
+def _answers(session: zenoh.Session) -> bool:
+    try:
+        ask_status(session, "auvloc", timeout_s=1.0)
+    except RuntimeError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize(
+    ("content", "code", "message"),
+    [
+        (b"SQLite format 3\x00" + b"\xde\xad" * 2000, 2, "is not a usable SQLite plan log"),
+        (b"this is no database at all, just text\n" * 100, 2, "is not a usable SQLite plan log"),
+    ],
+    ids=["corrupt-sqlite", "not-sqlite"],
+)
+def test_a_plan_log_that_is_not_one_is_refused(tmp_path, content, code, message):
+    path = tmp_path / "plans.sqlite"
+    path.write_bytes(content)
+    with pytest.raises(PlanLogError, match=message) as raised:
+        PlanLog(path)
+    assert raised.value.code == code
+
+
+def test_an_empty_plan_log_file_becomes_a_plan_log(tmp_path):
+    path = tmp_path / "plans.sqlite"
+    path.write_bytes(b"")
+    log = PlanLog(path)
+    try:
+        assert log.last_plan() is None
+    finally:
+        log.close()
+    with sqlite3.connect(path) as db:
+        assert {row[0] for row in db.execute("SELECT name FROM sqlite_master")} >= {"plans"}
+
+
+def test_dry_runs_do_not_grow_the_plan_log_without_bound(tmp_path):
+    log = PlanLog(tmp_path / "plans.sqlite")
+    config = make_config(log={"dry_runs_kept": 5}, limits={"operator_requests_per_minute": 600})
+    daemon = PlannerDaemon(config, fleet(), log)
+    daemon.start()
+    try:
+        for target, (east, north) in TARGETS.items():
+            daemon.ingest_estimate(*estimate_payload(target, east, north))
+        answers = [daemon.request_replan(ReplanRequest(dry_run=True)) for _ in range(12)]
+    finally:
+        daemon.stop()
+        log.close()
+    assert all(answer.reason.endswith("(dry run)") for answer in answers)
+    with sqlite3.connect(tmp_path / "plans.sqlite") as db:
+        assert db.execute("SELECT COUNT(*) FROM plans WHERE executed = 0").fetchone()[0] == 5
+
+
+def test_operator_requests_over_the_rate_limit_are_answered_and_counted(tmp_path):
+    now = [0.0]
+    log = PlanLog(tmp_path / "plans.sqlite")
+    daemon = PlannerDaemon(make_config(), fleet(), log, clock=lambda: now[0])
+    answers = [daemon.request_replan(ReplanRequest(dry_run=True), timeout_s=0.01) for _ in range(8)]
+    now[0] = 10.0  # one token back (6 a minute)
+    later = daemon.request_replan(ReplanRequest(dry_run=True), timeout_s=0.01)
+    log.close()
+
+    refused = [a.error for a in answers if a.error.startswith("rate limited")]
+    assert len(refused) == 2
+    assert refused[0] == "rate limited: at most 6 operator requests a minute; the next in 10 s"
+    assert not later.error.startswith("rate limited")
+    assert daemon.status().rejected.by_cause == {"rate_limited": 2}
