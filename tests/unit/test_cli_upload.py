@@ -222,3 +222,25 @@ def test_bad_input_is_one_line_and_exit_2(arguments, message, plan_file, wpl_fil
     assert message in result.stderr
     assert result.stderr.count("\n") == 1
     assert result.stdout == ""
+
+
+@pytest.mark.parametrize(
+    ("connection", "code", "message"),
+    [
+        ("bogus:::", 2, "--to: 'bogus:::' is not a MAVLink connection"),
+        (
+            "udpout:127.0.0.1:99999",
+            2,
+            "--to: 'udpout:127.0.0.1:99999': port 99999 is not in 1..65535",
+        ),
+        ("tcp:127.0.0.1", 2, "--to: 'tcp:127.0.0.1': expected tcp:HOST:PORT"),
+        ("/dev/no-such-tty,57600", 1, "cannot open /dev/no-such-tty,57600: "),
+    ],
+    ids=["bogus", "port-99999", "no-port", "serial-missing"],
+)
+def test_a_connection_that_cannot_be_opened_is_one_line(plan_file, connection, code, message):
+    result = invoke("--to", connection, "--plan", plan_file, "--timeout", 0.5)
+
+    assert result.exit_code == code, result.output
+    assert result.stderr.startswith(message), result.stderr
+    assert result.stderr.count("\n") == 1
