@@ -9,6 +9,8 @@ import re
 import sqlite3
 import subprocess
 import sys
+import threading
+import time
 
 import pytest
 import zenoh
@@ -236,3 +238,41 @@ def test_operator_requests_over_the_rate_limit_are_answered_and_counted(tmp_path
     assert refused[0] == "rate limited: at most 6 operator requests a minute; the next in 10 s"
     assert not later.error.startswith("rate limited")
     assert daemon.status().rejected.by_cause == {"rate_limited": 2}
+
+
+class _Fatal(BaseException):
+    """What no guard catches (as a MemoryError or a bug in a guard itself would escape)."""
+
+
+def test_a_thread_that_dies_stops_the_daemon_with_exit_1(tmp_path, monkeypatch):
+    def die(self, key, payload):
+        raise _Fatal("the ingest thread is gone")
+
+    monkeypatch.setattr(PlannerDaemon, "ingest_estimate", die)
+    vessels = scripted_vessels()
+    endpoint = free_endpoint()
+    with contextlib.ExitStack() as stack:
+        hosts = {v: stack.enter_context(UdpVessel(vessel)) for v, vessel in vessels.items()}
+        config = write_config(
+            tmp_path / "planner.toml", {v: h.port for v, h in hosts.items()}, endpoint
+        )
+        with zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as session:
+            stopped = []
+
+            def publish() -> None:
+                # The daemon opens its session after this one: keep publishing until it is gone.
+                while not stopped:
+                    session.put(*estimate_payload("auv1", -20.0, -20.0))
+                    time.sleep(0.1)
+
+            publisher = threading.Thread(target=publish, daemon=True)
+            publisher.start()
+            result = CliRunner().invoke(app, ["serve", "--config", str(config)])
+            stopped.append(True)
+            publisher.join(5.0)
+
+    assert result.exit_code == 1, result.output
+    assert (
+        "mission-planner serve: thread planner-ingest died: _Fatal: the ingest thread is gone"
+        in result.stderr
+    )
