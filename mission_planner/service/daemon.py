@@ -376,6 +376,7 @@ class PlannerDaemon:
         )
         self._counts = {verdict: 0 for verdict in Verdict if not verdict.refused}
         self._sim_clock: tuple[float, float] | None = None  # (sim time, our clock when heard)
+        self._sim_rate = 1.0  # sim seconds per second of ours, from the last two clock samples
         self._operator_limit = RateLimiter(limits.operator_requests_per_minute, clock())
         self._lock = threading.Lock()
         self._wake = threading.Event()
@@ -457,13 +458,20 @@ class PlannerDaemon:
         except DecodeError as exc:
             self.rejected.reject(exc.cause, f"sim clock: {exc.detail}")
             return
+        heard = self._clock()
         with self._lock:
-            self._sim_clock = (clock.time, self._clock())
+            if self._sim_clock is not None:
+                sim_step, our_step = clock.time - self._sim_clock[0], heard - self._sim_clock[1]
+                if sim_step > 0.0 and our_step > 0.0:
+                    self._sim_rate = max(1.0, sim_step / our_step)
+            self._sim_clock = (clock.time, heard)
 
     def _reference_time(self, now: float) -> float:
-        """Now in the estimates' time base: the simulator's latest clock, else UNIX time."""
+        """Now in the estimates' time base: the simulator's latest clock carried forward at its
+        pace (so that a dropped clock sample refuses nothing), else UNIX time."""
         if self._sim_clock is not None and now - self._sim_clock[1] <= _SIM_CLOCK_FRESH_S:
-            return self._sim_clock[0]
+            sim_time, heard = self._sim_clock
+            return sim_time + self._sim_rate * (now - heard)
         return self._wall_clock()
 
     # Lifecycle ---------------------------------------------------------------------------------
