@@ -123,6 +123,7 @@ def test_min_interval_holds_back_a_second_drift_replan(running):
     publish_all(daemon, {**TARGETS, "auv3": (5.0, 85.0)}, time_s=40.0)  # 1.5 m/s
     assert wait_for(lambda: current_plan(daemon).reason.startswith("drift"))
     drifted = current_plan(daemon).plan_id
+    daemon.step()  # drift measured against the new plan re-arms the trigger before auv1 moves
     publish_all(daemon, {**TARGETS, "auv3": (5.0, 85.0), "auv1": (-90.0, -20.0)}, time_s=80.0)
     for _ in range(5):
         daemon.step()
