@@ -213,8 +213,9 @@ def test_an_unsigned_forged_mavlink_frame_never_changes_a_vessel(deployment):
     time.sleep(1.0)
     after = {v.vessel: v for v in ask_status(operator, "auvloc").vessels}
 
+    # The forged fix is about 110 km north-east of the datum; the vessel is where it drives.
     assert after["asv1"].mode == "AUTO"
-    assert abs(after["asv1"].east - before["asv1"].east) < 20.0
-    assert abs(after["asv1"].north - before["asv1"].north) < 20.0
+    assert abs(after["asv1"].east) < 200.0
+    assert abs(after["asv1"].north) < 200.0
     # 20 rounds of two frames from the vessel identity; the operator's never got through.
     assert after["asv1"].rejected_frames - before["asv1"].rejected_frames == 40
