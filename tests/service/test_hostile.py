@@ -91,17 +91,25 @@ def test_no_payload_stops_the_daemon_from_planning_on_the_next_valid_estimates(t
 
             assert wait_for(lambda: planned(1), timeout_s=60.0, poll_s=0.2)
             sent = hostile_payloads()
-            for target, payload in sent.values():
-                session.put(f"auvloc/targets/{target}/estimate", payload)
+
+            def counted() -> bool:
+                # Sent again until counted: zenoh may drop a put on a congested link.
+                by_cause = ask_status(session, "auvloc").rejected.by_cause
+                for cause, (target, payload) in sent.items():
+                    if not by_cause.get(cause):
+                        session.put(
+                            f"auvloc/targets/{target}/estimate",
+                            payload,
+                            congestion_control=zenoh.CongestionControl.BLOCK,
+                        )
+                return all(by_cause.get(cause, 0) >= 1 for cause in sent)
+
+            assert wait_for(counted, timeout_s=30.0, poll_s=0.2), ask_status(
+                session, "auvloc"
+            ).rejected
             deep = b'{"schema": 1, "reason": ' + b"[" * 20_000 + b"]" * 20_000 + b"}"
             replies = list(session.get(keys.planner_replan("auvloc"), payload=deep, timeout=10.0))
             assert replies and replies[0].err is not None
-
-            def counted() -> bool:
-                by_cause = ask_status(session, "auvloc").rejected.by_cause
-                return all(by_cause.get(cause, 0) >= 1 for cause in sent)
-
-            assert wait_for(counted, timeout_s=20.0), ask_status(session, "auvloc").rejected
             # auv3 moves 60 m north in 40 s (1.5 m/s), as an AUV does: the fleet follows it.
             moved = {**TARGETS, "auv3": (5.0, 85.0)}
             assert wait_for(lambda: planned(2, moved, 41.0), timeout_s=60.0, poll_s=0.2)
