@@ -28,7 +28,7 @@ from sim.world import World
 from tests.service.fakes import config_data, estimate_payload, fleet
 
 ROOT = Path(__file__).resolve().parents[2]
-SCENARIO = tomllib.loads((ROOT / "scenarios" / "paper-multi.toml").read_text())
+SCENARIO = tomllib.loads((ROOT / "protocol" / "scenarios" / "paper-multi.toml").read_text())
 SCENARIO["planner"] = {**SCENARIO.get("planner", {}), "starts": 4}
 SCENARIO["sim"] = {"ping_interval": 1.0}
 SCENARIO["ekf"] = {"process_noise": 1e-4}

@@ -17,8 +17,8 @@ from sim.cli import app as sim_app
 from tests.support.missions import mission
 
 ROOT = Path(__file__).resolve().parents[2]
-MULTI = ROOT / "scenarios" / "paper-multi.toml"
-PLANNER = ROOT / "configs" / "paper-multi-planner.toml"
+MULTI = ROOT / "protocol" / "scenarios" / "paper-multi.toml"
+PLANNER = ROOT / "mission_planner" / "configs" / "paper-multi-planner.toml"
 
 pytestmark = pytest.mark.timeout(10)
 
