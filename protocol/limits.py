@@ -9,6 +9,7 @@ from __future__ import annotations
 
 __all__ = [
     "MAX_DEPTH_M",
+    "MAX_HORIZON_STEPS",
     "MAX_OFFSET_M",
     "MAX_RADIUS_M",
     "MAX_SEED",
@@ -30,6 +31,8 @@ MAX_VESSEL_SPEED_M_S = 30.0
 """Faster than any survey vessel, m/s."""
 MAX_RADIUS_M = 1000.0
 """Largest acceptance or loiter radius, m."""
+MAX_HORIZON_STEPS = 120
+"""Most steps of a receding-horizon plan (its solve grows with vessels x targets x steps)."""
 MAX_SEED = 2**32 - 1
 MAX_STARTS = 256
 """Most local solves of the global method (each a few ms to tens of ms)."""

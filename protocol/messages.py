@@ -30,6 +30,7 @@ __all__ = [
     "FormationPlan",
     "Message",
     "Part",
+    "PathPoint",
     "PlannerStatus",
     "RangeMeasurement",
     "RejectedCounts",
@@ -42,6 +43,7 @@ __all__ = [
     "TargetStatus",
     "TargetTruth",
     "ThreadStatus",
+    "VesselPath",
     "VesselState",
     "VesselStatus",
     "decode",
@@ -174,8 +176,29 @@ class TargetBound(Part):
     crlb_rmse: float | None
 
 
+class PathPoint(Part):
+    """One planned position of a vessel: ``t`` seconds after the plan's ``time``."""
+
+    t: float = Field(ge=0.0)
+    east: float
+    north: float
+    lat: float
+    lon: float
+
+
+class VesselPath(Part):
+    """One vessel's planned path over the horizon, its first point where it is now."""
+
+    vessel: Id
+    points: list[PathPoint] = Field(min_length=1)
+
+
 class FormationPlan(Message):
-    """A formation chosen by the planner, with the inputs' time and what it promises."""
+    """A formation chosen by the planner, with the inputs' time and what it promises.
+
+    In ``static`` mode ``slots`` are the formation; in ``horizon`` mode ``paths`` carry each
+    vessel's planned path and ``slots`` its position at the end of the horizon.
+    """
 
     plan_id: str
     time: float
@@ -184,8 +207,10 @@ class FormationPlan(Message):
     method: str
     criterion: str = "D"
     reason: str = ""
+    mode: Literal["static", "horizon"] = "static"
     slots: list[SlotAssignment]
     targets: list[TargetBound]
+    paths: list[VesselPath] | None = None
 
 
 class ReplanRequest(Message):

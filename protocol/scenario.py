@@ -35,6 +35,7 @@ from protocol.geo import Datum as GeoDatum
 from protocol.keys import DEFAULT_NAMESPACE
 from protocol.limits import (
     MAX_DEPTH_M,
+    MAX_HORIZON_STEPS,
     MAX_OFFSET_M,
     MAX_RADIUS_M,
     MAX_SEED,
@@ -50,6 +51,7 @@ __all__ = [
     "SIGNING_KEY_BYTES",
     "Datum",
     "Ekf",
+    "Horizon",
     "KeyedError",
     "Noise",
     "Planner",
@@ -172,12 +174,51 @@ class Vessel(Table):
         return None if value is None else check_connection(value)
 
 
+class Horizon(Table):
+    """[planner.horizon]: receding-horizon paths (``[planner] mode = "horizon"``).
+
+    Each re-plan, every ``period_s`` seconds, chooses each vessel's positions at the next
+    ``horizon_s / step_s`` steps, ``step_s`` apart (docs/math.md, the horizon objective).
+    ``execution`` is how a vessel is driven along its path: ``guided`` (GUIDED mode, a position
+    target streamed about once a second) or ``mission`` (the path uploaded as waypoints with
+    DO_CHANGE_SPEED, for links that cannot stream).
+    """
+
+    horizon_s: float = Field(default=120.0, gt=0.0, le=3600.0)
+    step_s: float = Field(default=10.0, ge=1.0, le=600.0)
+    period_s: float = Field(default=10.0, ge=1.0, le=3600.0)
+    execution: Literal["guided", "mission"] = "guided"
+
+    @model_validator(mode="after")
+    def _whole_steps(self) -> Horizon:
+        steps = self.horizon_s / self.step_s
+        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+            raise ValueError(
+                f"horizon_s ({self.horizon_s:g}) must be a whole number of steps of step_s "
+                f"({self.step_s:g})"
+            )
+        if round(steps) > MAX_HORIZON_STEPS:
+            raise ValueError(
+                f"horizon_s / step_s is {round(steps)} steps, at most {MAX_HORIZON_STEPS}"
+            )
+        return self
+
+    @property
+    def steps(self) -> int:
+        """The number of planned steps K."""
+        return round(self.horizon_s / self.step_s)
+
+
 class Planner(Table):
     """[planner]: how the formation is chosen and what constrains it.
 
+    ``mode`` is ``static`` (one formation of slots, re-placed when it drifts) or ``horizon``
+    (each vessel's path over the next minutes, re-planned every ``[planner.horizon] period_s``).
     Without an ``area``, slots stay within ``max_distance`` (m) of the targets' bounding box.
     """
 
+    mode: Literal["static", "horizon"] = "static"
+    horizon: Horizon = Field(default_factory=Horizon)
     method: Literal["global", "paper"] = "global"
     criterion: Literal["D", "A", "E"] = "D"
     full_gaussian: bool = False
