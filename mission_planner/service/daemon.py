@@ -1,19 +1,26 @@
-"""The planner daemon's core: latest state, replan policy, execution, status. No sockets here.
+"""The planner daemon's loop: latest state, replan policy, dispatch, status. No sockets here.
 
 :class:`PlannerDaemon` is fed raw estimate payloads (``ingest_estimate``, from any thread), reads
 its vessels through :class:`~mission_planner.service.vessels.VesselPort` objects, decides on one
-loop thread when to replan, and hands each vessel's mission to that vessel's worker thread, which
-uploads it, starts it, retries with backoff, and uploads it again if the vessel stops holding it. The zenoh adapter (service/node.py) only moves bytes
-between the bus and this object.
+loop thread when to replan, and hands each vessel's mission to that vessel's
+:class:`~mission_planner.service.worker.VesselWorker`, which uploads it, starts it, retries with
+backoff, and uploads it again if the vessel stops holding it. The zenoh adapter (service/node.py)
+only moves bytes between the bus and this object.
 
-Threads: the loop thread (policy and planning), one worker per vessel (blocking MAVLink
-transfers), and whoever calls ``ingest_estimate``, ``status`` or ``request_replan``. Shared state
-is guarded by one lock that is never held while calling a vessel, the plan log's writer, or a
-callback. Every thread is named in ``health`` (service/health.py): a fault is counted and the
-thread goes on; a thread that dies is reported to its ``on_death``.
+Each turn of the loop takes one :class:`LoopSnapshot` (the online vessels, their positions, the
+fresh estimates, the targets without one, the estimates' time) and decides and plans from it
+alone.
+
+Threads (docs/design.md, "The daemon's threads"): the loop thread (policy and planning), one
+worker per vessel (blocking MAVLink transfers), and whoever calls ``ingest_estimate``, ``status``
+or ``request_replan``. Shared state is guarded by one lock that is never held while calling a
+vessel, the plan log's writer, or a callback. Every thread is named in ``health``
+(service/health.py): a fault is counted and the thread goes on; a thread that dies is reported to
+its ``on_death``.
 
 Valid estimates pass the EstimateGate (service/ingest.py: future, uncertain, jump, stale,
-restarted) before the planner uses them; operator requests pass a RateLimiter.
+restarted) before the planner uses them; operator requests pass a RateLimiter; rejected input is
+counted by a RejectionCounter (service/rejections.py).
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ import socket
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
@@ -47,7 +54,9 @@ from mission_planner.service.policy import (
     re_place,
     targets_move,
 )
-from mission_planner.service.vessels import LinkState, VesselError, VesselPort, VesselSnapshot
+from mission_planner.service.rejections import RejectionCounter
+from mission_planner.service.vessels import LinkState, VesselPort, VesselSnapshot
+from mission_planner.service.worker import VesselWorker, mission_state
 from protocol import keys
 from protocol.geo import geodetic2enu
 from protocol.messages import (
@@ -55,7 +64,6 @@ from protocol.messages import (
     EstimateCounts,
     FormationPlan,
     PlannerStatus,
-    RejectedCounts,
     ReplanError,
     ReplanRequest,
     SimClock,
@@ -64,268 +72,40 @@ from protocol.messages import (
     VesselStatus,
     decode,
 )
-from protocol.missions import MissionItem, slot_mission
+from protocol.missions import slot_mission
 
-__all__ = ["PlannerDaemon", "RejectionCounter", "VesselWorker"]
+__all__ = ["LoopSnapshot", "PlannerDaemon"]
 
 log = logging.getLogger("auvloc.planner")
 
-_REJECT_LOG_INTERVAL_S = 10.0
 _SIM_CLOCK_FRESH_S = 30.0  # a simulator clock heard this recently is the estimates' time base
-_FAULT_PAUSE_S = 1.0  # a vessel worker that met an unexpected fault waits this before retrying
+
+Position = tuple[float, float]
 
 
-class RejectionCounter:
-    """Counts rejected input per cause; logs the first of each cause, then at most once per
-    interval with the count since (so that a flood of bad input cannot flood the log)."""
+@dataclass(frozen=True)
+class LoopSnapshot:
+    """What one turn of the loop knows, taken at once: it decides and plans from this alone.
 
-    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
-        self._clock = clock
-        self._lock = threading.Lock()
-        self._counts: dict[str, int] = {}
-        self._last_logged: dict[str, tuple[float, int]] = {}
-
-    def reject(self, cause: str, detail: str) -> None:
-        """Count one rejected payload, and maybe log it."""
-        now = self._clock()
-        with self._lock:
-            count = self._counts.get(cause, 0) + 1
-            self._counts[cause] = count
-            logged_at, logged_count = self._last_logged.get(cause, (-np.inf, 0))
-            due = now - logged_at >= _REJECT_LOG_INTERVAL_S
-            if due:
-                self._last_logged[cause] = (now, count)
-        if due:
-            log.warning(
-                "rejected input (%s): %s [%d of this cause so far, %d since last report]",
-                cause,
-                detail,
-                count,
-                count - logged_count,
-            )
-
-    def counts(self) -> RejectedCounts:
-        """The total and the count per cause."""
-        with self._lock:
-            by_cause = dict(self._counts)
-        return RejectedCounts(total=sum(by_cause.values()), by_cause=by_cause)
-
-
-@dataclass
-class _Assignment:
-    plan_id: str
-    items: list[MissionItem]
-    check_held: bool = False
-
-
-_MONITOR_INTERVAL_S = 1.0
-_SETTLE_S = 3.0  # after a transfer: MISSION_CURRENT from before it may still be in the state
-
-
-class VesselWorker:
-    """One vessel's executor: uploads the latest assigned mission, starts it, retries with backoff,
-    and keeps watching that the vessel still holds it.
-
-    A new assignment supersedes an old one between transfers; a transfer in flight is always
-    finished (or timed out) and logged, also at shutdown. After ``retries`` failed retries the
-    vessel shows as failed until it is given another mission. Once a mission is held, the worker
-    looks at the vessel every second: when its MISSION_CURRENT counts other items than the
-    mission's (a reboot or restart that lost it, someone else's upload) or, every
-    ``verify_interval_s`` (0: never), a download shows other items, the mission is uploaded and
-    started again.
+    ``online``: the vessels online with a position, in configuration order; ``positions``: their
+    ENU positions (m); ``fresh``: each target's latest estimate not older than the policy's
+    ``estimate_timeout_s``; ``missing``: the configured targets without one; ``now``: the newest
+    fresh estimate's time (the estimates' time base; 0 without any).
     """
 
-    def __init__(
-        self,
-        port: VesselPort,
-        planlog: PlanLog,
-        *,
-        upload_timeout_s: float,
-        retries: int,
-        backoff_initial_s: float,
-        backoff_max_s: float,
-        auto_start: bool,
-        verify_interval_s: float = 0.0,
-        on_change: Callable[[], None] = lambda: None,
-        health: ThreadHealth | None = None,
-    ) -> None:
-        self.port = port
-        self._planlog = planlog
-        self._upload_timeout_s = upload_timeout_s
-        self._retries = retries
-        self._backoff_initial_s = backoff_initial_s
-        self._backoff_max_s = backoff_max_s
-        self._auto_start = auto_start
-        self._verify_interval_s = verify_interval_s
-        self._on_change = on_change
-        self._wake = threading.Condition()
-        self._desired: _Assignment | None = None
-        self._held: _Assignment | None = None
-        self._given_up: _Assignment | None = None
-        self._stopping = False
-        self._settled_at = 0.0
-        self._verified_at = 0.0
-        self._uploads_again = 0
-        self.state = "idle"
-        self.last_error: str | None = None
-        self.uploads = 0
-        self._health = health or ThreadHealth()
-        self._name = f"vessel-{port.vessel_id}"
-        self._thread = self._health.thread(self._name, self._run)
+    online: tuple[str, ...]
+    positions: Mapping[str, Position]
+    fresh: Mapping[str, TargetEstimate]
+    missing: tuple[str, ...]
+    now: float
 
-    def start(self) -> None:
-        """Start the worker thread."""
-        self._thread.start()
+    def estimates(self, target_ids: list[str]) -> list[TargetEstimate]:
+        """The fresh estimates of ``target_ids``, in that order (every one must be fresh)."""
+        return [self.fresh[target] for target in target_ids]
 
-    def assign(self, plan_id: str, items: list[MissionItem], *, check_held: bool = False) -> None:
-        """Make ``items`` this vessel's mission; ``check_held`` downloads first and skips the
-        upload if the vessel already holds them (after a restart)."""
-        with self._wake:
-            self._desired = _Assignment(plan_id, list(items), check_held)
-            self._wake.notify_all()
-
-    def stop(self, timeout_s: float) -> bool:
-        """Stop after the transfer in flight; True if the thread ended within ``timeout_s``."""
-        with self._wake:
-            self._stopping = True
-            self._wake.notify_all()
-        self._thread.join(timeout_s)
-        return not self._thread.is_alive()
-
-    @property
-    def held_plan(self) -> str | None:
-        """The plan id whose mission the vessel is known to hold."""
-        held = self._held
-        return None if held is None else held.plan_id
-
-    @property
-    def held_items(self) -> int | None:
-        """How many items the held mission has (None: none held)."""
-        held = self._held
-        return None if held is None else len(held.items)
-
-    def _set_state(self, state: str, error: str | None = None) -> None:
-        self.state = state
-        self.last_error = error
-        self._on_change()
-
-    def _next(self) -> _Assignment | None:
-        """The next assignment to carry out; None when stopping, or when a second has passed."""
-        with self._wake:
-            if self._idle():
-                self._wake.wait(_MONITOR_INTERVAL_S)
-            if self._stopping or self._idle():
-                return None
-            return self._desired
-
-    def _idle(self) -> bool:
-        desired = self._desired
-        return not self._stopping and (
-            desired is None or desired is self._held or desired is self._given_up
-        )
-
-    def _pause(self, seconds: float, assignment: _Assignment) -> bool:
-        """Wait ``seconds`` unless stopped or superseded; True if the wait ran out."""
-        deadline = time.monotonic() + seconds
-        with self._wake:
-            while not self._stopping and self._desired is assignment:
-                left = deadline - time.monotonic()
-                if left <= 0.0:
-                    return True
-                self._wake.wait(left)
-        return False
-
-    def _run(self) -> None:
-        while not self._stopping:
-            assignment = self._next()
-            try:
-                if assignment is not None:
-                    self._execute(assignment)
-                elif not self._stopping:
-                    self._watch_held()
-            except Exception as exc:  # not the vessel's doing (a full disk, a bug): go on
-                self._health.fault(self._name, exc)
-                self._set_state("fault", f"{type(exc).__name__}: {exc}")
-                if assignment is not None:
-                    self._pause(_FAULT_PAUSE_S, assignment)
-
-    def _execute(self, assignment: _Assignment) -> None:
-        backoff = self._backoff_initial_s
-        for attempt in range(1, self._retries + 2):
-            while self.port.snapshot().link != LinkState.ONLINE:
-                self._set_state("waiting for link", self.last_error)
-                if not self._pause(0.2, assignment):
-                    return
-            upload_id = self._planlog.start_upload(assignment.plan_id, self.port.vessel_id, attempt)
-            try:
-                if assignment.check_held and self._holds(assignment.items):
-                    self._planlog.end_upload(upload_id, "already_held", "mission matches the plan")
-                    self._now_held(assignment, "held")
-                    return
-                self._set_state("uploading")
-                self.port.upload_mission(assignment.items, timeout_s=self._upload_timeout_s)
-                if self._auto_start:
-                    self.port.start_mission(timeout_s=self._upload_timeout_s)
-            except VesselError as exc:
-                self._planlog.end_upload(upload_id, exc.cause, exc.detail)
-                log.warning("%s: attempt %d failed: %s", self.port.vessel_id, attempt, exc)
-                self._set_state(f"retrying in {backoff:.1f} s", str(exc))
-                if not self._pause(backoff, assignment):
-                    return
-                backoff = min(2.0 * backoff, self._backoff_max_s)
-                continue
-            self._planlog.end_upload(upload_id, "ok")
-            self.uploads += 1
-            log.info("%s: mission of plan %s accepted", self.port.vessel_id, assignment.plan_id)
-            self._now_held(assignment, "started" if self._auto_start else "uploaded")
-            return
-        self._given_up = assignment  # until the next assignment
-        self._set_state("failed", self.last_error)
-
-    def _now_held(self, assignment: _Assignment, state: str) -> None:
-        self._held = assignment
-        self._settled_at = self._verified_at = time.monotonic()
-        self._set_state(state)
-
-    def _watch_held(self) -> None:
-        """Upload the held mission again if the vessel no longer holds it; each time in a row
-        wait twice as long before looking again (a vessel that keeps reporting other items)."""
-        held = self._held
-        now = time.monotonic()
-        settle_s = _SETTLE_S * 2.0 ** min(self._uploads_again, 4)
-        if held is None or held is not self._desired or now - self._settled_at < settle_s:
-            return
-        snapshot = self.port.snapshot()
-        if snapshot.link != LinkState.ONLINE:
-            return
-        if snapshot.mission_count is not None and snapshot.mission_count != len(held.items):
-            why = f"it holds {snapshot.mission_count} mission items, the plan {len(held.items)}"
-        elif self._verify_interval_s > 0 and now - self._verified_at >= self._verify_interval_s:
-            self._verified_at = now
-            if self._holds(held.items) is not False:
-                self._uploads_again = 0
-                return
-            why = "its mission differs from the plan's"
-        else:
-            self._uploads_again = 0
-            return
-        log.warning("%s: %s: uploading the mission again", self.port.vessel_id, why)
-        self._uploads_again += 1
-        self._held = None
-        held.check_held = False
-        self._execute(held)
-
-    def _holds(self, items: list[MissionItem]) -> bool | None:
-        """Whether the vessel holds ``items`` (None: the download failed). Items compare by what
-        drives the boat (command and position): ArduPilot keeps only some params of an item."""
-        try:
-            held = self.port.download_mission(timeout_s=self._upload_timeout_s)
-        except VesselError as exc:
-            log.info("%s: could not download its mission (%s)", self.port.vessel_id, exc)
-            return None
-        return len(held) == len(items) and all(
-            (a.command, a.x, a.y) == (b.command, b.x, b.y) for a, b in zip(held, items, strict=True)
-        )
+    def vessel_positions(self, vessel_ids: list[str] | tuple[str, ...]) -> np.ndarray:
+        """The ENU positions (m, shape (n, 2)) of ``vessel_ids``, in that order."""
+        return np.array([self.positions[vessel_id] for vessel_id in vessel_ids], dtype=float)
 
 
 @dataclass
@@ -562,7 +342,7 @@ class PlannerDaemon:
                     slot_east=None if slot is None else slot.east,
                     slot_north=None if slot is None else slot.north,
                     distance_to_slot=distance,
-                    mission=self._mission_state(
+                    mission=mission_state(
                         worker,
                         snapshot,
                         None if slot is None or plan is None else plan.plan_id,
@@ -605,37 +385,6 @@ class PlannerDaemon:
             plan_log=str(self._planlog.path),
         )
 
-    @staticmethod
-    def _mission_state(
-        worker: VesselWorker,
-        snapshot: VesselSnapshot,
-        plan_id: str | None,
-        distance_m: float | None,
-        station_radius_m: float,
-    ) -> str:
-        """What the vessel does with the plan's mission, from what it reports.
-
-        ``on station`` only within ``station_radius_m`` of its slot with the loiter item current;
-        ``off station`` with the loiter item current but outside it (it drifted or was pushed
-        off); ``to slot`` with the waypoint current; ``no mission`` when it reports other items
-        than the mission's (lost or replaced); ``stopped in MODE`` outside AUTO; otherwise what
-        the worker is doing (``uploading``, ``retrying in ...``, ``failed``, ...).
-        """
-        if plan_id is None or worker.held_plan != plan_id:
-            return worker.state
-        count = snapshot.mission_count
-        if count is not None and count != worker.held_items:
-            return "no mission"
-        if snapshot.mode != "AUTO":
-            return worker.state if snapshot.mode is None else f"stopped in {snapshot.mode}"
-        if snapshot.mission_current == 0:
-            return "to slot"
-        if snapshot.mission_current == 1:
-            if distance_m is not None and distance_m <= station_radius_m:
-                return "on station"
-            return "off station"
-        return worker.state
-
     # The loop ----------------------------------------------------------------------------------
 
     def _loop(self) -> None:
@@ -654,27 +403,41 @@ class PlannerDaemon:
         east, north = geodetic2enu(snapshot.lat, snapshot.lon, self._datum)
         return float(east), float(north)
 
-    def step(self) -> None:
-        """One turn of the loop: answer operator requests, else apply the replan policy."""
-        policy = self.config.policy
-        wall = self._clock()
-        snapshots = {vessel_id: port.snapshot() for vessel_id, port in self._ports.items()}
-        positions = {vessel_id: self._enu(s) for vessel_id, s in snapshots.items()}
-        online = [
-            vessel_id
-            for vessel_id, s in snapshots.items()
-            if s.link == LinkState.ONLINE and positions[vessel_id][0] is not None
-        ]
+    def _snapshot(self, wall: float) -> LoopSnapshot:
+        """What the loop knows at ``wall`` (our clock; see :class:`LoopSnapshot`)."""
+        positions: dict[str, Position] = {}
+        online = []
+        for vessel_id, port in self._ports.items():
+            vessel = port.snapshot()
+            east, north = self._enu(vessel)
+            if east is None or north is None:
+                continue
+            positions[vessel_id] = (east, north)
+            if vessel.link == LinkState.ONLINE:
+                online.append(vessel_id)
+        timeout_s = self.config.policy.estimate_timeout_s
         with self._lock:
             fresh = {
                 target: estimate
                 for target, (estimate, received) in self._estimates.items()
-                if wall - received <= policy.estimate_timeout_s
+                if wall - received <= timeout_s
             }
+        return LoopSnapshot(
+            online=tuple(online),
+            positions=positions,
+            fresh=fresh,
+            missing=tuple(target for target in self._target_ids if target not in fresh),
+            now=max((e.time for e in fresh.values()), default=0.0),
+        )
+
+    def step(self) -> None:
+        """One turn of the loop: answer operator requests, else apply the replan policy."""
+        policy = self.config.policy
+        wall = self._clock()
+        view = self._snapshot(wall)
+        with self._lock:
             plan = self._plan
             dirty = self._dirty
-        missing = [target for target in self._target_ids if target not in fresh]
-        now = max((e.time for e in fresh.values()), default=0.0)
 
         while True:
             try:
@@ -682,33 +445,27 @@ class PlannerDaemon:
             except queue.Empty:
                 break
             answer = self._replan_now(
-                f"operator: {pending.request.reason}",
-                online,
-                positions,
-                fresh,
-                missing,
-                now,
-                dry_run=pending.request.dry_run,
+                f"operator: {pending.request.reason}", view, dry_run=pending.request.dry_run
             )
             pending.answer.set_result(answer)
             plan = self._plan
 
         if (
             plan is not None
-            and not missing
+            and not view.missing
             and dirty
             and wall - self._last_check >= policy.check_interval_s
         ):
             with self._lock:
                 self._dirty = False
             self._last_check = wall
-            self._last_gap = self._drift(plan, online, positions, fresh, now)
+            self._last_gap = self._drift(plan, view)
         decision = decide(
-            now=now,
+            now=view.now,
             policy=policy,
             state=self._policy_state,
-            missing_targets=missing,
-            online=online,
+            missing_targets=list(view.missing),
+            online=list(view.online),
             planned=None if plan is None else [slot.vessel for slot in plan.slots],
             gap=self._last_gap,
             plan_id=None if plan is None else plan.plan_id,
@@ -718,37 +475,20 @@ class PlannerDaemon:
         self._policy_state = decision.state
         if decision.replan:
             self._replan_now(
-                decision.reason,
-                online,
-                positions,
-                fresh,
-                missing,
-                now,
-                dry_run=False,
-                from_plan=plan if decision.drift else None,
+                decision.reason, view, dry_run=False, from_plan=plan if decision.drift else None
             )
 
-    def _estimates_list(self, fresh: dict[str, TargetEstimate]) -> list[TargetEstimate]:
-        return [fresh[target] for target in self._target_ids]
-
-    def _drift(
-        self,
-        plan: FormationPlan,
-        online: list[str],
-        positions: dict[str, tuple[float | None, float | None]],
-        fresh: dict[str, TargetEstimate],
-        now: float,
-    ) -> float | None:
-        planned = [s for s in plan.slots if s.vessel in online]
+    def _drift(self, plan: FormationPlan, view: LoopSnapshot) -> float | None:
+        planned = [s for s in plan.slots if s.vessel in view.online]
         if len(planned) < 2:
             return None
-        estimates = self._estimates_list(fresh)
+        estimates = view.estimates(self._target_ids)
         drift = measure_drift(
             np.array([[s.east, s.north] for s in planned]),
-            np.array([positions[s.vessel] for s in planned], dtype=float),
+            view.vessel_positions([s.vessel for s in planned]),
             np.array([self._speeds[s.vessel] for s in planned]),
             estimates,
-            now,
+            view.now,
             np.array([e.depth for e in estimates]),
             self._noise,
             self.config.planner,
@@ -768,23 +508,21 @@ class PlannerDaemon:
     def _replan_now(
         self,
         reason: str,
-        online: list[str],
-        positions: dict[str, tuple[float | None, float | None]],
-        fresh: dict[str, TargetEstimate],
-        missing: list[str],
-        now: float,
+        view: LoopSnapshot,
         *,
         dry_run: bool,
         from_plan: FormationPlan | None = None,
     ) -> FormationPlan | ReplanError:
         """Plan for the online vessels (globally; or, for drift, re-placing ``from_plan``'s
         slots locally), log it, and unless ``dry_run`` make it the plan and dispatch it."""
-        if missing:
-            return ReplanError(error=f"no estimate of {', '.join(missing)}")
+        if view.missing:
+            return ReplanError(error=f"no estimate of {', '.join(view.missing)}")
+        online = list(view.online)
         if len(online) < self.config.policy.min_online_vessels:
             return ReplanError(error=f"only {len(online)} vessel(s) online")
-        estimates = self._estimates_list(fresh)
-        vessels = np.array([positions[vessel_id] for vessel_id in online], dtype=float)
+        now = view.now
+        estimates = view.estimates(self._target_ids)
+        vessels = view.vessel_positions(online)
         depth = np.array([e.depth for e in estimates])
         weights = np.array([self._weights[e.target] for e in estimates])
         speeds = np.array([self._speeds[vessel_id] for vessel_id in online])
@@ -827,10 +565,9 @@ class PlannerDaemon:
             time=now,
             reason=reason + (" (dry run)" if dry_run else ""),
         )
-        present = [positions[vessel_id] for vessel_id in online]
         inputs = {
             "estimates": [e.model_dump(mode="json", by_alias=True) for e in estimates],
-            "vessels": {vessel_id: list(p) for vessel_id, p in zip(online, present, strict=True)},
+            "vessels": {vessel_id: list(view.positions[vessel_id]) for vessel_id in online},
             "dry_run": dry_run,
         }
         self._planlog.record_plan(

@@ -1,0 +1,316 @@
+"""One vessel's executor: its mission uploaded, started, retried and watched, on its own thread.
+
+The daemon loop (service/daemon.py) only assigns missions; :class:`VesselWorker` carries them out
+over the vessel's :class:`~mission_planner.service.vessels.VesselPort` with blocking transfers, so
+a slow or silent vessel never holds up the loop or the other vessels. What it is doing is a
+:class:`WorkerState`; :func:`mission_state` turns that and the vessel's own report into the
+``mission`` field of `mission-planner status`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import StrEnum
+
+from mission_planner.service.health import ThreadHealth
+from mission_planner.service.planlog import PlanLog
+from mission_planner.service.vessels import LinkState, VesselError, VesselPort, VesselSnapshot
+from protocol.missions import MissionItem
+
+__all__ = ["VesselWorker", "WorkerState", "WorkerStatus", "mission_state"]
+
+log = logging.getLogger("auvloc.planner")
+
+_FAULT_PAUSE_S = 1.0  # after an unexpected fault, wait this before retrying
+_LINK_POLL_S = 0.2  # how often to look at a link that is not online
+_MONITOR_INTERVAL_S = 1.0
+_SETTLE_S = 3.0  # after a transfer: MISSION_CURRENT from before it may still be in the state
+
+
+class WorkerState(StrEnum):
+    """What a vessel's worker is doing with its mission (the values are what status shows)."""
+
+    IDLE = "idle"
+    WAITING_FOR_LINK = "waiting for link"
+    UPLOADING = "uploading"
+    RETRYING = "retrying"
+    HELD = "held"  # the vessel already held the mission (found after a restart)
+    UPLOADED = "uploaded"
+    STARTED = "started"
+    FAILED = "failed"  # gave up after its retries, until the next assignment
+    FAULT = "fault"  # an error not of the vessel's doing (a full disk, a bug)
+
+
+@dataclass(frozen=True)
+class WorkerStatus:
+    """A worker's state, the last error it met and, while retrying, the wait before the next try."""
+
+    state: WorkerState = WorkerState.IDLE
+    last_error: str | None = None
+    retry_in_s: float | None = None
+
+    def __str__(self) -> str:
+        if self.state is WorkerState.RETRYING and self.retry_in_s is not None:
+            return f"retrying in {self.retry_in_s:.1f} s"
+        return self.state.value
+
+
+@dataclass
+class _Assignment:
+    plan_id: str
+    items: list[MissionItem]
+    check_held: bool = False
+
+
+class VesselWorker:
+    """One vessel's executor: uploads the latest assigned mission, starts it, retries with backoff,
+    and keeps watching that the vessel still holds it.
+
+    A new assignment supersedes an old one between transfers; a transfer in flight is always
+    finished (or timed out) and logged, also at shutdown. After ``retries`` failed retries the
+    vessel shows as failed until it is given another mission. Once a mission is held, the worker
+    looks at the vessel every second: when its MISSION_CURRENT counts other items than the
+    mission's (a reboot or restart that lost it, someone else's upload) or, every
+    ``verify_interval_s`` (0: never), a download shows other items, the mission is uploaded and
+    started again.
+    """
+
+    def __init__(
+        self,
+        port: VesselPort,
+        planlog: PlanLog,
+        *,
+        upload_timeout_s: float,
+        retries: int,
+        backoff_initial_s: float,
+        backoff_max_s: float,
+        auto_start: bool,
+        verify_interval_s: float = 0.0,
+        on_change: Callable[[], None] = lambda: None,
+        health: ThreadHealth | None = None,
+    ) -> None:
+        self.port = port
+        self._planlog = planlog
+        self._upload_timeout_s = upload_timeout_s
+        self._retries = retries
+        self._backoff_initial_s = backoff_initial_s
+        self._backoff_max_s = backoff_max_s
+        self._auto_start = auto_start
+        self._verify_interval_s = verify_interval_s
+        self._on_change = on_change
+        self._wake = threading.Condition()
+        self._desired: _Assignment | None = None
+        self._held: _Assignment | None = None
+        self._given_up: _Assignment | None = None
+        self._stopping = False
+        self._settled_at = 0.0
+        self._verified_at = 0.0
+        self._uploads_again = 0
+        self.status = WorkerStatus()
+        self.uploads = 0
+        self._health = health or ThreadHealth()
+        self._name = f"vessel-{port.vessel_id}"
+        self._thread = self._health.thread(self._name, self._run)
+
+    def start(self) -> None:
+        """Start the worker thread."""
+        self._thread.start()
+
+    def assign(self, plan_id: str, items: list[MissionItem], *, check_held: bool = False) -> None:
+        """Make ``items`` this vessel's mission; ``check_held`` downloads first and skips the
+        upload if the vessel already holds them (after a restart)."""
+        with self._wake:
+            self._desired = _Assignment(plan_id, list(items), check_held)
+            self._wake.notify_all()
+
+    def stop(self, timeout_s: float) -> bool:
+        """Stop after the transfer in flight; True if the thread ended within ``timeout_s``."""
+        with self._wake:
+            self._stopping = True
+            self._wake.notify_all()
+        self._thread.join(timeout_s)
+        return not self._thread.is_alive()
+
+    @property
+    def state(self) -> WorkerState:
+        """What the worker is doing now."""
+        return self.status.state
+
+    @property
+    def last_error(self) -> str | None:
+        """The last error the worker met (None: none since its last success)."""
+        return self.status.last_error
+
+    @property
+    def held_plan(self) -> str | None:
+        """The plan id whose mission the vessel is known to hold."""
+        held = self._held
+        return None if held is None else held.plan_id
+
+    @property
+    def held_items(self) -> int | None:
+        """How many items the held mission has (None: none held)."""
+        held = self._held
+        return None if held is None else len(held.items)
+
+    def _set_state(
+        self, state: WorkerState, error: str | None = None, *, retry_in_s: float | None = None
+    ) -> None:
+        self.status = WorkerStatus(state, error, retry_in_s)
+        self._on_change()
+
+    def _next(self) -> _Assignment | None:
+        """The next assignment to carry out; None when stopping, or when a second has passed."""
+        with self._wake:
+            if self._idle():
+                self._wake.wait(_MONITOR_INTERVAL_S)
+            if self._stopping or self._idle():
+                return None
+            return self._desired
+
+    def _idle(self) -> bool:
+        desired = self._desired
+        return not self._stopping and (
+            desired is None or desired is self._held or desired is self._given_up
+        )
+
+    def _pause(self, seconds: float, assignment: _Assignment) -> bool:
+        """Wait ``seconds`` unless stopped or superseded; True if the wait ran out."""
+        deadline = time.monotonic() + seconds
+        with self._wake:
+            while not self._stopping and self._desired is assignment:
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    return True
+                self._wake.wait(left)
+        return False
+
+    def _run(self) -> None:
+        while not self._stopping:
+            assignment = self._next()
+            try:
+                if assignment is not None:
+                    self._execute(assignment)
+                elif not self._stopping:
+                    self._watch_held()
+            except Exception as exc:  # not the vessel's doing (a full disk, a bug): go on
+                self._health.fault(self._name, exc)
+                self._set_state(WorkerState.FAULT, f"{type(exc).__name__}: {exc}")
+                if assignment is not None:
+                    self._pause(_FAULT_PAUSE_S, assignment)
+
+    def _execute(self, assignment: _Assignment) -> None:
+        backoff = self._backoff_initial_s
+        for attempt in range(1, self._retries + 2):
+            while self.port.snapshot().link != LinkState.ONLINE:
+                self._set_state(WorkerState.WAITING_FOR_LINK, self.last_error)
+                if not self._pause(_LINK_POLL_S, assignment):
+                    return
+            upload_id = self._planlog.start_upload(assignment.plan_id, self.port.vessel_id, attempt)
+            try:
+                if assignment.check_held and self._holds(assignment.items):
+                    self._planlog.end_upload(upload_id, "already_held", "mission matches the plan")
+                    self._now_held(assignment, WorkerState.HELD)
+                    return
+                self._set_state(WorkerState.UPLOADING)
+                self.port.upload_mission(assignment.items, timeout_s=self._upload_timeout_s)
+                if self._auto_start:
+                    self.port.start_mission(timeout_s=self._upload_timeout_s)
+            except VesselError as exc:
+                self._planlog.end_upload(upload_id, exc.cause, exc.detail)
+                log.warning("%s: attempt %d failed: %s", self.port.vessel_id, attempt, exc)
+                self._set_state(WorkerState.RETRYING, str(exc), retry_in_s=backoff)
+                if not self._pause(backoff, assignment):
+                    return
+                backoff = min(2.0 * backoff, self._backoff_max_s)
+                continue
+            self._planlog.end_upload(upload_id, "ok")
+            self.uploads += 1
+            log.info("%s: mission of plan %s accepted", self.port.vessel_id, assignment.plan_id)
+            self._now_held(
+                assignment, WorkerState.STARTED if self._auto_start else WorkerState.UPLOADED
+            )
+            return
+        self._given_up = assignment  # until the next assignment
+        self._set_state(WorkerState.FAILED, self.last_error)
+
+    def _now_held(self, assignment: _Assignment, state: WorkerState) -> None:
+        self._held = assignment
+        self._settled_at = self._verified_at = time.monotonic()
+        self._set_state(state)
+
+    def _watch_held(self) -> None:
+        """Upload the held mission again if the vessel no longer holds it; each time in a row
+        wait twice as long before looking again (a vessel that keeps reporting other items)."""
+        held = self._held
+        now = time.monotonic()
+        settle_s = _SETTLE_S * 2.0 ** min(self._uploads_again, 4)
+        if held is None or held is not self._desired or now - self._settled_at < settle_s:
+            return
+        snapshot = self.port.snapshot()
+        if snapshot.link != LinkState.ONLINE:
+            return
+        if snapshot.mission_count is not None and snapshot.mission_count != len(held.items):
+            why = f"it holds {snapshot.mission_count} mission items, the plan {len(held.items)}"
+        elif self._verify_interval_s > 0 and now - self._verified_at >= self._verify_interval_s:
+            self._verified_at = now
+            if self._holds(held.items) is not False:
+                self._uploads_again = 0
+                return
+            why = "its mission differs from the plan's"
+        else:
+            self._uploads_again = 0
+            return
+        log.warning("%s: %s: uploading the mission again", self.port.vessel_id, why)
+        self._uploads_again += 1
+        self._held = None
+        held.check_held = False
+        self._execute(held)
+
+    def _holds(self, items: list[MissionItem]) -> bool | None:
+        """Whether the vessel holds ``items`` (None: the download failed). Items compare by what
+        drives the boat (command and position): ArduPilot keeps only some params of an item."""
+        try:
+            held = self.port.download_mission(timeout_s=self._upload_timeout_s)
+        except VesselError as exc:
+            log.info("%s: could not download its mission (%s)", self.port.vessel_id, exc)
+            return None
+        return len(held) == len(items) and all(
+            (a.command, a.x, a.y) == (b.command, b.x, b.y) for a, b in zip(held, items, strict=True)
+        )
+
+
+def mission_state(
+    worker: VesselWorker,
+    snapshot: VesselSnapshot,
+    plan_id: str | None,
+    distance_m: float | None,
+    station_radius_m: float,
+) -> str:
+    """What the vessel does with the plan's mission, from what it reports.
+
+    ``on station`` only within ``station_radius_m`` of its slot with the loiter item current;
+    ``off station`` with the loiter item current but outside it (it drifted or was pushed off);
+    ``to slot`` with the waypoint current; ``no mission`` when it reports other items than the
+    mission's (lost or replaced); ``stopped in MODE`` outside AUTO; otherwise what the worker is
+    doing (:class:`WorkerStatus`: ``uploading``, ``retrying in ... s``, ``failed``, ...).
+    """
+    doing = str(worker.status)
+    if plan_id is None or worker.held_plan != plan_id:
+        return doing
+    count = snapshot.mission_count
+    if count is not None and count != worker.held_items:
+        return "no mission"
+    if snapshot.mode != "AUTO":
+        return doing if snapshot.mode is None else f"stopped in {snapshot.mode}"
+    if snapshot.mission_current == 0:
+        return "to slot"
+    if snapshot.mission_current == 1:
+        if distance_m is not None and distance_m <= station_radius_m:
+            return "on station"
+        return "off station"
+    return doing
