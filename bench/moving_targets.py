@@ -27,9 +27,10 @@ import tomli_w
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from mission_planner.demo import run_demo  # noqa: E402
 from mission_planner.formation import optimize_formation  # noqa: E402
+from mission_planner.loop import run_demo  # noqa: E402
 from mission_planner.plan import constraint_options, objective_options  # noqa: E402
+from protocol.scenario import load_scenario  # noqa: E402
 from protocol.scenarios import scenario_dir  # noqa: E402
 
 WINDOW_S = 300.0
@@ -51,13 +52,15 @@ def scenario(path: Path, speed_m_s: float, duration_s: float) -> Path:
 
 
 def measure(speed_m_s: float, duration_s: float, pace: str, work: Path) -> dict[str, float]:
-    summary, recorder, loaded = run_demo(
-        scenario(work / f"moving-{speed_m_s:g}.toml", speed_m_s, duration_s),
+    loaded = load_scenario(scenario(work / f"moving-{speed_m_s:g}.toml", speed_m_s, duration_s))
+    run = run_demo(
+        loaded,
         work / f"run-{speed_m_s:g}",
         speed=pace,
         duration_s=duration_s,
         window_s=WINDOW_S,
     )
+    summary, recorder = run.summary, run.recorder
     targets = np.array([recorder.truth[t][1:] for t in recorder.target_ids])
     formation = np.array([summary.formation_after[v] for v in recorder.vessel_ids])
     optimum = optimize_formation(

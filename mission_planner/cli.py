@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import sys
-import uuid
 from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -17,16 +16,15 @@ import numpy as np
 import typer
 from rich.console import Console
 
-from protocol.console import version_callback
+from protocol.console import FAILED, fail, version_callback
 from protocol.jsonout import json_document
 from protocol.scenario import ScenarioError
 from protocol.scenarios import load_named_scenario
 
 if TYPE_CHECKING:
-    from mission_planner.demo import DemoRecorder, DemoSummary
-    from mission_planner.formation import FormationResult
+    from mission_planner.loop import DemoRecorder, DemoSummary
+    from mission_planner.plan import PlanRun
     from mission_planner.service.config import PlannerConfig
-    from protocol.messages import FormationPlan
 
 app = typer.Typer(
     name="mission-planner",
@@ -36,7 +34,6 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-BAD_INPUT = 2
 CONFIG_PACKAGE = "mission_planner.configs"
 
 
@@ -60,12 +57,6 @@ class MethodChoice(StrEnum):
 
     GLOBAL = "global"
     PAPER = "paper"
-
-
-def fail(message: str, code: int = BAD_INPUT) -> typer.Exit:
-    """Print ``message`` (one line per problem) on stderr; the Exit to raise with ``code``."""
-    Console(stderr=True, highlight=False, soft_wrap=True).print(message, markup=False)
-    return typer.Exit(code)
 
 
 @app.command("plan")
@@ -96,114 +87,46 @@ def plan_command(
     ] = None,
 ) -> None:
     """Compute the formation for a scenario: each vessel's slot, each target's CRLB, F."""
-    from mission_planner.formation import FormationError
-    from mission_planner.plan import formation_plan, plan_scenario, write_mission_files
-    from protocol.geo import enu2geodetic
+    from mission_planner.plan import PlanInputError, plan_command_run
 
     try:
-        scenario_path, scenario = load_named_scenario(scenario_arg)
-    except ScenarioError as exc:
-        raise fail(str(exc)) from None
-    for directory, option in ((qgc_dir, "--qgc-dir"), (wpl_dir, "--wpl-dir")):
-        if directory is not None and directory.exists() and not directory.is_dir():
-            raise fail(f"{option}: {directory} exists and is not a directory")
-    try:
-        result = plan_scenario(scenario, method=method.value if method else None)
-    except FormationError as exc:
-        raise fail(f"{scenario_path}: {exc}") from None
-    if not np.isfinite(result.objective):
-        raise fail(
-            f"{scenario_path}: planner.max_range: no formation found that observes every target "
-            "from two or more directions (F = -inf)"
-        )
-    if result.method == "global" and not result.success:
-        raise fail(
-            f"{scenario_path}: planner.min_separation: no formation found that keeps the vessels "
-            f"{scenario.planner.min_separation:g} m apart inside planner.area "
-            f"(the best misses by {result.max_violation:.2f} m)"
-        )
-
-    datum = scenario.datum.geo()
-    targets = np.array([[t.east, t.north] for t in scenario.targets])
-    depth = np.array([t.depth for t in scenario.targets])
-    vessel_ids = [v.id for v in scenario.vessels]
-    plan = formation_plan(
-        result,
-        datum=datum,
-        vessel_ids=vessel_ids,
-        target_ids=[t.id for t in scenario.targets],
-        targets=targets,
-        depth_m=depth,
-        plan_id=uuid.uuid4().hex[:12],
-        time=0.0,
-        reason="mission-planner plan",
-    )
-    starts = np.array([[v.east, v.north] for v in scenario.vessels])
-    start_lat, start_lon = enu2geodetic(starts[:, 0], starts[:, 1], datum)
-    homes = {
-        vessel_id: (float(la), float(lo), 0.0)
-        for vessel_id, la, lo in zip(vessel_ids, start_lat, start_lon, strict=True)
-    }
-    try:
-        written = write_mission_files(
-            plan,
-            homes=homes,
-            acceptance_radius_m=scenario.planner.acceptance_radius,
-            loiter_radius_m=scenario.planner.loiter_radius,
+        run = plan_command_run(
+            scenario_arg,
+            method=method.value if method else None,
             qgc_dir=qgc_dir,
             wpl_dir=wpl_dir,
+            plot=plot,
         )
-        if plot is not None:
-            from mission_planner.plots import plot_formation
-
-            plot_formation(
-                plot,
-                starts=starts,
-                slots=result.slots,
-                targets=targets,
-                depth_m=depth,
-                noise=scenario.noise.model(),
-                vessel_ids=vessel_ids,
-                target_ids=[t.id for t in scenario.targets],
-                objective=result.objective,
-                method=result.method,
-                area=None if scenario.planner.area is None else np.array(scenario.planner.area),
-                full_gaussian=scenario.planner.full_gaussian,
-                max_range=scenario.planner.max_range,
-            )
-            written.append(plot)
-    except OSError as exc:
-        raise fail(f"cannot write output: {exc}") from None
-
+    except PlanInputError as exc:
+        raise fail(str(exc)) from None
     if as_json:
-        document = plan.model_dump(mode="json", by_alias=True)
+        document = run.plan.model_dump(mode="json", by_alias=True)
         document.update(
-            elapsed_s=result.elapsed_s,
-            success=result.success,
-            max_violation=result.max_violation,
-            message=result.message,
+            elapsed_s=run.result.elapsed_s,
+            success=run.result.success,
+            max_violation=run.result.max_violation,
+            message=run.result.message,
         )
         sys.stdout.write(json_document(document) + "\n")
         return
-    _print_plan(plan, result, starts, written)
+    _print_plan(run)
 
 
-def _print_plan(
-    plan: FormationPlan, result: FormationResult, starts: np.ndarray, written: list[Path]
-) -> None:
+def _print_plan(run: PlanRun) -> None:
     from mission_planner.views import plan_view
 
+    plan, result = run.plan, run.result
     console = Console(highlight=False)
     console.print(
         plan_view(
             plan,
-            {slot.vessel: tuple(start) for slot, start in zip(plan.slots, starts, strict=True)},
+            {slot.vessel: tuple(start) for slot, start in zip(plan.slots, run.starts, strict=True)},
         )
     )
     console.print(f"{result.n_starts} local solve(s), {result.elapsed_s:.3f} s")
     if result.max_violation > 0.0:
         console.print(f"constraint violation: {result.max_violation:.3f} m")
-    for path in written:
+    for path in run.written:
         console.print(f"wrote {path}")
 
 
@@ -311,7 +234,7 @@ def _operator_session(
     except ValueError as exc:  # a bad --zenoh-config file or endpoint
         raise fail(f"zenoh: {exc}") from None
     except BusError as exc:
-        raise fail(str(exc), 1) from None
+        raise fail(str(exc), FAILED) from None
 
 
 @app.command("serve")
@@ -358,7 +281,7 @@ def serve_command(
     except DaemonError as exc:
         raise fail(f"mission-planner serve: {exc}", exc.code) from None
     except (OSError, ValueError, zenoh.ZError) as exc:
-        raise fail(f"mission-planner serve: {exc}", 1) from None
+        raise fail(f"mission-planner serve: {exc}", FAILED) from None
 
 
 def _load_config(value: str) -> PlannerConfig:
@@ -408,7 +331,7 @@ def router_command(
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
         reason = str(exc).split(" at /")[0]  # zenoh appends its Rust source location
-        raise fail(f"cannot open the router on {', '.join(endpoints)}: {reason}", 1) from None
+        raise fail(f"cannot open the router on {', '.join(endpoints)}: {reason}", FAILED) from None
     with session:
         Console(stderr=True, highlight=False).print(f"router up on {', '.join(endpoints)}")
         while not stop.wait(0.5):
@@ -436,7 +359,7 @@ def status_command(
         try:
             status = ask_status(session, namespace, timeout_s=timeout)
         except BusError as exc:
-            raise fail(str(exc), 1) from None
+            raise fail(str(exc), FAILED) from None
     if as_json:
         sys.stdout.write(status.model_dump_json(by_alias=True) + "\n")
         return
@@ -475,7 +398,7 @@ def replan_command(
         try:
             plan = ask_replan(session, namespace, request, timeout_s=timeout)
         except BusError as exc:
-            raise fail(str(exc), 1) from None
+            raise fail(str(exc), FAILED) from None
     if as_json:
         sys.stdout.write(plan.model_dump_json(by_alias=True) + "\n")
         return
@@ -609,7 +532,7 @@ def demo_command(
     """The closed loop: simulator and planner daemon as separate processes on loopback."""
     import tempfile
 
-    from mission_planner.demo import DemoError, run_demo
+    from mission_planner.loop import DemoError, run_demo
 
     try:
         scenario_path, scenario = load_named_scenario(scenario_arg)
@@ -630,13 +553,14 @@ def demo_command(
         directory = work_dir or Path(stack.enter_context(tempfile.TemporaryDirectory()))
         progress = _DemoProgress(stack)
         try:
-            summary, recorder, scenario = run_demo(
-                scenario_path, directory, speed=speed, duration_s=duration, on_progress=progress
+            run = run_demo(
+                scenario, directory, speed=speed, duration_s=duration, on_progress=progress
             )
         except DemoError as exc:
-            raise fail(f"mission-planner demo: {exc}", 1) from None
+            raise fail(f"mission-planner demo: {exc}", FAILED) from None
         finally:
             progress.stop()
+        summary, recorder = run.summary, run.recorder
         if plot is not None:
             from mission_planner.plots import plot_demo
 

@@ -3,29 +3,46 @@
 The thin layer between the pure formation engine and its users (the `plan` command, the planner
 daemon): it maps the scenario's [planner] table onto :func:`optimize_formation`'s keywords, turns
 the result into the protocol's FormationPlan, and writes one mission file per vessel.
+:func:`plan_command_run` is the whole of `mission-planner plan` but the printing.
 """
 
 from __future__ import annotations
 
+import uuid
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mission_planner.formation import FormationResult, NoiseModel, optimize_formation
+from mission_planner.formation import (
+    FormationError,
+    FormationResult,
+    NoiseModel,
+    optimize_formation,
+)
 from protocol.geo import Datum, enu2geodetic
 from protocol.messages import FormationPlan, SlotAssignment, TargetBound
 from protocol.missions import slot_mission, write_qgc_plan, write_wpl
-from protocol.scenario import Planner, Scenario
+from protocol.scenario import Planner, Scenario, ScenarioError
+from protocol.scenarios import load_named_scenario
 
 __all__ = [
+    "PlanInputError",
+    "PlanRun",
     "constraint_options",
     "formation_plan",
     "objective_options",
+    "plan_command_run",
     "plan_scenario",
     "solve",
     "write_mission_files",
 ]
+
+
+class PlanInputError(ValueError):
+    """What `mission-planner plan` cannot plan or write: one line per problem, naming the file
+    and the key or the option."""
 
 
 def objective_options(planner: Planner) -> dict[str, Any]:
@@ -173,3 +190,101 @@ def write_mission_files(
             write_wpl(path, items, home=homes[slot.vessel])
             written.append(path)
     return written
+
+
+@dataclass(frozen=True)
+class PlanRun:
+    """What `mission-planner plan` made: the plan message, the engine's result, the vessels'
+    start positions (ENU m, in the plan's order) and the files written."""
+
+    plan: FormationPlan
+    result: FormationResult
+    starts: np.ndarray
+    written: tuple[Path, ...]
+
+
+def plan_command_run(
+    scenario_arg: str | Path,
+    *,
+    method: str | None = None,
+    qgc_dir: Path | None = None,
+    wpl_dir: Path | None = None,
+    plot: Path | None = None,
+) -> PlanRun:
+    """Load a scenario (a file or a built-in name), plan its formation, write the mission files
+    and the plot asked for; PlanInputError for anything that stops it (the CLI's exit 2)."""
+    try:
+        scenario_path, scenario = load_named_scenario(scenario_arg)
+    except ScenarioError as exc:
+        raise PlanInputError(str(exc)) from None
+    for directory, option in ((qgc_dir, "--qgc-dir"), (wpl_dir, "--wpl-dir")):
+        if directory is not None and directory.exists() and not directory.is_dir():
+            raise PlanInputError(f"{option}: {directory} exists and is not a directory")
+    try:
+        result = plan_scenario(scenario, method=method)
+    except FormationError as exc:
+        raise PlanInputError(f"{scenario_path}: {exc}") from None
+    if not np.isfinite(result.objective):
+        raise PlanInputError(
+            f"{scenario_path}: planner.max_range: no formation found that observes every target "
+            "from two or more directions (F = -inf)"
+        )
+    if result.method == "global" and not result.success:
+        raise PlanInputError(
+            f"{scenario_path}: planner.min_separation: no formation found that keeps the vessels "
+            f"{scenario.planner.min_separation:g} m apart inside planner.area "
+            f"(the best misses by {result.max_violation:.2f} m)"
+        )
+
+    datum = scenario.datum.geo()
+    targets = np.array([[t.east, t.north] for t in scenario.targets])
+    depth = np.array([t.depth for t in scenario.targets])
+    vessel_ids = [v.id for v in scenario.vessels]
+    plan = formation_plan(
+        result,
+        datum=datum,
+        vessel_ids=vessel_ids,
+        target_ids=[t.id for t in scenario.targets],
+        targets=targets,
+        depth_m=depth,
+        plan_id=uuid.uuid4().hex[:12],
+        time=0.0,
+        reason="mission-planner plan",
+    )
+    starts = np.array([[v.east, v.north] for v in scenario.vessels])
+    start_lat, start_lon = enu2geodetic(starts[:, 0], starts[:, 1], datum)
+    homes = {
+        vessel_id: (float(la), float(lo), 0.0)
+        for vessel_id, la, lo in zip(vessel_ids, start_lat, start_lon, strict=True)
+    }
+    try:
+        written = write_mission_files(
+            plan,
+            homes=homes,
+            acceptance_radius_m=scenario.planner.acceptance_radius,
+            loiter_radius_m=scenario.planner.loiter_radius,
+            qgc_dir=qgc_dir,
+            wpl_dir=wpl_dir,
+        )
+        if plot is not None:
+            from mission_planner.plots import plot_formation  # matplotlib: only when asked
+
+            plot_formation(
+                plot,
+                starts=starts,
+                slots=result.slots,
+                targets=targets,
+                depth_m=depth,
+                noise=scenario.noise.model(),
+                vessel_ids=vessel_ids,
+                target_ids=[t.id for t in scenario.targets],
+                objective=result.objective,
+                method=result.method,
+                area=None if scenario.planner.area is None else np.array(scenario.planner.area),
+                full_gaussian=scenario.planner.full_gaussian,
+                max_range=scenario.planner.max_range,
+            )
+            written.append(plot)
+    except OSError as exc:
+        raise PlanInputError(f"cannot write output: {exc}") from None
+    return PlanRun(plan, result, starts, tuple(written))

@@ -17,14 +17,11 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from mission_planner.mavlink import MissionClient, MissionResult, Outcome, Signing, open_transport
 from mission_planner.mavlink.transfer import check_items
-from protocol.console import progress_console
+from protocol.console import BAD_INPUT, FAILED, progress_console
 from protocol.missions import MissionFileError, read_qgc_plan, read_wpl
 from protocol.scenario import read_signing_key
 
-__all__ = ["BAD_INPUT", "LINK_FAILURE", "UploadError", "upload_mission_file"]
-
-BAD_INPUT = 2
-LINK_FAILURE = 1
+__all__ = ["UploadError", "upload_mission_file"]
 
 
 class UploadError(Exception):
@@ -75,7 +72,7 @@ def upload_mission_file(
     except ValueError as exc:
         raise UploadError(f"--to: {exc}", BAD_INPUT) from None
     except OSError as exc:
-        raise UploadError(f"cannot open {connection}: {exc}", LINK_FAILURE) from None
+        raise UploadError(f"cannot open {connection}: {exc}", FAILED) from None
     with transport:
         client = MissionClient(
             transport.link(sysid), sysid, compid, heartbeat_timeout_s=heartbeat_timeout_s
@@ -85,14 +82,12 @@ def upload_mission_file(
             raise UploadError(f"{source}: {outcome.detail}", BAD_INPUT)
         if not outcome.ok:
             problem = transport.signing_problem(sysid)
-            raise UploadError(
-                f"{outcome}" + ("" if problem is None else f" ({problem})"), LINK_FAILURE
-            )
+            raise UploadError(f"{outcome}" + ("" if problem is None else f" ({problem})"), FAILED)
         summary = _summary(sysid, items, outcome, verify)
         if start:
             started = client.start()
             if not started.ok:
-                raise UploadError(f"{summary}; start failed: {started}", LINK_FAILURE)
+                raise UploadError(f"{summary}; start failed: {started}", FAILED)
             summary += ", mission started"
     return summary
 

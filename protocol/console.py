@@ -1,4 +1,5 @@
-"""What both command lines share about the terminal: where progress goes, and ``--version``.
+"""What both command lines share about the terminal: where progress goes, ``--version``, and
+how a command fails (its exit codes and one line per problem on stderr).
 
 So that `mission-planner` and `mission-sim` agree, a status line or a progress bar goes to stderr
 only when it is a terminal and ``NO_COLOR`` is not set (to a non-empty value, https://no-color.org);
@@ -15,7 +16,18 @@ from importlib.metadata import version
 import typer
 from rich.console import Console
 
-__all__ = ["progress_console", "version_callback"]
+__all__ = ["BAD_INPUT", "FAILED", "fail", "progress_console", "version_callback"]
+
+FAILED = 1
+"""Exit code of a job that failed (a vessel, a link, a daemon, the run itself)."""
+BAD_INPUT = 2
+"""Exit code of bad input (a file, an option): nothing was done."""
+
+
+def fail(message: str, code: int = BAD_INPUT) -> typer.Exit:
+    """Print ``message`` (one line per problem) on stderr; the Exit to raise with ``code``."""
+    Console(stderr=True, highlight=False, soft_wrap=True).print(message, markup=False)
+    return typer.Exit(code)
 
 
 def progress_console() -> Console | None:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
+import tomli_w
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -68,6 +69,7 @@ __all__ = [
     "read_signing_key",
     "read_toml",
     "validation_problems",
+    "write_toml",
 ]
 
 SIGNING_KEY_BYTES = 32
@@ -443,6 +445,14 @@ def read_toml(path: str | Path, error: type[ScenarioError] = ScenarioError) -> d
     except tomllib.TOMLDecodeError as exc:
         raise error(str(path), [("(file)", f"not valid TOML: {exc}")]) from None
     return document
+
+
+def write_toml(document: Table, path: str | Path) -> Path:
+    """Write a scenario, a planner config or any other file of Tables to ``path`` as TOML, the
+    one writer of these files (what :func:`read_toml` and the model read back the same)."""
+    path = Path(path)
+    path.write_text(tomli_w.dumps(document.model_dump(mode="json", exclude_none=True)))
+    return path
 
 
 def read_signing_key(path: str | Path) -> bytes:

@@ -19,7 +19,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
-from protocol.console import progress_console, version_callback
+from protocol.console import BAD_INPUT, FAILED, fail, progress_console, version_callback
 from protocol.files import InputFileError, read_bytes
 from protocol.jsonout import json_document
 from protocol.scenario import Scenario, ScenarioError
@@ -81,15 +81,6 @@ ScenarioArgument = Annotated[
 # Exit codes: 0 success (also when stopped by Ctrl-C or SIGTERM), 1 a failure of the run itself (an
 # endpoint or the zenoh session that cannot be opened), 2 bad input (a scenario or an option), with
 # one line per problem on stderr.
-
-RUN_BAD_INPUT = 2
-RUN_FAILED = 1
-
-
-def _fail(message: str, code: int = RUN_BAD_INPUT) -> typer.Exit:
-    """Print ``message`` (one line per problem) on stderr; the Exit to raise with ``code``."""
-    Console(stderr=True, highlight=False, soft_wrap=True).print(message, markup=False)
-    return typer.Exit(code)
 
 
 def _parse_speed(value: str) -> float | None:
@@ -190,39 +181,14 @@ def run_command(
     ] = None,
 ) -> None:
     """Run the simulator: vessels on their MAVLink endpoints, ranges and estimates on zenoh."""
-    import zenoh
-
-    from protocol import keys
-    from protocol.zenoh_config import session_endpoints, zenoh_config
-    from sim.runner import (
-        LivelinessWaits,
-        RunOptions,
-        Wakeup,
-        ZenohPublisher,
-        open_links,
-        run_world,
-    )
-    from sim.world import World
+    from sim.runner import RunOptions, SimRunError, Wakeup, simulate
 
     pace = _parse_speed(speed)
     waits = [_parse_wait(value) for value in wait_for or ()]
     try:
         _, scenario = load_named_scenario(scenario_arg)
     except ScenarioError as exc:
-        raise _fail(str(exc)) from None
-    try:
-        conf = zenoh_config(
-            mode=scenario.zenoh.mode,
-            listen=listen or scenario.zenoh.listen,
-            connect=connect or scenario.zenoh.connect,
-            config_file=zenoh_config_file or scenario.zenoh.config_file,
-            default_endpoints=True,  # the embedded session the other tools connect to
-        )
-    except ValueError as exc:
-        raise _fail(f"zenoh: {exc}") from None
-    mode = session_endpoints(conf)[0]
-    world = World(scenario, seed=seed)
-    namespace = scenario.zenoh.namespace
+        raise fail(str(exc)) from None
     stop = threading.Event()
     wakeup = Wakeup()
 
@@ -235,41 +201,27 @@ def run_command(
     try:
         with contextlib.ExitStack() as stack:
             stack.callback(wakeup.close)
-            try:
-                session = stack.enter_context(zenoh.open(conf))
-            except zenoh.ZError as exc:
-                reason = str(exc).split(" at /")[0]  # zenoh appends its Rust source location
-                raise _fail(f"zenoh: cannot open a {mode} session: {reason}", RUN_FAILED) from None
-            stack.enter_context(
-                session.liveliness().declare_token(keys.alive(namespace, "sim", "mission-sim"))
-            )
-            try:
-                links = open_links(
-                    scenario,
-                    session,
-                    wakeup,
-                    opened=lambda link: stack.callback(link.close),
-                )
-            except OSError as exc:
-                raise _fail(str(exc), RUN_FAILED) from None
-            gates = stack.enter_context(LivelinessWaits(session, waits, wakeup))
             on_status = None
             if console is not None:  # a status line on a terminal; nothing in a pipe or a log
                 live = stack.enter_context(Live(console=console, refresh_per_second=4))
 
-                def on_status(status: WorldStatus) -> None:
-                    live.update(_status_line(status, pace, gates.waiting_for(status.time_s)))
+                def on_status(status: WorldStatus, waiting_for: str | None) -> None:
+                    live.update(_status_line(status, pace, waiting_for))
 
-            run_world(
-                world,
-                links,
-                ZenohPublisher(session, namespace, world),
+            simulate(
+                scenario,
                 RunOptions(speed=pace, duration_s=duration),
                 stop=stop,
                 wakeup=wakeup,
+                seed=seed,
+                listen=listen or (),
+                connect=connect or (),
+                zenoh_config_file=zenoh_config_file,
+                waits=waits,
                 on_status=on_status,
-                waiting=gates if waits else None,
             )
+    except SimRunError as exc:
+        raise fail(str(exc), exc.code) from None
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -291,7 +243,7 @@ _UNDEFINED = {
 
 
 class _StudyInputError(Exception):
-    """An input the study cannot use (exit RUN_BAD_INPUT), its message naming the file and key."""
+    """An input the study cannot use (exit BAD_INPUT), its message naming the file and key."""
 
 
 def _file_formations(path: Path) -> list[tuple[str, np.ndarray]]:
@@ -462,11 +414,11 @@ def montecarlo(
         )
         formations = _formations(scenario_path, scenario, study, formations_file, random_count)
     except (ScenarioError, _StudyInputError, PlannerInputError) as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     except ValueError as exc:
-        raise _fail(f"montecarlo: {exc}") from None
+        raise fail(f"montecarlo: {exc}") from None
     except RuntimeError as exc:  # the planner failed
-        raise _fail(str(exc), RUN_FAILED) from None
+        raise fail(str(exc), FAILED) from None
     results = _run_with_progress(study, formations)
     comparison = compare(results)
     elapsed_s = time.perf_counter() - started
@@ -533,7 +485,7 @@ def sweep(
             sweep_path, scheduler=scheduler, workers=workers, out=out, resume=resume, plot_dir=plot
         )
     except SweepError as exc:
-        raise _fail(str(exc), RUN_BAD_INPUT if exc.bad_input else RUN_FAILED) from None
+        raise fail(str(exc), BAD_INPUT if exc.bad_input else FAILED) from None
     if as_json:
         typer.echo(json_document(summary))
     else:

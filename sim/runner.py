@@ -28,8 +28,10 @@ from typing import Any, Protocol
 import zenoh
 
 from protocol import keys
+from protocol.console import BAD_INPUT, FAILED
 from protocol.messages import ENCODING, Message, encode
 from protocol.scenario import Scenario, read_signing_key
+from protocol.zenoh_config import session_endpoints, zenoh_config
 from sim.links import MavlinkLink, PymavlinkLink, ZenohMavlinkLink
 from sim.mission_server import Outgoing
 from sim.world import Tick, World, WorldStatus
@@ -37,11 +39,13 @@ from sim.world import Tick, World, WorldStatus
 __all__ = [
     "LivelinessWaits",
     "RunOptions",
+    "SimRunError",
     "TickSink",
     "Wakeup",
     "ZenohPublisher",
     "open_links",
     "run_world",
+    "simulate",
 ]
 
 
@@ -340,3 +344,84 @@ class _Loop:
             self.flush()
             if deadline is None or stop.is_set() or self.clock() >= deadline:
                 return
+
+
+class SimRunError(RuntimeError):
+    """Why `mission-sim run` could not run, in one line, with its exit code (BAD_INPUT for a bad
+    zenoh config or endpoint, FAILED for a session or a MAVLink endpoint that cannot be opened)."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def simulate(
+    scenario: Scenario,
+    options: RunOptions,
+    *,
+    stop: threading.Event,
+    wakeup: Wakeup,
+    seed: int | None = None,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    zenoh_config_file: str | os.PathLike[str] | None = None,
+    waits: Sequence[tuple[float, str]] = (),
+    on_status: Callable[[WorldStatus, str | None], None] | None = None,
+) -> WorldStatus:
+    """`mission-sim run`: the scenario's world on its own zenoh session (the one the other tools
+    connect to) and its vessels' MAVLink endpoints, until ``stop`` or ``options.duration_s``.
+
+    ``listen``, ``connect`` and ``zenoh_config_file`` replace the scenario's [zenoh] entries;
+    ``waits`` keep the clock to real time from each sim time until a liveliness token of its key
+    expression is alive (:class:`LivelinessWaits`); ``on_status`` is called with the world's
+    status and the key waited for, if any, about four times a second. ``wakeup`` is set with
+    ``stop`` (from a signal handler) to end a wait at once. Raises SimRunError.
+    """
+    import zenoh as zenoh_module
+
+    try:
+        conf = zenoh_config(
+            mode=scenario.zenoh.mode,
+            listen=list(listen) or scenario.zenoh.listen,
+            connect=list(connect) or scenario.zenoh.connect,
+            config_file=zenoh_config_file or scenario.zenoh.config_file,
+            default_endpoints=True,  # the embedded session the other tools connect to
+        )
+    except ValueError as exc:
+        raise SimRunError(f"zenoh: {exc}", BAD_INPUT) from None
+    mode = session_endpoints(conf)[0]
+    world = World(scenario, seed=seed)
+    namespace = scenario.zenoh.namespace
+    with contextlib.ExitStack() as stack:
+        try:
+            session = stack.enter_context(zenoh_module.open(conf))
+        except zenoh_module.ZError as exc:
+            reason = str(exc).split(" at /")[0]  # zenoh appends its Rust source location
+            raise SimRunError(f"zenoh: cannot open a {mode} session: {reason}", FAILED) from None
+        stack.enter_context(
+            session.liveliness().declare_token(keys.alive(namespace, "sim", "mission-sim"))
+        )
+        try:
+            links = open_links(
+                scenario, session, wakeup, opened=lambda link: stack.callback(link.close)
+            )
+        except OSError as exc:
+            raise SimRunError(str(exc), FAILED) from None
+        gates = stack.enter_context(LivelinessWaits(session, waits, wakeup))
+        report = None
+        if on_status is not None:
+            call = on_status
+
+            def report(status: WorldStatus) -> None:
+                call(status, gates.waiting_for(status.time_s))
+
+        return run_world(
+            world,
+            links,
+            ZenohPublisher(session, namespace, world),
+            options,
+            stop=stop,
+            wakeup=wakeup,
+            on_status=report,
+            waiting=gates if waits else None,
+        )

@@ -33,7 +33,6 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-import tomli_w
 from pydantic import (
     Field,
     ValidationError,
@@ -49,6 +48,7 @@ from protocol.scenario import (
     parse_scenario,
     read_toml,
     validation_problems,
+    write_toml,
 )
 from protocol.scenarios import builtin_files, resolve_scenario
 from sim.montecarlo import (
@@ -469,7 +469,7 @@ def run_cell(cell: Cell, study: StudyTable) -> CellResult:
         )
         with tempfile.TemporaryDirectory(prefix="auvloc-cell-") as directory:
             scenario_path = Path(directory) / "cell.toml"
-            scenario_path.write_text(tomli_w.dumps(cell.scenario.model_dump(exclude_none=True)))
+            write_toml(cell.scenario, scenario_path)
             planner_started = time.perf_counter()
             slots = planner_formation(scenario_path)
             planner_s = time.perf_counter() - planner_started

@@ -26,11 +26,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from protocol.console import BAD_INPUT
 from protocol.messages import DecodeError, FormationPlan, decode, encode
 
 __all__ = ["PlanLog", "PlanLogError", "UploadRecord"]
 
-BAD_INPUT = 2
 CANNOT_USE = 1
 
 

@@ -28,6 +28,7 @@ from mission_planner.service.mavlink_targets import open_target_sources
 from mission_planner.service.node import PlannerNode
 from mission_planner.service.planlog import PlanLog, PlanLogError
 from protocol import keys
+from protocol.console import FAILED
 from protocol.messages import DecodeError, FormationPlan, PlannerStatus, decode
 from protocol.zenoh_config import zenoh_config
 
@@ -70,7 +71,7 @@ class DaemonError(RuntimeError):
     """Why the daemon did not start, or stopped on its own, in one line; ``code`` the exit code
     (1: the job failed, 2: bad input)."""
 
-    def __init__(self, message: str, code: int = 1) -> None:
+    def __init__(self, message: str, code: int = FAILED) -> None:
         super().__init__(message)
         self.code = code
 

@@ -7,6 +7,7 @@ watch the boat's reported position go to the waypoint at the vessel's configured
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -68,7 +69,7 @@ north = -30.0
 @pytest.fixture
 def vessel(tmp_path):
     """`mission-sim run` at x10 with asv1 on a free UDP port; stopped by SIGTERM afterwards."""
-    port = free_port(kind=2)
+    port = free_port(socket.SOCK_DGRAM)
     process = subprocess.Popen(
         [
             MISSION_SIM,

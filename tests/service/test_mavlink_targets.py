@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 import sqlite3
 import threading
 
@@ -149,7 +150,7 @@ class ArduSubLike:
 
 
 def test_an_ardusub_like_vehicle_feeds_the_daemon_as_zenoh_estimates_do(tmp_path):
-    port = free_port(kind=2)
+    port = free_port(socket.SOCK_DGRAM)
     data = config_data()
     data["targets"] = [
         {"id": "auv1", "mavlink": f"udpin:{LOOPBACK}:{port}", "sysid": 7},

@@ -5,6 +5,7 @@ Each run is a few hundred simulated seconds at 20x (20-40 s of wall time).
 """
 
 import contextlib
+import socket
 import sqlite3
 import tomllib
 from pathlib import Path
@@ -13,7 +14,8 @@ import numpy as np
 import pytest
 import tomli_w
 
-from mission_planner.demo import free_port, run_demo
+from mission_planner.loop import free_port, run_demo
+from protocol.scenario import load_scenario
 from protocol.scenarios import scenario_dir
 from tests.support.hosts import LossyUdpProxy
 
@@ -42,9 +44,10 @@ def uploads_in(work_dir: Path) -> list[tuple[str, str, str]]:
 
 
 def test_demo_loop_places_the_fleet_and_the_estimates_get_better(tmp_path):
-    ports = {vessel: free_port() for vessel in ("asv1", "asv2", "asv3")}
+    ports = {vessel: free_port(socket.SOCK_DGRAM) for vessel in ("asv1", "asv2", "asv3")}
     scenario = scenario_copy(tmp_path / "scenario.toml", ports=ports)
-    summary, recorder, _ = run_demo(scenario, tmp_path / "run", speed="20", duration_s=300.0)
+    run = run_demo(load_scenario(scenario), tmp_path / "run", speed="20", duration_s=300.0)
+    summary, recorder = run.summary, run.recorder
     assert summary.objective_after > summary.objective_before + 3.0
     assert summary.error_after < summary.error_before
     assert summary.settled
@@ -74,14 +77,15 @@ def test_moving_targets_are_followed_and_the_error_stays_bounded(tmp_path):
         if recorder.time_s > 120.0 and errors:
             worst.append((recorder.time_s, max(errors.values())))
 
-    summary, recorder, _ = run_demo(
-        scenario,
+    run = run_demo(
+        load_scenario(scenario),
         tmp_path / "run",
         speed="20",
         duration_s=600.0,
         policy={"min_interval_s": 60.0, "replan_threshold": 0.05},
         on_progress=watch,
     )
+    summary, recorder = run.summary, run.recorder
     assert len(recorder.plans) >= 3  # the first plan, and drift replans as the targets move on
     assert any(plan.reason.startswith("drift") for plan in recorder.plans)
     # Bounded: never more than twice the one-ping CRLB, and no worse late than early.
@@ -93,7 +97,7 @@ def test_moving_targets_are_followed_and_the_error_stays_bounded(tmp_path):
 
 
 def test_a_vessel_lost_mid_run_is_planned_around_and_used_again_when_back(tmp_path):
-    ports = {vessel: free_port() for vessel in ("asv1", "asv2", "asv3")}
+    ports = {vessel: free_port(socket.SOCK_DGRAM) for vessel in ("asv1", "asv2", "asv3")}
     scenario = scenario_copy(tmp_path / "scenario.toml", ports=ports)
     with LossyUdpProxy(ports["asv2"], drop=0.0, duplicate=0.0, seed=1) as proxy:
         events = {}
@@ -107,14 +111,15 @@ def test_a_vessel_lost_mid_run_is_planned_around_and_used_again_when_back(tmp_pa
                 proxy.drop = 0.0
 
         # Long enough for the two vessels to go to their two-vessel slots and come back.
-        summary, recorder, _ = run_demo(
-            scenario,
+        run = run_demo(
+            load_scenario(scenario),
             tmp_path / "run",
             speed="20",
             duration_s=420.0,
             connections={"asv2": f"udpout:127.0.0.1:{proxy.port}"},
             on_progress=cut_and_restore,
         )
+    summary, recorder = run.summary, run.recorder
     reasons = [plan.reason for plan in recorder.plans]
     lost = next(i for i, reason in enumerate(reasons) if "lost asv2" in reason)
     assert [slot.vessel for slot in recorder.plans[lost].slots] == ["asv1", "asv3"]
@@ -131,7 +136,7 @@ def test_a_vessel_lost_mid_run_is_planned_around_and_used_again_when_back(tmp_pa
 
 
 def test_the_loop_converges_over_lossy_mavlink_links(tmp_path):
-    ports = {vessel: free_port() for vessel in ("asv1", "asv2", "asv3")}
+    ports = {vessel: free_port(socket.SOCK_DGRAM) for vessel in ("asv1", "asv2", "asv3")}
     scenario = scenario_copy(tmp_path / "scenario.toml", ports=ports)
     with contextlib.ExitStack() as stack:
         proxies = {
@@ -140,13 +145,13 @@ def test_the_loop_converges_over_lossy_mavlink_links(tmp_path):
         }
         # Slower: a transfer over this link takes seconds of wall time (retries on the spec's
         # 1.5 s timeouts), while the boats move in sim time.
-        summary, _, _ = run_demo(
-            scenario,
+        summary = run_demo(
+            load_scenario(scenario),
             tmp_path / "run",
             speed="5",
             duration_s=300.0,
             connections={v: f"udpout:127.0.0.1:{p.port}" for v, p in proxies.items()},
-        )
+        ).summary
     assert all(
         proxy.counts["up"][1] > 0 and proxy.counts["down"][1] > 0 for proxy in proxies.values()
     )

@@ -15,19 +15,20 @@ import numpy as np
 import pytest
 import tomli_w
 
-from mission_planner.demo import (
+from mission_planner.formation import optimize_formation
+from mission_planner.loop import (
     DemoRecorder,
     LoopProcesses,
     listening,
     run_demo,
     write_loop_files,
 )
-from mission_planner.formation import optimize_formation
 from mission_planner.plan import constraint_options, objective_options
 from mission_planner.service.bus import ask_status
+from mission_planner.service.config import TargetEntry, load_config
 from protocol import keys
 from protocol.messages import TargetEstimate, encode
-from protocol.scenario import load_scenario
+from protocol.scenario import load_scenario, write_toml
 from protocol.scenarios import scenario_dir
 from tests.support.net import wait_for
 
@@ -55,9 +56,9 @@ def test_auvs_at_1_m_s_are_followed_for_1200_s_near_the_optimal_formation(tmp_pa
     scenario_path = tmp_path / "moving.toml"
     scenario_path.write_text(tomli_w.dumps(document))
 
-    summary, recorder, scenario = run_demo(
-        scenario_path, tmp_path / "run", speed="20", duration_s=1200.0, window_s=300.0
-    )
+    scenario = load_scenario(scenario_path)
+    run = run_demo(scenario, tmp_path / "run", speed="20", duration_s=1200.0, window_s=300.0)
+    summary, recorder = run.summary, run.recorder
 
     targets = np.array([recorder.truth[t][1:] for t in recorder.target_ids])
     assert np.hypot(*(targets[0] - (-20.0, -20.0))) > 1100.0  # they went far
@@ -114,10 +115,12 @@ class EstimatePublisher:
 
 def planned_for(files, targets):
     """Point the loop's planner config at other target ids (the ones this test publishes)."""
-    config = tomllib.loads(files.planner_config.read_text())
-    config["targets"] = [{"id": target} for target in targets]
-    config["policy"]["min_interval_s"] = 5.0
-    files.planner_config.write_text(tomli_w.dumps(config))
+    config = load_config(files.planner_config)
+    policy = config.policy.model_copy(update={"min_interval_s": 5.0})
+    entries = [TargetEntry(id=target) for target in targets]
+    write_toml(
+        config.model_copy(update={"targets": entries, "policy": policy}), files.planner_config
+    )
 
 
 def status_of(session, namespace):
@@ -144,7 +147,7 @@ TARGETS = {"tgt1": (-20.0, -20.0), "tgt2": (10.0, -15.0), "tgt3": (5.0, 25.0)}
 
 
 def test_a_fleet_on_station_goes_to_its_new_slots_when_the_targets_move(tmp_path):
-    files = write_loop_files(PAPER_MULTI, tmp_path)
+    files = write_loop_files(load_scenario(PAPER_MULTI), tmp_path)
     planned_for(files, TARGETS)
     scenario = load_scenario(files.scenario)
     namespace = scenario.zenoh.namespace
@@ -177,7 +180,7 @@ def test_a_fleet_on_station_goes_to_its_new_slots_when_the_targets_move(tmp_path
 
 
 def test_a_restarted_simulator_gets_its_missions_uploaded_again(tmp_path):
-    files = write_loop_files(PAPER_MULTI, tmp_path)
+    files = write_loop_files(load_scenario(PAPER_MULTI), tmp_path)
     planned_for(files, TARGETS)
     scenario = load_scenario(files.scenario)
     namespace = scenario.zenoh.namespace

@@ -6,6 +6,7 @@ import pty
 import re
 import select
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -34,7 +35,7 @@ def write_scenario(directory: Path, change=lambda data: None) -> Path:
     data = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
     data = copy.deepcopy(data)
     for vessel in data["vessels"]:
-        vessel["mavlink"] = f"udpin:{LOOPBACK}:{free_port(kind=2)}"
+        vessel["mavlink"] = f"udpin:{LOOPBACK}:{free_port(socket.SOCK_DGRAM)}"
     change(data)
     path = directory / "scenario.toml"
     path.write_text(
@@ -202,7 +203,7 @@ def test_a_signal_stops_a_run_cleanly(tmp_path, signum):
 
 
 def test_one_vessel_serves_mavlink_and_takes_a_mission(tmp_path):
-    port = free_port(kind=2)
+    port = free_port(socket.SOCK_DGRAM)
     scenario = tmp_path / "one-boat.toml"
     scenario.write_text(
         tomli_w.dumps(

@@ -3,6 +3,7 @@
 import copy
 import json
 import os
+import socket
 import threading
 import tomllib
 
@@ -222,7 +223,7 @@ def running_vessel(tmp_path):
     started = []
 
     def start(signing_key=None):
-        port = free_port(kind=2)
+        port = free_port(socket.SOCK_DGRAM)
         fields = {"mavlink": f"udpin:{LOOPBACK}:{port}"}
         if signing_key is not None:
             (tmp_path / "key").write_bytes(signing_key)

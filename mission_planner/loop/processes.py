@@ -1,0 +1,253 @@
+"""The closed loop's files, endpoints and child processes: `mission-sim run` and
+`mission-planner serve` on loopback.
+
+The simulator's embedded zenoh session listens on a free port, the daemon and the demo connect to
+it (and the demo to the daemon's own endpoint), and every vessel speaks MAVLink over UDP (vessels
+without a ``mavlink`` endpoint in the scenario get a free port). The scenario and the planner
+config are built as their models and written by the one writer of those files
+(:func:`protocol.scenario.write_toml`).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from mission_planner.service.config import PlannerConfig, parse_config
+from protocol.scenario import Scenario, ZenohTable, write_toml
+
+__all__ = [
+    "DemoError",
+    "LoopFiles",
+    "LoopProcesses",
+    "free_port",
+    "planner_connection",
+    "write_loop_files",
+]
+
+LOOPBACK = "127.0.0.1"
+
+
+class DemoError(RuntimeError):
+    """The loop did not run as it should; the message says where to look."""
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A port of 127.0.0.1 that was free a moment ago (TCP by default, or socket.SOCK_DGRAM)."""
+    with socket.socket(socket.AF_INET, kind) as probe:
+        probe.bind((LOOPBACK, 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
+def planner_connection(sim_endpoint: str) -> str:
+    """The planner's side of a vessel's MAVLink endpoint in the simulator (udpin -> udpout,
+    tcpin -> tcp)."""
+    kind, _, address = sim_endpoint.partition(":")
+    sides = {"udpin": "udpout", "tcpin": "tcp"}
+    if kind not in sides:
+        raise DemoError(f"vessel endpoint {sim_endpoint!r}: the demo needs udpin: or tcpin:")
+    return f"{sides[kind]}:{address}"
+
+
+@dataclass(frozen=True)
+class LoopFiles:
+    """What a closed-loop run needs on disk, and the endpoints it uses."""
+
+    scenario: Path
+    planner_config: Path
+    plan_log: Path
+    sim_endpoint: str
+    planner_endpoint: str
+    demo_endpoint: str
+    vessel_endpoints: dict[str, str]
+
+
+def write_loop_files(
+    scenario: Scenario,
+    work_dir: Path,
+    *,
+    policy: dict[str, object] | None = None,
+    connections: dict[str, str] | None = None,
+) -> LoopFiles:
+    """The simulator's scenario (every vessel with a MAVLink endpoint) and the daemon's config.
+
+    ``policy`` overrides keys of the daemon's [policy]; ``connections`` replaces the planner's
+    side of some vessels' links (a proxy in between).
+    """
+    vessels = [
+        vessel
+        if vessel.mavlink is not None
+        else vessel.model_copy(
+            update={"mavlink": f"udpin:{LOOPBACK}:{free_port(socket.SOCK_DGRAM)}"}
+        )
+        for vessel in scenario.vessels
+    ]
+    endpoints = {vessel.id: str(vessel.mavlink) for vessel in vessels}
+    sim_endpoint, planner_endpoint, demo_endpoint = (
+        f"tcp/{LOOPBACK}:{free_port()}" for _ in range(3)
+    )
+    namespace = scenario.zenoh.namespace
+    work_dir.mkdir(parents=True, exist_ok=True)
+    run_scenario = write_toml(
+        scenario.model_copy(
+            update={"vessels": vessels, "zenoh": ZenohTable(mode="peer", namespace=namespace)}
+        ),
+        work_dir / "scenario.toml",
+    )
+    plan_log = work_dir / "planner.sqlite"
+    config = _planner_config(
+        scenario,
+        endpoints,
+        plan_log,
+        # The daemon starts last: it connects to the peers already up, so that nothing it
+        # publishes is missed (peers do not relay for each other).
+        connect=[sim_endpoint, demo_endpoint],
+        listen=[planner_endpoint],
+        policy=policy or {},
+        connections=connections or {},
+    )
+    planner_config = write_toml(config, work_dir / "planner.toml")
+    return LoopFiles(
+        run_scenario,
+        planner_config,
+        plan_log,
+        sim_endpoint,
+        planner_endpoint,
+        demo_endpoint,
+        endpoints,
+    )
+
+
+def _planner_config(
+    scenario: Scenario,
+    endpoints: dict[str, str],
+    plan_log: Path,
+    *,
+    connect: list[str],
+    listen: list[str],
+    policy: dict[str, object],
+    connections: dict[str, str],
+) -> PlannerConfig:
+    """The daemon's config for the loop: the scenario's datum, noise, planner, targets and
+    vessels, each vessel reached at its simulator endpoint (or its entry in ``connections``)."""
+    return parse_config(
+        {
+            "datum": scenario.datum.model_dump(),
+            "noise": scenario.noise.model_dump(),
+            "planner": scenario.planner.model_dump(exclude_none=True),
+            "zenoh": {
+                "mode": "peer",
+                "namespace": scenario.zenoh.namespace,
+                "connect": connect,
+                "listen": listen,
+            },
+            "policy": {"replan_threshold": 0.1, "min_interval_s": 30.0, **policy},
+            "execution": {"backoff_initial_s": 0.5, "backoff_max_s": 5.0},
+            "log": {"plan_log": str(plan_log.resolve())},
+            "targets": [{"id": t.id, "weight": t.weight} for t in scenario.targets],
+            "vessels": [
+                {
+                    "id": v.id,
+                    "sysid": v.sysid,
+                    "compid": v.compid,
+                    "max_speed": v.max_speed,
+                    "loiter_radius": v.loiter_radius,
+                    "connection": connections.get(v.id, planner_connection(endpoints[v.id])),
+                    **({"signing_key": v.signing_key} if v.signing_key else {}),
+                }
+                for v in scenario.vessels
+            ],
+        },
+        source="the demo's planner config",
+    )
+
+
+class LoopProcesses:
+    """The simulator and the daemon as child processes, each logging to a file of ``work_dir``;
+    both stopped (SIGTERM, then a bounded wait) when the block ends."""
+
+    def __init__(
+        self,
+        files: LoopFiles,
+        work_dir: Path,
+        *,
+        speed: str,
+        duration_s: float,
+        waits: Sequence[tuple[float, str]] = (),
+    ) -> None:
+        self.files = files
+        self.work_dir = work_dir
+        self._speed = speed
+        self._duration_s = duration_s
+        self._waits = list(waits)
+        self.sim: subprocess.Popen[bytes] | None = None
+        self.planner: subprocess.Popen[bytes] | None = None
+        self._logs: list[IO[bytes]] = []
+
+    def _spawn(self, name: str, arguments: list[str]) -> subprocess.Popen[bytes]:
+        log = (self.work_dir / f"{name}.log").open("ab")
+        self._logs.append(log)
+        return subprocess.Popen(
+            [sys.executable, "-m", *arguments],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+
+    def start_sim(self) -> subprocess.Popen[bytes]:
+        """`mission-sim run` on the loop's scenario, listening on the loop's zenoh endpoint,
+        keeping to real time from each of ``waits`` (sim time, liveliness key) until that token
+        is alive."""
+        arguments = ["sim", "run", str(self.files.scenario), "--speed", self._speed]
+        arguments += ["--duration", str(self._duration_s), "--listen", self.files.sim_endpoint]
+        for at_s, key in self._waits:
+            arguments += ["--wait-for", f"{at_s:g}:{key}"]
+        self.sim = self._spawn("sim", arguments)
+        return self.sim
+
+    def start_planner(self) -> subprocess.Popen[bytes]:
+        """`mission-planner serve` on the loop's config."""
+        self.planner = self._spawn(
+            "planner", ["mission_planner", "serve", "--config", str(self.files.planner_config)]
+        )
+        return self.planner
+
+    def log(self, name: str) -> str:
+        """The last lines a child wrote, for error messages."""
+        path = self.work_dir / f"{name}.log"
+        return (
+            "\n".join(path.read_text(errors="replace").splitlines()[-15:]) if path.exists() else ""
+        )
+
+    def check(self) -> None:
+        """DemoError if a child ended with an error."""
+        for name, process in (("sim", self.sim), ("planner", self.planner)):
+            if process is not None and process.poll() not in (None, 0):
+                raise DemoError(f"{name} exited with {process.returncode}:\n{self.log(name)}")
+
+    def __enter__(self) -> LoopProcesses:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        for process in (self.planner, self.sim):
+            if process is not None and process.poll() is None:
+                process.send_signal(signal.SIGTERM)
+        for process in (self.planner, self.sim):
+            if process is None:
+                continue
+            try:
+                process.wait(30)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(10)
+        for log in self._logs:
+            log.close()
