@@ -27,8 +27,9 @@ from mavsdk import ComponentType, Configuration, Mavsdk, log_subscribe
 from mavsdk.plugins import mission_raw
 from mavsdk.plugins.mission_raw_server import MissionRawServer, MissionRawServerResult
 
-from mission_planner.mavlink import ConnectionTransport, LinkStatus, MissionClient
+from mission_planner.mavlink import ConnectionTransport, MissionClient
 from protocol.missions import MissionItem, slot_mission
+from protocol.vocabulary import LinkState
 
 N_ITEMS = 100
 ROUNDS = 41  # the development VM is shared: enough rounds for a steady median
@@ -117,7 +118,7 @@ def main() -> None:
         with ConnectionTransport(f"udpout:127.0.0.1:{our_port}") as transport:
             client = MissionClient(transport.link(1), 1)
             deadline = time.monotonic() + WAIT_S
-            while client.poll(0.1).link_status(time.monotonic()) is not LinkStatus.ONLINE:
+            while client.poll(0.1).link_status(time.monotonic()) is not LinkState.ONLINE:
                 if time.monotonic() > deadline:
                     raise SystemExit("no heartbeat from MAVSDK's autopilot")
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import sys
-from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -20,6 +19,7 @@ from protocol.console import FAILED, fail, version_callback
 from protocol.jsonout import json_document
 from protocol.scenario import ScenarioError
 from protocol.scenarios import load_named_scenario
+from protocol.vocabulary import Method
 
 if TYPE_CHECKING:
     from mission_planner.loop import DemoRecorder, DemoSummary
@@ -52,13 +52,6 @@ def _root(
     """Place surface vessels where acoustic ranging locates the AUVs best, and send them there."""
 
 
-class MethodChoice(StrEnum):
-    """The formation methods (see mission_planner.formation.optimize)."""
-
-    GLOBAL = "global"
-    PAPER = "paper"
-
-
 @app.command("plan")
 def plan_command(
     scenario_arg: Annotated[
@@ -68,7 +61,7 @@ def plan_command(
         ),
     ],
     method: Annotated[
-        MethodChoice | None,
+        Method | None,
         typer.Option("--method", help="Override the scenario's [planner] method."),
     ] = None,
     as_json: Annotated[
@@ -92,7 +85,7 @@ def plan_command(
     try:
         run = plan_command_run(
             scenario_arg,
-            method=method.value if method else None,
+            method=method,
             qgc_dir=qgc_dir,
             wpl_dir=wpl_dir,
             plot=plot,

@@ -26,6 +26,7 @@ from protocol.messages import FormationPlan, SlotAssignment, TargetBound
 from protocol.missions import slot_mission, write_qgc_plan, write_wpl
 from protocol.scenario import Planner, Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
+from protocol.vocabulary import Method
 
 __all__ = [
     "PlanInputError",
@@ -72,7 +73,7 @@ def solve(
     depth_m: np.ndarray,
     *,
     weights: np.ndarray | None = None,
-    method: str | None = None,
+    method: Method | None = None,
 ) -> FormationResult:
     """The formation for ``targets`` (m, 2) at ``depth_m`` with the vessels now at ``vessels``."""
     return optimize_formation(
@@ -80,7 +81,7 @@ def solve(
         targets,
         depth_m,
         noise,
-        method=method or planner.method,  # type: ignore[arg-type]
+        method=method or planner.method,
         weights=weights,
         starts=planner.starts,
         hops=planner.hops,
@@ -91,7 +92,7 @@ def solve(
     )
 
 
-def plan_scenario(scenario: Scenario, *, method: str | None = None) -> FormationResult:
+def plan_scenario(scenario: Scenario, *, method: Method | None = None) -> FormationResult:
     """The formation for the scenario's targets, the vessels at their start positions."""
     return solve(
         scenario.planner,
@@ -206,7 +207,7 @@ class PlanRun:
 def plan_command_run(
     scenario_arg: str | Path,
     *,
-    method: str | None = None,
+    method: Method | None = None,
     qgc_dir: Path | None = None,
     wpl_dir: Path | None = None,
     plot: Path | None = None,

@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from protocol.files import MAX_NESTING, nests_deeper
 from protocol.limits import MAX_DEPTH_M, MAX_OFFSET_M, MAX_TARGET_SPEED_M_S
+from protocol.vocabulary import PlanMode
 
 __all__ = [
     "ENCODING",
@@ -50,7 +51,7 @@ __all__ = [
     "encode",
 ]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Literal[1] = 1
 ENCODING = "application/json"
 MAX_PAYLOAD_BYTES = 64 * 1024
 
@@ -207,7 +208,7 @@ class FormationPlan(Message):
     method: str
     criterion: str = "D"
     reason: str = ""
-    mode: Literal["static", "horizon"] = "static"
+    mode: PlanMode = "static"
     slots: list[SlotAssignment]
     targets: list[TargetBound]
     paths: list[VesselPath] | None = None

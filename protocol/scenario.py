@@ -32,7 +32,7 @@ from shapely.geometry import LinearRing, Point, Polygon
 
 from protocol.connections import check_connection
 from protocol.files import MAX_NESTING, InputFileError, check_nesting, read_bytes, read_text
-from protocol.geo import Datum as GeoDatum
+from protocol.geo import Datum
 from protocol.keys import DEFAULT_NAMESPACE
 from protocol.limits import (
     MAX_DEPTH_M,
@@ -47,10 +47,11 @@ from protocol.limits import (
     MAX_WEIGHT,
 )
 from protocol.noise import NoiseModel
+from protocol.vocabulary import Criterion, Method, PlanMode
 
 __all__ = [
     "SIGNING_KEY_BYTES",
-    "Datum",
+    "DatumTable",
     "Ekf",
     "Horizon",
     "KeyedError",
@@ -91,16 +92,16 @@ class Table(BaseModel):
     model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, frozen=True)
 
 
-class Datum(Table):
+class DatumTable(Table):
     """[datum]: the origin of the ENU frame, degrees (and metres for ``alt``)."""
 
     lat: float = Field(ge=-90.0, le=90.0)
     lon: float = Field(ge=-180.0, le=180.0)
     alt: float = Field(default=0.0, ge=-500.0, le=6000.0)
 
-    def geo(self) -> GeoDatum:
+    def geo(self) -> Datum:
         """This datum for protocol.geo."""
-        return GeoDatum(self.lat, self.lon, self.alt)
+        return Datum(self.lat, self.lon, self.alt)
 
 
 class Noise(Table):
@@ -219,10 +220,10 @@ class Planner(Table):
     Without an ``area``, slots stay within ``max_distance`` (m) of the targets' bounding box.
     """
 
-    mode: Literal["static", "horizon"] = "static"
+    mode: PlanMode = "static"
     horizon: Horizon = Field(default_factory=Horizon)
-    method: Literal["global", "paper"] = "global"
-    criterion: Literal["D", "A", "E"] = "D"
+    method: Method = "global"
+    criterion: Criterion = "D"
     full_gaussian: bool = False
     min_separation: float = Field(default=0.0, ge=0.0, le=10_000.0)
     area: list[Point2] | None = Field(default=None, max_length=1000)
@@ -286,7 +287,7 @@ class ZenohTable(Table):
 class Scenario(Table):
     """A whole scenario file."""
 
-    datum: Datum
+    datum: DatumTable
     noise: Noise = Field(default_factory=Noise)
     targets: list[Target] = Field(min_length=1, max_length=MAX_TARGETS)
     vessels: list[Vessel] = Field(min_length=1, max_length=254)

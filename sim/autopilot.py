@@ -60,13 +60,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass
-from enum import Enum, IntEnum
+from enum import Enum
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol.geo import Datum, enu2geodetic, geodetic2enu
 from protocol.missions import MissionItem, deg_to_e7
+from protocol.vocabulary import RoverMode
 from sim.mission_server import MissionServer, Outgoing, Peer
 from sim.rover_mission import MissionSequencer, MissionState, is_nav_command
 from sim.vessel import GuidanceKind
@@ -77,18 +78,7 @@ __all__ = [
     "Fix",
     "Guidance",
     "RoverAutopilot",
-    "RoverMode",
 ]
-
-
-class RoverMode(IntEnum):
-    """ArduPilot Rover custom mode numbers (HEARTBEAT.custom_mode) that this boat supports."""
-
-    MANUAL = 0
-    HOLD = 4
-    LOITER = 5
-    AUTO = 10
-    GUIDED = 15
 
 
 DEFAULT_INTERVALS_S: dict[int, float | None] = {

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import itertools
 import queue
-import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -30,22 +29,17 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol import keys
+from protocol.vocabulary import enable_signing
 
-__all__ = ["SIGNING_EPOCH_S", "MavlinkLink", "PymavlinkLink", "ZenohMavlinkLink", "enable_signing"]
-
-SIGNING_EPOCH_S = 1420070400
-"""MAVLink signing timestamps count 10 us units from 2015-01-01T00:00:00Z."""
+__all__ = ["MavlinkLink", "PymavlinkLink", "ZenohMavlinkLink"]
 
 _link_ids = itertools.count(1)
 
 
-def enable_signing(mav: Any, key: bytes) -> None:
-    """Sign what ``mav`` (a pymavlink MAVLink) sends and accept only frames signed with ``key``."""
-    mav.signing.secret_key = key
-    mav.signing.sign_outgoing = True
-    mav.signing.allow_unsigned_callback = None
-    mav.signing.link_id = next(_link_ids) % 256
-    mav.signing.timestamp = int((max(time.time(), SIGNING_EPOCH_S) - SIGNING_EPOCH_S) * 1e5)
+def _sign(mav: Any, key: bytes) -> None:
+    """Sign what ``mav`` sends, each link with its own link id; take only frames signed with
+    ``key``."""
+    enable_signing(mav, key, link_id=next(_link_ids) % 256, accept_unsigned=False)
 
 
 class MavlinkLink(Protocol):
@@ -80,7 +74,7 @@ class PymavlinkLink:
             connection, source_system=sysid, source_component=compid
         )
         if signing_key is not None:
-            enable_signing(self.connection.mav, signing_key)
+            _sign(self.connection.mav, signing_key)
         self.rejected = 0
 
     def fileno(self) -> int | None:
@@ -152,7 +146,7 @@ class ZenohMavlinkLink:
         self.mav = mavlink.MAVLink(self._buffer, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         if signing_key is not None:
-            enable_signing(self.mav, signing_key)
+            _sign(self.mav, signing_key)
         self._inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         self._wakeup = wakeup
         self._publisher = session.declare_publisher(
@@ -171,7 +165,7 @@ class ZenohMavlinkLink:
 
     def receive(self) -> list[Any]:
         """Every whole frame that has arrived (frames that fail checks counted and dropped)."""
-        messages = []
+        messages: list[Any] = []
         while True:
             try:
                 payload = self._inbox.get_nowait()

@@ -11,9 +11,8 @@ from mission_planner.formation.constraints import Constraints
 from mission_planner.formation.fim import crlb, crlb_rmse, fim
 from mission_planner.formation.horizon import GRADIENTS, HorizonResult, optimize_horizon
 from mission_planner.formation.noise import NoiseModel, information_weight, range_std
-from mission_planner.formation.objective import CRITERIA, evaluate, objective_and_gradient
+from mission_planner.formation.objective import evaluate, objective_and_gradient
 from mission_planner.formation.optimize import (
-    METHODS,
     FormationError,
     FormationResult,
     optimal_radius,
@@ -29,9 +28,7 @@ from mission_planner.formation.pcrlb import (
 )
 
 __all__ = [
-    "CRITERIA",
     "GRADIENTS",
-    "METHODS",
     "Constraints",
     "FormationError",
     "FormationResult",

@@ -20,24 +20,18 @@ MATH.md, "Fisher information and the evaluation function". Paper eq. (8)-(10).
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numpy as np
 
 from mission_planner.formation.fim import PairGeometry, outer_sums, pair_geometry, singular
 from mission_planner.formation.noise import NoiseModel, information_weight
+from protocol.vocabulary import CRITERIA, Criterion
 
 __all__ = [
-    "CRITERIA",
-    "Criterion",
     "criterion_terms",
     "evaluate",
     "information_gradient",
     "objective_and_gradient",
 ]
-
-Criterion = Literal["D", "A", "E"]
-CRITERIA: tuple[str, ...] = ("D", "A", "E")
 
 
 def _weights(weights: np.ndarray | None, m: int) -> np.ndarray:

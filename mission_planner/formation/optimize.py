@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 from scipy.optimize import OptimizeResult, minimize, minimize_scalar
@@ -32,13 +31,11 @@ from mission_planner.formation.assignment import assign_slots
 from mission_planner.formation.constraints import Constraints, sample_in_area, violation
 from mission_planner.formation.fim import crlb_rmse
 from mission_planner.formation.noise import NoiseModel, information_weight
-from mission_planner.formation.objective import CRITERIA, Criterion, objective_and_gradient
+from mission_planner.formation.objective import objective_and_gradient
 from mission_planner.formation.threads import single_blas_thread
+from protocol.vocabulary import CRITERIA, METHODS, Criterion, Method
 
-__all__ = ["METHODS", "FormationError", "FormationResult", "optimal_radius", "optimize_formation"]
-
-Method = Literal["global", "paper"]
-METHODS: tuple[str, ...] = ("global", "paper")
+__all__ = ["FormationError", "FormationResult", "optimal_radius", "optimize_formation"]
 
 _FEASIBILITY_TOL_M = 1e-3
 _PENALTY_VALUE = (

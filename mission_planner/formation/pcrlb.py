@@ -49,7 +49,8 @@ import numpy as np
 
 from mission_planner.formation.fim import PairGeometry, outer_sums
 from mission_planner.formation.noise import NoiseModel, information_weight
-from mission_planner.formation.objective import Criterion, criterion_terms, information_gradient
+from mission_planner.formation.objective import criterion_terms, information_gradient
+from protocol.vocabulary import Criterion
 
 __all__ = [
     "HorizonBound",

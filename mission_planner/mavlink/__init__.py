@@ -20,7 +20,7 @@ The pieces, from the inside out:
   current; COMMAND_LONG), each with its step enum, retries and deadline; no I/O, no clock.
 - items.py: MissionItem <-> MISSION_ITEM_INT, the ArduPilot home placeholder (with_ and
   without_home_placeholder), comparison (first_difference).
-- state.py: VesselState and the heartbeat ONLINE / STALE / LOST (/ UNKNOWN) thresholds.
+- state.py: VesselTelemetry and the heartbeat ONLINE / STALE / LOST (/ UNKNOWN) thresholds.
 - link.py: the Link and Clock protocols the client is written against.
 - client.py: MissionClient, the blocking API that drives the state machines over a Link.
 - transport.py: pymavlink connection strings and MAVLink over zenoh, one Link per vessel.
@@ -38,7 +38,6 @@ from mission_planner.mavlink.client import (
     MissionClient,
     Progress,
 )
-from mission_planner.mavlink.command import RoverMode
 from mission_planner.mavlink.items import (
     first_difference,
     with_home_placeholder,
@@ -47,7 +46,7 @@ from mission_planner.mavlink.items import (
 from mission_planner.mavlink.link import Clock, Link, LinkClosedError, MonotonicClock
 from mission_planner.mavlink.results import CommandResult, MissionResult, Outcome
 from mission_planner.mavlink.signing import Signing
-from mission_planner.mavlink.state import LinkStatus, VesselState
+from mission_planner.mavlink.state import VesselTelemetry
 from mission_planner.mavlink.transfer import Timeouts
 from mission_planner.mavlink.transport import (
     ConnectionTransport,
@@ -63,17 +62,15 @@ __all__ = [
     "ConnectionTransport",
     "Link",
     "LinkClosedError",
-    "LinkStatus",
     "MissionClient",
     "MissionResult",
     "MonotonicClock",
     "Outcome",
     "Progress",
-    "RoverMode",
     "Signing",
     "Timeouts",
     "Transport",
-    "VesselState",
+    "VesselTelemetry",
     "ZenohTransport",
     "first_difference",
     "open_transport",

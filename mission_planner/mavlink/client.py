@@ -8,7 +8,7 @@
         if not outcome.ok:
             print(outcome)      # one line naming the cause, e.g. "MAV_MISSION_DENIED: ..."
         client.start()          # ArduPilot: DO_SET_MISSION_CURRENT(1, 1), then AUTO
-        client.state            # VesselState: heartbeat, position, mode, current item
+        client.state            # VesselTelemetry: heartbeat, position, mode, current item
 
 Every operation returns an Outcome (results.py) and never raises for what the vessel or the link
 does. Before anything is sent, an operation checks its input (INVALID_INPUT) and waits up to
@@ -42,12 +42,11 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable, Sequence
-from enum import Enum
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink.command import (
-    RoverMode,
     SetMissionCurrentCommand,
     arm,
     mission_start,
@@ -60,7 +59,7 @@ from mission_planner.mavlink.items import (
 )
 from mission_planner.mavlink.link import Clock, Link, MonotonicClock
 from mission_planner.mavlink.results import CommandResult, MissionResult, Outcome
-from mission_planner.mavlink.state import LinkStatus, VesselState, apply_message
+from mission_planner.mavlink.state import VesselTelemetry, apply_message
 from mission_planner.mavlink.transfer import (
     DEFAULT_TIMEOUTS,
     ClearTransfer,
@@ -72,6 +71,7 @@ from mission_planner.mavlink.transfer import (
     check_items,
 )
 from protocol.missions import MissionItem
+from protocol.vocabulary import LinkState, RoverMode
 
 __all__ = ["DEFAULT_HEARTBEAT_TIMEOUT_S", "MissionClient", "Progress"]
 
@@ -80,6 +80,7 @@ _WAKE_S = 0.1  # longest wait between two looks at cancel()
 _DRAIN_LIMIT = 10_000  # messages folded in at the start of an operation, at most
 
 Progress = Callable[[int, int], None]
+Results = type[MissionResult] | type[CommandResult]
 """``progress(done, total)``: items sent (upload) or received (download) so far."""
 
 
@@ -106,7 +107,7 @@ class MissionClient:
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self._link = link
         self._clock = clock if clock is not None else MonotonicClock()
-        self._state = VesselState(target_system, target_component)
+        self._state = VesselTelemetry(target_system, target_component)
         self._lock = threading.Lock()
         self._busy = False
         self._cancel = threading.Event()
@@ -114,11 +115,11 @@ class MissionClient:
         self._timeout_s: float | None = None
 
     @property
-    def state(self) -> VesselState:
+    def state(self) -> VesselTelemetry:
         """The latest telemetry (a frozen snapshot)."""
         return self._state
 
-    def link_status(self) -> LinkStatus:
+    def link_status(self) -> LinkState:
         """ONLINE, STALE or LOST by the age of the vessel's last HEARTBEAT (UNKNOWN: none yet)."""
         return self._state.link_status(self._clock.now())
 
@@ -126,7 +127,7 @@ class MissionClient:
         """Ask the running operation to stop (it ends as CANCELLED); no effect when idle."""
         self._cancel.set()
 
-    def poll(self, duration_s: float) -> VesselState:
+    def poll(self, duration_s: float) -> VesselTelemetry:
         """Read telemetry for ``duration_s``; returns at once while an operation runs."""
         if not self._begin():
             return self._state
@@ -162,9 +163,8 @@ class MissionClient:
 
         def body() -> Outcome:
             state = self._state
-            home = None
-            if state.lat_e7 is not None and (state.lat_e7, state.lon_e7) != (0, 0):
-                home = (state.lat_e7, state.lon_e7)
+            lat, lon = state.lat_e7, state.lon_e7
+            home = None if lat is None or lon is None or (lat, lon) == (0, 0) else (lat, lon)
             wire = with_home_placeholder(
                 items, autopilot=state.autopilot, mission_type=mission_type, home_e7=home
             )
@@ -286,7 +286,7 @@ class MissionClient:
             self._busy = False
 
     def _operate(
-        self, results: type[Enum], body: Callable[[], Outcome], timeout_s: float | None
+        self, results: Results, body: Callable[[], Outcome], timeout_s: float | None
     ) -> Outcome:
         """Run ``body`` as this client's one operation, after a heartbeat check."""
         if not self._begin():
@@ -324,11 +324,11 @@ class MissionClient:
                 return
             self._observe(msg, self._clock.now())
 
-    def _await_heartbeat(self, results: type[Enum]) -> Outcome | None:
+    def _await_heartbeat(self, results: Results) -> Outcome | None:
         """None once the vessel's heartbeat is recent, else NO_HEARTBEAT after the timeout."""
         wait_s = min(self.heartbeat_timeout_s, self._deadline - self._clock.now())
         end = self._clock.now() + wait_s
-        while self._state.link_status(self._clock.now()) in (LinkStatus.LOST, LinkStatus.UNKNOWN):
+        while self._state.link_status(self._clock.now()) in (LinkState.LOST, LinkState.UNKNOWN):
             remaining = end - self._clock.now()
             if remaining <= 0 or self._cancel.is_set():
                 return Outcome(
@@ -341,23 +341,24 @@ class MissionClient:
                 self._observe(msg, self._clock.now())
         return None
 
-    def _run(self, transfer: Transfer, progress: Progress | None = None) -> Outcome:
+    def _run(self, transfer: Transfer[Any, Any], progress: Progress | None = None) -> Outcome:
         """Drive ``transfer`` over the link until it ends."""
         clock, link = self._clock, self._link
         self._send(transfer.start(clock.now()))
         reported = (0, 0)
-        while transfer.outcome is None:
+        while (ended := transfer.outcome) is None:
             if self._cancel.is_set():
-                self._send(transfer.cancel())
-                break
+                self._send(transfer.cancel())  # it ends as CANCELLED
+                continue
             now = clock.now()
             if now >= self._deadline:
                 self._send(transfer.cancel())
+                cancelled = transfer.outcome
                 return Outcome(
                     transfer.results.TIMEOUT,
                     f"not done within the call's {self._timeout_s:g} s",
                     transfer.step,
-                    transfer.outcome.items,
+                    () if cancelled is None else cancelled.items,
                 )
             wait_s = min(transfer.deadline, self._deadline) - now
             msg = link.recv(min(max(wait_s, 0.0), _WAKE_S))
@@ -368,7 +369,7 @@ class MissionClient:
             if progress is not None and transfer.progress != reported:
                 reported = transfer.progress
                 progress(*reported)
-        return transfer.outcome
+        return ended
 
     def _send(self, messages: list) -> None:
         for msg in messages:

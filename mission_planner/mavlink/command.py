@@ -14,18 +14,19 @@ numbers, https://ardupilot.org/rover/docs/parameters.html#mode1.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from enum import Enum, IntEnum, auto
+from enum import Enum, auto
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mission_planner.mavlink.link import Message
 from mission_planner.mavlink.results import CommandResult
 from mission_planner.mavlink.transfer import DEFAULT_TIMEOUTS, Timeouts, Transfer
+from protocol.vocabulary import RoverMode
 
 __all__ = [
     "IN_PROGRESS_TIMEOUT_S",
     "CommandStep",
     "CommandTransfer",
-    "RoverMode",
     "SetMissionCurrentCommand",
     "arm",
     "mission_start",
@@ -33,15 +34,6 @@ __all__ = [
 ]
 
 IN_PROGRESS_TIMEOUT_S = 10.0
-
-
-class RoverMode(IntEnum):
-    """ArduPilot Rover custom modes (HEARTBEAT.custom_mode) the planner uses."""
-
-    HOLD = 4
-    LOITER = 5
-    AUTO = 10
-    GUIDED = 15
 
 
 class CommandStep(Enum):
@@ -58,7 +50,7 @@ def _command_name(command: int) -> str:
     return entry.name if entry is not None else f"command {command}"
 
 
-class CommandTransfer(Transfer):
+class CommandTransfer(Transfer[CommandResult, CommandStep]):
     """COMMAND_LONG -> COMMAND_ACK for the same command."""
 
     results = CommandResult
@@ -72,15 +64,14 @@ class CommandTransfer(Transfer):
         target_component: int,
         timeouts: Timeouts = DEFAULT_TIMEOUTS,
     ) -> None:
-        super().__init__(target_system, target_component, timeouts)
+        super().__init__(CommandStep.SEND_COMMAND, target_system, target_component, timeouts)
         if len(params) != 7:
             raise ValueError(f"COMMAND_LONG takes 7 params, got {len(params)}")
-        self.step = CommandStep.SEND_COMMAND
         self.command = command
         self.name = _command_name(command)
         self._params = tuple(float(p) for p in params)
 
-    def _message(self) -> mavlink.MAVLink_command_long_message:
+    def _message(self) -> Message:
         return mavlink.MAVLink_command_long_message(
             self.target_system,
             self.target_component,
@@ -89,13 +80,13 @@ class CommandTransfer(Transfer):
             *self._params,
         )
 
-    def start(self, now: float) -> list:
-        return self._expect([self._message()], now, self.timeouts.timeout_s, alive=True)
-
-    def _resend_messages(self) -> list:
+    def _first_messages(self) -> list[Message]:
         return [self._message()]
 
-    def poll(self, now: float) -> list:
+    def _resend_messages(self) -> list[Message]:
+        return [self._message()]
+
+    def poll(self, now: float) -> list[Message]:
         if self.step is CommandStep.IN_PROGRESS and self.outcome is None and now >= self.deadline:
             self._finish(
                 CommandResult.TIMEOUT,
@@ -104,7 +95,7 @@ class CommandTransfer(Transfer):
             return []
         return super().poll(now)
 
-    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+    def handle(self, msg: Message, now: float) -> list[Message]:
         if self.outcome is not None or msg.get_type() != "COMMAND_ACK":
             return []
         if msg.command != self.command:
@@ -163,7 +154,7 @@ class SetMissionCurrentCommand(CommandTransfer):
         self.seq = seq
         self._echoed = False
 
-    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+    def handle(self, msg: Message, now: float) -> list[Message]:
         if self.outcome is None and msg.get_type() == "MISSION_CURRENT" and msg.seq == self.seq:
             self._echoed = True
             if self.step is CommandStep.AWAIT_EFFECT:
@@ -171,7 +162,7 @@ class SetMissionCurrentCommand(CommandTransfer):
             return []
         return super().handle(msg, now)
 
-    def poll(self, now: float) -> list:
+    def poll(self, now: float) -> list[Message]:
         if self.step is CommandStep.AWAIT_EFFECT:
             if self.outcome is None and now >= self.deadline:
                 self._finish(

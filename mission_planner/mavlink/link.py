@@ -10,11 +10,12 @@ milliseconds.
 from __future__ import annotations
 
 import time
-from typing import Protocol
+from typing import Any, Protocol
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
+__all__ = ["Clock", "Link", "LinkClosedError", "Message", "MonotonicClock"]
 
-__all__ = ["Clock", "Link", "LinkClosedError", "MonotonicClock"]
+Message = Any
+"""A pymavlink message (pymavlink ships no type information)."""
 
 
 class LinkClosedError(ConnectionError):
@@ -39,6 +40,6 @@ class Link(Protocol):
     source_system: int
     source_component: int
 
-    def send(self, msg: mavlink.MAVLink_message) -> None: ...
+    def send(self, msg: Message) -> None: ...
 
-    def recv(self, timeout_s: float) -> mavlink.MAVLink_message | None: ...
+    def recv(self, timeout_s: float) -> Message | None: ...

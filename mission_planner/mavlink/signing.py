@@ -23,17 +23,14 @@ MAVLink message signing, https://mavlink.io/en/guide/message_signing.html.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol.scenario import SIGNING_KEY_BYTES
+from protocol.vocabulary import enable_signing
 
 __all__ = ["Signing", "apply_signing"]
-
-_SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z, the signing timestamp's origin
-_TIMESTAMP_UNITS_PER_S = 100_000  # the timestamp counts 10 microsecond units
 
 
 @dataclass(frozen=True)
@@ -51,14 +48,8 @@ class Signing:
             raise ValueError(f"link_id must be in 0..255, got {self.link_id}")
 
 
-def _accept_any(_mav: mavlink.MAVLink, _msg_id: int) -> bool:
-    return True
-
-
 def apply_signing(mav: mavlink.MAVLink, signing: Signing) -> None:
     """Sign every frame ``mav`` sends from now on; check incoming ones as ``signing`` says."""
-    mav.signing.secret_key = signing.key
-    mav.signing.sign_outgoing = True
-    mav.signing.link_id = signing.link_id
-    mav.signing.allow_unsigned_callback = _accept_any if signing.accept_unsigned else None
-    mav.signing.timestamp = int((time.time() - _SIGNING_EPOCH_UNIX_S) * _TIMESTAMP_UNITS_PER_S)
+    enable_signing(
+        mav, signing.key, link_id=signing.link_id, accept_unsigned=signing.accept_unsigned
+    )

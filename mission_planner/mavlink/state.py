@@ -1,4 +1,4 @@
-"""What the planner knows about a vessel from its telemetry: a frozen VesselState, and one pure
+"""What the planner knows about a vessel from its telemetry: a frozen VesselTelemetry, and one pure
 function that folds a message into it.
 
 Heartbeat tracking: a vessel is UNKNOWN until its first HEARTBEAT, ONLINE while its last one is
@@ -9,17 +9,15 @@ Times are seconds on the caller's clock (the client's, time.monotonic() in produ
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission_planner.mavlink.command import RoverMode
+from protocol.vocabulary import LinkState, RoverMode
 
 __all__ = [
     "HEARTBEAT_LOST_AFTER_S",
     "HEARTBEAT_STALE_AFTER_S",
-    "LinkStatus",
-    "VesselState",
+    "VesselTelemetry",
     "apply_message",
 ]
 
@@ -28,17 +26,8 @@ HEARTBEAT_LOST_AFTER_S = 10.0
 _HEADING_UNKNOWN = 0xFFFF
 
 
-class LinkStatus(Enum):
-    """How recently the vessel's autopilot sent a HEARTBEAT (UNKNOWN: never)."""
-
-    ONLINE = "online"
-    STALE = "stale"
-    LOST = "lost"
-    UNKNOWN = "unknown"
-
-
 @dataclass(frozen=True)
-class VesselState:
+class VesselTelemetry:
     """The latest telemetry of one vessel (one system id, its autopilot component).
 
     Positions are WGS84 degrees x 1e7 as in GLOBAL_POSITION_INT; velocities in m/s; ``*_at_s``
@@ -64,16 +53,16 @@ class VesselState:
     mission_total: int | None = None
     last_reached_seq: int | None = None
 
-    def link_status(self, now_s: float) -> LinkStatus:
+    def link_status(self, now_s: float) -> LinkState:
         """ONLINE, STALE or LOST by the age of the last HEARTBEAT at ``now_s``; UNKNOWN before."""
         if self.heartbeat_at_s is None:
-            return LinkStatus.UNKNOWN
+            return LinkState.UNKNOWN
         age_s = now_s - self.heartbeat_at_s
         if age_s < HEARTBEAT_STALE_AFTER_S:
-            return LinkStatus.ONLINE
+            return LinkState.ONLINE
         if age_s < HEARTBEAT_LOST_AFTER_S:
-            return LinkStatus.STALE
-        return LinkStatus.LOST
+            return LinkState.STALE
+        return LinkState.LOST
 
     @property
     def is_ardupilot(self) -> bool:
@@ -96,7 +85,9 @@ class VesselState:
             return None
 
 
-def apply_message(state: VesselState, msg: mavlink.MAVLink_message, now_s: float) -> VesselState:
+def apply_message(
+    state: VesselTelemetry, msg: mavlink.MAVLink_message, now_s: float
+) -> VesselTelemetry:
     """``state`` updated by ``msg`` read at ``now_s``; messages of other components are ignored."""
     if msg.get_srcSystem() != state.system_id or msg.get_srcComponent() != state.component_id:
         return state

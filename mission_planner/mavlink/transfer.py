@@ -43,13 +43,16 @@ INVALID_SEQUENCE answer to an item it did not ask for).
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum, auto
+from typing import Generic, TypeVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission_planner.mavlink.results import MissionResult, Outcome
+from mission_planner.mavlink.link import Message
+from mission_planner.mavlink.results import CommandResult, MissionResult, Outcome
 from protocol.missions import MissionItem, item_from_message, item_message
 
 __all__ = [
@@ -64,6 +67,7 @@ __all__ = [
     "ClearTransfer",
     "DownloadStep",
     "DownloadTransfer",
+    "MissionTypeTransfer",
     "SetCurrentStep",
     "SetCurrentTransfer",
     "Timeouts",
@@ -138,23 +142,35 @@ def check_items(items: Sequence[MissionItem], mission_type: int) -> str | None:
     return None
 
 
-class Transfer:
-    """Deadline, retries and the end of a transfer; subclasses say what to send and when.
+R = TypeVar("R", MissionResult, CommandResult)
+S = TypeVar("S", bound=Enum)
 
-    ``results`` is the result enum of the transfer's outcomes (MissionResult or CommandResult).
+
+class Transfer(ABC, Generic[R, S]):
+    """What every transfer has: its step (an enum ``S``), its deadline and retries, and an
+    outcome whose result is a member of its result enum ``R`` (``results``). The driver
+    (client.py) calls only :meth:`start`, :meth:`handle`, :meth:`poll` and :meth:`cancel`, and
+    reads ``outcome``, ``deadline``, ``step`` and ``progress``.
+
+    Subclasses say what the first message is (:meth:`_first_messages`), what the vessel's answers
+    do (:meth:`handle`) and how giving up reads (:meth:`_timed_out`); :meth:`_cancel_messages`
+    tells the vessel of a cancel where the protocol has a way.
     """
 
-    step: Enum
-    results: type = MissionResult
+    results: type[R]
+    step: S
 
-    def __init__(self, target_system: int, target_component: int, timeouts: Timeouts) -> None:
+    def __init__(
+        self, step: S, target_system: int, target_component: int, timeouts: Timeouts
+    ) -> None:
+        self.step = step
         self.target_system = target_system
         self.target_component = target_component
         self.timeouts = timeouts
         self.outcome: Outcome | None = None
         self.deadline = math.inf
         self._retries = 0
-        self._resend: list = []
+        self._resend: list[Message] = []
         self._wait_s = timeouts.timeout_s
 
     @property
@@ -162,7 +178,18 @@ class Transfer:
         """(items done, items in all); (0, 0) for transfers without items."""
         return (0, 0)
 
-    def poll(self, now: float) -> list:
+    def start(self, now: float) -> list[Message]:
+        """The first message(s), waiting an answer timeout for the vessel; nothing if the
+        transfer ended before it began (bad input)."""
+        if self.outcome is not None:
+            return []
+        return self._expect(self._first_messages(), now, self.timeouts.timeout_s, alive=True)
+
+    @abstractmethod
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        """Take a message from the vessel (the driver filtered its source); what to send."""
+
+    def poll(self, now: float) -> list[Message]:
         """At or past the deadline: resend what is unanswered, or give up with TIMEOUT."""
         if self.outcome is not None or now < self.deadline:
             return []
@@ -173,20 +200,30 @@ class Transfer:
         self.deadline = now + self._wait_s
         return self._resend_messages()
 
-    def cancel(self) -> list:
+    def cancel(self) -> list[Message]:
         """End the transfer as CANCELLED; returns what tells the vessel, if anything."""
         if self.outcome is not None:
             return []
         self._finish(self.results.CANCELLED, "cancelled by the caller")
         return self._cancel_messages()
 
-    def _resend_messages(self) -> list:
+    @abstractmethod
+    def _first_messages(self) -> list[Message]:
+        """What :meth:`start` sends."""
+
+    @abstractmethod
+    def _timed_out(self) -> None:
+        """Give up (the retries are spent): finish with TIMEOUT and say where it stopped."""
+
+    def _resend_messages(self) -> list[Message]:
         return list(self._resend)
 
-    def _cancel_messages(self) -> list:
+    def _cancel_messages(self) -> list[Message]:
         return []
 
-    def _expect(self, messages: list, now: float, wait_s: float, *, alive: bool) -> list:
+    def _expect(
+        self, messages: list[Message], now: float, wait_s: float, *, alive: bool
+    ) -> list[Message]:
         """Send ``messages`` and wait ``wait_s`` for an answer; ``alive``: the vessel just spoke."""
         self._resend = messages
         self._wait_s = wait_s
@@ -195,17 +232,42 @@ class Transfer:
             self._retries = 0
         return messages
 
-    def _finish(self, result: Enum, detail: str, items: Sequence[MissionItem] = ()) -> None:
+    def _finish(self, result: R, detail: str, items: Sequence[MissionItem] = ()) -> None:
         self.outcome = Outcome(result, detail, self.step, tuple(items))
         self.deadline = math.inf
 
-    def _timed_out(self) -> None:
-        raise NotImplementedError
-
-    def _ack(self, result: int, mission_type: int) -> mavlink.MAVLink_mission_ack_message:
+    def _ack(self, result: int, mission_type: int) -> Message:
         return mavlink.MAVLink_mission_ack_message(
             self.target_system, self.target_component, result, mission_type
         )
+
+
+class MissionTypeTransfer(Transfer[MissionResult, S]):
+    """A transfer of one ``mission_type``'s items (upload, download, clear): its type checked
+    before anything is sent; with ``cancel_with_ack`` a cancel is told to the vessel as
+    MISSION_ACK OPERATION_CANCELLED (the mission protocol's way to end an upload or a download)."""
+
+    results = MissionResult
+    cancel_with_ack = False
+
+    def __init__(
+        self,
+        step: S,
+        mission_type: int,
+        target_system: int,
+        target_component: int,
+        timeouts: Timeouts,
+    ) -> None:
+        super().__init__(step, target_system, target_component, timeouts)
+        self.mission_type = mission_type
+        problem = _mission_type_error(mission_type)
+        if problem is not None:
+            self._finish(MissionResult.INVALID_INPUT, problem)
+
+    def _cancel_messages(self) -> list[Message]:
+        if not self.cancel_with_ack:
+            return []
+        return [self._ack(mavlink.MAV_MISSION_OPERATION_CANCELLED, self.mission_type)]
 
 
 class UploadStep(Enum):
@@ -216,7 +278,7 @@ class UploadStep(Enum):
     AWAIT_ACK = auto()
 
 
-class UploadTransfer(Transfer):
+class UploadTransfer(MissionTypeTransfer[UploadStep]):
     """MISSION_COUNT -> MISSION_REQUEST_INT / MISSION_ITEM_INT ... -> MISSION_ACK.
 
     ``items`` go out as they are, numbered from 0: the ArduPilot home placeholder, if wanted, is
@@ -233,9 +295,9 @@ class UploadTransfer(Transfer):
         target_component: int,
         timeouts: Timeouts = DEFAULT_TIMEOUTS,
     ) -> None:
-        super().__init__(target_system, target_component, timeouts)
-        self.step = UploadStep.SEND_COUNT
-        self.mission_type = mission_type
+        super().__init__(
+            UploadStep.SEND_COUNT, mission_type, target_system, target_component, timeouts
+        )
         self._items = tuple(items)
         self._sent: set[int] = set()
         self._answers_without_progress = 0
@@ -243,22 +305,22 @@ class UploadTransfer(Transfer):
         self._nacked_sequence = False
         self._resent_last = False
         problem = check_items(self._items, mission_type)
-        if problem is not None:
+        if problem is not None and self.outcome is None:
             self._finish(MissionResult.INVALID_INPUT, problem)
+
+    cancel_with_ack = True
 
     @property
     def progress(self) -> tuple[int, int]:
         return (len(self._sent), len(self._items))
 
-    def start(self, now: float) -> list:
-        if self.outcome is not None:
-            return []
+    def _first_messages(self) -> list[Message]:
         count = mavlink.MAVLink_mission_count_message(
             self.target_system, self.target_component, len(self._items), self.mission_type
         )
-        return self._expect([count], now, self.timeouts.timeout_s, alive=True)
+        return [count]
 
-    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+    def handle(self, msg: Message, now: float) -> list[Message]:
         if self.outcome is not None or getattr(msg, "mission_type", None) != self.mission_type:
             return []
         kind = msg.get_type()
@@ -268,7 +330,7 @@ class UploadTransfer(Transfer):
             return self._on_ack(msg.type)
         return []
 
-    def _on_request(self, seq: int, now: float) -> list:
+    def _on_request(self, seq: int, now: float) -> list[Message]:
         total = len(self._items)
         if seq >= total:
             self._finish(
@@ -300,7 +362,7 @@ class UploadTransfer(Transfer):
             self._expect([item], now, self.timeouts.item_timeout_s, alive=True)
         return [item]
 
-    def _on_ack(self, code: int) -> list:
+    def _on_ack(self, code: int) -> list[Message]:
         result = MissionResult.from_mav(code)
         sent, total = len(self._sent), len(self._items)
         if result is MissionResult.SUCCESS:
@@ -338,7 +400,7 @@ class UploadTransfer(Transfer):
             self.outcome.ok and self._resent_last
         )
 
-    def _resend_messages(self) -> list:
+    def _resend_messages(self) -> list[Message]:
         self._resent_last = self.step is UploadStep.AWAIT_ACK
         return super()._resend_messages()
 
@@ -372,9 +434,6 @@ class UploadTransfer(Transfer):
             detail += "; its last answer was MAV_MISSION_INVALID_SEQUENCE"
         self._finish(MissionResult.TIMEOUT, detail, self._items)
 
-    def _cancel_messages(self) -> list:
-        return [self._ack(mavlink.MAV_MISSION_OPERATION_CANCELLED, self.mission_type)]
-
 
 class DownloadStep(Enum):
     """Where a download is: waiting for MISSION_COUNT, or requesting items one by one."""
@@ -383,7 +442,7 @@ class DownloadStep(Enum):
     REQUEST_ITEMS = auto()
 
 
-class DownloadTransfer(Transfer):
+class DownloadTransfer(MissionTypeTransfer[DownloadStep]):
     """MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT / MISSION_ITEM_INT ... -> our ACK.
 
     Items are requested in order; an item that is not the one asked for (a late duplicate) is
@@ -398,28 +457,26 @@ class DownloadTransfer(Transfer):
         target_component: int,
         timeouts: Timeouts = DEFAULT_TIMEOUTS,
     ) -> None:
-        super().__init__(target_system, target_component, timeouts)
-        self.step = DownloadStep.REQUEST_LIST
-        self.mission_type = mission_type
+        super().__init__(
+            DownloadStep.REQUEST_LIST, mission_type, target_system, target_component, timeouts
+        )
         self._count: int | None = None
         self._items: list[MissionItem] = []
-        problem = _mission_type_error(mission_type)
-        if problem is not None:
-            self._finish(MissionResult.INVALID_INPUT, problem)
+
+    cancel_with_ack = True
 
     @property
     def progress(self) -> tuple[int, int]:
         return (len(self._items), self._count or 0)
 
-    def start(self, now: float) -> list:
-        if self.outcome is not None:
-            return []
-        request = mavlink.MAVLink_mission_request_list_message(
-            self.target_system, self.target_component, self.mission_type
-        )
-        return self._expect([request], now, self.timeouts.timeout_s, alive=True)
+    def _first_messages(self) -> list[Message]:
+        return [
+            mavlink.MAVLink_mission_request_list_message(
+                self.target_system, self.target_component, self.mission_type
+            )
+        ]
 
-    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+    def handle(self, msg: Message, now: float) -> list[Message]:
         if self.outcome is not None or getattr(msg, "mission_type", None) != self.mission_type:
             return []
         kind = msg.get_type()
@@ -436,7 +493,7 @@ class DownloadTransfer(Transfer):
             )
         return []
 
-    def _on_count(self, count: int, now: float) -> list:
+    def _on_count(self, count: int, now: float) -> list[Message]:
         if self._count is None:
             self._count = count
             if count == 0:
@@ -449,10 +506,10 @@ class DownloadTransfer(Transfer):
                 f"vessel announced {count} items after announcing {self._count}",
                 self._items,
             )
-            return [self._ack(mavlink.MAV_MISSION_OPERATION_CANCELLED, self.mission_type)]
+            return self._cancel_messages()
         return []
 
-    def _on_item(self, msg: mavlink.MAVLink_mission_item_int_message, now: float) -> list:
+    def _on_item(self, msg: mavlink.MAVLink_mission_item_int_message, now: float) -> list[Message]:
         if msg.seq != len(self._items):
             return []
         self._items.append(item_from_message(msg))
@@ -460,13 +517,13 @@ class DownloadTransfer(Transfer):
             return self._done()
         return self._request(len(self._items), now)
 
-    def _request(self, seq: int, now: float) -> list:
+    def _request(self, seq: int, now: float) -> list[Message]:
         request = mavlink.MAVLink_mission_request_int_message(
             self.target_system, self.target_component, seq, self.mission_type
         )
         return self._expect([request], now, self.timeouts.item_timeout_s, alive=True)
 
-    def _done(self) -> list:
+    def _done(self) -> list[Message]:
         self._finish(MissionResult.SUCCESS, f"vessel holds {len(self._items)} items", self._items)
         return [self._ack(mavlink.MAV_MISSION_ACCEPTED, self.mission_type)]
 
@@ -481,9 +538,6 @@ class DownloadTransfer(Transfer):
             )
         self._finish(MissionResult.TIMEOUT, detail, self._items)
 
-    def _cancel_messages(self) -> list:
-        return [self._ack(mavlink.MAV_MISSION_OPERATION_CANCELLED, self.mission_type)]
-
 
 class ClearStep(Enum):
     """A clear has one step: MISSION_CLEAR_ALL sent, waiting for the ACK."""
@@ -491,7 +545,7 @@ class ClearStep(Enum):
     SEND_CLEAR = auto()
 
 
-class ClearTransfer(Transfer):
+class ClearTransfer(MissionTypeTransfer[ClearStep]):
     """MISSION_CLEAR_ALL -> MISSION_ACK."""
 
     def __init__(
@@ -502,22 +556,18 @@ class ClearTransfer(Transfer):
         target_component: int,
         timeouts: Timeouts = DEFAULT_TIMEOUTS,
     ) -> None:
-        super().__init__(target_system, target_component, timeouts)
-        self.step = ClearStep.SEND_CLEAR
-        self.mission_type = mission_type
-        problem = _mission_type_error(mission_type)
-        if problem is not None:
-            self._finish(MissionResult.INVALID_INPUT, problem)
-
-    def start(self, now: float) -> list:
-        if self.outcome is not None:
-            return []
-        clear = mavlink.MAVLink_mission_clear_all_message(
-            self.target_system, self.target_component, self.mission_type
+        super().__init__(
+            ClearStep.SEND_CLEAR, mission_type, target_system, target_component, timeouts
         )
-        return self._expect([clear], now, self.timeouts.timeout_s, alive=True)
 
-    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+    def _first_messages(self) -> list[Message]:
+        return [
+            mavlink.MAVLink_mission_clear_all_message(
+                self.target_system, self.target_component, self.mission_type
+            )
+        ]
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
         if (
             self.outcome is None
             and msg.get_type() == "MISSION_ACK"
@@ -538,7 +588,7 @@ class SetCurrentStep(Enum):
     SEND_SET_CURRENT = auto()
 
 
-class SetCurrentTransfer(Transfer):
+class SetCurrentTransfer(Transfer[MissionResult, SetCurrentStep]):
     """MISSION_SET_CURRENT -> MISSION_CURRENT with that item (other MISSION_CURRENT are ignored)."""
 
     def __init__(
@@ -549,21 +599,21 @@ class SetCurrentTransfer(Transfer):
         target_component: int,
         timeouts: Timeouts = DEFAULT_TIMEOUTS,
     ) -> None:
-        super().__init__(target_system, target_component, timeouts)
-        self.step = SetCurrentStep.SEND_SET_CURRENT
+        super().__init__(SetCurrentStep.SEND_SET_CURRENT, target_system, target_component, timeouts)
         self.seq = seq
         if not 0 <= seq < MAX_ITEMS:
             self._finish(MissionResult.INVALID_INPUT, f"item {seq} is not in 0..{MAX_ITEMS - 1}")
 
-    def start(self, now: float) -> list:
-        if self.outcome is not None:
-            return []
-        set_current = mavlink.MAVLink_mission_set_current_message(
-            self.target_system, self.target_component, self.seq
-        )
-        return self._expect([set_current], now, self.timeouts.timeout_s, alive=True)
+    results = MissionResult
 
-    def handle(self, msg: mavlink.MAVLink_message, now: float) -> list:
+    def _first_messages(self) -> list[Message]:
+        return [
+            mavlink.MAVLink_mission_set_current_message(
+                self.target_system, self.target_component, self.seq
+            )
+        ]
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
         if self.outcome is None and msg.get_type() == "MISSION_CURRENT" and msg.seq == self.seq:
             self._finish(MissionResult.SUCCESS, f"current item is {self.seq}")
         return []

@@ -39,7 +39,9 @@ import queue
 import socket
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -47,7 +49,7 @@ import zenoh
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission_planner.mavlink.link import LinkClosedError
+from mission_planner.mavlink.link import LinkClosedError, Message
 from mission_planner.mavlink.signing import Signing, apply_signing
 from protocol import keys
 from protocol.connections import check_connection
@@ -109,7 +111,7 @@ def _is_one_frame(data: bytes) -> bool:
     )
 
 
-def _parse(mav: mavlink.MAVLink, data: bytes) -> list[mavlink.MAVLink_message]:
+def _parse(mav: mavlink.MAVLink, data: bytes) -> list[Message]:
     """The messages in ``data`` (whole frames, and the rest of any frame begun earlier).
 
     A datagram that is one whole frame (the usual case on UDP and zenoh) goes straight to
@@ -135,7 +137,12 @@ def _parse(mav: mavlink.MAVLink, data: bytes) -> list[mavlink.MAVLink_message]:
 
 
 class TransportLink:
-    """A Link to one system id on a shared transport (mavlink/link.py, Link)."""
+    """A Link to one system id on a shared transport (mavlink/link.py, Link).
+
+    It speaks to the transport only through the transport's public side: ``send``, ``closed``,
+    ``take_turn`` (read for the links, or wait for whoever reads) and ``detach``; the transport
+    hands it messages through ``deliver``.
+    """
 
     def __init__(self, transport: Transport, system_id: int) -> None:
         self.system_id = system_id
@@ -143,30 +150,31 @@ class TransportLink:
         self.source_component = transport.source_component
         self._transport = transport
         # Appended by the reading thread, popped only by this link's user; full: oldest go.
-        self._queue: deque[mavlink.MAVLink_message] = deque(maxlen=LINK_QUEUE_SIZE)
+        self._queue: deque[Message] = deque(maxlen=LINK_QUEUE_SIZE)
+        self.deliver: Callable[[Message], None] = self._queue.append
+        """Queue one message from the vessel (called by the transport's reading thread)."""
 
-    def send(self, msg: mavlink.MAVLink_message) -> None:
+    def send(self, msg: Message) -> None:
         self._transport.send(msg)
 
-    def recv(self, timeout_s: float) -> mavlink.MAVLink_message | None:
+    def recv(self, timeout_s: float) -> Message | None:
         transport, queue = self._transport, self._queue
         end = time.monotonic() + timeout_s
-        while not transport._closed:
+        while not transport.closed:
             if queue:
                 return queue.popleft()
             now = time.monotonic()
             if now >= end:
                 return None
-            transport._link_read_at = now
-            transport._read_or_wait(min(end - now, _READ_WAIT_S))
+            transport.take_turn(min(end - now, _READ_WAIT_S))
         raise LinkClosedError("transport closed")
 
     def close(self) -> None:
         """Stop receiving; the transport stays open for its other links."""
-        self._transport._forget(self)
+        self._transport.detach(self)
 
 
-class Transport:
+class Transport(ABC):
     """The shared part: reading, routing by source system, GCS heartbeat, closing.
 
     One thread at a time reads the connection and hands what it read to every link's queue: a
@@ -175,8 +183,8 @@ class Transport:
     thread reads only while no link waits or has just waited, so that telemetry keeps flowing
     between transfers.
 
-    Subclasses provide ``_read(timeout_s) -> list of messages``, ``_write(msg)`` and ``_close_io()``,
-    and call ``_start()`` once they can read.
+    Subclasses provide :meth:`_read`, :meth:`_write` and :meth:`_close_io`, and call
+    ``_start()`` once they can read.
     """
 
     def __init__(
@@ -215,6 +223,7 @@ class Transport:
 
     @property
     def closed(self) -> bool:
+        """True once :meth:`close` was called."""
         return self._closed
 
     @property
@@ -261,7 +270,7 @@ class Transport:
             )
         return None
 
-    def send(self, msg: mavlink.MAVLink_message) -> None:
+    def send(self, msg: Message) -> None:
         """Pack (and sign) ``msg`` as this ground station and send it."""
         if self._closed:
             raise LinkClosedError("transport closed")
@@ -296,7 +305,7 @@ class Transport:
         self._require_all_signed = not signing.accept_unsigned
         apply_signing(mav, replace(signing, accept_unsigned=True))
 
-    def _trusted(self, msg: mavlink.MAVLink_message) -> bool:
+    def _trusted(self, msg: Message) -> bool:
         """Count ``msg`` for its source system; False if it must be dropped for its signature."""
         system_id = msg.get_srcSystem()
         counts = self._counts.get(system_id)
@@ -319,7 +328,15 @@ class Transport:
         counts.accepted += 1
         return True
 
-    def _forget(self, link: TransportLink) -> None:
+    def take_turn(self, wait_s: float) -> None:
+        """For a link waiting in ``recv``: read for up to ``wait_s`` and hand out what came, or,
+        while another thread reads, wait for its round to end. The background reader leaves the
+        reading to links while they take turns."""
+        self._link_read_at = time.monotonic()
+        self._read_or_wait(wait_s)
+
+    def detach(self, link: TransportLink) -> None:
+        """Hand ``link`` nothing more (its close)."""
         with self._links_lock:
             links = self._links.get(link.system_id, ())
             self._links[link.system_id] = tuple(other for other in links if other is not link)
@@ -374,21 +391,24 @@ class Transport:
                 if not self._trusted(msg):
                     continue
                 for link in links.get(msg.get_srcSystem(), ()):
-                    link._queue.append(msg)
+                    link.deliver(msg)
         finally:
             self._read_turn.release()
             if self._turn_waiters:
                 with self._round_ended:
                     self._round_ended.notify_all()
 
-    def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
-        raise NotImplementedError
+    @abstractmethod
+    def _read(self, timeout_s: float) -> list[Message]:
+        """The messages read within ``timeout_s`` (BAD_DATA for frames that do not decode)."""
 
-    def _write(self, msg: mavlink.MAVLink_message) -> None:
-        raise NotImplementedError
+    @abstractmethod
+    def _write(self, msg: Message) -> None:
+        """Pack (and sign) ``msg`` and put it on the connection."""
 
+    @abstractmethod
     def _close_io(self) -> None:
-        raise NotImplementedError
+        """Release the connection."""
 
 
 class ConnectionTransport(Transport):
@@ -426,7 +446,7 @@ class ConnectionTransport(Transport):
             self._peer = (socket.gethostbyname(host), port)
         self._start()
 
-    def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
+    def _read(self, timeout_s: float) -> list[Message]:
         # The connection's bytes, parsed here: mavutil's recv_msg/recv_match would add per-message
         # bookkeeping we do not use (and recv_match hides BAD_DATA, which bad_frames counts).
         # What has come already needs no select: a vessel on loopback often answers while our
@@ -449,7 +469,7 @@ class ConnectionTransport(Transport):
             return b""
         return data
 
-    def _write(self, msg: mavlink.MAVLink_message) -> None:
+    def _write(self, msg: Message) -> None:
         self._conn.mav.send(msg)
 
     def _close_io(self) -> None:
@@ -506,14 +526,14 @@ class ZenohTransport(Transport):
         )
         self._start()
 
-    def _read(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
+    def _read(self, timeout_s: float) -> list[Message]:
         try:
             payload = self._inbox.get(timeout=timeout_s)
         except queue.Empty:
             return []
         return _parse(self._mav, payload)
 
-    def _write(self, msg: mavlink.MAVLink_message) -> None:
+    def _write(self, msg: Message) -> None:
         self._mav.send(msg)
 
     def _close_io(self) -> None:

@@ -21,7 +21,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 from protocol.connections import check_connection
 from protocol.limits import MAX_OFFSET_M, MAX_TARGET_SPEED_M_S, MAX_TARGETS, MAX_VESSEL_SPEED_M_S
 from protocol.scenario import (
-    Datum,
+    DatumTable,
     Id,
     KeyedError,
     Noise,
@@ -211,7 +211,7 @@ class LogTable(Table):
 class PlannerConfig(Table):
     """A whole planner config file."""
 
-    datum: Datum
+    datum: DatumTable
     noise: Noise = Field(default_factory=Noise)
     planner: Planner = Field(default_factory=Planner)
     zenoh: ZenohTable = Field(default_factory=ZenohTable)

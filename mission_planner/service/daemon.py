@@ -55,7 +55,7 @@ from mission_planner.service.policy import (
     targets_move,
 )
 from mission_planner.service.rejections import RejectionCounter
-from mission_planner.service.vessels import LinkState, VesselPort, VesselSnapshot
+from mission_planner.service.vessels import VesselPort, VesselSnapshot
 from mission_planner.service.worker import VesselWorker, mission_state
 from protocol import keys
 from protocol.geo import geodetic2enu
@@ -73,6 +73,7 @@ from protocol.messages import (
     decode,
 )
 from protocol.missions import slot_mission
+from protocol.vocabulary import LinkState
 
 __all__ = ["LoopSnapshot", "PlannerDaemon"]
 
@@ -120,7 +121,7 @@ class PlannerDaemon:
     def __init__(
         self,
         config: PlannerConfig,
-        ports: dict[str, VesselPort],
+        ports: Mapping[str, VesselPort],
         planlog: PlanLog,
         *,
         publish_plan: Callable[[FormationPlan], None] = lambda plan: None,
@@ -329,7 +330,7 @@ class PlannerDaemon:
             east, north = self._enu(snapshot)
             slot = slots.get(vessel_id)
             distance = None
-            if slot is not None and east is not None:
+            if slot is not None and east is not None and north is not None:
                 distance = float(np.hypot(slot.east - east, slot.north - north))
             worker = self._workers[vessel_id]
             vessels.append(

@@ -20,7 +20,6 @@ import zenoh
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink import (
-    LinkStatus,
     MissionClient,
     Outcome,
     Signing,
@@ -30,18 +29,11 @@ from mission_planner.mavlink import (
 )
 from mission_planner.mavlink.items import without_home_placeholder
 from mission_planner.service.config import PlannerConfig, VesselEntry
-from mission_planner.service.vessels import LinkState, VesselError, VesselSnapshot
+from mission_planner.service.vessels import VesselError, VesselSnapshot
 from protocol.missions import MissionItem, e7_to_deg
 from protocol.scenario import read_signing_key
 
 __all__ = ["MavlinkVesselPort", "open_ports"]
-
-_LINK_STATES = {
-    LinkStatus.ONLINE: LinkState.ONLINE,
-    LinkStatus.STALE: LinkState.STALE,
-    LinkStatus.LOST: LinkState.LOST,
-    LinkStatus.UNKNOWN: LinkState.UNKNOWN,
-}
 
 
 class MavlinkVesselPort:
@@ -86,7 +78,7 @@ class MavlinkVesselPort:
             current -= 1  # item 0 is ArduPilot's home, the slot items follow
         return VesselSnapshot(
             vessel=self.vessel_id,
-            link=_LINK_STATES[self._client.link_status()],
+            link=self._client.link_status(),
             lat=None if state.lat_e7 is None else e7_to_deg(state.lat_e7),
             lon=None if state.lon_e7 is None else e7_to_deg(state.lon_e7),
             mode=mode,
@@ -202,6 +194,7 @@ def open_ports(
     ports: dict[str, MavlinkVesselPort] = {}
     try:
         for entry in config.vessels:
+            transport: Transport
             if entry.zenoh_prefix is not None:
                 transport = ZenohTransport(session, entry.zenoh_prefix, signing=_signing(entry))
                 transports[f"zenoh:{entry.zenoh_prefix}"] = transport

@@ -8,21 +8,12 @@ implements it over the mission client; tests implement it with scripted vessels.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import StrEnum
 from typing import Protocol
 
 from protocol.missions import MissionItem
+from protocol.vocabulary import LinkState
 
-__all__ = ["LinkState", "VesselError", "VesselPort", "VesselSnapshot"]
-
-
-class LinkState(StrEnum):
-    """Heartbeat health: online, stale (late), lost (long silent), or never heard."""
-
-    ONLINE = "online"
-    STALE = "stale"
-    LOST = "lost"
-    UNKNOWN = "unknown"
+__all__ = ["VesselError", "VesselPort", "VesselSnapshot"]
 
 
 @dataclass(frozen=True)

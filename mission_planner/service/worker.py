@@ -18,8 +18,9 @@ from enum import StrEnum
 
 from mission_planner.service.health import ThreadHealth
 from mission_planner.service.planlog import PlanLog
-from mission_planner.service.vessels import LinkState, VesselError, VesselPort, VesselSnapshot
+from mission_planner.service.vessels import VesselError, VesselPort, VesselSnapshot
 from protocol.missions import MissionItem
+from protocol.vocabulary import LinkState
 
 __all__ = ["VesselWorker", "WorkerState", "WorkerStatus", "mission_state"]
 

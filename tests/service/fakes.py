@@ -8,11 +8,12 @@ import time
 import numpy as np
 
 from mission_planner.service.config import parse_config
-from mission_planner.service.vessels import LinkState, VesselError, VesselSnapshot
+from mission_planner.service.vessels import VesselError, VesselSnapshot
 from protocol import keys
 from protocol.geo import Datum, enu2geodetic
 from protocol.messages import TargetEstimate, encode
 from protocol.missions import MissionItem
+from protocol.vocabulary import LinkState
 
 DATUM = Datum(47.0, 8.0)
 TARGETS = {"auv1": (-20.0, -20.0), "auv2": (10.0, -15.0), "auv3": (5.0, 25.0)}

@@ -8,9 +8,9 @@ import pytest
 
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog
-from mission_planner.service.vessels import LinkState
 from protocol.geo import enu2geodetic
 from protocol.messages import FormationPlan, ReplanError, ReplanRequest
+from protocol.vocabulary import LinkState
 from tests.support.net import wait_for
 
 from .fakes import DATUM, TARGETS, estimate_payload, fleet, make_config

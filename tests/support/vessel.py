@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission_planner.mavlink.command import RoverMode
 from protocol.missions import MissionItem, item_from_message, item_message
+from protocol.vocabulary import RoverMode
 
 
 @dataclass

@@ -6,8 +6,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol.geo import Datum, enu2geodetic
 from protocol.missions import MissionItem, deg_to_e7, slot_mission
+from protocol.vocabulary import RoverMode
 from sim import vessel
-from sim.autopilot import AutopilotConfig, Fix, RoverAutopilot, RoverMode
+from sim.autopilot import AutopilotConfig, Fix, RoverAutopilot
 from sim.mission_server import Peer
 from tests.unit.mavlink_helpers import command_long, item_message, sent_by, types
 

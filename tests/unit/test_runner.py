@@ -18,8 +18,9 @@ from protocol.messages import encode
 from protocol.missions import MissionItem, slot_mission
 from protocol.scenario import parse_scenario
 from protocol.scenarios import scenario_dir
+from protocol.vocabulary import enable_signing
 from protocol.zenoh_config import zenoh_config
-from sim.links import PymavlinkLink, ZenohMavlinkLink, enable_signing
+from sim.links import PymavlinkLink, ZenohMavlinkLink
 from sim.runner import RunOptions, Wakeup, ZenohPublisher, open_links, run_world
 from sim.world import World
 from tests.support.net import LOOPBACK, free_port, wait_for

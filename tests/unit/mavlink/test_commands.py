@@ -5,9 +5,10 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission_planner.mavlink import CommandResult, RoverMode
+from mission_planner.mavlink import CommandResult
 from mission_planner.mavlink.command import IN_PROGRESS_TIMEOUT_S, CommandStep
 from protocol.missions import slot_mission
+from protocol.vocabulary import RoverMode
 from tests.support.fake_link import client_for
 from tests.support.vessel import ScriptedVessel
 

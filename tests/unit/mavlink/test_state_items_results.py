@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission_planner.mavlink import CommandResult, MissionResult, Outcome, RoverMode
+from mission_planner.mavlink import CommandResult, MissionResult, Outcome
 from mission_planner.mavlink.items import (
     first_difference,
     with_home_placeholder,
@@ -17,12 +17,12 @@ from mission_planner.mavlink.items import (
 from mission_planner.mavlink.state import (
     HEARTBEAT_LOST_AFTER_S,
     HEARTBEAT_STALE_AFTER_S,
-    LinkStatus,
-    VesselState,
+    VesselTelemetry,
     apply_message,
 )
 from mission_planner.mavlink.transfer import UploadStep, UploadTransfer
 from protocol.missions import item_from_message, item_message
+from protocol.vocabulary import LinkState, RoverMode
 from tests.support.missions import fence, mission
 
 ARDUPILOT = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -48,7 +48,7 @@ def heartbeat(autopilot: int = ARDUPILOT, custom_mode: int = 10, base_mode: int 
 
 
 def test_heartbeat_position_and_mission_progress_fold_into_the_state():
-    state = VesselState(1, 1)
+    state = VesselTelemetry(1, 1)
     for t, msg in enumerate(
         [
             heartbeat(
@@ -84,7 +84,7 @@ def test_heartbeat_position_and_mission_progress_fold_into_the_state():
     ids=["other-system", "other-component"],
 )
 def test_messages_of_other_systems_and_components_leave_the_state_alone(source, why):
-    state = VesselState(1, 1)
+    state = VesselTelemetry(1, 1)
 
     assert apply_message(state, over_the_wire(heartbeat(), *source), 0.0) == state, why
 
@@ -92,28 +92,28 @@ def test_messages_of_other_systems_and_components_leave_the_state_alone(source, 
 def test_unknown_heading_is_none():
     msg = mavlink.MAVLink_global_position_int_message(0, 1, 2, 0, 0, 0, 0, 0, 0xFFFF)
 
-    assert apply_message(VesselState(1, 1), over_the_wire(msg), 0.0).heading_deg is None
+    assert apply_message(VesselTelemetry(1, 1), over_the_wire(msg), 0.0).heading_deg is None
 
 
 @pytest.mark.parametrize(
     ("age_s", "status"),
     [
-        (0.0, LinkStatus.ONLINE),
-        (HEARTBEAT_STALE_AFTER_S - 0.01, LinkStatus.ONLINE),
-        (HEARTBEAT_STALE_AFTER_S, LinkStatus.STALE),
-        (HEARTBEAT_LOST_AFTER_S - 0.01, LinkStatus.STALE),
-        (HEARTBEAT_LOST_AFTER_S, LinkStatus.LOST),
+        (0.0, LinkState.ONLINE),
+        (HEARTBEAT_STALE_AFTER_S - 0.01, LinkState.ONLINE),
+        (HEARTBEAT_STALE_AFTER_S, LinkState.STALE),
+        (HEARTBEAT_LOST_AFTER_S - 0.01, LinkState.STALE),
+        (HEARTBEAT_LOST_AFTER_S, LinkState.LOST),
     ],
     ids=["fresh", "just-online", "stale", "just-stale", "lost"],
 )
 def test_link_status_by_heartbeat_age(age_s, status):
-    state = apply_message(VesselState(1, 1), over_the_wire(heartbeat()), 100.0)
+    state = apply_message(VesselTelemetry(1, 1), over_the_wire(heartbeat()), 100.0)
 
     assert state.link_status(100.0 + age_s) is status
 
 
 def test_never_heard_is_unknown():
-    assert VesselState(1, 1).link_status(0.0) is LinkStatus.UNKNOWN
+    assert VesselTelemetry(1, 1).link_status(0.0) is LinkState.UNKNOWN
 
 
 @pytest.mark.parametrize(
@@ -122,7 +122,9 @@ def test_never_heard_is_unknown():
     ids=["hold", "unknown-mode", "not-ardupilot"],
 )
 def test_rover_mode_only_for_ardupilot_modes_the_planner_knows(autopilot, custom_mode, mode):
-    state = apply_message(VesselState(1, 1), over_the_wire(heartbeat(autopilot, custom_mode)), 0.0)
+    state = apply_message(
+        VesselTelemetry(1, 1), over_the_wire(heartbeat(autopilot, custom_mode)), 0.0
+    )
 
     assert state.rover_mode is mode
 

@@ -12,7 +12,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink import (
     ConnectionTransport,
-    LinkStatus,
     MissionClient,
     MissionResult,
     Signing,
@@ -21,6 +20,7 @@ from mission_planner.mavlink import (
     open_transport,
 )
 from protocol import keys
+from protocol.vocabulary import LinkState
 from tests.support.hosts import LossyUdpProxy, TcpVessel, UdpVessel, ZenohVessel, zenoh_pair
 from tests.support.missions import mission
 from tests.support.net import wait_for
@@ -54,7 +54,7 @@ def test_uploads_over_udp_and_reads_the_vessels_telemetry():
     assert holds(vessel, outcome.items)
     assert (outcome.items[0].x, outcome.items[0].y) == (470001000, 80002000)
     assert client.state.is_ardupilot
-    assert client.link_status() is LinkStatus.ONLINE
+    assert client.link_status() is LinkState.ONLINE
 
 
 def test_uploads_over_tcp_where_frames_arrive_in_pieces():
