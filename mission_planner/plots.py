@@ -164,10 +164,17 @@ def plot_demo(
             continue
         line = np.array([p[1:] for p in track])
         axes.plot(line[:, 0], line[:, 1], color=colour, linewidth=1.2, label=f"{vessel} track")
-        axes.scatter(*line[0], marker="x", s=50, color=colour)
+        axes.scatter(line[0, 0], line[0, 1], marker="x", s=50, color=colour)
         if vessel in slots:
+            slot_east, slot_north = slots[vessel]
             axes.scatter(
-                *slots[vessel], marker="s", s=70, facecolors="none", edgecolors=colour, linewidths=2
+                slot_east,
+                slot_north,
+                marker="s",
+                s=70,
+                facecolors="none",
+                edgecolors=colour,
+                linewidths=2,
             )
     if estimates:
         sizes = np.array(

@@ -127,10 +127,10 @@ def zenoh_config(
         if endpoints or conf.get_json(key) == defaults.get_json(key):
             conf.insert_json5(key, json.dumps(list(endpoints)))
     if default_endpoints:
-        mode, listening, connecting = session_endpoints(conf)
-        if mode == "peer" and not listening and not connecting:
+        session_mode, listening, connecting = session_endpoints(conf)
+        if session_mode == "peer" and not listening and not connecting:
             conf.insert_json5("listen/endpoints", json.dumps([DEFAULT_ENDPOINT]))
-        elif mode == "client" and not connecting:
+        elif session_mode == "client" and not connecting:
             conf.insert_json5("connect/endpoints", json.dumps([DEFAULT_ENDPOINT]))
     return conf
 

@@ -460,8 +460,9 @@ class BatchedRangeEkf:
         self.nis = np.full(self.batch_shape, np.nan)
         if self.started.any():
             # Filters that have not started hold NaN, which predict and range_update carry along.
-            if time_s > self.time_s:
-                self.x, self.P = predict(self.x, self.P, time_s - self.time_s, self.process_noise)
+            last_s = self.time_s
+            if last_s is not None and time_s > last_s:
+                self.x, self.P = predict(self.x, self.P, time_s - last_s, self.process_noise)
             self.x, self.P, self.nis, gated = range_update(
                 self.x,
                 self.P,

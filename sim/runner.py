@@ -23,6 +23,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import zenoh
@@ -203,7 +204,7 @@ def open_links(
     session: zenoh.Session | None,
     wakeup: Wakeup,
     *,
-    opened: Callable[[MavlinkLink], None],
+    opened: Callable[[MavlinkLink], object],
 ) -> list[list[MavlinkLink]]:
     """Each vessel's MAVLink links: its ``mavlink`` connection and, if asked, MAVLink over zenoh.
 
@@ -364,7 +365,7 @@ def simulate(
     seed: int | None = None,
     listen: Sequence[str] = (),
     connect: Sequence[str] = (),
-    zenoh_config_file: str | os.PathLike[str] | None = None,
+    zenoh_config_file: str | Path | None = None,
     waits: Sequence[tuple[float, str]] = (),
     on_status: Callable[[WorldStatus, str | None], None] | None = None,
 ) -> WorldStatus:

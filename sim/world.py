@@ -279,8 +279,8 @@ class World:
         else:
             lat = lon = (None,) * len(position)
         return [
-            Fix(*position[i], lat[i], lon[i], *velocity[i], heading[i])
-            for i in range(len(position))
+            Fix(east, north, lat[i], lon[i], ve, vn, heading[i])
+            for i, ((east, north), (ve, vn)) in enumerate(zip(position, velocity, strict=True))
         ]
 
     def _steer(self) -> tuple[np.ndarray, np.ndarray]:

@@ -34,7 +34,6 @@ from scipy.optimize import OptimizeResult, minimize
 
 from mission_planner.formation.constraints import Constraints
 from mission_planner.formation.noise import NoiseModel
-from mission_planner.formation.objective import CRITERIA, Criterion
 from mission_planner.formation.optimize import (
     FormationError,
     _check_array,
@@ -48,6 +47,7 @@ from mission_planner.formation.pcrlb import (
     predict_states,
 )
 from mission_planner.formation.threads import single_blas_thread
+from protocol.vocabulary import CRITERIA, Criterion
 
 __all__ = ["DEFAULT_VELOCITY_STD", "GRADIENTS", "HorizonResult", "optimize_horizon"]
 
@@ -203,13 +203,14 @@ def _target_states(
         raise FormationError(
             f"covariance must have shape ({m}, 2, 2) or ({m}, 4, 4), got {cov.shape}"
         )
-    if states.shape[1] == 2 and cov.shape[1] == 4:
+    state_dim, cov_dim = int(states.shape[1]), int(cov.shape[1])
+    if state_dim == 2 and cov_dim == 4:
         raise FormationError("covariance is (m, 4, 4) but targets have no velocity: give (m, 4)")
     if not np.allclose(cov, np.swapaxes(cov, -1, -2), rtol=1e-9, atol=0.0):
         raise FormationError("covariance must be symmetric")
-    if states.shape[1] == 2:
+    if state_dim == 2:
         states = np.concatenate([states, np.zeros((m, 2))], axis=1)
-    if cov.shape[1] == 2:
+    if cov_dim == 2:
         full = np.zeros((m, 4, 4))
         full[:, :2, :2] = cov
         full[:, 2:, 2:] = velocity_std**2 * np.eye(2)
@@ -506,17 +507,20 @@ def _solve(
     chosen = [c["fun"](y) < margin for c in placement]
     iterations = 0
     fun: Callable[[np.ndarray], Any] = problem.negative
-    jac: bool | str = True
+    jac: Any = True  # with fun: scipy's overloads tie what jac may be to what fun returns
     if gradient == "finite-difference":
         fun, jac = problem.negative_value, "2-point"
     for _ in range(_SCREEN_ROUNDS):
+        # Any: scipy's stubs type constraints as TypedDicts, ours are built as plain dicts.
+        constraints: list[Any] = motion + [
+            _rows(c, rows) for c, rows in zip(placement, chosen, strict=True) if rows.any()
+        ]
         found = minimize(
             fun,
             y,
             jac=jac,
             method="SLSQP",
-            constraints=motion
-            + [_rows(c, rows) for c, rows in zip(placement, chosen, strict=True) if rows.any()],
+            constraints=constraints,
             options={"maxiter": max_iter, "ftol": tol},
         )
         iterations += int(found.nit)

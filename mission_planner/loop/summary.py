@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mission_planner.formation import crlb_rmse, evaluate
+from mission_planner.loop.processes import DemoError
 from mission_planner.loop.recorder import DemoRecorder
 from mission_planner.plan import objective_options
 from protocol.messages import PlannerStatus
@@ -73,6 +74,12 @@ class DemoSummary:
         }
 
 
+def _position(recorder: DemoRecorder, vessel: str, at_s: float) -> tuple[float, float]:
+    position = recorder.position(vessel, at_s)
+    assert position is not None  # checked in summarise: every vessel was heard
+    return position
+
+
 def summarise(
     recorder: DemoRecorder,
     scenario: Scenario,
@@ -91,9 +98,12 @@ def summarise(
     weights = np.array([t.weight for t in scenario.targets])
     options = objective_options(scenario.planner)
     bound_options = {key: options[key] for key in ("full_gaussian", "max_range")}
-    formations = {}
+    unheard = [v for v in recorder.vessel_ids if recorder.position(v) is None]
+    if unheard:
+        raise DemoError(f"no position of {', '.join(unheard)} was heard on the bus")
+    formations: dict[str, dict[str, tuple[float, float]]] = {}
     for name, at_s in (("before", before[1]), ("after", after[1])):
-        formations[name] = {v: recorder.position(v, at_s) for v in recorder.vessel_ids}
+        formations[name] = {v: _position(recorder, v, at_s) for v in recorder.vessel_ids}
     objectives, bounds = {}, {}
     for name, formation in formations.items():
         points = np.array([formation[v] for v in recorder.vessel_ids])

@@ -158,7 +158,9 @@ class PlanLog:
                 "INSERT INTO uploads (plan_id, vessel, attempt, started_at) VALUES (?, ?, ?, ?)",
                 (plan_id, vessel, attempt, time.time()),
             )
-            return int(cursor.lastrowid)
+            upload_id = cursor.lastrowid
+        assert upload_id is not None  # an INSERT always sets it
+        return upload_id
 
     def end_upload(self, upload_id: int, result: str, detail: str = "") -> None:
         """Log how an upload attempt ended (``ok``, ``already_held``, or the cause of failure)."""
