@@ -28,7 +28,7 @@ from protocol.scenarios import scenario_dir
 from sim.sweep import METRICS, load_sweep
 from tests.support.net import LOOPBACK, free_port, wait_for
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.io, pytest.mark.timeout(300)]
 
 MULTI = scenario_dir() / "paper-multi.toml"
 AXES = {"noise.eta": [0.05, 0.08, 0.1, 0.15], "noise.gamma": [1.0, 1.1, 1.2]}

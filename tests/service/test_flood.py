@@ -12,6 +12,8 @@ import pytest
 
 from .serving import flood
 
+pytestmark = pytest.mark.io
+
 
 @pytest.mark.timeout(300)
 def test_flood_of_estimates_a_third_malformed(tmp_path):

@@ -70,6 +70,7 @@ def hostile_payloads() -> dict[str, tuple[str, bytes]]:
     }
 
 
+@pytest.mark.io
 def test_no_payload_stops_the_daemon_from_planning_on_the_next_valid_estimates(tmp_path):
     vessels = scripted_vessels()
     endpoint = free_endpoint()
@@ -129,6 +130,7 @@ def test_no_payload_stops_the_daemon_from_planning_on_the_next_valid_estimates(t
     assert (target.east, target.north) == (5.0, 85.0)
 
 
+@pytest.mark.io
 def test_a_second_daemon_on_the_same_plan_log_names_the_first_and_exits_1(tmp_path):
     vessels = scripted_vessels()
     with contextlib.ExitStack() as stack:
@@ -145,6 +147,7 @@ def test_a_second_daemon_on_the_same_plan_log_names_the_first_and_exits_1(tmp_pa
     assert second.stderr.count("\n") == 1
 
 
+@pytest.mark.io
 def test_a_second_daemon_for_the_same_vessels_names_the_first_and_exits_1(tmp_path):
     vessels = scripted_vessels()
     endpoint = free_endpoint()
@@ -252,6 +255,7 @@ class _Fatal(BaseException):
     """What no guard catches (as a MemoryError or a bug in a guard itself would escape)."""
 
 
+@pytest.mark.io
 def test_a_thread_that_dies_stops_the_daemon_with_exit_1(tmp_path, monkeypatch):
     def die(self, key, payload):
         raise _Fatal("the ingest thread is gone")

@@ -149,6 +149,7 @@ class ArduSubLike:
         self.connection.close()
 
 
+@pytest.mark.io
 def test_an_ardusub_like_vehicle_feeds_the_daemon_as_zenoh_estimates_do(tmp_path):
     port = free_port(socket.SOCK_DGRAM)
     data = config_data()

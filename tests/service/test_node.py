@@ -18,6 +18,8 @@ from tests.support.net import free_port, wait_for
 
 from .fakes import TARGETS, estimate_payload, fleet, make_config
 
+pytestmark = pytest.mark.io
+
 
 @pytest.fixture
 def planner_on_bus(tmp_path):

@@ -28,7 +28,7 @@ from protocol.messages import ENCODING, TargetEstimate, encode
 from protocol.zenoh_config import zenoh_config
 from tests.support.net import free_port, wait_for
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.io, pytest.mark.timeout(240)]
 
 ROOT = Path(__file__).resolve().parents[2]
 SECURE = ROOT / "configs" / "secure"

@@ -22,7 +22,7 @@ from tests.support.net import wait_for
 from .fakes import estimate_payload
 from .serving import TARGETS, free_endpoint, scripted_vessels, serving, write_config
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.io, pytest.mark.timeout(180)]
 
 
 def commands(vessel, command):

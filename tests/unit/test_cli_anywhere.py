@@ -45,6 +45,7 @@ def strict_json(text: str) -> dict:
     return json.loads(text, parse_constant=refuse)
 
 
+@pytest.mark.io
 @pytest.mark.parametrize("command", ["mission-planner", "mission-sim"])
 def test_version(tmp_path, command):
     result = run(tmp_path, command, "--version")
@@ -52,6 +53,7 @@ def test_version(tmp_path, command):
     assert result.stdout == f"{command} {version('auvloc')}\n"
 
 
+@pytest.mark.io
 def test_the_built_in_scenarios_are_listed_and_exported(tmp_path):
     assert {builtin.name for builtin in builtin_files()} == BUILTIN_SCENARIOS
     listed = run(tmp_path, "mission-planner", "scenarios")
@@ -91,6 +93,7 @@ def test_the_built_in_planner_config_keeps_its_plan_log_where_it_runs(tmp_path, 
     assert [vessel.id for vessel in config.vessels] == ["asv1", "asv2", "asv3"]
 
 
+@pytest.mark.io
 def test_the_whole_cli_surface_from_an_empty_directory(tmp_path):
     plan = run(tmp_path, "mission-planner", "plan", "paper-multi", "--json")
     assert plan.returncode == 0, plan.stderr

@@ -118,6 +118,7 @@ def planner_objective(method: str) -> float:
     return json.loads(done.stdout)["objective"]
 
 
+@pytest.mark.io
 def test_the_planners_formations_through_the_study() -> None:
     """The issue's "must show" on the paper's example, at its full size: 200 runs of 1000 s."""
     result = invoke(MULTI, "--runs", 200, "--duration", 1000, "--random-formations", 3, "--json")
@@ -207,6 +208,7 @@ def test_a_too_short_study_exits_2() -> None:
     assert "at least 2 ping rounds" in result.stderr
 
 
+@pytest.mark.io
 def test_one_vessel_exits_2_with_the_planners_reason(tmp_path: Path) -> None:
     text = MULTI.read_text()
     one_vessel = text[: text.index('[[vessels]]\nid = "asv2"')] + text[text.index("[planner]") :]

@@ -82,6 +82,7 @@ def test_plan_writes_mission_files_that_read_back(tmp_path):
             assert home == pytest.approx((float(start_lat), float(start_lon), 0.0), abs=1e-7)
 
 
+@pytest.mark.io
 def test_console_script_runs_from_a_fresh_process():
     completed = subprocess.run(
         [

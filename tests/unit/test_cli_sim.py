@@ -25,6 +25,8 @@ from protocol.scenarios import scenario_dir
 from protocol.zenoh_config import zenoh_config
 from tests.support.net import LOOPBACK, free_port, wait_for
 
+pytestmark = pytest.mark.io
+
 SCENARIOS = scenario_dir()
 MISSION_SIM = str(Path(sys.executable).parent / "mission-sim")
 MISSION_PLANNER = str(Path(sys.executable).parent / "mission-planner")

@@ -66,6 +66,7 @@ def full_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return {"sweep": sweep, "out": directory / "sweep.parquet", "done": done}
 
 
+@pytest.mark.io
 def test_a_sweep_writes_one_row_per_cell_and_prints_its_summary(full_run: dict[str, Any]) -> None:
     done = full_run["done"]
     assert done.returncode == 0, done.stderr
@@ -93,6 +94,7 @@ def test_a_sweep_writes_one_row_per_cell_and_prints_its_summary(full_run: dict[s
     )
 
 
+@pytest.mark.io
 def test_plot_writes_a_figure_per_axis_and_a_heat_map_per_pair(full_run: dict[str, Any]) -> None:
     plots = full_run["out"].parent / "plots"
     names = sorted(path.name for path in plots.iterdir())
@@ -102,6 +104,7 @@ def test_plot_writes_a_figure_per_axis_and_a_heat_map_per_pair(full_run: dict[st
         assert (plots / name).stat().st_size > 30_000
 
 
+@pytest.mark.io
 def test_resume_of_a_complete_sweep_runs_nothing(full_run: dict[str, Any]) -> None:
     before = pq.read_table(full_run["out"])
     result = CliRunner().invoke(app, ["sweep", str(full_run["sweep"]), "--resume", "--json"])
@@ -111,6 +114,7 @@ def test_resume_of_a_complete_sweep_runs_nothing(full_run: dict[str, Any]) -> No
     assert pq.read_table(full_run["out"]).equals(before)
 
 
+@pytest.mark.io
 def test_ctrl_c_keeps_what_is_done_and_resume_runs_the_rest(
     tmp_path: Path, full_run: dict[str, Any]
 ) -> None:
@@ -184,6 +188,7 @@ def test_workers_are_for_the_local_cluster_only(tmp_path: Path) -> None:
     assert "--workers: an existing cluster (--scheduler) has its own workers" in result.stderr
 
 
+@pytest.mark.io
 def test_a_scheduler_that_does_not_answer_exits_1(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

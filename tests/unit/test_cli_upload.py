@@ -44,6 +44,7 @@ def holds_the_file(vessel: ScriptedVessel) -> bool:
     )
 
 
+@pytest.mark.io
 @pytest.mark.parametrize("kind", ["--plan", "--wpl"], ids=["plan", "wpl"])
 def test_uploads_a_mission_file_and_exits_0(kind, plan_file, wpl_file):
     vessel = ScriptedVessel()
@@ -57,6 +58,7 @@ def test_uploads_a_mission_file_and_exits_0(kind, plan_file, wpl_file):
     assert result.stderr == "system 1 accepted 10 items after the home placeholder\n"
 
 
+@pytest.mark.io
 def test_verify_and_start(plan_file):
     vessel = ScriptedVessel(system_id=7)
     with UdpVessel(vessel) as host:
@@ -78,6 +80,7 @@ def test_verify_and_start(plan_file):
     assert vessel.current_seq == 1
 
 
+@pytest.mark.io
 def test_signing_key_from_a_file(plan_file, tmp_path):
     key_file = tmp_path / "vessel.key"
     key_file.write_bytes(KEY)
@@ -92,6 +95,7 @@ def test_signing_key_from_a_file(plan_file, tmp_path):
     assert holds_the_file(vessel)
 
 
+@pytest.mark.io
 def test_a_vessel_that_signs_with_another_key_is_named_as_such(plan_file, tmp_path):
     key_file = tmp_path / "old.key"
     key_file.write_bytes(bytes(32))
@@ -107,6 +111,7 @@ def test_a_vessel_that_signs_with_another_key_is_named_as_such(plan_file, tmp_pa
     assert "frames failed our signature check)" in result.stderr
 
 
+@pytest.mark.io
 def test_no_heartbeat_is_one_line_and_exit_1(plan_file):
     vessel = ScriptedVessel(system_id=2)
     with UdpVessel(vessel) as host:
@@ -125,6 +130,7 @@ class Denies(ScriptedVessel):
         return [self._ack(gcs, mavlink.MAV_MISSION_DENIED, mission_type)]
 
 
+@pytest.mark.io
 def test_a_refusal_names_the_mission_result(plan_file):
     with UdpVessel(Denies()) as host:
         result = invoke("--to", f"udpout:127.0.0.1:{host.port}", "--plan", plan_file)
@@ -136,6 +142,7 @@ def test_a_refusal_names_the_mission_result(plan_file):
     )
 
 
+@pytest.mark.io
 def test_a_refused_start_names_the_command_result(plan_file):
     vessel = ScriptedVessel(
         command_results={mavlink.MAV_CMD_DO_SET_MODE: mavlink.MAV_RESULT_DENIED}

@@ -154,6 +154,7 @@ class Tee:
         self.recorder.publish(tick)
 
 
+@pytest.mark.io
 def test_the_streams_through_zenoh_do_not_depend_on_the_speed():
     endpoint = f"tcp/{LOOPBACK}:{free_port()}"
     received = {}
@@ -248,6 +249,7 @@ def running_vessel(tmp_path):
             link.close()
 
 
+@pytest.mark.io
 def test_a_ground_station_on_udp_hears_the_boat_and_commands_it(running_vessel):
     port, world, _ = running_vessel()
     gcs = gcs_connection(port)
@@ -261,6 +263,7 @@ def test_a_ground_station_on_udp_hears_the_boat_and_commands_it(running_vessel):
     gcs.close()
 
 
+@pytest.mark.io
 def test_a_signing_vessel_ignores_unsigned_frames_and_signs_its_own(running_vessel):
     key = os.urandom(32)
     port, world, link = running_vessel(signing_key=key)
@@ -283,6 +286,7 @@ def test_a_signing_vessel_ignores_unsigned_frames_and_signs_its_own(running_vess
     friend.close()
 
 
+@pytest.mark.io
 def test_mavlink_over_zenoh_takes_several_frames_per_sample():
     port = free_port()
     endpoint = f"tcp/{LOOPBACK}:{port}"

@@ -271,6 +271,7 @@ def fast_base(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+@pytest.mark.io
 def test_a_cell_runs_the_study_of_its_own_scenario(tmp_path: Path, fast_base: Path) -> None:
     path = tmp_path / "sweep.toml"
     path.write_text(

@@ -22,6 +22,8 @@ from sim.sweep import METRICS, Cell, CellResult, StudyTable, Sweep, load_sweep
 from sim.sweep_engine import run_cells
 from sim.sweep_store import ResultStore, read_results
 
+pytestmark = pytest.mark.io  # a LocalCluster of worker processes
+
 MULTI = scenario_dir() / "paper-multi.toml"
 FAILING = "noise.eta=0.3"
 

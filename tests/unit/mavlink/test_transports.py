@@ -37,6 +37,7 @@ def holds(vessel: ScriptedVessel, items) -> bool:
     )
 
 
+@pytest.mark.io
 def test_uploads_over_udp_and_reads_the_vessels_telemetry():
     vessel = ScriptedVessel(position_e7=(470001000, 80002000))
     with (
@@ -57,6 +58,7 @@ def test_uploads_over_udp_and_reads_the_vessels_telemetry():
     assert client.link_status() is LinkState.ONLINE
 
 
+@pytest.mark.io
 def test_uploads_over_tcp_where_frames_arrive_in_pieces():
     vessel = ScriptedVessel(position_e7=(470001000, 80002000))
     with (
@@ -76,6 +78,7 @@ def test_uploads_over_tcp_where_frames_arrive_in_pieces():
     assert transport.bad_frames == 0
 
 
+@pytest.mark.io
 def test_vessels_sharing_a_link_are_kept_apart_by_system_id():
     vessels = [
         ScriptedVessel(system_id=sysid, position_e7=(470000000 + sysid, 80000000))
@@ -108,6 +111,7 @@ def test_vessels_sharing_a_link_are_kept_apart_by_system_id():
         assert clients[vessel.system_id].state.lat_e7 == 470000000 + vessel.system_id
 
 
+@pytest.mark.io
 def test_mavlink_over_zenoh_reaches_the_vessel_under_its_prefix():
     prefix = keys.vessel_prefix("auvloc", "asv1")
     vessel, bystander = ScriptedVessel(), ScriptedVessel()
@@ -126,6 +130,7 @@ def test_mavlink_over_zenoh_reaches_the_vessel_under_its_prefix():
     assert bystander.missions[0] == []
 
 
+@pytest.mark.io
 def test_a_zenoh_sample_may_carry_several_frames():
     prefix = "auvloc/vessels/asv1"
     mav = mavlink.MAVLink(None, 1, 1)
@@ -164,6 +169,7 @@ def test_a_zenoh_sample_may_carry_several_frames():
     ],
     ids=["right-key", "wrong-key", "no-key"],
 )
+@pytest.mark.io
 def test_a_vessel_that_requires_signing_takes_only_the_right_key(signing, result, problem):
     vessel = ScriptedVessel()
     with (
@@ -201,6 +207,7 @@ def forged_position(system_id: int) -> bytes:
     )
 
 
+@pytest.mark.io
 def test_unsigned_frames_of_a_system_that_must_sign_never_reach_its_link():
     with (
         UdpVessel(ScriptedVessel(), signing_key=KEY) as host,
@@ -222,6 +229,7 @@ def test_unsigned_frames_of_a_system_that_must_sign_never_reach_its_link():
     assert counts.signed == counts.accepted > 0
 
 
+@pytest.mark.io
 def test_a_udpout_link_takes_frames_only_from_its_peer():
     with (
         UdpVessel(ScriptedVessel()) as host,
@@ -243,6 +251,7 @@ def test_a_udpout_link_takes_frames_only_from_its_peer():
     assert 10**8 not in positions
 
 
+@pytest.mark.io
 def test_a_client_that_requires_signing_ignores_an_unsigned_vessel():
     with (
         UdpVessel(ScriptedVessel()) as host,
@@ -259,6 +268,7 @@ def test_a_client_that_requires_signing_ignores_an_unsigned_vessel():
     assert transport.signing_problem(1).startswith("system 1 does not sign its frames")
 
 
+@pytest.mark.io
 @pytest.mark.timeout(20)
 def test_a_lossy_link_still_delivers_the_whole_mission():
     # 25 % of datagrams lost each way, 10 % duplicated: far beyond what the spec's 5 retries are
@@ -284,6 +294,7 @@ def test_a_lossy_link_still_delivers_the_whole_mission():
     assert duplicated > 0
 
 
+@pytest.mark.io
 def test_every_link_of_a_system_gets_its_messages_until_closed():
     with (
         UdpVessel(ScriptedVessel()) as host,
@@ -297,6 +308,7 @@ def test_every_link_of_a_system_gets_its_messages_until_closed():
         assert closed.recv(0.0) is None
 
 
+@pytest.mark.io
 def test_bad_frames_are_counted_and_dropped():
     with ConnectionTransport("udpin:127.0.0.1:0") as transport:
         port = transport._conn.port.getsockname()[1]
@@ -309,6 +321,7 @@ def test_bad_frames_are_counted_and_dropped():
         assert transport.bad_frames > 0
 
 
+@pytest.mark.io
 def test_a_closed_transport_gives_a_link_error():
     with UdpVessel(ScriptedVessel()) as host:
         transport = ConnectionTransport(f"udpout:127.0.0.1:{host.port}")
