@@ -1,31 +1,43 @@
 # `make test` and `make demo` are the two commands of the README's Quick start; both build .venv from
-# nothing but Python 3.11 and pip.
+# nothing but Python 3.11 and pip, at the versions of requirements.lock (`make lock` writes it anew
+# from pyproject.toml).
 PYTHON ?= python3.11
 VENV ?= .venv
 PY := $(VENV)/bin/python
+LOCK := requirements.lock
+PIP_INSTALL := $(PY) -m pip install -q -c $(LOCK)
 
-.PHONY: test demo lint format bench clean
+.PHONY: test check static demo lint format bench lock clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 
-$(VENV)/.runtime: pyproject.toml | $(PY)
-	$(PY) -m pip install -q -e .
+$(VENV)/.runtime: pyproject.toml $(LOCK) | $(PY)
+	$(PIP_INSTALL) -e .
 	touch $@
 
-$(VENV)/.test: pyproject.toml | $(PY)
-	$(PY) -m pip install -q -e ".[test]"
+$(VENV)/.test: pyproject.toml $(LOCK) | $(PY)
+	$(PIP_INSTALL) -e ".[test]"
 	touch $(VENV)/.runtime $@
 
-$(VENV)/.bench: pyproject.toml | $(PY)
-	$(PY) -m pip install -q -e ".[test,bench]"
+$(VENV)/.bench: pyproject.toml $(LOCK) | $(PY)
+	$(PIP_INSTALL) -e ".[test,bench]"
 	touch $(VENV)/.runtime $(VENV)/.test $@
 
-test: $(VENV)/.test
+# ruff, the type checker and the import contracts, then the whole suite.
+test: static
+	$(PY) -m pytest
+
+# The same checks and the fast tests only (no sockets, zenoh or processes: tests/conftest.py).
+check: static
+	$(PY) -m pytest --no-io -q
+
+static: $(VENV)/.test
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
-	$(PY) -m pytest
+	$(PY) -m mypy
+	$(VENV)/bin/lint-imports
 
 demo: $(VENV)/.runtime
 	$(VENV)/bin/mission-planner demo --plot demo.png
@@ -37,5 +49,12 @@ lint: $(VENV)/.test
 bench: $(VENV)/.bench
 	for b in bench/*.py; do $(PY) $$b || exit 1; done
 
+# Every dependency of pyproject.toml (runtime, test and bench extras) pinned, from PyPI alone.
+lock:
+	$(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/python -m pip install -q pip-tools
+	CUSTOM_COMPILE_COMMAND="make lock" .venv-lock/bin/pip-compile -q --extra test --extra bench --strip-extras \
+		--no-emit-index-url --no-emit-trusted-host --no-emit-find-links -o $(LOCK) pyproject.toml
+
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache build *.egg-info
+	rm -rf $(VENV) .venv-lock .pytest_cache .ruff_cache .mypy_cache .import_linter_cache build *.egg-info
