@@ -93,14 +93,7 @@ def plan_command(
     except PlanInputError as exc:
         raise fail(str(exc)) from None
     if as_json:
-        document = run.plan.model_dump(mode="json", by_alias=True)
-        document.update(
-            elapsed_s=run.result.elapsed_s,
-            success=run.result.success,
-            max_violation=run.result.max_violation,
-            message=run.result.message,
-        )
-        sys.stdout.write(json_document(document) + "\n")
+        sys.stdout.write(json_document(run.report().model_dump(mode="json", by_alias=True)) + "\n")
         return
     _print_plan(run)
 

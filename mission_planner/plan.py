@@ -22,7 +22,7 @@ from mission_planner.formation import (
     optimize_formation,
 )
 from protocol.geo import Datum, enu2geodetic
-from protocol.messages import FormationPlan, SlotAssignment, TargetBound
+from protocol.messages import FormationPlan, PlanReport, SlotAssignment, TargetBound
 from protocol.missions import slot_mission, write_qgc_plan, write_wpl
 from protocol.scenario import Planner, Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
@@ -202,6 +202,16 @@ class PlanRun:
     result: FormationResult
     starts: np.ndarray
     written: tuple[Path, ...]
+
+    def report(self) -> PlanReport:
+        """The protocol message of `mission-planner plan --json`."""
+        return PlanReport(
+            **self.plan.model_dump(),
+            elapsed_s=self.result.elapsed_s,
+            success=self.result.success,
+            max_violation=self.result.max_violation,
+            message=self.result.message,
+        )
 
 
 def plan_command_run(

@@ -32,6 +32,7 @@ __all__ = [
     "Message",
     "Part",
     "PathPoint",
+    "PlanReport",
     "PlannerStatus",
     "RangeMeasurement",
     "RejectedCounts",
@@ -212,6 +213,21 @@ class FormationPlan(Message):
     slots: list[SlotAssignment]
     targets: list[TargetBound]
     paths: list[VesselPath] | None = None
+
+
+class PlanReport(FormationPlan):
+    """What `mission-planner plan --json` prints: the plan, and how its search went.
+
+    ``elapsed_s`` the search took; ``success`` whether the solver says it converged;
+    ``max_violation`` (m) how far the formation breaks its constraints (0: not at all);
+    ``message`` the solver's own words. The Monte Carlo study and the sweep read their formations
+    from it (sim/planner_call.py).
+    """
+
+    elapsed_s: float = Field(ge=0.0)
+    success: bool
+    max_violation: float = Field(ge=0.0)
+    message: Text = ""
 
 
 class ReplanRequest(Message):

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import typer
-from pydantic import TypeAdapter, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 from rich.console import Console
 from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -35,7 +35,7 @@ from sim.montecarlo import (
     run_formation,
     study_from_scenario,
 )
-from sim.planner_call import PlannedFormation, PlannerInputError, planner_formation
+from sim.planner_call import PlannerInputError, planner_formation
 
 if TYPE_CHECKING:
     from sim.world import WorldStatus
@@ -242,6 +242,30 @@ _UNDEFINED = {
 """Why a --json value can be undefined (null): protocol.jsonout writes the reason beside it."""
 
 
+class FormationSlot(BaseModel):
+    """One vessel's place in a --formations entry, ENU metres (other keys are ignored)."""
+
+    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
+
+    vessel: str | None = None
+    east: float
+    north: float
+
+
+class FormationEntry(BaseModel):
+    """One named formation of a --formations file (a `mission-planner plan --json` report with
+    a ``name`` added is one: what else it holds is ignored)."""
+
+    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
+
+    name: str = Field(default="", pattern=r"^[A-Za-z0-9_.\-]*$", max_length=64)
+    slots: list[FormationSlot] = Field(min_length=1)
+
+    def positions(self) -> np.ndarray:
+        """The slots' (east, north), shape (n, 2), metres."""
+        return np.array([[slot.east, slot.north] for slot in self.slots])
+
+
 class _StudyInputError(Exception):
     """An input the study cannot use (exit BAD_INPUT), its message naming the file and key."""
 
@@ -249,7 +273,7 @@ class _StudyInputError(Exception):
 def _file_formations(path: Path) -> list[tuple[str, np.ndarray]]:
     """(name, positions) of every formation in a --formations JSON file (a list of formations)."""
     try:
-        entries = TypeAdapter(list[PlannedFormation]).validate_json(read_bytes(path))
+        entries = TypeAdapter(list[FormationEntry]).validate_json(read_bytes(path))
     except InputFileError as exc:
         raise _StudyInputError(str(exc)) from None
     except ValidationError as exc:

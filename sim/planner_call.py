@@ -1,8 +1,8 @@
 """The planner's formation for a scenario, asked of `mission-planner plan --json` as its own program.
 
-`sim` never imports `mission_planner` (docs/design.md, "Layout"): the Monte Carlo study and the
-sweep run the planner as a process and read its JSON, the contract the planner documents in the
-README.
+`sim` never imports `mission_planner` (docs/design.md, "Packages and what each may import"): the
+Monte Carlo study and the sweep run the planner as a process and read what it prints, a
+:class:`protocol.messages.PlanReport`.
 """
 
 from __future__ import annotations
@@ -12,15 +12,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import ValidationError
 
-__all__ = [
-    "PLANNER_TIMEOUT_S",
-    "PlannedFormation",
-    "PlannerInputError",
-    "Slot",
-    "planner_formation",
-]
+from protocol.messages import PlanReport
+
+__all__ = ["PLANNER_TIMEOUT_S", "PlannerInputError", "planner_formation"]
 
 PLANNER_TIMEOUT_S = 600.0
 """How long `mission-planner plan` may take for one formation before the study gives up."""
@@ -28,29 +24,6 @@ PLANNER_TIMEOUT_S = 600.0
 
 class PlannerInputError(ValueError):
     """The planner refused the scenario (its exit 2): its own message, naming the file and key."""
-
-
-class Slot(BaseModel):
-    """One vessel's place in a formation, ENU metres (the planner's JSON carries more: ignored)."""
-
-    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
-
-    vessel: str | None = None
-    east: float
-    north: float
-
-
-class PlannedFormation(BaseModel):
-    """A formation as `mission-planner plan --json` prints it, or as a --formations file lists it."""
-
-    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
-
-    name: str = Field(default="", pattern=r"^[A-Za-z0-9_.\-]*$", max_length=64)
-    slots: list[Slot] = Field(min_length=1)
-
-    def positions(self) -> np.ndarray:
-        """The slots' (east, north), shape (n, 2), metres."""
-        return np.array([[slot.east, slot.north] for slot in self.slots])
 
 
 def planner_formation(scenario_path: Path, method: str | None = None) -> np.ndarray:
@@ -80,6 +53,7 @@ def planner_formation(scenario_path: Path, method: str | None = None) -> np.ndar
             f"{name} failed (exit {done.returncode}): {done.stderr.strip() or done.stdout.strip()}"
         )
     try:
-        return PlannedFormation.model_validate_json(done.stdout).positions()
+        report = PlanReport.model_validate_json(done.stdout)
     except ValidationError as exc:
         raise RuntimeError(f"{name} printed no formation: {exc}") from None
+    return np.array([[slot.east, slot.north] for slot in report.slots])

@@ -115,7 +115,11 @@ class _Problem:
             zip(np.tile(self.box[0], n_vessels), np.tile(self.box[1], n_vessels), strict=True)
         )
 
-    def value_and_grad(self, formation: np.ndarray) -> tuple[float, np.ndarray]:
+    def value_and_grad(
+        self, formation: np.ndarray, *, gradient: bool = True
+    ) -> tuple[float, np.ndarray]:
+        """F of ``formation`` and its gradient (without ``gradient``: F alone, the gradient's
+        work skipped), counted as one evaluation."""
         self.evaluations += 1
         return objective_and_gradient(
             formation,
@@ -126,21 +130,12 @@ class _Problem:
             weights=self.weights,
             full_gaussian=self.full_gaussian,
             max_range=self.max_range,
+            gradient=gradient,
         )
 
     def value(self, formation: np.ndarray) -> float:
-        self.evaluations += 1
-        return objective_and_gradient(
-            formation,
-            self.targets,
-            self.depth,
-            self.noise,
-            criterion=self.criterion,
-            weights=self.weights,
-            full_gaussian=self.full_gaussian,
-            max_range=self.max_range,
-            gradient=False,
-        )[0]
+        """F of ``formation`` (:meth:`value_and_grad` without the gradient)."""
+        return self.value_and_grad(formation, gradient=False)[0]
 
     def negative(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         value, grad = self.value_and_grad(x.reshape(-1, 2))
