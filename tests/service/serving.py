@@ -17,9 +17,11 @@ from pathlib import Path
 import zenoh
 
 from mission_planner.service.bus import ask_replan, ask_status
+from mission_planner.service.config import parse_config
 from protocol.geo import Datum, enu2geodetic
 from protocol.messages import ReplanRequest
 from protocol.missions import deg_to_e7
+from protocol.scenario import write_toml
 from protocol.zenoh_config import zenoh_config
 from tests.service.fakes import estimate_payload
 from tests.support.hosts import UdpVessel
@@ -56,48 +58,29 @@ def write_config(
     area: list[list[float]] | None = None,
     limits: dict[str, float] | None = None,
 ) -> Path:
-    """A planner config for the scripted vessels on ``ports``, listening on ``endpoint``."""
-    vessels = "\n".join(
-        f'[[vessels]]\nid = "{vessel}"\nsysid = {index + 1}\nconnection = "udpout:127.0.0.1:{port}"\n'
-        for index, (vessel, port) in enumerate(ports.items())
+    """A planner config for the scripted vessels on ``ports``, listening on ``endpoint``: built
+    as the config model and written by the one writer of config files."""
+    planner: dict[str, object] = {"starts": starts}
+    if area is not None:
+        planner["area"] = area
+    config = parse_config(
+        {
+            "datum": {"lat": 47.0, "lon": 8.0},
+            "planner": planner,
+            "zenoh": {"listen": [endpoint]},
+            "policy": {**POLICY, **(policy or {})},
+            "limits": limits or {},
+            "execution": {"upload_timeout_s": 5.0, "backoff_initial_s": 0.2, "backoff_max_s": 1.0},
+            "log": {"plan_log": "plans.sqlite"},
+            "targets": [{"id": target} for target in TARGETS],
+            "vessels": [
+                {"id": vessel, "sysid": index + 1, "connection": f"udpout:127.0.0.1:{port}"}
+                for index, (vessel, port) in enumerate(ports.items())
+            ],
+        },
+        source=str(path),
     )
-    targets = "\n".join(f'[[targets]]\nid = "{target}"\n' for target in TARGETS)
-    policy_lines = "\n".join(
-        f"{key} = {value!r}" for key, value in {**POLICY, **(policy or {})}.items()
-    )
-    limits_lines = "\n".join(f"{key} = {value!r}" for key, value in (limits or {}).items())
-    path.write_text(
-        f"""
-[datum]
-lat = 47.0
-lon = 8.0
-
-[planner]
-starts = {starts}
-{"" if area is None else f"area = {area!r}"}
-
-[zenoh]
-listen = ["{endpoint}"]
-
-[policy]
-{policy_lines}
-
-[limits]
-{limits_lines}
-
-[execution]
-upload_timeout_s = 5.0
-backoff_initial_s = 0.2
-backoff_max_s = 1.0
-
-[log]
-plan_log = "plans.sqlite"
-
-{targets}
-{vessels}
-"""
-    )
-    return path
+    return write_toml(config, path)
 
 
 def free_endpoint() -> str:

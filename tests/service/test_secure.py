@@ -11,20 +11,20 @@ import shutil
 import subprocess
 import sys
 import time
-import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import tomli_w
 import zenoh
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from typer.testing import CliRunner
 
 from mission_planner.cli import app
 from mission_planner.service.bus import ask_status
+from mission_planner.service.config import parse_config
 from protocol import keys
 from protocol.messages import ENCODING, TargetEstimate, encode
+from protocol.scenario import read_toml, write_toml
 from protocol.zenoh_config import zenoh_config
 from tests.support.net import free_port, wait_for
 
@@ -57,9 +57,10 @@ def deployment(tmp_path_factory):
     work = tmp_path_factory.mktemp("secure")
     for name in ("router.json5", "scenario.toml", "make-secrets.sh"):
         shutil.copy(SECURE / name, work / name)
-    planner = tomllib.loads((SECURE / "planner.toml").read_text())
-    planner["log"]["plan_log"] = "planner.sqlite"  # here, not in the compose file's volume
-    (work / "planner.toml").write_text(tomli_w.dumps(planner))
+    planner = parse_config(read_toml(SECURE / "planner.toml"))
+    # The plan log here, not in the compose file's volume.
+    log = planner.log.model_copy(update={"plan_log": "planner.sqlite"})
+    write_toml(planner.model_copy(update={"log": log}), work / "planner.toml")
     subprocess.run(
         ["sh", str(work / "make-secrets.sh"), str(work / "secrets"), "localhost", "127.0.0.1"],
         check=True,

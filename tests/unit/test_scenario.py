@@ -2,10 +2,12 @@
 
 import copy
 import tomllib
+from importlib.resources import files
 
 import pytest
 
-from protocol.scenario import ScenarioError, load_scenario, parse_scenario
+from mission_planner.service.config import parse_config
+from protocol.scenario import ScenarioError, load_scenario, parse_scenario, read_toml, write_toml
 from protocol.scenarios import scenario_dir
 
 SCENARIOS = scenario_dir()
@@ -192,3 +194,15 @@ def test_files_that_are_not_toml_or_missing(tmp_path):
         load_scenario(broken)
     with pytest.raises(ScenarioError, match=r"absent.toml: \(file\): no such file"):
         load_scenario(tmp_path / "absent.toml")
+
+
+@pytest.mark.parametrize("name", ["paper-single", "paper-multi", "fleet-10x10"])
+def test_the_writer_gives_back_the_scenario_it_was_given(tmp_path, name):
+    scenario = load_scenario(scenario_dir() / f"{name}.toml")
+    assert load_scenario(write_toml(scenario, tmp_path / "copy.toml")) == scenario
+
+
+def test_the_writer_gives_back_the_planner_config_it_was_given(tmp_path):
+    path = files("mission_planner.configs") / "paper-multi-planner.toml"
+    config = parse_config(read_toml(path))
+    assert parse_config(read_toml(write_toml(config, tmp_path / "copy.toml"))) == config
