@@ -23,7 +23,6 @@ __all__ = [
     "mavlink_raw_out",
     "parse_range",
     "parse_target_estimate",
-    "parse_vessel_state",
     "planner_plan",
     "planner_replan",
     "planner_status",
@@ -35,8 +34,6 @@ __all__ = [
     "target_estimate",
     "target_estimates_all",
     "vessel_prefix",
-    "vessel_state",
-    "vessel_states_all",
 ]
 
 DEFAULT_NAMESPACE = "auvloc"
@@ -90,16 +87,6 @@ def ranges_all(namespace: str) -> str:
 def vessel_prefix(namespace: str, vessel: str) -> str:
     """``{ns}/vessels/{vessel}``: the per-vessel prefix (state and MAVLink over zenoh live under it)."""
     return f"{_ns(namespace)}/vessels/{check_id(vessel, what='vessel id')}"
-
-
-def vessel_state(namespace: str, vessel: str) -> str:
-    """``{ns}/vessels/{vessel}/state``: a VesselState."""
-    return f"{vessel_prefix(namespace, vessel)}/state"
-
-
-def vessel_states_all(namespace: str) -> str:
-    """Every vessel's state: ``{ns}/vessels/*/state``."""
-    return f"{_ns(namespace)}/vessels/*/state"
 
 
 def mavlink_raw_in(prefix: str) -> str:
@@ -171,8 +158,3 @@ def parse_range(namespace: str, key: str) -> tuple[str, str]:
     """(vessel, target) of a ``{ns}/ranges/{vessel}/{target}`` key."""
     vessel, target = _parse(namespace, key, r"ranges/([^/]+)/([^/]+)", "range")
     return vessel, target
-
-
-def parse_vessel_state(namespace: str, key: str) -> str:
-    """The vessel id of a ``{ns}/vessels/{vessel}/state`` key."""
-    return _parse(namespace, key, r"vessels/([^/]+)/state", "vessel state")[0]

@@ -1,7 +1,7 @@
 """When to replan, and where to re-place a drifting fleet, as pure functions of what the daemon knows.
 
-Replan when the operator asks; when there is no plan yet and every configured target has an
-estimate and enough vessels are online; when the set of online vessels differs from the plan's
+The operator's requests are the daemon's to answer; :func:`decide` replans when there is no plan
+yet and every configured target has an estimate and enough vessels are online; when the set of online vessels differs from the plan's
 (a vessel dropped out or came back); and on drift.
 
 Drift is what re-placing the fleet now would gain (:func:`measure_drift`): F of the local optimum
@@ -225,7 +225,6 @@ class Decision:
     replan: bool
     reason: str
     state: PolicyState
-    gap: float | None = None
     drift: bool = False
 
 
@@ -239,7 +238,6 @@ def decide(
     planned: list[str] | None,
     gap: float | None,
     plan_id: str | None = None,
-    operator: str | None = None,
     configured: int | None = None,
     waited_s: float = float("inf"),
 ) -> Decision:
@@ -257,24 +255,19 @@ def decide(
         The drift gain (:class:`Drift`) of the current plan for the latest estimates.
     plan_id : str, optional
         The current plan's id: a new one starts a new floor.
-    operator : str, optional
-        The operator's reason, when the operator asked for a replan.
     configured, waited_s : int, float
         How many vessels the daemon commands, and how long it has been up (s): the first plan
         waits up to ``policy.first_plan_grace_s`` for all of them to come online.
     """
     if state.plan_id != plan_id:
         state = replace(state, plan_id=plan_id, floor=None)
-    if operator is not None:
-        return Decision(True, f"operator: {operator}" if operator else "operator", state, gap)
     if missing_targets:
-        return Decision(False, f"waiting for estimates of {', '.join(missing_targets)}", state, gap)
+        return Decision(False, f"waiting for estimates of {', '.join(missing_targets)}", state)
     if len(online) < policy.min_online_vessels:
         return Decision(
             False,
             f"waiting for vessels: {len(online)} online, {policy.min_online_vessels} needed",
             state,
-            gap,
         )
     if planned is None:
         if (
@@ -283,35 +276,33 @@ def decide(
             and waited_s < policy.first_plan_grace_s
         ):
             return Decision(
-                False, f"waiting for vessels: {len(online)} of {configured} online", state, gap
+                False, f"waiting for vessels: {len(online)} of {configured} online", state
             )
-        return Decision(True, "first plan", state, gap)
+        return Decision(True, "first plan", state)
     lost = sorted(set(planned) - set(online))
     back = sorted(set(online) - set(planned))
     if lost or back:
         parts = [f"lost {', '.join(lost)}"] if lost else []
         parts += [f"back {', '.join(back)}"] if back else []
-        return Decision(True, "fleet changed: " + "; ".join(parts), state, gap)
+        return Decision(True, "fleet changed: " + "; ".join(parts), state)
     if gap is None:
-        return Decision(False, "holding", state, gap)
+        return Decision(False, "holding", state)
     if math.isfinite(gap):
         state = replace(state, floor=gap if state.floor is None else min(state.floor, gap))
     excess = gap - (state.floor if state.floor is not None else 0.0)
     if excess <= policy.replan_threshold:
-        return Decision(False, "holding", state, gap)
+        return Decision(False, "holding", state)
     since = None if state.last_drift_replan is None else now - state.last_drift_replan
     if since is not None and since < policy.min_interval_s:
         return Decision(
             False,
             f"drift {excess:.3f}, next replan in {policy.min_interval_s - since:.0f} s",
             state,
-            gap,
         )
     return Decision(
         True,
         f"drift: F can gain {gap:.3f}, {excess:.3f} more than after the plan "
         f"(> {policy.replan_threshold:g})",
         replace(state, last_drift_replan=now),
-        gap,
         drift=True,
     )

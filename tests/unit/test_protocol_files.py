@@ -133,7 +133,6 @@ def test_keys_build_and_parse_back():
         keys.mavlink_raw_in(keys.vessel_prefix("auvloc", "asv1"))
         == "auvloc/vessels/asv1/mavlink_raw/in"
     )
-    assert keys.parse_vessel_state("auvloc", keys.vessel_state("auvloc", "asv1")) == "asv1"
 
 
 @pytest.mark.parametrize("bad", ["a/b", "*", "x$y", "", "a b"], ids=repr)
