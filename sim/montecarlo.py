@@ -13,6 +13,12 @@ RMSE, the posterior CRLB of the filter's own motion model on the same measuremen
 (:func:`posterior_crlb`), the average 2-dof position NEES and 1-dof NIS with their 95 % chi-square
 bounds, and the D-optimal evaluation function F of the formation (:func:`evaluation_function`).
 
+The information model here (one round's FIM, F, the CRLB, the optimal radius rho*) is the
+simulator's own, written apart from mission_planner.formation on purpose: it is the independent
+check of the planner's numbers, and `sim` never imports the planner anyway.
+tests/unit/test_information_models.py holds the two to 1e-12 on random cases, so that a change to
+one without the other fails.
+
 References
 ----------
 MATH.md, "Known results to reproduce" (Section 5 of the paper) and "The EKF (simulator side)".
