@@ -5,7 +5,7 @@ is positive down and never enters the horizontal conversion.
 
 References
 ----------
-DESIGN.md, "Coordinates and identities".
+docs/design.md, "Coordinates and identities".
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ router. Builders refuse ids that would change the shape of a key (``/``, wildcar
 
 References
 ----------
-DESIGN.md, "zenoh contract".
+docs/design.md, "zenoh keys" and "Messages".
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ input per cause. Numbers must be finite; covariances must be symmetric positive 
 
 References
 ----------
-DESIGN.md, "zenoh contract".
+docs/design.md, "zenoh keys" and "Messages".
 """
 
 from __future__ import annotations

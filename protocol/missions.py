@@ -19,7 +19,7 @@ lines, CRLF; QGroundControl: the older SimpleItem forms), every number checked a
 MISSION_ITEM_INT carries, errors naming the file's line (or item) and the field.
 
 Neither carries the ArduPilot home placeholder as a slot item: the MAVLink client adds item 0 for
-ArduPilot vessels at upload time (DESIGN.md, "MAVLink behaviour").
+ArduPilot vessels at upload time (docs/design.md, "MAVLink behaviour").
 """
 
 from __future__ import annotations

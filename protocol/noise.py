@@ -1,12 +1,12 @@
 """The acoustic range-noise model every tool shares: s(r) = sigma * (1 + eta * r^gamma).
 
 The scenario's [noise] table, the planner's Fisher information, the simulator's ranging and its
-EKF's measurement noise all use this one standard deviation (MATH.md: the paper writes it as a
+EKF's measurement noise all use this one standard deviation (docs/math.md, "Range noise": the paper writes it as a
 variance factor, but its FIM divides by the std, so the std form is used everywhere).
 
 References
 ----------
-MATH.md, "Range noise (acoustic)". Paper eq. (3).
+docs/math.md, "Range noise". Paper eq. (3).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ __all__ = ["NoiseModel", "range_std"]
 
 @dataclass(frozen=True)
 class NoiseModel:
-    """s(r) = sigma * (1 + eta * r^gamma): the standard deviation of a range, metres (MATH.md)."""
+    """s(r) = sigma * (1 + eta * r^gamma): the standard deviation of a range, metres (docs/math.md, "Range noise")."""
 
     sigma: float = 0.1
     eta: float = 0.05
@@ -36,6 +36,6 @@ class NoiseModel:
 
 
 def range_std(range_m: np.ndarray | float, noise: NoiseModel) -> np.ndarray:
-    """s(r) = sigma (1 + eta r^gamma), metres, elementwise over ``range_m`` (MATH.md; paper eq. 3)."""
+    """s(r) = sigma (1 + eta r^gamma), metres, elementwise over ``range_m`` (docs/math.md, "Range noise"; paper eq. 3)."""
     r = np.asarray(range_m, dtype=float)
     return noise.sigma * (1.0 + noise.eta * r**noise.gamma)

@@ -8,7 +8,7 @@ with any error yields no scenario at all.
 
 References
 ----------
-DESIGN.md, "Scenario file"; README.md, "Scenario format".
+docs/design.md, "Scenario and config files"; README.md, "Scenario format".
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ class DatumTable(Table):
 
 
 class Noise(Table):
-    """[noise]: range noise std s(r) = sigma * (1 + eta * r^gamma), metres (MATH.md)."""
+    """[noise]: range noise std s(r) = sigma * (1 + eta * r^gamma), metres (docs/math.md, "Range noise")."""
 
     sigma: float = Field(default=0.1, gt=0.0, le=100.0)
     eta: float = Field(default=0.05, ge=0.0, le=10.0)

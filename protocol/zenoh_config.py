@@ -12,7 +12,7 @@ session with ``with zenoh.open(conf) as session:``.
 
 References
 ----------
-DESIGN.md, "zenoh contract" and "Known pitfalls"; zenoh's DEFAULT_CONFIG.json5 for the keys;
+docs/design.md, "zenoh keys" and "Known pitfalls"; zenoh's DEFAULT_CONFIG.json5 for the keys;
 README.md, "Security".
 """
 

@@ -3,7 +3,7 @@
 A vessel pings at ``t_send`` from where it is; the sound reaches a target at
 ``t_send + tau``, where the target has moved on. The true range is the 3-D distance the sound
 travelled, ``r = c tau`` (c: sound speed). The measured range is ``r + w`` with
-``w ~ N(0, s(r)^2)``, ``s(r) = sigma (1 + eta r^gamma)`` (MATH.md, "Range noise"), plus, with the
+``w ~ N(0, s(r)^2)``, ``s(r) = sigma (1 + eta r^gamma)`` (docs/math.md, "Range noise"), plus, with the
 outlier probability, an extra ``N(0, outlier_std^2)``. Nothing comes back beyond the modem's
 maximum range, with the dropout probability, or when the result is not positive.
 
@@ -12,7 +12,7 @@ draws come in as arguments so that the caller decides where they come from.
 
 References
 ----------
-MATH.md, "Geometry and units" and "Range noise (acoustic)"; paper eq. (1)-(3).
+docs/math.md, "Geometry and units" and "Range noise"; paper eq. (1)-(3).
 """
 
 from __future__ import annotations

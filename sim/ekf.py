@@ -17,7 +17,7 @@ start from it (never from the truth).
 
 References
 ----------
-MATH.md, "The EKF (simulator side)" and "Range noise (acoustic)".
+docs/math.md, "The EKF", "Target motion" and "Range noise".
 Bar-Shalom, Li, Kirubarajan, *Estimation with Applications to Tracking and Navigation* (2001):
 discretised continuous white-noise acceleration model (sec. 6.2.2), Joseph form (eq. 5.2.3-18),
 NIS gating and consistency tests (sec. 5.4).
@@ -140,7 +140,7 @@ def range_jacobian(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(h, H): the predicted slant range h(x) (...,) in metres and its Jacobian H = dh/dx (..., 4).
 
-    h(x) = sqrt((x - x_i)^2 + (y - y_i)^2 + d^2) (MATH.md); H = [(x - x_i)/h, (y - y_i)/h, 0, 0].
+    h(x) = sqrt((x - x_i)^2 + (y - y_i)^2 + d^2) (docs/math.md, "The EKF"); H = [(x - x_i)/h, (y - y_i)/h, 0, 0].
     ``vessel_en`` (..., 2) east/north metres and ``depth_m`` (metres, > 0) broadcast against x.
     """
     x = np.asarray(x, dtype=float)
@@ -190,7 +190,7 @@ def range_update(
     x = np.asarray(x, dtype=float)
     P = np.asarray(P, dtype=float)
     h, H = range_jacobian(x, vessel_en, depth_m)  # h(x), H = dh/dx
-    R = range_std(h, noise) ** 2  # R = s(h(x))^2 (MATH.md)
+    R = range_std(h, noise) ** 2  # R = s(h(x))^2 (docs/math.md, "The EKF")
     H_east, H_north = H[..., 0], H[..., 1]  # H = [g, 0, 0]: two columns of P and two terms of S
     PHt = P[..., :, 0] * H_east[..., None] + P[..., :, 1] * H_north[..., None]  # P H'
     S = H_east * PHt[..., 0] + H_north * PHt[..., 1] + R  # S = H P H' + R

@@ -14,7 +14,7 @@ that is not signed with that key.
 
 References
 ----------
-DESIGN.md, "zenoh contract" and "Known pitfalls"; mavlink.io, "Message Signing".
+docs/design.md, "zenoh keys" and "Known pitfalls"; mavlink.io, "Message Signing".
 """
 
 from __future__ import annotations

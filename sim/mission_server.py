@@ -26,7 +26,7 @@ Behaviour (the MAVLink mission microservice; where the spec leaves room, ArduPil
 
 References
 ----------
-mavlink.io, "Mission Protocol" (operations, timeouts and retries, errors); DESIGN.md, "MAVLink
+mavlink.io, "Mission Protocol" (operations, timeouts and retries, errors); docs/design.md, "MAVLink
 behaviour"; ArduPilot libraries/GCS_MAVLink/MissionItemProtocol.cpp (behaviour, not code).
 """
 

@@ -21,7 +21,7 @@ one without the other fails.
 
 References
 ----------
-MATH.md, "Known results to reproduce" (Section 5 of the paper) and "The EKF (simulator side)".
+docs/math.md, "The EKF" and "The posterior CRLB"; README.md, "The paper's results, and ours" (Section 5 of the paper).
 Tichavsky, Muravchik, Nehorai, "Posterior Cramer-Rao bounds for discrete-time nonlinear filtering",
 IEEE Trans. Signal Processing 46(5), 1998: J_{k+1} = (Q + F J_k^-1 F')^-1 + E[H' R^-1 H].
 Bar-Shalom, Li, Kirubarajan (2001), sec. 5.4: NEES and NIS chi-square tests over Monte Carlo runs.
@@ -173,7 +173,7 @@ def _round_information(
     """sum_i H_ij' R_ij^-1 H_ij, position block (m, 2, 2), 1/m^2: one range from every vessel."""
     offset = targets_en[None, :, :] - vessels_en[:, None, :]
     r = np.sqrt(np.sum(offset * offset, axis=-1) + depth_m[None, :] ** 2)
-    g = offset / r[..., None]  # g_ij = dr_ij / dq_j (MATH.md)
+    g = offset / r[..., None]  # g_ij = dr_ij / dq_j (docs/math.md, "Geometry and units")
     return np.einsum("ij,ijk,ijl->jkl", 1.0 / range_std(r, noise) ** 2, g, g)
 
 
@@ -185,7 +185,7 @@ def evaluation_function(
     *,
     weights: np.ndarray | None = None,
 ) -> float:
-    """F = sum_j w_j ln det FIM_j (paper eq. 10, MATH.md), FIM_j the information of one range per
+    """F = sum_j w_j ln det FIM_j (paper eq. 10; docs/math.md, "The criteria"), FIM_j the information of one range per
     vessel at target j's true position: the filter's measurement model. -inf when any is singular.
     """
     information = _round_information(
@@ -404,7 +404,7 @@ def _position_nees(error: np.ndarray, P: np.ndarray) -> np.ndarray:
 
 
 def optimal_radius(depth_m: float, noise: NoiseModel) -> float:
-    """rho* maximising (rho / r) / s(r), r = sqrt(rho^2 + d^2), metres (MATH.md: ~56.25 m at 50 m).
+    """rho* maximising (rho / r) / s(r), r = sqrt(rho^2 + d^2), metres (docs/math.md, "The paper's recursive method": ~56.25 m at 50 m).
 
     It is where one vessel's range tells the most about a target's horizontal position; searched
     on (0, 20 d], so that a noise model without range dependence returns that bound.

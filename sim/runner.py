@@ -10,7 +10,7 @@ what was received before which tick, never on how fast the ticks came.
 
 References
 ----------
-DESIGN.md, "zenoh contract"; zenoh-python's examples (STYLE.md): a ready session is passed in, the
+docs/design.md, "zenoh keys"; zenoh-python's examples (STYLE.md): a ready session is passed in, the
 caller scopes it, subscriber callbacks never block.
 """
 

@@ -6,7 +6,7 @@ goes through its waypoints in order at its speed, and stops at the last one.
 
 References
 ----------
-DESIGN.md, "Scenario file" ([[targets]]: east, north, depth; ve, vn; waypoints and speed).
+docs/design.md, "Scenario and config files" ([[targets]]: east, north, depth; ve, vn; waypoints and speed).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ fed the same ranges, at a fraction of the cost.
 
 References
 ----------
-sim/ekf.py; MATH.md, "The EKF (simulator side)".
+sim/ekf.py; docs/math.md, "The EKF".
 """
 
 from __future__ import annotations

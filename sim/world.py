@@ -24,7 +24,7 @@ target leaves the draws of every other one unchanged.
 
 References
 ----------
-DESIGN.md, "Layout" (sim/) and MOOS-IvP uSimMarine's split of model and app (STYLE.md).
+docs/design.md, "Processes" and "Packages and what each may import" and MOOS-IvP uSimMarine's split of model and app (STYLE.md).
 """
 
 from __future__ import annotations

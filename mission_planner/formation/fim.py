@@ -6,7 +6,7 @@ same trailing keyword arguments (``full_gaussian``, ``max_range``).
 
 References
 ----------
-MATH.md, "Fisher information and the evaluation function". Paper eq. (2), (8), (9).
+docs/math.md, "The per-target FIM". Paper eq. (2), (8), (9).
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ def fim_components(
     full_gaussian: bool = False,
     max_range: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(a, b, e), each (m,): FIM_j = [[a, b], [b, e]] = sum_i c(r_ij) g_ij g_ij^T (MATH.md).
+    """(a, b, e), each (m,): FIM_j = [[a, b], [b, e]] = sum_i c(r_ij) g_ij g_ij^T (docs/math.md, "The per-target FIM").
 
     g_ij = u_ij / r_ij is the horizontal gradient of r_ij with respect to the target (paper eq. 9).
     """
@@ -100,7 +100,7 @@ def fim(
     full_gaussian: bool = False,
     max_range: float | None = None,
 ) -> np.ndarray:
-    """FIM_j of every target, shape (m, 2, 2), in 1/m^2 (paper eq. 8 with the std of MATH.md)."""
+    """FIM_j of every target, shape (m, 2, 2), in 1/m^2 (paper eq. 8 with the std of docs/math.md, "Range noise")."""
     a, b, e = fim_components(
         pair_geometry(vessels, targets, depth_m),
         noise,

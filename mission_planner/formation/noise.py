@@ -5,7 +5,7 @@ same trailing keyword arguments.
 
 References
 ----------
-MATH.md, "Range noise (acoustic)" and "Fisher information and the evaluation function".
+docs/math.md, "Range noise", "The per-target FIM", "The full-Gaussian term" and "Modem range".
 Paper eq. (3) and (9).
 """
 
@@ -40,7 +40,7 @@ def _std_derivatives(r: np.ndarray, noise: NoiseModel) -> tuple[np.ndarray, ...]
 def range_taper(range_m: np.ndarray, max_range: float | None) -> tuple[np.ndarray, np.ndarray]:
     """(tau, dtau/dr): 1 within range, 0 beyond ``max_range``, a C1 smoothstep between.
 
-    tau = 3u^2 - 2u^3 with u = clip((R - r) / (TAPER_FRACTION R), 0, 1) (MATH.md, modem range limit).
+    tau = 3u^2 - 2u^3 with u = clip((R - r) / (TAPER_FRACTION R), 0, 1) (docs/math.md, "Modem range").
     """
     r = np.asarray(range_m, dtype=float)
     if max_range is None:
@@ -62,7 +62,7 @@ def information_weight(
     """(c, dc/dr): the Fisher information per unit squared gradient that one range carries.
 
     Paper form (default), paper eq. (8)-(9): c = 1 / s^2.
-    Full Gaussian (MATH.md): c = 1 / s^2 + 2 (ds/dr)^2 / s^2, the second term being the information
+    Full Gaussian (docs/math.md, "The full-Gaussian term"): c = 1 / s^2 + 2 (ds/dr)^2 / s^2, the second term being the information
     in the range-dependence of the variance itself.
     Both are multiplied by the modem taper of :func:`range_taper` when ``max_range`` is given.
     """

@@ -15,7 +15,7 @@ one pair's term h = c(r) u^T W u / r^2 with respect to the vessel position p (u 
 
 References
 ----------
-MATH.md, "Fisher information and the evaluation function". Paper eq. (8)-(10).
+docs/math.md, "The per-target FIM", "The criteria" and "The gradient of F". Paper eq. (8)-(10).
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ def evaluate(
     full_gaussian: bool = False,
     max_range: float | None = None,
 ) -> float:
-    """F of the formation ``vessels`` (n, 2) for ``targets`` (m, 2) at ``depth_m`` (MATH.md)."""
+    """F of the formation ``vessels`` (n, 2) for ``targets`` (m, 2) at ``depth_m`` (docs/math.md, "The criteria")."""
     value, _ = objective_and_gradient(
         vessels,
         targets,

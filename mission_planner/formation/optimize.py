@@ -16,7 +16,7 @@ Either way the vessels are then assigned to the slots so that their total travel
 
 References
 ----------
-MATH.md, "The paper's recursive optimisation (Section 3)". Paper Section 3, eq. (11).
+docs/math.md, "The paper's recursive method". Paper Section 3, eq. (11).
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ class FormationResult:
     slots : (n, 2) array
         Row i is vessel i's place, ENU metres.
     objective : float
-        F at ``slots`` (MATH.md; natural log, 1/sigma^2 included for the D criterion).
+        F at ``slots`` (docs/math.md, "The criteria"; natural log, 1/sigma^2 included for the D criterion).
     start_objective : float
         F at the vessels' present positions.
     travel : (n,) array
@@ -154,7 +154,7 @@ def optimal_radius(
     """The horizontal radius rho* at which one vessel tells most about a target at ``depth_m``.
 
     rho* maximises c(r) (rho / r)^2 with r = sqrt(rho^2 + d^2); for the paper's noise model this is
-    the maximiser of (rho / r) / (1 + eta r) of MATH.md (56.25 m at d = 50 m). Metres; capped by
+    the maximiser of (rho / r) / (1 + eta r) of docs/math.md, "The paper's recursive method" (56.25 m at d = 50 m). Metres; capped by
     the modem range, and 20 d when the information does not fall off with range (eta = 0).
     """
     upper = 20.0 * depth_m
@@ -224,11 +224,11 @@ def optimize_formation(
     method : {"global", "paper"}
         See the module docstring.
     criterion : {"D", "A", "E"}
-        D-optimal (the paper's), A-optimal or E-optimal (MATH.md).
+        D-optimal (the paper's), A-optimal or E-optimal (docs/math.md, "The criteria").
     weights : (m,) array, optional
         Target weights w_j > 0; all 1 by default.
     full_gaussian : bool
-        Include the information in the range-dependence of the variance (MATH.md).
+        Include the information in the range-dependence of the variance (docs/math.md, "The full-Gaussian term").
     max_range : float, optional
         Acoustic modem range, metres; a vessel farther from a target tells nothing about it.
     area : (k, 2) array, optional

@@ -26,7 +26,7 @@ The pieces, from the inside out:
 - transport.py: pymavlink connection strings and MAVLink over zenoh, one Link per vessel.
 - signing.py: MAVLink 2 signing (keys read with protocol.scenario.read_signing_key).
 
-This package sets MAVLINK20=1 before pymavlink is imported (DESIGN.md, known pitfalls).
+This package sets MAVLINK20=1 before pymavlink is imported (docs/design.md, "Known pitfalls").
 """
 
 import os

@@ -5,7 +5,7 @@ All pure: no I/O, no state.
 
 References
 ----------
-DESIGN.md, "MAVLink behaviour" (ArduPilot treats item 0 as home); protocol/missions.py (MissionItem).
+docs/design.md, "MAVLink behaviour" (ArduPilot treats item 0 as home); protocol/missions.py (MissionItem).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ directory.
 
 References
 ----------
-DESIGN.md, "zenoh contract"; README.md, "Planner config".
+docs/design.md, "Scenario and config files" and "zenoh keys"; README.md, "Planner config".
 """
 
 from __future__ import annotations

@@ -23,8 +23,7 @@ one, instead of lagging a whole interval.
 
 References
 ----------
-docs/math.md, "Going further than the paper" (moving targets: evaluate at the predicted
-position); README, "When it replans".
+docs/math.md, "Static plans for moving targets"; README, "When it replans".
 """
 
 from __future__ import annotations
