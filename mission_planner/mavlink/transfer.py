@@ -286,6 +286,8 @@ class UploadTransfer(MissionTypeTransfer[UploadStep]):
     INVALID_INPUT, before anything is sent.
     """
 
+    cancel_with_ack = True
+
     def __init__(
         self,
         items: Sequence[MissionItem],
@@ -307,8 +309,6 @@ class UploadTransfer(MissionTypeTransfer[UploadStep]):
         problem = check_items(self._items, mission_type)
         if problem is not None and self.outcome is None:
             self._finish(MissionResult.INVALID_INPUT, problem)
-
-    cancel_with_ack = True
 
     @property
     def progress(self) -> tuple[int, int]:
@@ -449,6 +449,8 @@ class DownloadTransfer(MissionTypeTransfer[DownloadStep]):
     ignored and the request repeated on timeout. The outcome's ``items`` are the vessel's items.
     """
 
+    cancel_with_ack = True
+
     def __init__(
         self,
         *,
@@ -462,8 +464,6 @@ class DownloadTransfer(MissionTypeTransfer[DownloadStep]):
         )
         self._count: int | None = None
         self._items: list[MissionItem] = []
-
-    cancel_with_ack = True
 
     @property
     def progress(self) -> tuple[int, int]:
@@ -591,6 +591,8 @@ class SetCurrentStep(Enum):
 class SetCurrentTransfer(Transfer[MissionResult, SetCurrentStep]):
     """MISSION_SET_CURRENT -> MISSION_CURRENT with that item (other MISSION_CURRENT are ignored)."""
 
+    results = MissionResult
+
     def __init__(
         self,
         seq: int,
@@ -603,8 +605,6 @@ class SetCurrentTransfer(Transfer[MissionResult, SetCurrentStep]):
         self.seq = seq
         if not 0 <= seq < MAX_ITEMS:
             self._finish(MissionResult.INVALID_INPUT, f"item {seq} is not in 0..{MAX_ITEMS - 1}")
-
-    results = MissionResult
 
     def _first_messages(self) -> list[Message]:
         return [
