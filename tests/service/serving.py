@@ -57,9 +57,12 @@ def write_config(
     starts: int = 4,
     area: list[list[float]] | None = None,
     limits: dict[str, float] | None = None,
+    connect: list[str] | None = None,
+    targets: dict[str, dict[str, object]] | None = None,
 ) -> Path:
-    """A planner config for the scripted vessels on ``ports``, listening on ``endpoint``: built
-    as the config model and written by the one writer of config files."""
+    """A planner config for the scripted vessels on ``ports``, listening on ``endpoint`` (and
+    connecting to ``connect``), ``targets`` giving some targets more keys: built as the config
+    model and written by the one writer of config files."""
     planner: dict[str, object] = {"starts": starts}
     if area is not None:
         planner["area"] = area
@@ -67,12 +70,12 @@ def write_config(
         {
             "datum": {"lat": 47.0, "lon": 8.0},
             "planner": planner,
-            "zenoh": {"listen": [endpoint]},
+            "zenoh": {"listen": [endpoint], "connect": connect or []},
             "policy": {**POLICY, **(policy or {})},
             "limits": limits or {},
             "execution": {"upload_timeout_s": 5.0, "backoff_initial_s": 0.2, "backoff_max_s": 1.0},
             "log": {"plan_log": "plans.sqlite"},
-            "targets": [{"id": target} for target in TARGETS],
+            "targets": [{"id": target, **(targets or {}).get(target, {})} for target in TARGETS],
             "vessels": [
                 {"id": vessel, "sysid": index + 1, "connection": f"udpout:127.0.0.1:{port}"}
                 for index, (vessel, port) in enumerate(ports.items())

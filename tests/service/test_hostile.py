@@ -157,11 +157,9 @@ def test_a_second_daemon_for_the_same_vessels_names_the_first_and_exits_1(tmp_pa
         (tmp_path / "first").mkdir()
         (tmp_path / "second").mkdir()
         first_config = write_config(tmp_path / "first" / "planner.toml", ports, endpoint)
-        second_config = write_config(tmp_path / "second" / "planner.toml", ports, free_endpoint())
-        text = second_config.read_text().replace(
-            "[zenoh]\n", f'[zenoh]\nconnect = ["{endpoint}"]\n'
+        second_config = write_config(
+            tmp_path / "second" / "planner.toml", ports, free_endpoint(), connect=[endpoint]
         )
-        second_config.write_text(text)
         with (
             serving(first_config, tmp_path / "first.log") as first,
             zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as session,

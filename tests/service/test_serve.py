@@ -159,15 +159,12 @@ def test_serve_takes_a_targets_estimates_from_its_mavlink_over_zenoh(tmp_path, f
     comes over zenoh (BlueOS's mavlink-server) is an estimate like those from the bus."""
     _, hosts = fleet_on_udp
     endpoint = free_endpoint()
-    config = write_config(
-        tmp_path / "planner.toml", {v: h.port for v, h in hosts.items()}, endpoint
-    )
     prefix = "auvloc/rovs/rov1"
-    config.write_text(
-        config.read_text().replace(
-            '[[targets]]\nid = "auv1"\n',
-            f'[[targets]]\nid = "auv1"\nzenoh_prefix = "{prefix}"\nsysid = 7\nstd = 1.5\n',
-        )
+    config = write_config(
+        tmp_path / "planner.toml",
+        {v: h.port for v, h in hosts.items()},
+        endpoint,
+        targets={"auv1": {"zenoh_prefix": prefix, "sysid": 7, "std": 1.5}},
     )
     east, north = 12.0, -30.0
     lat, lon = enu2geodetic(east, north, Datum(47.0, 8.0))

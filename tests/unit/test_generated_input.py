@@ -237,6 +237,26 @@ MESSAGES = {
             ],
         )
     ),
+    messages.PlanReport: encode(
+        messages.PlanReport(
+            plan_id="p",
+            time=0.0,
+            objective=1.0,
+            method="global",
+            slots=[
+                messages.SlotAssignment(
+                    vessel="asv1", east=1.0, north=2.0, lat=47.0, lon=8.0, travel=3.0
+                )
+            ],
+            targets=[
+                messages.TargetBound(id="auv1", east=1.0, north=2.0, depth=50.0, crlb_rmse=1.0)
+            ],
+            elapsed_s=0.5,
+            success=True,
+            max_violation=0.0,
+            message="converged",
+        )
+    ),
 }
 
 
