@@ -23,7 +23,7 @@ DEPTH_M = 50.0
 def per_target_loop_objective(
     flat: np.ndarray, targets: np.ndarray, depth_m: float, noise: NoiseModel
 ) -> float:
-    """-F, D criterion, one target at a time (the straightforward way of writing MATH.md)."""
+    """-F, D criterion, one target at a time (the straightforward way of writing docs/math.md, "The criteria")."""
     vessels = flat.reshape(-1, 2)
     total = 0.0
     for target in targets:

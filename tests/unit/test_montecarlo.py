@@ -36,7 +36,7 @@ def paper_study(**changes: object) -> Study:
 
 
 def round_information(vessels: np.ndarray, study: Study) -> np.ndarray:
-    """FIM_j of one range per vessel, written out pair by pair (MATH.md)."""
+    """FIM_j of one range per vessel, written out pair by pair (docs/math.md, "The per-target FIM")."""
     information = np.zeros((len(study.target_ids), 2, 2))
     for j, (target, depth) in enumerate(zip(study.targets_en, study.depth_m, strict=True)):
         for vessel in vessels:
@@ -85,7 +85,7 @@ def test_process_noise_raises_the_bound() -> None:
 def test_evaluation_function_of_table_2_is_the_papers() -> None:
     study = paper_study()
     objective = evaluation_function(TABLE_2, study.targets_en, study.depth_m, study.noise)
-    assert objective == pytest.approx(7.293, abs=1e-3)  # MATH.md, "Known results to reproduce"
+    assert objective == pytest.approx(7.293, abs=1e-3)  # the paper's Table 2 (README)
     by_pair = float(np.sum(np.log(np.linalg.det(round_information(TABLE_2, study)))))
     assert objective == pytest.approx(by_pair, rel=1e-12)
     weighted = evaluation_function(

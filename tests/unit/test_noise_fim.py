@@ -1,4 +1,4 @@
-"""Noise model, information weight and per-target FIM (MATH.md)."""
+"""Noise model, information weight and per-target FIM (docs/math.md, "Range noise" and "The per-target FIM")."""
 
 import numpy as np
 import pytest

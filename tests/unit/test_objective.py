@@ -1,4 +1,4 @@
-"""The evaluation function F and its analytic gradient (MATH.md; paper eq. 10)."""
+"""The evaluation function F and its analytic gradient (docs/math.md, "The criteria" and "The gradient of F"; paper eq. 10)."""
 
 import numpy as np
 import pytest
