@@ -276,7 +276,8 @@ def test_status_says_on_station_only_on_the_loiter_item_within_the_loiter_radius
     assert wait_for(lambda: all(v.starts for v in vessels.values()))
     slot = next(s for s in current_plan(daemon).slots if s.vessel == "asv1")
     asv1 = vessels["asv1"]
-    assert vessel_status(daemon, "asv1").mission == "to slot"  # MISSION_CURRENT: the waypoint
+    # the worker takes the mission as held just after the start command returns
+    assert wait_for(lambda: vessel_status(daemon, "asv1").mission == "to slot", timeout_s=5.0)
     put_at(asv1, slot.east + 3.0, slot.north)
     assert vessel_status(daemon, "asv1").mission == "to slot"
     asv1.current = 1  # the loiter item: 3 m off is inside LOIT_RADIUS (2 m) plus GPS slack (3 m)

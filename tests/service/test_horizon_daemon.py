@@ -280,7 +280,11 @@ def test_mission_execution_uploads_each_path_as_waypoints_with_their_speeds(runn
         waypoints = np.array([(item.lat, item.lon) for item in items[1:-1:2]])
         planned = np.array([(p.lat, p.lon) for p in path.points[1:]])
         np.testing.assert_allclose(waypoints, planned, atol=1e-7)
-    assert {v.mission for v in daemon.status().vessels} <= {"on path", "started"}
+    # the worker takes the mission as held just after the start command returns
+    assert wait_for(
+        lambda: {v.mission for v in daemon.status().vessels} <= {"on path", "started"},
+        timeout_s=5.0,
+    )
 
 
 def test_the_simulators_pace_is_measured_over_a_second_not_between_two_samples_of_a_burst(
