@@ -45,6 +45,7 @@ from mission_planner.mavlink import ConnectionTransport, MissionClient  # noqa: 
 from mission_planner.mavlink.items import first_difference, with_home_placeholder  # noqa: E402
 from protocol.missions import MissionItem, slot_mission  # noqa: E402
 from protocol.vocabulary import LinkState  # noqa: E402
+from tests.support.mavsdk_items import as_mavsdk, from_mavsdk  # noqa: E402
 from tests.support.net import free_port  # noqa: E402
 from tests.support.radio import RadioLink  # noqa: E402
 
@@ -103,43 +104,6 @@ def simulated_vessel() -> Iterator[int]:
                 process.kill()
                 process.wait()
             log.close()
-
-
-def as_mavsdk(items: list[MissionItem]) -> list[mission_raw.MissionItem]:
-    return [
-        mission_raw.MissionItem(
-            seq,
-            item.frame,
-            item.command,
-            1 if seq == 0 else 0,
-            int(item.autocontinue),
-            item.param1,
-            item.param2,
-            item.param3,
-            item.param4,
-            item.x,
-            item.y,
-            item.z,
-            item.mission_type,
-        )
-        for seq, item in enumerate(items)
-    ]
-
-
-def from_mavsdk(item: mission_raw.MissionItem) -> MissionItem:
-    return MissionItem(
-        command=item.command,
-        x=item.x,
-        y=item.y,
-        z=item.z,
-        frame=item.frame,
-        param1=item.param1,
-        param2=item.param2,
-        param3=item.param3,
-        param4=item.param4,
-        autocontinue=bool(item.autocontinue),
-        mission_type=item.mission_type,
-    )
 
 
 RoundTrip = Callable[[], str | None]

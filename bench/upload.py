@@ -19,9 +19,12 @@ import argparse
 import os
 import socket
 import statistics
+import sys
 import threading
 import time
+from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for tests.*
 os.environ.setdefault("MAVLINK20", "1")
 
 from mavsdk import ComponentType, Configuration, Mavsdk, log_subscribe
@@ -31,6 +34,7 @@ from mavsdk.plugins.mission_raw_server import MissionRawServer, MissionRawServer
 from mission_planner.mavlink import ConnectionTransport, MissionClient
 from protocol.missions import MissionItem, slot_mission
 from protocol.vocabulary import LinkState
+from tests.support.mavsdk_items import as_mavsdk
 
 N_ITEMS = 100
 ROUNDS = 41  # the development VM is shared: enough rounds for a steady median
@@ -45,27 +49,6 @@ PAUSE_S = 0.25
 def items_to_upload() -> list[MissionItem]:
     """50 slots: a waypoint and a loiter each, 10 m apart."""
     return [item for k in range(N_ITEMS // 2) for item in slot_mission(47.0 + k * 1e-4, 8.0)]
-
-
-def as_mavsdk(items: list[MissionItem]) -> list[mission_raw.MissionItem]:
-    return [
-        mission_raw.MissionItem(
-            seq,
-            item.frame,
-            item.command,
-            1 if seq == 0 else 0,
-            int(item.autocontinue),
-            item.param1,
-            item.param2,
-            item.param3,
-            item.param4,
-            item.x,
-            item.y,
-            item.z,
-            item.mission_type,
-        )
-        for seq, item in enumerate(items)
-    ]
 
 
 def free_udp_port() -> int:
