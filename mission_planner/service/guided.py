@@ -33,7 +33,6 @@ docs/design.md, "Known pitfalls" (Rover GUIDED); mission_planner/mavlink/guided.
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -45,7 +44,7 @@ import numpy as np
 from mission_planner.service.health import ThreadHealth
 from mission_planner.service.planlog import PlanLog
 from mission_planner.service.vessels import VesselError, VesselPort, VesselSnapshot
-from mission_planner.service.worker import WorkerState, WorkerStatus
+from mission_planner.service.worker import VesselExecutor, WorkerState, WorkerStatus
 from protocol.geo import Datum, enu2geodetic, geodetic2enu
 from protocol.messages import VesselPath
 from protocol.missions import deg_to_e7
@@ -191,7 +190,7 @@ class _Assignment:
     take_over: bool = True
 
 
-class GuidedWorker:
+class GuidedWorker(VesselExecutor[GuidedPort]):
     """One vessel's executor in GUIDED (see the module docstring).
 
     ``clock`` tells the time in the estimates' time base (a plan's ``time`` is in it); ``datum``
@@ -214,8 +213,6 @@ class GuidedWorker:
         on_change: Callable[[], None] = lambda: None,
         health: ThreadHealth | None = None,
     ) -> None:
-        self.port = port
-        self._planlog = planlog
         self._datum = datum
         self._clock = clock
         self._max_speed = max_speed
@@ -223,29 +220,14 @@ class GuidedWorker:
         self._retries = retries
         self._backoff_initial_s = backoff_initial_s
         self._backoff_max_s = backoff_max_s
-        self._on_change = on_change
-        self._wake = threading.Condition()
         self._desired: _Assignment | None = None
         self._engaged: _Assignment | None = None
         self._given_up: _Assignment | None = None
-        self._stopping = False
-        self._paused = False
-        # Held from the check that the worker is not paused to the end of GUIDED's engagement,
-        # and by a hold: an engagement in flight never undoes a hold that came during it.
-        self._commanding = threading.Lock()
         self._sent: deque[tuple[int, int]] = deque(maxlen=_REPORTS_KEPT)
         self._sent_at = -np.inf
         self._speed: float | None = None
-        self.status = WorkerStatus()
         self.taken: bool | None = None
-        self.uploads = 0
-        self._health = health or ThreadHealth()
-        self._name = f"vessel-{port.vessel_id}"
-        self._thread = self._health.thread(self._name, self._run)
-
-    def start(self) -> None:
-        """Start the worker thread."""
-        self._thread.start()
+        super().__init__(port, planlog, on_change=on_change, health=health)
 
     def assign(
         self, plan_id: str, path: VesselPath, plan_time: float, *, take_over: bool = True
@@ -264,42 +246,11 @@ class GuidedWorker:
             self._wake.notify_all()
         self._set_state(WorkerState.IDLE)
 
-    def set_paused(self, paused: bool) -> None:
-        """While ``paused`` put no vessel into GUIDED (a vessel that follows its path goes on
-        with it; one switched to HOLD stays there)."""
-        with self._wake:
-            self._paused = paused
-            self._wake.notify_all()
-
-    def hold(self, *, timeout_s: float) -> None:
-        """Switch the vessel to HOLD (pause the worker first: it then engages GUIDED again only
-        after the pause). Raises VesselError."""
-        with self._commanding:
-            self.port.hold(timeout_s=timeout_s)
-
     def restart(self) -> None:
         """Put the vessel back into GUIDED on its path (after a hold)."""
         with self._wake:
             self._engaged = None
             self._wake.notify_all()
-
-    def stop(self, timeout_s: float) -> bool:
-        """Stop after the call in flight; True if the thread ended within ``timeout_s``."""
-        with self._wake:
-            self._stopping = True
-            self._wake.notify_all()
-        self._thread.join(timeout_s)
-        return not self._thread.is_alive()
-
-    @property
-    def state(self) -> WorkerState:
-        """What the worker is doing now."""
-        return self.status.state
-
-    @property
-    def last_error(self) -> str | None:
-        """The last error the worker met (None: none since its last success)."""
-        return self.status.last_error
 
     @property
     def held_plan(self) -> str | None:

@@ -12,9 +12,11 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Generic, TypeVar
 
 from mission_planner.service.health import ThreadHealth
 from mission_planner.service.planlog import PlanLog
@@ -22,7 +24,14 @@ from mission_planner.service.vessels import VesselError, VesselPort, VesselSnaps
 from protocol.missions import MissionItem
 from protocol.vocabulary import LinkState
 
-__all__ = ["VesselWorker", "WorkerState", "WorkerStatus", "mission_state", "path_mission_state"]
+__all__ = [
+    "VesselExecutor",
+    "VesselWorker",
+    "WorkerState",
+    "WorkerStatus",
+    "mission_state",
+    "path_mission_state",
+]
 
 log = logging.getLogger("auvloc.planner")
 
@@ -72,7 +81,79 @@ class _Assignment:
     restart: bool = False  # start it again even if the vessel holds it (after a hold)
 
 
-class VesselWorker:
+PortT = TypeVar("PortT", bound=VesselPort)
+
+
+class VesselExecutor(ABC, Generic[PortT]):
+    """What every vessel's executor shares: its own thread (watched by ``health``), the condition
+    an assignment, a pause or a stop wakes it with, and the lock its commands and a hold take
+    turns on. A subclass carries out its assignments in ``_run``."""
+
+    def __init__(
+        self,
+        port: PortT,
+        planlog: PlanLog,
+        *,
+        on_change: Callable[[], None],
+        health: ThreadHealth | None,
+    ) -> None:
+        self.port = port
+        self._planlog = planlog
+        self._on_change = on_change
+        self._wake = threading.Condition()
+        self._stopping = False
+        self._paused = False
+        # Held from the executor's check that it is not paused to the end of the command that
+        # check let through (a mission start, GUIDED's engagement), and by a hold: a command in
+        # flight never undoes a hold that came during it.
+        self._commanding = threading.Lock()
+        self.status = WorkerStatus()
+        self.uploads = 0
+        self._health = health or ThreadHealth()
+        self._name = f"vessel-{port.vessel_id}"
+        self._thread = self._health.thread(self._name, self._run)
+
+    def start(self) -> None:
+        """Start the worker thread."""
+        self._thread.start()
+
+    def set_paused(self, paused: bool) -> None:
+        """While ``paused`` command the vessel into nothing new (no transfer, no mode change);
+        go on with the latest assignment after."""
+        with self._wake:
+            self._paused = paused
+            self._wake.notify_all()
+
+    def hold(self, *, timeout_s: float) -> None:
+        """Switch the vessel to HOLD (pause the worker first: what it would command after this
+        waits for the end of the pause). Raises VesselError."""
+        with self._commanding:
+            self.port.hold(timeout_s=timeout_s)
+
+    def stop(self, timeout_s: float) -> bool:
+        """Stop after the call in flight; True if the thread ended within ``timeout_s``."""
+        with self._wake:
+            self._stopping = True
+            self._wake.notify_all()
+        self._thread.join(timeout_s)
+        return not self._thread.is_alive()
+
+    @property
+    def state(self) -> WorkerState:
+        """What the worker is doing now."""
+        return self.status.state
+
+    @property
+    def last_error(self) -> str | None:
+        """The last error the worker met (None: none since its last success)."""
+        return self.status.last_error
+
+    @abstractmethod
+    def _run(self) -> None:
+        """Carry out the assignments until stopped (the thread's body)."""
+
+
+class VesselWorker(VesselExecutor[VesselPort]):
     """One vessel's executor: uploads the latest assigned mission, starts it, retries with backoff,
     and keeps watching that the vessel still holds it.
 
@@ -100,36 +181,19 @@ class VesselWorker:
         on_change: Callable[[], None] = lambda: None,
         health: ThreadHealth | None = None,
     ) -> None:
-        self.port = port
-        self._planlog = planlog
         self._upload_timeout_s = upload_timeout_s
         self._retries = retries
         self._backoff_initial_s = backoff_initial_s
         self._backoff_max_s = backoff_max_s
         self._auto_start = auto_start
         self._verify_interval_s = verify_interval_s
-        self._on_change = on_change
-        self._wake = threading.Condition()
         self._desired: _Assignment | None = None
         self._held: _Assignment | None = None
         self._given_up: _Assignment | None = None
-        self._stopping = False
-        self._paused = False
-        # Held from the check that the worker is not paused to the end of its mission start, and
-        # by a hold: a start in flight never undoes a hold that came during it.
-        self._commanding = threading.Lock()
         self._settled_at = 0.0
         self._verified_at = 0.0
         self._uploads_again = 0
-        self.status = WorkerStatus()
-        self.uploads = 0
-        self._health = health or ThreadHealth()
-        self._name = f"vessel-{port.vessel_id}"
-        self._thread = self._health.thread(self._name, self._run)
-
-    def start(self) -> None:
-        """Start the worker thread."""
-        self._thread.start()
+        super().__init__(port, planlog, on_change=on_change, health=health)
 
     def assign(self, plan_id: str, items: list[MissionItem], *, check_held: bool = False) -> None:
         """Make ``items`` this vessel's mission; ``check_held`` downloads first and skips the
@@ -138,18 +202,6 @@ class VesselWorker:
             self._desired = _Assignment(plan_id, list(items), check_held)
             self._wake.notify_all()
 
-    def set_paused(self, paused: bool) -> None:
-        """Start no transfer while ``paused``; go on with the latest assignment after."""
-        with self._wake:
-            self._paused = paused
-            self._wake.notify_all()
-
-    def hold(self, *, timeout_s: float) -> None:
-        """Switch the vessel to HOLD (pause the worker first: a mission it would start after
-        this is started on resume instead). Raises VesselError."""
-        with self._commanding:
-            self.port.hold(timeout_s=timeout_s)
-
     def restart(self) -> None:
         """Start the held mission again (after a hold); uploaded only if the vessel lost it."""
         with self._wake:
@@ -157,24 +209,6 @@ class VesselWorker:
             if held is not None and held is self._desired:
                 self._desired = _Assignment(held.plan_id, held.items, check_held=True, restart=True)
                 self._wake.notify_all()
-
-    def stop(self, timeout_s: float) -> bool:
-        """Stop after the transfer in flight; True if the thread ended within ``timeout_s``."""
-        with self._wake:
-            self._stopping = True
-            self._wake.notify_all()
-        self._thread.join(timeout_s)
-        return not self._thread.is_alive()
-
-    @property
-    def state(self) -> WorkerState:
-        """What the worker is doing now."""
-        return self.status.state
-
-    @property
-    def last_error(self) -> str | None:
-        """The last error the worker met (None: none since its last success)."""
-        return self.status.last_error
 
     @property
     def held_plan(self) -> str | None:
