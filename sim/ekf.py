@@ -75,6 +75,7 @@ __all__ = [
     "range_update",
     "range_update_packed",
     "reinitialise",
+    "transition_packed",
     "unpack",
 ]
 
@@ -139,6 +140,9 @@ _P23 = 13
 # An update adds u[_LEFT] * factor to the packed rows: u_i K-scaled on x, -u_a (u_b / S) on P_ab.
 _LEFT = np.array([0, 1, 2, 3, *(a for a, _ in _PAIRS)])
 _RIGHT = np.array([b for _, b in _PAIRS])
+# u = P H' for H = [g0, g1, 0, 0]: u_a = P_a0 g0 + P_a1 g1, the rows of P_a0 and of P_a1.
+_U_EAST = np.array([4, 10, 6, 8])  # P00, P01, P02, P03
+_U_NORTH = np.array([10, 5, 9, 7])  # P01, P11, P12, P13
 
 
 def position_covariance(state: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -213,6 +217,45 @@ def predict_packed(state: np.ndarray, dt_s: np.ndarray | float, q: float) -> np.
         new[_P_OWN_VELOCITY] += q * dt**2 / 2.0
         new[_P_VELOCITY] += q * dt
     return new
+
+
+def transition_packed(dt_s: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """(M, c): :func:`predict_packed` as an affine map of one filter's packed state, for each
+    ``dt_s`` >= 0 (s) of an array (...): the state s (14,) predicted is M s + c, with M
+    (..., 14, 14) and c (..., 14), equal to predict_packed's to rounding (the same sums in
+    another order). Built at once for many steps of many filters, a predict is one matrix
+    product per step (``numpy.matmul`` over the filters), where predict_packed is some twenty
+    array operations: for the simulator's handful of targets, the operations' count is the cost.
+    """
+    dt = np.asarray(dt_s, dtype=float)
+    if (dt < 0.0).any():
+        raise ValueError("dt_s must be >= 0 (the filter does not predict backwards)")
+    M = np.zeros((*dt.shape, STATE_ROWS, STATE_ROWS))
+    rows = np.arange(STATE_ROWS)
+    M[..., rows, rows] = 1.0
+    dt2 = dt * dt
+    # predict_packed's equations, entry by entry (row <- coefficient x column)
+    for row, column, coefficient in (
+        (0, 2, dt),  # east += dt ve
+        (1, 3, dt),
+        (4, 6, 2.0 * dt),  # P00 += 2 dt P02 + dt^2 P22
+        (4, 11, dt2),
+        (5, 7, 2.0 * dt),
+        (5, 12, dt2),
+        (6, 11, dt),  # P02 += dt P22
+        (7, 12, dt),
+        (8, 13, dt),  # P03 += dt P23
+        (9, 13, dt),
+        (10, 8, dt),  # P01 += dt (P03 + P12) + dt^2 P23
+        (10, 9, dt),
+        (10, 13, dt2),
+    ):
+        M[..., row, column] = coefficient
+    c = np.zeros((*dt.shape, STATE_ROWS))
+    c[..., _P_POSITION] = (q * dt**3 / 3.0)[..., None]
+    c[..., _P_OWN_VELOCITY] = (q * dt2 / 2.0)[..., None]
+    c[..., _P_VELOCITY] = (q * dt)[..., None]
+    return M, c
 
 
 def predict(
@@ -301,8 +344,8 @@ def range_update_packed(
     weight = accepted / S  # 1 / S, or 0 where the range is refused: K = u weight
     factor = np.empty_like(state)
     factor[:4] = np.where(accepted, innovation * weight, 0.0)  # x = x + K nu
-    factor[4:] = (u * -weight)[_RIGHT]  # P = P - u u' / S, entry by entry
-    new = state + u[_LEFT] * factor
+    factor[4:] = (u * -weight).take(_RIGHT, axis=0)  # P = P - u u' / S, entry by entry
+    new = state + u.take(_LEFT, axis=0) * factor
     return new, nis, accepted
 
 
@@ -318,17 +361,15 @@ def covariance_update_packed(
     u = _covariance_times_jacobian(state, gradient)
     gu = gradient * u[_POSITION]
     new = state.copy()
-    new[4:] += u[_LEFT[4:]] * (u * (-1.0 / (gu[0] + gu[1] + variance_m2)))[_RIGHT]
+    new[4:] += u.take(_LEFT[4:], axis=0) * (u * (-1.0 / (gu[0] + gu[1] + variance_m2))).take(
+        _RIGHT, axis=0
+    )
     return new
 
 
 def _covariance_times_jacobian(state: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """u = P H' (4, ...) for H = [g, 0, 0], by pairs: (u0, u1) = (P00 g0 + P01 g1, P11 g1 + P01 g0)
-    and (u2, u3) = (P02 g0 + P12 g1, P13 g1 + P03 g0)."""
-    u = np.empty((4, *g.shape[1:]))  # g has the batch's shape
-    u[_POSITION] = state[_P_POSITION] * g + state[_P01] * g[::-1]
-    u[_VELOCITY] = state[_P_OWN_VELOCITY] * g + (state[_P_OTHER_VELOCITY] * g)[::-1]
-    return u
+    """u = P H' (4, ...) for H = [g, 0, 0]: u_a = P_a0 g0 + P_a1 g1, as two gathers of rows."""
+    return state.take(_U_EAST, axis=0) * g[0] + state.take(_U_NORTH, axis=0) * g[1]
 
 
 def range_update(

@@ -4,11 +4,13 @@ Each target has its own filter (sim.ekf): it starts from multilateration of its 
 (an :class:`sim.ekf.RangeEkf` buffers them and makes the fix, never the truth), or, given a launch
 fix, from that at t = 0 (:func:`launch_state`: one vessel alone can never multilaterate from where
 it waits), then takes each of its ranges in time order: predict to the range's time, update
-(sim.ekf.predict_packed, range_update_packed, on the packed state of all targets).
+(sim.ekf.transition_packed, range_update_packed, on the packed state of all targets).
 The ranges of one batch reach different targets at different times and in different numbers, so
 the batch is taken in rounds: round k updates every target with its k-th earliest range at once,
-with NaN (no range) for a target that has fewer. The result is that of one RangeEkf per target
-fed the same ranges, at a fraction of the cost. A filter whose gate has refused ranges for
+with NaN (no range) for a target that has fewer. Every round's predict is known from the ranges'
+times before the first: they are built for the whole batch at once, one matrix product a round.
+The result is that of one RangeEkf per target fed the same ranges (to rounding), at a fraction
+of the cost. A filter whose gate has refused ranges for
 ``lost_after_s`` without taking three in a row (sim.ekf.RefusalStreak) has lost its target: it
 starts again from its latest round of ranges (sim.ekf.reinitialise).
 
@@ -27,12 +29,13 @@ from protocol.noise import NoiseModel
 from sim.ekf import (
     DEFAULT_LOST_AFTER_S,
     ROUND_WINDOW_S,
+    STATE_ROWS,
     RangeEkf,
     RefusalStreak,
     pack,
-    predict_packed,
     range_update_packed,
     reinitialise,
+    transition_packed,
     unpack,
 )
 
@@ -111,6 +114,7 @@ class TargetTracker:
         self.initial_velocity_std = initial_velocity_std
         self.lost_after_s = lost_after_s
         self._streak = RefusalStreak.none((n,))
+        self._streaking = False  # is a streak on anywhere
         # Each target's latest ranges, a ring of rows (time, vessel east, north, range): a lost
         # filter's new start.
         self._latest = np.full((LATEST_RANGES, n, 4), np.nan)
@@ -147,18 +151,34 @@ class TargetTracker:
         # Round k, target j: the batch entry of that target's k-th range, gathered once per batch.
         entry = np.full((int(counts.max(initial=0)), n), -1)
         entry[rank, targets] = order
-        rounds = _Rounds(batch.time_s[entry], batch.vessel_en[entry], batch.range_m[entry])
-        touched = np.zeros(n, dtype=bool)
-        for k, in_round in enumerate(entry >= 0):
-            vectorised = in_round & self.initialised
+        heard = entry >= 0
+        time_s = batch.time_s[entry]
+        if (heard[0] & self.initialised & (time_s[0] < self.time_s)).any():
+            raise ValueError("a range is older than its target's estimate")
+        # Every round's predict, built at once: a target's filter is at its previous range's
+        # time (a filter that starts in a round is at that range's time); no range, no change.
+        previous_s = np.concatenate((self.time_s[None], time_s[:-1]))
+        rounds = _Rounds(
+            time_s,
+            batch.vessel_en[entry],
+            np.where(heard, batch.range_m[entry], np.nan),
+            *transition_packed(np.where(heard, time_s - previous_s, 0.0), self.process_noise),
+        )
+        took = np.zeros_like(heard)  # the ranges the filters took (the starts' are not theirs)
+        started = np.zeros(n, dtype=bool)
+        for k, in_round in enumerate(heard):
+            took[k] = in_round & self.initialised
             if not self.initialised.all():
                 for target in np.flatnonzero(in_round & ~self.initialised):
                     self._start(int(target), batch, int(entry[k, target]))
-                    touched[target] |= self.initialised[target]
-            if vectorised.any():
-                self._update(vectorised, rounds, k)
-                touched |= vectorised
-        return np.flatnonzero(touched)
+                    if self.initialised[target]:  # at this range's time: no predict now
+                        started[target] = True
+                        rounds.transition[k, target] = np.eye(STATE_ROWS)
+                        rounds.offset[k, target] = 0.0
+            if took[k].any():
+                self._update(rounds, took, k)
+        self._remember(rounds, took)
+        return np.flatnonzero(took.any(axis=0) | started)
 
     def _start(self, target: int, batch: RangeBatch, entry: int) -> None:
         starter = self._starters[target]
@@ -172,35 +192,62 @@ class TargetTracker:
             self.initialised[target] = True
             self._starters[target] = None
 
-    def _update(self, vectorised: np.ndarray, rounds: _Rounds, k: int) -> None:
-        """Round k's ranges of the ``vectorised`` targets; the others predict by 0 s and take none
-        (NaN)."""
-        time_s = np.where(vectorised, rounds.time_s[k], self.time_s)
-        if (time_s < self.time_s).any():
-            raise ValueError("a range is older than its target's estimate")
-        state = predict_packed(self.state, time_s - self.time_s, self.process_noise)
+    def _update(self, rounds: _Rounds, took: np.ndarray, k: int) -> None:
+        """Round k's ranges of the targets that take them (``took[k]``); the others predict by
+        0 s and take none (NaN)."""
+        vectorised = took[k]
+        # M s + c for every target's state s at once (sim.ekf.transition_packed)
+        predicted = (
+            np.matmul(rounds.transition[k], self.state.T[..., None])[..., 0] + rounds.offset[k]
+        )
         self.state, _nis, accepted = range_update_packed(
-            state,
+            predicted.T,
             rounds.vessel_en[k],
             self.depth_m,
             np.where(vectorised, rounds.range_m[k], np.nan),
             self.noise,
             gate_probability=self.gate_probability,
         )
+        time_s = np.where(vectorised, rounds.time_s[k], self.time_s)
         self.time_s = time_s
-        self.rejected += vectorised & ~accepted
+        refused = vectorised & ~accepted
+        # With no streak on and no range refused, the streaks stay as they are (none).
+        if not (self._streaking or refused.any()):
+            return
+        self.rejected += refused
         self._streak = self._streak.after(time_s, vectorised, accepted)
-        took = np.flatnonzero(vectorised)
-        self._latest[self._written[took] % LATEST_RANGES, took] = np.column_stack(
-            [time_s[took], rounds.vessel_en[k, took], rounds.range_m[k, took]]
-        )
-        self._written[took] += 1
+        self._streaking = bool(np.isfinite(self._streak.since_s).any())
         for target in np.flatnonzero(self._streak.lost(time_s, self.lost_after_s)):
-            self._reinitialise(int(target))
+            self._reinitialise(int(target), rounds, took, k)
 
-    def _reinitialise(self, target: int) -> None:
-        """Start a lost filter again from its latest round of ranges."""
-        ranges = self._latest[:, target]
+    def _remember(self, rounds: _Rounds, took: np.ndarray) -> None:
+        """Write the ranges the filters took into each target's ring of its latest."""
+        written = np.cumsum(took, axis=0)  # a range's count in its target's batch, from 1
+        latest = took & (written > written[-1] - LATEST_RANGES) if took.size else took
+        k, target = np.nonzero(latest)
+        slot = (self._written[target] + written[k, target] - 1) % LATEST_RANGES
+        self._latest[slot, target] = np.column_stack(
+            [rounds.time_s[k, target], rounds.vessel_en[k, target], rounds.range_m[k, target]]
+        )
+        if took.size:
+            self._written += written[-1]
+
+    def _reinitialise(self, target: int, rounds: _Rounds, took: np.ndarray, k: int) -> None:
+        """Start a lost filter again from its latest round of ranges (this batch's up to round k
+        after the ring's)."""
+        kept = took[: k + 1, target]
+        ranges = np.concatenate(
+            [
+                np.roll(self._latest[:, target], -self._written[target], axis=0),  # oldest first
+                np.column_stack(
+                    [
+                        rounds.time_s[: k + 1, target][kept],
+                        rounds.vessel_en[: k + 1, target][kept],
+                        rounds.range_m[: k + 1, target][kept],
+                    ]
+                ),
+            ]
+        )[-LATEST_RANGES:]
         latest = ranges[ranges[:, 0] > np.nanmax(ranges[:, 0]) - ROUND_WINDOW_S]
         x, P = unpack(self.state[:, target])
         x, P = reinitialise(
@@ -214,14 +261,20 @@ class TargetTracker:
         )
         self.state[:, target] = pack(x, P)
         self._streak = self._streak.ended(np.arange(self.depth_m.size) == target)
+        self._streaking = bool(np.isfinite(self._streak.since_s).any())
         self.reinitialised[target] += 1
 
 
 @dataclass(frozen=True)
 class _Rounds:
     """A batch's ranges by round (first axis) and target (second): times (s), vessel (east, north)
-    m, ranges m; meaningless where a target has no k-th range."""
+    m, ranges m (times and positions meaningless where a target has no k-th range)."""
 
     time_s: np.ndarray
     vessel_en: np.ndarray
     range_m: np.ndarray
+    """NaN where a target has no k-th range."""
+    transition: np.ndarray
+    """Each round's predict of each target, M (rounds, n, 14, 14) (sim.ekf.transition_packed)."""
+    offset: np.ndarray
+    """... and its c (rounds, n, 14)."""

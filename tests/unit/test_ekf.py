@@ -19,11 +19,14 @@ from sim.ekf import (
     gate_threshold,
     mirror_ambiguity,
     multilaterate,
+    pack,
     predict,
+    predict_packed,
     process_noise_matrix,
     range_jacobian,
     range_update,
     reinitialise,
+    transition_packed,
 )
 
 NOISE = NoiseModel(0.1, 0.05, 1.0)
@@ -67,6 +70,16 @@ def test_predict_is_f_x_and_f_p_f_plus_q_over_a_batch() -> None:
         np.testing.assert_allclose(x_new[index], F @ x[index], rtol=1e-14)
         expected = F @ P[index] @ F.T + process_noise_matrix(dt[index], 0.3)
         np.testing.assert_allclose(P_new[index], expected, rtol=1e-13, atol=1e-14)
+
+
+def test_the_predict_as_one_affine_map_per_filter_is_the_predict() -> None:
+    rng = np.random.default_rng(2)
+    state = pack(rng.normal(size=(6, 4)), random_covariance(rng, (6,)))
+    dt = np.array([0.0, 0.001, 0.25, 1.0, 3.0, 40.0])
+    M, c = transition_packed(dt, 0.3)
+    predicted = np.einsum("nij,jn->in", M, state) + c.T
+    np.testing.assert_allclose(predicted, predict_packed(state, dt, 0.3), rtol=1e-14, atol=1e-15)
+    np.testing.assert_array_equal(predicted[:, 0], state[:, 0])  # dt = 0: unchanged, exactly
 
 
 def test_predict_refuses_to_go_backwards() -> None:
