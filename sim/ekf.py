@@ -38,16 +38,18 @@ NIS gating and consistency tests (sec. 5.4).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from functools import lru_cache
+from statistics import NormalDist
 
 import numpy as np
-from scipy.special import gammaincinv
 
 from protocol.noise import NoiseModel, range_std
 
 __all__ = [
+    "CLOSED_FORM_MAX_DOF",
     "COLLINEAR_RTOL",
     "DEFAULT_GATE_PROBABILITY",
     "DEFAULT_LOST_AFTER_S",
@@ -109,6 +111,13 @@ RECOVERED_AFTER_RANGES = 3
 ROUND_WINDOW_S = 0.5
 """Ranges heard less than this many seconds before a filter's newest one are one round of pings:
 what a re-initialisation multilaterates (the AUV moves under a metre in it)."""
+
+CLOSED_FORM_MAX_DOF = 100
+"""Up to this many degrees of freedom (and probabilities of at least 1/2) :func:`chi2_quantile`
+sums the survival function's closed form; beyond, scipy.special (imported then)."""
+
+CLOSED_FORM_ITERATIONS = 50
+"""Upper bound on the Newton steps of :func:`chi2_quantile`'s closed form (it takes a handful)."""
 
 GAUSS_NEWTON_ITERATIONS = 50
 """Upper bound on the multilateration's Gauss-Newton steps (it converges in a handful)."""
@@ -290,10 +299,65 @@ def range_jacobian(
 def chi2_quantile(probability: np.ndarray | float, dof: np.ndarray | float) -> np.ndarray:
     """The chi-square quantile of ``dof`` degrees of freedom at ``probability``, elementwise.
 
-    2 gammaincinv(dof / 2, p): what scipy.stats.chi2.ppf computes, to the last bit, without
-    importing scipy.stats (about 0.7 s of the simulator's start-up).
+    For integer ``dof`` up to :data:`CLOSED_FORM_MAX_DOF` and every probability at least 1/2 (the
+    filters' gates and start tests) from the survival function's closed form
+    (:func:`_chi2_upper_quantile`), equal to scipy.stats.chi2.ppf to rounding, without importing
+    scipy.special (a tenth of a second of the simulator's start-up); otherwise
+    2 gammaincinv(dof / 2, p), what scipy.stats.chi2.ppf computes, to the last bit.
     """
-    return 2.0 * gammaincinv(np.asarray(dof, dtype=float) / 2.0, probability)
+    p = np.asarray(probability, dtype=float)
+    k = np.asarray(dof, dtype=float)
+    if (
+        p.size
+        and k.size
+        and bool(np.all((p >= 0.5) & (p <= 1.0)))
+        and bool(np.all((k == np.round(k)) & (k >= 1) & (k <= CLOSED_FORM_MAX_DOF)))
+    ):
+        p, k = np.broadcast_arrays(p, k)
+        quantiles = [
+            _chi2_upper_quantile(float(a), int(b)) for a, b in zip(p.flat, k.flat, strict=True)
+        ]
+        return np.array(quantiles).reshape(p.shape)
+    from scipy.special import gammaincinv  # Monte Carlo's bounds of many samples' NEES
+
+    return 2.0 * gammaincinv(k / 2.0, p)
+
+
+@lru_cache(maxsize=256)
+def _chi2_upper_quantile(probability: float, dof: int) -> float:
+    """The chi-square(``dof``) quantile x at ``probability`` >= 1/2: Newton's method on the
+    survival function, Q(x) = 1 - probability, from the Wilson-Hilferty approximation.
+
+    For an integer dof Q is a finite sum (Abramowitz and Stegun 26.4.4 and 26.4.5), y = x / 2:
+    even dof, Q = e^-y sum_{i < dof/2} y^i / i!; odd dof, Q = erfc(sqrt y) + e^-y
+    sum_{i < (dof-1)/2} y^(i + 1/2) / Gamma(i + 3/2). In the upper half Q is convex beyond its
+    mode, so that the iterates close in on the root from below after at most one step.
+    """
+    tail = 1.0 - probability  # exact for a probability in [1/2, 1]
+    if tail == 0.0:
+        return math.inf
+    z = NormalDist().inv_cdf(probability)
+    x = dof * (1.0 - 2.0 / (9.0 * dof) + z * math.sqrt(2.0 / (9.0 * dof))) ** 3
+    log_normaliser = 0.5 * dof * math.log(2.0) + math.lgamma(0.5 * dof)
+    for _ in range(CLOSED_FORM_ITERATIONS):
+        y = 0.5 * x
+        if dof % 2 == 0:
+            term = survival = math.exp(-y)
+            for i in range(1, dof // 2):
+                term *= y / i
+                survival += term
+        else:
+            survival = math.erfc(math.sqrt(y))
+            term = 2.0 * math.sqrt(y / math.pi) * math.exp(-y)
+            for i in range(dof // 2):
+                survival += term
+                term *= y / (i + 1.5)
+        density = math.exp((0.5 * dof - 1.0) * math.log(x) - y - log_normaliser)
+        step = (survival - tail) / density
+        x = max(x + step, 0.5 * x)  # never past zero
+        if abs(step) <= 1e-15 * x:
+            break
+    return x
 
 
 @lru_cache(maxsize=64)

@@ -38,7 +38,6 @@ from typing import Any
 
 import numpy as np
 from pydantic import TypeAdapter
-from scipy.special import ndtr
 
 from protocol.geo import surface_enu2geodetic
 from protocol.messages import (
@@ -64,6 +63,7 @@ _GPS = 1
 _ACOUSTICS = 2
 _LAUNCH = 3
 _RANGE_LIST = TypeAdapter(list[RangeMeasurement])
+_SQRT_HALF = math.sqrt(0.5)
 
 
 def concern_rng(seed: int, concern: int, *names: str) -> np.random.Generator:
@@ -335,9 +335,13 @@ class World:
         )
 
     def _ping(self, t_s: float) -> None:
-        # Four standard normal draws per pair; two become U[0, 1) through the normal CDF.
+        # Four standard normal draws per pair; two become U[0, 1) through the normal CDF,
+        # Phi(z) = erfc(-z / sqrt 2) / 2 (the standard library's: scipy.special's ndtr would cost
+        # a tenth of a second of start-up).
         draws = self._ping_draws.next()
-        uniform = ndtr(draws[..., 2:])
+        uniform = np.array(
+            [0.5 * math.erfc(-z * _SQRT_HALF) for z in draws[..., 2:].ravel().tolist()]
+        ).reshape(draws[..., 2:].shape)
         normal = draws[..., :2]
         pings = acoustics.ping(
             np.stack((self.states.east, self.states.north), axis=-1),

@@ -8,6 +8,7 @@ from scipy.stats import chi2
 
 from protocol.noise import NoiseModel, range_std
 from sim.ekf import (
+    CLOSED_FORM_MAX_DOF,
     DEFAULT_LOST_AFTER_S,
     DEFAULT_START_BUFFER_SIZE,
     START_PROBABILITY,
@@ -139,7 +140,16 @@ def test_covariance_stays_symmetric_and_positive_definite_over_many_updates() ->
 def test_chi2_quantile_is_scipy_stats_chi2_ppf_to_the_last_bit(dof: int) -> None:
     probability = np.concatenate(([0.0, 1e-12, 0.025, 0.975, 0.999, 1.0], np.linspace(0, 1, 101)))
     np.testing.assert_array_equal(chi2_quantile(probability, dof), chi2.ppf(probability, dof))
-    assert chi2_quantile(0.999, dof) == chi2.ppf(0.999, dof)
+    assert chi2_quantile(0.999, 400) == chi2.ppf(0.999, 400)
+
+
+def test_the_closed_form_chi2_quantile_of_the_filters_is_scipy_stats_chi2_ppf_to_rounding() -> None:
+    """Integer dof up to 100, probabilities from 1/2 to 1: what the gates and start tests ask."""
+    probability = np.array([0.5, 0.6, 0.9, 0.975, 0.999, 0.9999, 1.0 - 1e-9, 1.0 - 1e-15, 1.0])
+    dof = np.arange(1, CLOSED_FORM_MAX_DOF + 1)[:, None]
+    np.testing.assert_allclose(
+        chi2_quantile(probability, dof), chi2.ppf(probability, dof), rtol=1e-13
+    )
 
 
 def test_gate_rejects_an_outlier_and_leaves_the_filter_alone() -> None:
