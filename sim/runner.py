@@ -30,7 +30,7 @@ import zenoh
 
 from protocol import keys
 from protocol.console import BAD_INPUT, FAILED
-from protocol.messages import ENCODING, Message, encode
+from protocol.messages import ENCODING, encode
 from protocol.scenario import Scenario, read_signing_key
 from protocol.zenoh_config import session_endpoints, zenoh_config
 from sim.links import MavlinkLink, PymavlinkLink, ZenohMavlinkLink
@@ -129,21 +129,19 @@ class ZenohPublisher:
             key, encoding=zenoh.Encoding(ENCODING), congestion_control=congestion
         )
 
-    @staticmethod
-    def _put(publisher: zenoh.Publisher, message: Message) -> None:
-        publisher.put(encode(message))
-
     def publish(self, tick: Tick) -> None:
         """Put every message of the tick on its key."""
+        # Loops without a call of ours per message: some 130 000 messages a 1000 s run of ten by ten.
+        ranges, estimates = self._ranges, self._estimates
         for measurement in tick.ranges:
-            self._put(self._ranges[measurement.vessel, measurement.target], measurement)
+            ranges[measurement.vessel, measurement.target].put(encode(measurement))
         for estimate in tick.estimates:
-            self._put(self._estimates[estimate.target], estimate)
+            estimates[estimate.target].put(encode(estimate))
         for truth in tick.target_truth:
-            self._put(self._target_truth[truth.target], truth)
+            self._target_truth[truth.target].put(encode(truth))
         for state in tick.vessel_truth:
-            self._put(self._vessel_truth[state.vessel], state)
-        self._put(self._clock, tick.clock)
+            self._vessel_truth[state.vessel].put(encode(state))
+        self._clock.put(encode(tick.clock))
 
 
 class LivelinessWaits:
