@@ -30,20 +30,9 @@ from protocol.files import InputFileError, read_bytes
 from protocol.jsonout import json_document
 from protocol.scenario import Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
-from sim.montecarlo import (
-    NEES_DOF,
-    Comparison,
-    Formation,
-    FormationStats,
-    Study,
-    compare,
-    random_formations,
-    run_formations,
-    study_from_scenario,
-)
-from sim.planner_call import PlannerInputError, planner_formation
 
 if TYPE_CHECKING:
+    from sim.montecarlo import Comparison, Formation, FormationStats, Study
     from sim.world import WorldStatus
 
 app = typer.Typer(
@@ -400,6 +389,9 @@ def _formations(
     random_count: int,
 ) -> list[Formation]:
     """The planner's optimal and paper-method formations (or the file's), then the random ones."""
+    from sim.montecarlo import Formation, random_formations
+    from sim.planner_call import planner_formation
+
     if formations_file is None:
         named = [
             (name, planner_formation(scenario_path, method))
@@ -428,6 +420,8 @@ def _run_with_progress(
 ) -> list[FormationStats]:
     """Every formation, on ``workers`` processes, with a progress bar on stderr when it is a
     terminal."""
+    from sim.montecarlo import run_formations
+
     progress = task_progress()
     with progress:
         task = progress.add_task(
@@ -498,6 +492,10 @@ def montecarlo(
             )
         _policy_study(scenario_arg, policies, runs, duration, seed, as_json, plot, started)
         return
+    # The formation study's modules only here: `mission-sim run` starts without them.
+    from sim.montecarlo import NEES_DOF, compare, study_from_scenario
+    from sim.planner_call import PlannerInputError
+
     random_count = 10 if random_count is None else random_count
     try:
         scenario_path, scenario = load_named_scenario(scenario_arg)
