@@ -330,8 +330,8 @@ def _chi2_upper_quantile(probability: float, dof: int) -> float:
 
     For an integer dof Q is a finite sum (Abramowitz and Stegun 26.4.4 and 26.4.5), y = x / 2:
     even dof, Q = e^-y sum_{i < dof/2} y^i / i!; odd dof, Q = erfc(sqrt y) + e^-y
-    sum_{i < (dof-1)/2} y^(i + 1/2) / Gamma(i + 3/2). In the upper half Q is convex beyond its
-    mode, so that the iterates close in on the root from below after at most one step.
+    sum_{i < (dof-1)/2} y^(i + 1/2) / Gamma(i + 3/2). Above the median Q is convex (the mode is
+    below it): from the approximation's start Newton's steps close in on the root in a handful.
     """
     tail = 1.0 - probability  # exact for a probability in [1/2, 1]
     if tail == 0.0:

@@ -153,7 +153,7 @@ class TargetTracker:
         entry[rank, targets] = order
         heard = entry >= 0
         time_s = batch.time_s[entry]
-        if (heard[0] & self.initialised & (time_s[0] < self.time_s)).any():
+        if heard.size and (heard[0] & self.initialised & (time_s[0] < self.time_s)).any():
             raise ValueError("a range is older than its target's estimate")
         # Every round's predict, built at once: a target's filter is at its previous range's
         # time (a filter that starts in a round is at that range's time); no range, no change.

@@ -77,6 +77,18 @@ def test_no_estimate_before_the_ranges_can_fix_a_position():
     assert tracker.apply(one_vessel).size == 0 and not tracker.initialised[0]
 
 
+def test_an_empty_batch_changes_nothing():
+    depth, batches = stream(seed=3, pings=5)
+    tracker = TargetTracker(depth, NOISE, **SETTINGS)
+    for batch in batches:
+        tracker.apply(batch)
+    state, time_s = tracker.state.copy(), tracker.time_s.copy()
+    empty = RangeBatch(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, 2)), np.zeros(0))
+    assert tracker.apply(empty).size == 0
+    np.testing.assert_array_equal(tracker.state, state)
+    np.testing.assert_array_equal(tracker.time_s, time_s)
+
+
 def test_a_launch_fix_starts_every_filter_and_one_moving_vessel_then_tracks():
     """[ekf] launch_std: the filter starts at its launch fix, and the ranges of one vessel that
     circles the AUV (single-beacon) pull it to the truth, which one vessel's ranges alone could
