@@ -32,7 +32,7 @@ def _std_derivatives(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """s, ds/dr and (when ``second``) d2s/dr2 of s(r) = sigma (1 + eta r^gamma)."""
     k = noise.sigma * noise.eta * noise.gamma
-    power = r**noise.gamma
+    power = r if noise.gamma == 1.0 else r**noise.gamma  # the paper's gamma: no power to take
     s = noise.sigma * (1.0 + noise.eta * power)
     ds = k * power / r
     return s, ds, k * (noise.gamma - 1.0) * power / (r * r) if second else None

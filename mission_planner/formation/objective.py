@@ -53,14 +53,18 @@ def _criterion_values(
     [[a, b], [b, e]]: the criterion's term per target, -inf (D, A) where singular, where the
     partials are 0."""
     bad = singular(a, b, e)
-    det = np.where(bad, 1.0, a * e - b * b)
+    # The masking only where some matrix is singular: an optimiser's evaluations rarely are.
+    masked = bool(bad.any())
+    det = a * e - b * b
+    if masked:
+        det = np.where(bad, 1.0, det)
     if criterion == "D":
         # d ln det = (e da - 2 b db + a de) / det
-        value = np.where(bad, -np.inf, np.log(det))
+        value = np.log(det)
         fa, fb, fe = e / det, -2.0 * b / det, a / det
     elif criterion == "A":
         # trace M^-1 = (a + e) / det; d(-trace M^-1) = tr(M^-2 dM)
-        value = np.where(bad, -np.inf, -(a + e) / det)
+        value = -(a + e) / det
         det2 = det * det
         fa, fb, fe = (e * e + b * b) / det2, -2.0 * b * (a + e) / det2, (a * a + b * b) / det2
     elif criterion == "E":
@@ -71,11 +75,13 @@ def _criterion_values(
         fa = np.where(half_gap > 0.0, 0.5 - 0.25 * (a - e) / safe, 0.5)
         fe = np.where(half_gap > 0.0, 0.5 + 0.25 * (a - e) / safe, 0.5)
         fb = np.where(half_gap > 0.0, -b / safe, 0.0)
-        bad = np.zeros_like(bad)
+        return value, fa, fb, fe, np.zeros_like(bad)
     else:
         raise ValueError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
+    if not masked:
+        return value, fa, fb, fe, bad
     keep = np.where(bad, 0.0, 1.0)
-    return value, fa * keep, fb * keep, fe * keep, bad
+    return np.where(bad, -np.inf, value), fa * keep, fb * keep, fe * keep, bad
 
 
 def criterion_terms(
@@ -117,42 +123,47 @@ class FormationObjective:
         self.weights = _weights(weights, targets.shape[0])
         self.full_gaussian = full_gaussian
         self.max_range = max_range
-        self._east, self._north = targets[:, 0], targets[:, 1]
+        self._targets_en = np.ascontiguousarray(targets.T)
         self._depth2 = depth * depth
 
     def __call__(self, vessels: np.ndarray, gradient: bool = True) -> tuple[float, np.ndarray]:
         """(F, dF/dvessels (n, 2)) of one formation ``vessels`` (n, 2); with ``gradient=False``
-        the gradient is zeros."""
-        ux, uy, r, r2 = self._geometry(vessels)
+        the gradient is zeros.
+
+        The pairs' products u_x^2, u_x u_y, u_y^2 are formed once and serve both F's sums and the
+        gradient's u^T W u (the optimiser calls this thousands of times: each pass over the n x m
+        pairs counts)."""
+        vessels = np.asarray(vessels, dtype=float)
+        u = self._targets_en[:, None, :] - vessels.T[:, :, None]  # q_j - p_i, (2, n, m)
+        products = np.empty((3, *u.shape[1:]))
+        np.multiply(u[0], u[0], out=products[0])
+        np.multiply(u[0], u[1], out=products[1])
+        np.multiply(u[1], u[1], out=products[2])
+        r2 = products[0] + products[2]
+        r2 += self._depth2
+        r = np.sqrt(r2)
         c, dc = information_weight(
             r, self.noise, full_gaussian=self.full_gaussian, max_range=self.max_range
         )
         scale = c / r2
-        a, b, e = _sums(scale, ux, uy)
+        a, b, e = np.einsum("ij,kij->kj", scale, products)  # FIM_j = sum_i scale_ij u_ij u_ij^T
         value, fa, fb, fe, bad = _criterion_values(a, b, e, self.criterion)
         total = -np.inf if bad.any() else float(self.weights @ value)
         if not gradient:
-            return total, np.zeros_like(vessels, dtype=float)
+            return total, np.zeros_like(vessels)
         w = self.weights
-        return total, _gradient(ux, uy, r, c, dc, fa * w, fb * w, fe * w)
-
-    def _geometry(
-        self, vessels: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """u = q_j - p_i (east, north, each (..., n, m)), r and r^2 (paper eq. 2)."""
-        vessels = np.asarray(vessels, dtype=float)
-        ux = self._east - vessels[..., :, 0:1]
-        uy = self._north - vessels[..., :, 1:2]
-        r2 = ux * ux + uy * uy + self._depth2
-        return ux, uy, np.sqrt(r2), r2
-
-
-def _sums(
-    scale: np.ndarray, ux: np.ndarray, uy: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(a, b, e) of FIM_j = sum_i scale_ij u_ij u_ij' over the vessels (axis -2)."""
-    sx = scale * ux
-    return (sx * ux).sum(axis=-2), (sx * uy).sum(axis=-2), (scale * uy * uy).sum(axis=-2)
+        partials = np.stack([fa * w, fb * w, fe * w])  # W_j = [[fa, fb/2], [fb/2, fe]]
+        quadratic = np.einsum("kj,kij->ij", partials, products)  # u^T W u
+        radial = dc / r
+        radial -= 2.0 * scale
+        radial *= quadratic
+        radial /= r2  # (c'/r^3 - 2 c/r^4) u^T W u
+        grad = np.einsum("ij,kij->ik", radial, u)
+        # sum_j (c/r^2) W u: [scale u_x, scale u_y] times the columns (fa, fb, fe) of every target
+        weighted = (scale * u) @ partials.T
+        grad[:, 0] += 2.0 * weighted[0, :, 0] + weighted[1, :, 1]
+        grad[:, 1] += weighted[0, :, 1] + 2.0 * weighted[1, :, 2]
+        return total, -grad
 
 
 def _gradient(
