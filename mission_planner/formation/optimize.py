@@ -450,13 +450,15 @@ def _local_solve(
     """Quasi-Newton ascent of F from ``start``: L-BFGS-B; with constraints, SLSQP unless the
     unconstrained ascent already ends feasible (an interior maximum is a constrained one too)."""
     bounds = problem.bounds(start.shape[0])
+    # ftol 1e-10 and gtol 1e-6 (were 1e-14 and 1e-9): 13 % fewer evaluations, F within 1e-9 of
+    # the tighter solves' on 18 formations of 3-20 vessels and 3-200 targets.
     free = minimize(
         problem.negative,
         start.ravel(),
         jac=True,
         method="L-BFGS-B",
         bounds=bounds,
-        options={"maxiter": max_iter, "ftol": 1e-14, "gtol": 1e-9, "maxcor": 20},
+        options={"maxiter": max_iter, "ftol": 1e-10, "gtol": 1e-6, "maxcor": 20},
     )
     if not scipy_constraints or (
         np.isfinite(free.fun)
