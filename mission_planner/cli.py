@@ -13,7 +13,6 @@ from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 import typer
-from rich.console import Console
 
 from protocol.console import FAILED, fail, version_callback
 from protocol.jsonout import json_document
@@ -136,6 +135,8 @@ def _horizon_document(run: HorizonPlanRun) -> dict:
 
 
 def _print_horizon(run: HorizonPlanRun) -> None:
+    from rich.console import Console
+
     from mission_planner.plan import PLAN_POSITION_STD_M, PLAN_VELOCITY_STD_M_S
     from mission_planner.views import horizon_plan_view
 
@@ -182,6 +183,8 @@ def _print_horizon(run: HorizonPlanRun) -> None:
 
 
 def _print_plan(run: PlanRun) -> None:
+    from rich.console import Console
+
     from mission_planner.views import plan_view
 
     plan, result = run.plan, run.result
@@ -211,6 +214,8 @@ app.add_typer(scenarios_app, name="scenarios")
 @scenarios_app.callback(invoke_without_command=True)
 def scenarios_command(context: typer.Context) -> None:
     """List the built-in scenarios and planner configs (every command takes their names)."""
+    from rich.console import Console
+
     if context.invoked_subcommand is not None:
         return
     from rich.table import Table
@@ -244,6 +249,8 @@ def scenarios_export_command(
     ],
 ) -> None:
     """Write a built-in scenario or planner config to DIR/NAME.toml, never over an existing file."""
+    from rich.console import Console
+
     from protocol.scenarios import builtin_files
 
     builtins = {b.name: b for b in builtin_files() + builtin_files(CONFIG_PACKAGE)}
@@ -383,6 +390,7 @@ def router_command(
     import threading
 
     import zenoh
+    from rich.console import Console
 
     from protocol.zenoh_config import ZenohConfigError, session_endpoints, zenoh_config
 
@@ -460,6 +468,8 @@ def status_command(
     zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
     """Ask the planner daemon for vessels, targets, the current plan and rejected input."""
+    from rich.console import Console
+
     from mission_planner.service.bus import BusError, ask_status
     from mission_planner.views import status_view
 
@@ -493,6 +503,7 @@ def replan_command(
 ) -> None:
     """Ask the planner daemon to replan now and print the new formation."""
     from pydantic import ValidationError
+    from rich.console import Console
 
     from mission_planner.service.bus import BusError, ask_replan
     from mission_planner.views import plan_view
@@ -526,6 +537,7 @@ def _control(
     """Ask the daemon to pause, resume or hold, and print its reply; exit 1 if a vessel did not
     hold."""
     from pydantic import ValidationError
+    from rich.console import Console
 
     from mission_planner.service.bus import BusError, ask_control
     from protocol.messages import ControlRequest
@@ -677,6 +689,8 @@ def console_command(
         raise fail(str(exc)) from None
 
     def ready(url: str) -> None:
+        from rich.console import Console
+
         Console(stderr=True, highlight=False, soft_wrap=True).print(
             f"console at {url} (Ctrl-C to stop)", markup=False
         )
@@ -738,6 +752,8 @@ def upload_command(
     zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
     """Upload one mission file to one vessel; exit 0 once the vessel accepted it."""
+    from rich.console import Console
+
     from mission_planner.upload import UploadError, upload_mission_file
 
     try:
@@ -795,6 +811,8 @@ def demo_command(
     import signal
     import socket
     import tempfile
+
+    from rich.console import Console
 
     from mission_planner.loop import DemoError, run_demo
     from mission_planner.loop.processes import free_port
@@ -911,6 +929,7 @@ class _DemoProgress:
 
 
 def _print_demo(summary: DemoSummary, plot: Path | None) -> None:
+    from rich.console import Console
     from rich.table import Table
 
     console = Console(highlight=False)

@@ -14,7 +14,7 @@ import uuid
 from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -39,10 +39,12 @@ from protocol.messages import (
     TargetEstimate,
     VesselPath,
 )
-from protocol.missions import MissionItem, path_mission, slot_mission, write_qgc_plan, write_wpl
 from protocol.scenario import Planner, Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
 from protocol.vocabulary import Method
+
+if TYPE_CHECKING:
+    from protocol.missions import MissionItem
 
 __all__ = [
     "PLAN_POSITION_STD_M",
@@ -461,6 +463,10 @@ def mission_items(
 ) -> list[MissionItem]:
     """The mission of ``vessel_id`` in ``plan``: go to its slot and hold it, or, for a horizon
     plan, its path with each leg's speed (protocol.missions.path_mission)."""
+    # pymavlink's dialect is imported here, not with the module: `plan` without mission files
+    # starts some 20 ms sooner.
+    from protocol.missions import path_mission, slot_mission
+
     if plan.paths is not None:
         points = next(path.points for path in plan.paths if path.vessel == vessel_id)
         return path_mission(
@@ -492,6 +498,10 @@ def write_mission_files(
 ) -> list[Path]:
     """One mission per vessel (:func:`mission_items`): ``{vessel}.plan`` and/or
     ``{vessel}.waypoints``; ``homes`` maps each vessel to its (lat, lon, alt). Returns the paths."""
+    if qgc_dir is None and wpl_dir is None:
+        return []
+    from protocol.missions import write_qgc_plan, write_wpl
+
     written = []
     for directory in (d for d in (qgc_dir, wpl_dir) if d is not None):
         directory.mkdir(parents=True, exist_ok=True)

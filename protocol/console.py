@@ -15,9 +15,9 @@ from importlib.metadata import version
 from typing import TYPE_CHECKING
 
 import typer
-from rich.console import Console
 
 if TYPE_CHECKING:
+    from rich.console import Console
     from rich.progress import Progress
 
 __all__ = ["BAD_INPUT", "FAILED", "fail", "progress_console", "version_callback"]
@@ -30,12 +30,18 @@ BAD_INPUT = 2
 
 def fail(message: str, code: int = BAD_INPUT) -> typer.Exit:
     """Print ``message`` (one line per problem) on stderr; the Exit to raise with ``code``."""
+    # rich is imported where it is used: some 20-25 ms of start-up that a command which prints
+    # nothing but its result (`plan --json`) never needs.
+    from rich.console import Console
+
     Console(stderr=True, highlight=False, soft_wrap=True).print(message, markup=False)
     return typer.Exit(code)
 
 
 def progress_console() -> Console | None:
     """A stderr Console to show progress on, or None when there should be none."""
+    from rich.console import Console
+
     console = Console(stderr=True)
     if not console.is_terminal or os.environ.get("NO_COLOR"):
         return None
