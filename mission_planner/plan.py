@@ -21,14 +21,9 @@ import numpy as np
 from mission_planner.formation import (
     FormationError,
     FormationResult,
-    HorizonResult,
     NoiseModel,
     optimize_formation,
-    optimize_horizon,
-    position_bounds,
-    shift_paths,
 )
-from mission_planner.formation.horizon import DEFAULT_VELOCITY_STD
 from protocol.geo import Datum, enu2geodetic
 from protocol.messages import (
     FormationPlan,
@@ -44,6 +39,7 @@ from protocol.scenarios import load_named_scenario
 from protocol.vocabulary import Method
 
 if TYPE_CHECKING:
+    from mission_planner.formation import HorizonResult
     from protocol.missions import MissionItem
 
 __all__ = [
@@ -130,6 +126,10 @@ def estimate_states(
     velocity) as a TargetEstimate carries them (no velocity covariance: the broad prior of
     DEFAULT_VELOCITY_STD per axis); age ``now`` minus the estimate's time, at least 0 s.
     """
+    # The horizon planner's modules are imported by its functions here: a static plan starts
+    # without them.
+    from mission_planner.formation.horizon import DEFAULT_VELOCITY_STD
+
     m = len(estimates)
     states = np.array([[e.east, e.north, e.ve or 0.0, e.vn or 0.0] for e in estimates])
     covariance = np.zeros((m, 4, 4))
@@ -167,6 +167,8 @@ def solve_horizon(
     starts from its paths moved on by its age (a warm start), else cold (docs/math.md, "The
     horizon solver").
     """
+    from mission_planner.formation import optimize_horizon
+
     horizon = planner.horizon
     states, covariance, ages = estimate_states(estimates, now)
     initial = None
@@ -201,6 +203,8 @@ def solve_horizon(
 
 def _moved_on(previous: FormationPlan, now: float, steps: int, step_s: float) -> np.ndarray:
     """``previous``'s paths at steps 1..K of a plan made at ``now``, (n, K, 2)."""
+    from mission_planner.formation import shift_paths
+
     assert previous.paths is not None
     times = np.array([point.t for point in previous.paths[0].points])
     paths = np.array([[[p.east, p.north] for p in path.points] for path in previous.paths])
@@ -371,6 +375,8 @@ def static_comparison(
     """The PCRLB of the static policy for the targets and times of ``result`` (a plan of
     :func:`plan_scenario_horizon`): the same tracker, prior and ranges, the vessels on their way
     to the static formation and then holding it."""
+    from mission_planner.formation import position_bounds
+
     vessels = scenario.vessels
     starts = np.array([[v.east, v.north] for v in vessels])
     slots = None if len(vessels) < 2 else plan_scenario(scenario, method=method).slots

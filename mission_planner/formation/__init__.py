@@ -6,15 +6,12 @@ pieces they are built from (noise model, FIM, objective and gradient, PCRLB recu
 constraints, assignment) are public too.
 """
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from mission_planner.formation.assignment import assign_slots
 from mission_planner.formation.constraints import Constraints
 from mission_planner.formation.fim import crlb, crlb_rmse, fim
-from mission_planner.formation.horizon import (
-    GRADIENTS,
-    HorizonResult,
-    optimize_horizon,
-    shift_paths,
-)
 from mission_planner.formation.noise import NoiseModel, information_weight, range_std
 from mission_planner.formation.objective import evaluate, objective_and_gradient
 from mission_planner.formation.optimize import (
@@ -23,14 +20,52 @@ from mission_planner.formation.optimize import (
     optimal_radius,
     optimize_formation,
 )
-from mission_planner.formation.paths import PathLimits
-from mission_planner.formation.pcrlb import (
-    HorizonBound,
-    constant_velocity_model,
-    horizon_objective_and_gradient,
-    position_bounds,
-    predict_states,
-)
+
+if TYPE_CHECKING:
+    from mission_planner.formation.horizon import (
+        GRADIENTS,
+        HorizonResult,
+        optimize_horizon,
+        shift_paths,
+    )
+    from mission_planner.formation.paths import PathLimits
+    from mission_planner.formation.pcrlb import (
+        HorizonBound,
+        constant_velocity_model,
+        horizon_objective_and_gradient,
+        position_bounds,
+        predict_states,
+    )
+
+# The horizon planner's modules load when one of their names is first asked for (PEP 562): a
+# static plan starts some 20 ms sooner without them.
+_HORIZON_NAMES = {
+    "mission_planner.formation.horizon": (
+        "GRADIENTS",
+        "HorizonResult",
+        "optimize_horizon",
+        "shift_paths",
+    ),
+    "mission_planner.formation.paths": ("PathLimits",),
+    "mission_planner.formation.pcrlb": (
+        "HorizonBound",
+        "constant_velocity_model",
+        "horizon_objective_and_gradient",
+        "position_bounds",
+        "predict_states",
+    ),
+}
+_LAZY = {name: module for module, names in _HORIZON_NAMES.items() for name in names}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "GRADIENTS",
