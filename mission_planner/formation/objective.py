@@ -151,8 +151,8 @@ class FormationObjective:
         total = -np.inf if bad.any() else float(self.weights @ value)
         if not gradient:
             return total, np.zeros_like(vessels)
-        w = self.weights
-        partials = np.stack([fa * w, fb * w, fe * w])  # W_j = [[fa, fb/2], [fb/2, fe]]
+        partials = np.array([fa, fb, fe])
+        partials *= self.weights  # W_j = [[fa, fb/2], [fb/2, fe]]
         quadratic = np.einsum("kj,kij->ij", partials, products)  # u^T W u
         radial = dc / r
         radial -= 2.0 * scale
