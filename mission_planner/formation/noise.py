@@ -29,10 +29,13 @@ TAPER_FRACTION = 0.05
 
 def _std_derivatives(
     r: np.ndarray, noise: NoiseModel, *, second: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """s, ds/dr and (when ``second``) d2s/dr2 of s(r) = sigma (1 + eta r^gamma)."""
+) -> tuple[np.ndarray, np.ndarray | float, np.ndarray | float | None]:
+    """s, ds/dr and (when ``second``) d2s/dr2 of s(r) = sigma (1 + eta r^gamma); for the paper's
+    gamma = 1 the derivatives are the constants sigma eta and 0 (no power of r to take)."""
     k = noise.sigma * noise.eta * noise.gamma
-    power = r if noise.gamma == 1.0 else r**noise.gamma  # the paper's gamma: no power to take
+    if noise.gamma == 1.0:
+        return noise.sigma + k * r, k, 0.0 if second else None
+    power = r**noise.gamma
     s = noise.sigma * (1.0 + noise.eta * power)
     ds = k * power / r
     return s, ds, k * (noise.gamma - 1.0) * power / (r * r) if second else None
@@ -69,16 +72,17 @@ def information_weight(
     """
     r = np.asarray(range_m, dtype=float)
     s, ds, d2s = _std_derivatives(r, noise, second=full_gaussian)
-    inv_s2 = 1.0 / (s * s)
+    inv_s = 1.0 / s
+    inv_s2 = inv_s * inv_s
     if full_gaussian:
         assert d2s is not None
         numerator = 1.0 + 2.0 * ds * ds
         c = numerator * inv_s2
         # d/dr [(1 + 2 s'^2) / s^2] = 4 s' s'' / s^2 - 2 (1 + 2 s'^2) s' / s^3
-        dc = 4.0 * ds * d2s * inv_s2 - 2.0 * numerator * ds * inv_s2 / s
+        dc = (4.0 * ds * d2s - 2.0 * numerator * ds * inv_s) * inv_s2
     else:
         c = inv_s2
-        dc = -2.0 * ds * inv_s2 / s  # d/dr s^-2 = -2 s' / s^3
+        dc = (-2.0 * ds) * inv_s2 * inv_s  # d/dr s^-2 = -2 s' / s^3
     if max_range is not None:
         tau, dtau = range_taper(r, max_range)
         c, dc = c * tau, dc * tau + c * dtau
