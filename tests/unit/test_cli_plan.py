@@ -103,6 +103,31 @@ def test_console_script_runs_from_a_fresh_process():
     np.testing.assert_allclose(np.hypot(*slots.T), 56.25, atol=0.3)
 
 
+@pytest.mark.io
+def test_a_static_json_plan_starts_without_pymavlink_rich_or_the_horizon_planner():
+    """What `plan --json` without mission files never uses is not imported (start-up time)."""
+    watched = ("pymavlink", "rich", "mission_planner.formation.horizon")
+    code = (
+        "import atexit, sys\n"
+        f"watched = {watched!r}\n"
+        "atexit.register(lambda: print(sorted(m for m in sys.modules if m.startswith(watched)),"
+        " file=sys.stderr))\n"
+        "from mission_planner.cli import main\n"
+        "sys.argv[0] = 'mission-planner'\n"
+        "main()\n"
+    )
+    completed = subprocess.run(
+        [sys.executable, "-c", code, "plan", str(SCENARIOS / "paper-multi.toml"), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert completed.returncode == 0, completed.stderr
+    assert json.loads(completed.stdout)["objective"] == pytest.approx(7.3654, abs=1e-3)
+    assert completed.stderr.strip() == "[]"
+
+
 BAD = [
     ("unknown-key", ("lat = 47.0", "lat = 47.0\nheight = 3.0"), "datum.height: unknown key"),
     (
