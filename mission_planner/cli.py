@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Annotated
 import numpy as np
 import typer
 
-from protocol.console import FAILED, fail, version_callback
+from protocol.console import FAILED, fail, note, output_console, version_callback
 from protocol.jsonout import json_document
 from protocol.scenario import ScenarioError
 from protocol.scenarios import load_named_scenario
@@ -135,15 +135,13 @@ def _horizon_document(run: HorizonPlanRun) -> dict:
 
 
 def _print_horizon(run: HorizonPlanRun) -> None:
-    from rich.console import Console
-
     from mission_planner.plan import PLAN_POSITION_STD_M, PLAN_VELOCITY_STD_M_S
     from mission_planner.views import horizon_plan_view
 
     plan, result, static = run.plan, run.result, run.static
     assert plan.paths is not None
     vessel_ids = [path.vessel for path in plan.paths]
-    console = Console(highlight=False)
+    console = output_console()
     console.print(
         horizon_plan_view(
             plan,
@@ -183,12 +181,10 @@ def _print_horizon(run: HorizonPlanRun) -> None:
 
 
 def _print_plan(run: PlanRun) -> None:
-    from rich.console import Console
-
     from mission_planner.views import plan_view
 
     plan, result = run.plan, run.result
-    console = Console(highlight=False)
+    console = output_console()
     console.print(
         plan_view(
             plan,
@@ -214,8 +210,6 @@ app.add_typer(scenarios_app, name="scenarios")
 @scenarios_app.callback(invoke_without_command=True)
 def scenarios_command(context: typer.Context) -> None:
     """List the built-in scenarios and planner configs (every command takes their names)."""
-    from rich.console import Console
-
     if context.invoked_subcommand is not None:
         return
     from rich.table import Table
@@ -235,7 +229,7 @@ def scenarios_command(context: typer.Context) -> None:
         configs.add_column(column)
     for builtin in builtin_files(CONFIG_PACKAGE):
         configs.add_row(builtin.name, builtin.summary)
-    console = Console(highlight=False)
+    console = output_console()
     console.print(table)
     console.print(configs)
     console.print("mission-planner scenarios export NAME DIR writes one out to start from.")
@@ -249,8 +243,6 @@ def scenarios_export_command(
     ],
 ) -> None:
     """Write a built-in scenario or planner config to DIR/NAME.toml, never over an existing file."""
-    from rich.console import Console
-
     from protocol.scenarios import builtin_files
 
     builtins = {b.name: b for b in builtin_files() + builtin_files(CONFIG_PACKAGE)}
@@ -265,7 +257,7 @@ def scenarios_export_command(
         target.write_text(builtin.path.read_text(encoding="utf-8"), encoding="utf-8")
     except OSError as exc:
         raise fail(f"cannot write {target}: {exc.strerror or exc}") from None
-    Console(stderr=True, highlight=False, soft_wrap=True).print(f"wrote {target}", markup=False)
+    note(f"wrote {target}")
 
 
 ConnectOption = Annotated[
@@ -390,7 +382,6 @@ def router_command(
     import threading
 
     import zenoh
-    from rich.console import Console
 
     from protocol.zenoh_config import ZenohConfigError, session_endpoints, zenoh_config
 
@@ -410,7 +401,7 @@ def router_command(
         reason = str(exc).split(" at /")[0]  # zenoh appends its Rust source location
         raise fail(f"cannot open the router on {', '.join(endpoints)}: {reason}", FAILED) from None
     with session:
-        Console(stderr=True, highlight=False).print(f"router up on {', '.join(endpoints)}")
+        note(f"router up on {', '.join(endpoints)}")
         while not stop.wait(0.5):
             pass
 
@@ -468,8 +459,6 @@ def status_command(
     zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
     """Ask the planner daemon for vessels, targets, the current plan and rejected input."""
-    from rich.console import Console
-
     from mission_planner.service.bus import BusError, ask_status
     from mission_planner.views import status_view
 
@@ -481,7 +470,7 @@ def status_command(
     if as_json:
         sys.stdout.write(status.model_dump_json(by_alias=True) + "\n")
         return
-    Console(highlight=False).print(status_view(status))
+    output_console().print(status_view(status))
 
 
 @app.command("replan")
@@ -503,7 +492,6 @@ def replan_command(
 ) -> None:
     """Ask the planner daemon to replan now and print the new formation."""
     from pydantic import ValidationError
-    from rich.console import Console
 
     from mission_planner.service.bus import BusError, ask_replan
     from mission_planner.views import plan_view
@@ -521,7 +509,7 @@ def replan_command(
     if as_json:
         sys.stdout.write(plan.model_dump_json(by_alias=True) + "\n")
         return
-    Console(highlight=False).print(plan_view(plan))
+    output_console().print(plan_view(plan))
 
 
 def _control(
@@ -537,7 +525,6 @@ def _control(
     """Ask the daemon to pause, resume or hold, and print its reply; exit 1 if a vessel did not
     hold."""
     from pydantic import ValidationError
-    from rich.console import Console
 
     from mission_planner.service.bus import BusError, ask_control
     from protocol.messages import ControlRequest
@@ -554,7 +541,7 @@ def _control(
     if as_json:
         sys.stdout.write(reply.model_dump_json(by_alias=True) + "\n")
     else:
-        console = Console(highlight=False)
+        console = output_console()
         console.print(f"planner {'paused' if reply.paused else 'planning'}")
         for vessel, result in sorted(reply.vessels.items()):
             console.print(f"{vessel}: {'HOLD' if result == 'ok' else result}")
@@ -689,11 +676,7 @@ def console_command(
         raise fail(str(exc)) from None
 
     def ready(url: str) -> None:
-        from rich.console import Console
-
-        Console(stderr=True, highlight=False, soft_wrap=True).print(
-            f"console at {url} (Ctrl-C to stop)", markup=False
-        )
+        note(f"console at {url} (Ctrl-C to stop)")
         if open_browser:
             webbrowser.open(url)
 
@@ -752,8 +735,6 @@ def upload_command(
     zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
     """Upload one mission file to one vessel; exit 0 once the vessel accepted it."""
-    from rich.console import Console
-
     from mission_planner.upload import UploadError, upload_mission_file
 
     try:
@@ -771,7 +752,7 @@ def upload_command(
         )
     except UploadError as exc:
         raise fail(str(exc), exc.code) from None
-    Console(stderr=True, highlight=False, soft_wrap=True).print(summary, markup=False)
+    note(summary)
 
 
 @app.command("demo")
@@ -812,8 +793,6 @@ def demo_command(
     import socket
     import tempfile
 
-    from rich.console import Console
-
     from mission_planner.loop import DemoError, run_demo
     from mission_planner.loop.processes import free_port
 
@@ -843,9 +822,7 @@ def demo_command(
         console_port = None
         if console:
             console_port = _console_port(free_port(socket.SOCK_STREAM))
-            Console(stderr=True, highlight=False, soft_wrap=True).print(
-                f"console at http://127.0.0.1:{console_port}/", markup=False
-            )
+            note(f"console at http://127.0.0.1:{console_port}/")
         progress = _DemoProgress(stack)
         try:
             run = run_demo(
@@ -929,10 +906,9 @@ class _DemoProgress:
 
 
 def _print_demo(summary: DemoSummary, plot: Path | None) -> None:
-    from rich.console import Console
     from rich.table import Table
 
-    console = Console(highlight=False)
+    console = output_console()
     table = Table(title="Formation", title_justify="left")
     for column in ("vessel", "before (E, N) m", "slot (E, N) m", "after (E, N) m"):
         table.add_column(column, justify="left" if column == "vessel" else "right")

@@ -20,7 +20,15 @@ if TYPE_CHECKING:
     from rich.console import Console
     from rich.progress import Progress
 
-__all__ = ["BAD_INPUT", "FAILED", "fail", "progress_console", "version_callback"]
+__all__ = [
+    "BAD_INPUT",
+    "FAILED",
+    "fail",
+    "note",
+    "output_console",
+    "progress_console",
+    "version_callback",
+]
 
 FAILED = 1
 """Exit code of a job that failed (a vessel, a link, a daemon, the run itself)."""
@@ -30,12 +38,25 @@ BAD_INPUT = 2
 
 def fail(message: str, code: int = BAD_INPUT) -> typer.Exit:
     """Print ``message`` (one line per problem) on stderr; the Exit to raise with ``code``."""
+    note(message)
+    return typer.Exit(code)
+
+
+def note(message: str) -> None:
+    """Print ``message`` on stderr as it is (no markup, no highlighting, no wrapping): what a
+    command says beside its result."""
     # rich is imported where it is used: some 20-25 ms of start-up that a command which prints
     # nothing but its result (`plan --json`) never needs.
     from rich.console import Console
 
     Console(stderr=True, highlight=False, soft_wrap=True).print(message, markup=False)
-    return typer.Exit(code)
+
+
+def output_console() -> Console:
+    """The stdout Console a command prints its result on (numbers not highlighted)."""
+    from rich.console import Console
+
+    return Console(highlight=False)
 
 
 def progress_console() -> Console | None:
