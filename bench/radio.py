@@ -43,9 +43,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from mission_planner.mavlink import ConnectionTransport, MissionClient  # noqa: E402
 from mission_planner.mavlink.items import first_difference, with_home_placeholder  # noqa: E402
-from protocol.missions import MissionItem, slot_mission  # noqa: E402
+from protocol.missions import MissionItem, item_from_message, slot_mission  # noqa: E402
 from protocol.vocabulary import LinkState  # noqa: E402
-from tests.support.mavsdk_items import as_mavsdk, from_mavsdk  # noqa: E402
+from tests.support.mavsdk_items import as_mavsdk  # noqa: E402
 from tests.support.net import free_port  # noqa: E402
 from tests.support.radio import RadioLink  # noqa: E402
 
@@ -153,7 +153,9 @@ def mavsdk(port: int) -> Iterator[RoundTrip]:
                 downloaded = client.download_mission()
             except mission_raw.MissionRawError as exc:
                 return f"download: {exc.result.name}"
-            return first_difference(wire, [from_mavsdk(i) for i in downloaded], skip_home=True)
+            return first_difference(
+                wire, [item_from_message(i) for i in downloaded], skip_home=True
+            )
 
         yield round_trip
     finally:

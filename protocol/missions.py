@@ -31,6 +31,7 @@ import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -40,6 +41,7 @@ __all__ = [
     "DEFAULT_ACCEPTANCE_RADIUS_M",
     "DEFAULT_LOITER_RADIUS_M",
     "FRAME",
+    "ItemFields",
     "MissionFileError",
     "MissionItem",
     "deg_to_e7",
@@ -160,8 +162,26 @@ def item_message(
     )
 
 
-def item_from_message(msg: mavlink.MAVLink_mission_item_int_message) -> MissionItem:
-    """The MissionItem a received MISSION_ITEM_INT carries (its ``seq`` is the caller's business)."""
+class ItemFields(Protocol):
+    """What carries a mission item field by field, under MISSION_ITEM_INT's names: the message
+    itself, or another client's item (MAVSDK's MissionRaw.MissionItem)."""
+
+    command: int
+    x: int
+    y: int
+    z: float
+    frame: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    autocontinue: int
+    mission_type: int
+
+
+def item_from_message(msg: ItemFields) -> MissionItem:
+    """The MissionItem a received MISSION_ITEM_INT carries (its ``seq`` is the caller's business),
+    or any item with the message's fields (:class:`ItemFields`)."""
     return MissionItem(
         command=msg.command,
         x=msg.x,

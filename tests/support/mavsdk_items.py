@@ -1,5 +1,6 @@
-"""Mission items between ours (protocol.missions.MissionItem) and MAVSDK's MissionRaw items, for
-the interop benches, which time the same mission through both clients."""
+"""Our mission items (protocol.missions.MissionItem) as MAVSDK's MissionRaw items, for the interop
+benches, which time the same mission through both clients (back: protocol.missions.item_from_message,
+which reads MAVSDK's items as it reads MISSION_ITEM_INT)."""
 
 from __future__ import annotations
 
@@ -28,20 +29,3 @@ def as_mavsdk(items: list[MissionItem]) -> list[mission_raw.MissionItem]:
         )
         for seq, item in enumerate(items)
     ]
-
-
-def from_mavsdk(item: mission_raw.MissionItem) -> MissionItem:
-    """The MissionItem a MAVSDK MissionRaw item carries (its ``seq`` and ``current`` dropped)."""
-    return MissionItem(
-        command=item.command,
-        x=item.x,
-        y=item.y,
-        z=item.z,
-        frame=item.frame,
-        param1=item.param1,
-        param2=item.param2,
-        param3=item.param3,
-        param4=item.param4,
-        autocontinue=bool(item.autocontinue),
-        mission_type=item.mission_type,
-    )
