@@ -4,7 +4,11 @@ The app part of the simulator (MOOS-IvP's split, STYLE.md): the only code that t
 zenoh and the wall clock. :func:`run_world` steps the world, hands what a tick produced to a
 :class:`TickSink` and to the vessels' MAVLink links, and between ticks serves incoming MAVLink
 until the next tick is due: at ``speed`` K a tick of dt sim seconds takes dt / K wall seconds; at
-``speed`` None the next tick follows at once (lock step, as fast as it goes). Incoming messages are
+``speed`` None the next tick follows at once (lock step, as fast as it goes). A run that falls
+behind its pace by more than MAX_LAG_S (its process stopped or starved of CPU) goes on at the pace
+from where it is, as ArduPilot's SITL does, instead of running the lost stretch at full speed: that
+would move the world on by a minute of sim time at 20x while the planner and the ground stations,
+on the wall clock, look on for a fraction of a second. Incoming messages are
 handed to the world between ticks, so that a run's ranges and estimates depend on the seed and on
 what was received before which tick, never on how fast the ticks came.
 
@@ -38,6 +42,7 @@ from sim.mission_server import Outgoing
 from sim.world import Tick, World, WorldStatus
 
 __all__ = [
+    "MAX_LAG_S",
     "LivelinessWaits",
     "RunOptions",
     "SimRunError",
@@ -48,6 +53,10 @@ __all__ = [
     "run_world",
     "simulate",
 ]
+
+
+MAX_LAG_S = 0.5
+"""How far (wall s) a paced run may fall behind before it gives up the lost time."""
 
 
 @dataclass(frozen=True)
@@ -277,6 +286,9 @@ def run_world(
                 loop.route(vessel_index, out)
             loop.flush()
             deadline = None if speed is None else anchor_wall + (world.time_s - anchor_sim) / speed
+            if deadline is not None and clock() - deadline > MAX_LAG_S:
+                anchor_wall, anchor_sim = clock(), world.time_s
+                deadline = anchor_wall
             loop.serve(deadline, stop, wakeup)
             if on_status is not None and clock() >= next_status:
                 on_status(world.status())

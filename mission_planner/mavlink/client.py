@@ -68,7 +68,7 @@ from mission_planner.mavlink.items import (
 )
 from mission_planner.mavlink.link import Clock, Link, MonotonicClock
 from mission_planner.mavlink.results import CommandResult, MissionResult, Outcome
-from mission_planner.mavlink.state import VesselTelemetry, apply_message
+from mission_planner.mavlink.state import HEARTBEAT_LOST_AFTER_S, VesselTelemetry, apply_message
 from mission_planner.mavlink.transfer import (
     DEFAULT_TIMEOUTS,
     ClearTransfer,
@@ -83,7 +83,13 @@ from protocol.missions import MissionItem
 from protocol.retransmit import RoundTripEstimator
 from protocol.vocabulary import LinkState, RoverMode
 
-__all__ = ["DEFAULT_HEARTBEAT_TIMEOUT_S", "DOWNLOAD_WINDOW", "MissionClient", "Progress"]
+__all__ = [
+    "DEFAULT_HEARTBEAT_TIMEOUT_S",
+    "DOWNLOAD_WINDOW",
+    "UNREAD_GRACE_S",
+    "MissionClient",
+    "Progress",
+]
 
 DEFAULT_HEARTBEAT_TIMEOUT_S = 5.0
 DOWNLOAD_WINDOW = 8
@@ -92,6 +98,9 @@ DOWNLOAD_WINDOW = 8
 57.6 kbit/s and 40 ms each way a round trip holds about a dozen items."""
 _WAKE_S = 0.1  # longest wait between two looks at cancel()
 _DRAIN_LIMIT = 10_000  # messages folded in at the start of an operation, at most
+UNREAD_GRACE_S = 0.5
+"""How long the link may go unread before its silence stops counting against the vessel: longer
+than a daemon pump's slice (0.02 s) or an operation's wait for its turn (see link_status)."""
 
 Progress = Callable[[int, int], None]
 Results = type[MissionResult] | type[CommandResult]
@@ -122,6 +131,7 @@ class MissionClient:
         self._link = link
         self._clock = clock if clock is not None else MonotonicClock()
         self._state = VesselTelemetry(target_system, target_component)
+        self._read_at: float | None = None
         self._lock = threading.Lock()
         self._busy = False
         self._cancel = threading.Event()
@@ -136,8 +146,27 @@ class MissionClient:
         return self._state
 
     def link_status(self) -> LinkState:
-        """ONLINE, STALE or LOST by the age of the vessel's last HEARTBEAT (UNKNOWN: none yet)."""
-        return self._state.link_status(self._clock.now())
+        """ONLINE, STALE or LOST by the age of the vessel's last HEARTBEAT (UNKNOWN: none yet).
+
+        The age counts only while the link is read: a link unread for over UNREAD_GRACE_S (this
+        process stopped or starved of CPU, the vessel's frames waiting in the socket) is judged
+        as it was UNREAD_GRACE_S after its last read, so that our own stall is not taken for the
+        vessel's silence; one unread for HEARTBEAT_LOST_AFTER_S is judged on the clock again
+        (nobody reads it: the vessel is as good as lost).
+        """
+        return self._state.link_status(self._heard_until())
+
+    def _heard_until(self) -> float:
+        now = self._clock.now()
+        read_at = self._read_at
+        if read_at is None or now - read_at >= HEARTBEAT_LOST_AFTER_S:
+            return now
+        return min(now, read_at + UNREAD_GRACE_S)
+
+    def _recv(self, timeout_s: float) -> mavlink.MAVLink_message | None:
+        msg = self._link.recv(timeout_s)
+        self._read_at = self._clock.now()
+        return msg
 
     def cancel(self) -> None:
         """Ask the running operation to stop (it ends as CANCELLED); no effect when idle."""
@@ -150,7 +179,7 @@ class MissionClient:
         try:
             end = self._clock.now() + duration_s
             while (remaining := end - self._clock.now()) > 0:
-                msg = self._link.recv(remaining)
+                msg = self._recv(remaining)
                 if msg is not None:
                     self._observe(msg, self._clock.now())
         finally:
@@ -383,7 +412,7 @@ class MissionClient:
 
     def _drain(self) -> None:
         for _ in range(_DRAIN_LIMIT):
-            msg = self._link.recv(0.0)
+            msg = self._recv(0.0)
             if msg is None:
                 return
             self._observe(msg, self._clock.now())
@@ -392,7 +421,7 @@ class MissionClient:
         """None once the vessel's heartbeat is recent, else NO_HEARTBEAT after the timeout."""
         wait_s = min(self.heartbeat_timeout_s, self._deadline - self._clock.now())
         end = self._clock.now() + wait_s
-        while self._state.link_status(self._clock.now()) in (LinkState.LOST, LinkState.UNKNOWN):
+        while self.link_status() in (LinkState.LOST, LinkState.UNKNOWN):
             remaining = end - self._clock.now()
             if remaining <= 0 or self._cancel.is_set():
                 return Outcome(
@@ -400,14 +429,14 @@ class MissionClient:
                     f"none from system {self.target_system} component "
                     f"{self.target_component} within {wait_s:g} s",
                 )
-            msg = self._link.recv(min(remaining, _WAKE_S))
+            msg = self._recv(min(remaining, _WAKE_S))
             if msg is not None:
                 self._observe(msg, self._clock.now())
         return None
 
     def _run(self, transfer: Transfer[Any, Any], progress: Progress | None = None) -> Outcome:
         """Drive ``transfer`` over the link until it ends."""
-        clock, link = self._clock, self._link
+        clock = self._clock
         self._send(transfer.start(clock.now()))
         reported = (0, 0)
         while (ended := transfer.outcome) is None:
@@ -425,7 +454,7 @@ class MissionClient:
                     () if cancelled is None else cancelled.items,
                 )
             wait_s = min(transfer.deadline, self._deadline) - now
-            msg = link.recv(min(max(wait_s, 0.0), _WAKE_S))
+            msg = self._recv(min(max(wait_s, 0.0), _WAKE_S))
             now = clock.now()
             out = transfer.handle(msg, now) if msg is not None and self._observe(msg, now) else []
             out += transfer.poll(now)

@@ -109,7 +109,9 @@ def test_auvs_at_1_5_m_s_are_tracked_with_a_bounded_error_through_the_run(tmp_pa
     assert sum(plan.time > caught_up for plan in recorder.plans) >= 5  # replans all along
     # Bounded from then on: never twice the one-round CRLB (0.8 m), no worse late than early.
     after = [(t, error) for t, error in worst if t > caught_up + 10.0]
-    assert max(error for _, error in after) < 1.5, (caught_up, max(after, key=lambda s: s[1]))
+    peak_s, peak_m = max(after, key=lambda sample: sample[1])
+    around = [(round(p.time), p.reason) for p in recorder.plans if abs(p.time - peak_s) < 120.0]
+    assert peak_m < 1.5, (caught_up, peak_s, peak_m, around)
     middle = (caught_up + 900.0) / 2.0
     early = [error for t, error in after if t < middle]
     late = [error for t, error in after if t >= middle]

@@ -5,6 +5,7 @@ import json
 import os
 import socket
 import threading
+import time
 import tomllib
 
 import pytest
@@ -140,6 +141,48 @@ def test_the_streams_do_not_depend_on_the_speed(speed):
     assert recorder.vessels == reference.vessels  # the boat moved the same way
     moved = json.loads(recorder.vessels[-3])
     assert moved["vessel"] == "asv1" and moved["speed"] > 1.0
+
+
+class Stall:
+    """A TickSink that, at sim time ``at_s``, stops the run's clock-world for ``stall_s`` (the
+    clock it gives run_world jumps on, as when the process is stopped), noting each tick's
+    (clock, sim time)."""
+
+    def __init__(self, at_s: float, stall_s: float) -> None:
+        self.at_s, self.stall_s = at_s, stall_s
+        self.offset_s = 0.0
+        self.ticks: list[tuple[float, float]] = []
+
+    def clock(self) -> float:
+        return time.monotonic() + self.offset_s
+
+    def publish(self, tick):
+        if tick.time_s >= self.at_s and not self.offset_s:
+            self.offset_s = self.stall_s
+        self.ticks.append((self.clock(), tick.time_s))
+
+
+def test_a_run_that_was_stopped_goes_on_at_its_pace_instead_of_racing_to_catch_up():
+    """Stopped for 3 s at 40x, a run catching up would run two minutes of sim time at full speed
+    in a blink (the world past the planner before it looked); it gives up the lost time instead."""
+    speed, stall = 40.0, Stall(at_s=1.0, stall_s=3.0)
+    stop, wakeup = threading.Event(), Wakeup()
+    run_world(
+        World(scenario()),
+        [[], [], []],
+        stall,
+        RunOptions(speed=speed, duration_s=41.0),
+        stop=stop,
+        wakeup=wakeup,
+        clock=stall.clock,
+    )
+    wakeup.close()
+    after = [(wall, sim) for wall, sim in stall.ticks if sim > stall.at_s]
+    (first_wall, first_sim), (last_wall, last_sim) = after[0], after[-1]
+    assert last_sim == 41.0
+    # 40 sim s at 40x: 1 s of wall time, bar the half second it may catch up (MAX_LAG_S; caught
+    # up in full, a few hundredths of a second).
+    assert last_wall - first_wall >= (last_sim - first_sim) / speed - 0.5 - 0.1
 
 
 class Tee:
