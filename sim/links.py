@@ -152,8 +152,15 @@ class ZenohMavlinkLink:
         self._publisher = session.declare_publisher(
             keys.mavlink_raw_out(prefix), congestion_control=zenoh.CongestionControl.DROP
         )
+        self._heard = False
+        self._matching = self._publisher.declare_matching_listener(self._on_matching)
+        self._on_matching(self._publisher.matching_status)
         self._subscriber = session.declare_subscriber(keys.mavlink_raw_in(prefix), self._on_sample)
         self.rejected = 0
+
+    def _on_matching(self, status: Any) -> None:
+        # zenoh-python's stub calls matching_status a bool; it is a MatchingStatus.
+        self._heard = bool(status.matching)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self._inbox.put(sample.payload.to_bytes())
@@ -178,8 +185,10 @@ class ZenohMavlinkLink:
                     messages.append(msg)
 
     def send(self, msg: Any) -> None:
-        """Frame ``msg`` into the sample being built."""
-        self.mav.send(msg)
+        """Frame ``msg`` into the sample being built (nothing while nobody subscribes to the
+        vessel's output: framing is most of a fleet's MAVLink cost)."""
+        if self._heard:
+            self.mav.send(msg)
 
     def flush(self) -> None:
         """Publish the frames sent since the last flush as one sample."""
@@ -188,6 +197,7 @@ class ZenohMavlinkLink:
             self._buffer.data.clear()
 
     def close(self) -> None:
-        """Undeclare the subscriber and the publisher."""
+        """Undeclare the subscriber, the publisher and its matching listener."""
         self._subscriber.undeclare()
+        self._matching.undeclare()
         self._publisher.undeclare()

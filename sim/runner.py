@@ -132,6 +132,12 @@ class ZenohPublisher:
             v: self._declare(keys.sim_truth(ns, "vessels", v), block) for v in world.vessel_ids
         }
         self._clock = self._declare(keys.sim_clock(ns), zenoh.CongestionControl.DROP)
+        # Never put on: its matching status says whether anyone subscribes to any range.
+        self._any_range = self._declare(keys.ranges_all(ns), block)
+
+    def _ranges_heard(self) -> bool:
+        status: Any = self._any_range.matching_status  # a MatchingStatus (the stub says bool)
+        return bool(status.matching)
 
     def _declare(self, key: str, congestion: zenoh.CongestionControl) -> zenoh.Publisher:
         return self.session.declare_publisher(
@@ -139,11 +145,13 @@ class ZenohPublisher:
         )
 
     def publish(self, tick: Tick) -> None:
-        """Put every message of the tick on its key."""
+        """Put every message of the tick on its key; the ranges only while someone subscribes to
+        them (built, encoded and put, they are most of a run's messages)."""
         # Loops without a call of ours per message: some 130 000 messages a 1000 s run of ten by ten.
         ranges, estimates = self._ranges, self._estimates
-        for measurement in tick.ranges:
-            ranges[measurement.vessel, measurement.target].put(encode(measurement))
+        if tick.arrived is not None and self._ranges_heard():
+            for measurement in tick.ranges:
+                ranges[measurement.vessel, measurement.target].put(encode(measurement))
         for estimate in tick.estimates:
             estimates[estimate.target].put(encode(estimate))
         for truth in tick.target_truth:

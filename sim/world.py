@@ -30,9 +30,10 @@ docs/design.md, "Processes" and "Packages and what each may import" and MOOS-IvP
 
 from __future__ import annotations
 
+import functools
 import math
 import zlib
-from collections.abc import Hashable
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,7 +54,7 @@ from sim.autopilot import AutopilotConfig, Fix, RoverAutopilot
 from sim.mission_server import Outgoing
 from sim.tracking import RangeBatch, TargetTracker
 
-__all__ = ["MAX_TICK_S", "Tick", "World", "WorldStatus", "concern_rng"]
+__all__ = ["MAX_TICK_S", "ArrivedRanges", "Tick", "World", "WorldStatus", "concern_rng"]
 
 MAX_TICK_S = 0.25
 """The longest sim-time step (a 4 Hz GPS, guidance and physics loop; a 2 m/s boat moves 0.5 m);
@@ -74,16 +75,25 @@ def concern_rng(seed: int, concern: int, *names: str) -> np.random.Generator:
 
 @dataclass(frozen=True)
 class Tick:
-    """What one step produced, at sim time ``time_s`` (its end)."""
+    """What one step produced, at sim time ``time_s`` (its end).
+
+    ``ranges``, the ranges that arrived in the tick as messages, are built (and validated) when
+    first asked for: a sink that has nobody to hear them, as when only the planner listens (it
+    takes the estimates), does not pay for some 100 000 messages a 1000 s run of ten by ten.
+    """
 
     time_s: float
     clock: SimClock
-    ranges: list[RangeMeasurement]
+    arrived: ArrivedRanges | None
     estimates: list[TargetEstimate]
     target_truth: list[TargetTruth]
     vessel_truth: list[VesselState]
     mavlink: list[tuple[int, Outgoing]]
     """(vessel index, message) for every MAVLink message the autopilots send."""
+
+    @functools.cached_property
+    def ranges(self) -> list[RangeMeasurement]:
+        return [] if self.arrived is None else self.arrived.messages()
 
 
 @dataclass(frozen=True)
@@ -235,7 +245,7 @@ class World:
         self._ticks += 1
         t1 = self.time_s
         self.fix_en = self._draw_fixes()
-        ranges, estimates = self._deliver(t1)
+        arrived, estimates = self._deliver(t1)
         truth_due = self._ticks % self.ping_every == 0
         fix_geodetic, true_geodetic = self._geodetic(
             fix=any(a.position_due(t1) for a in self.autopilots), truth=truth_due
@@ -251,7 +261,7 @@ class World:
         return Tick(
             time_s=t1,
             clock=SimClock(time=t1),
-            ranges=ranges,
+            arrived=arrived,
             estimates=estimates,
             target_truth=target_truth,
             vessel_truth=vessel_truth,
@@ -364,38 +374,11 @@ class World:
             std_m=pings.std_m[vessel_index, target_index],
         )
 
-    def _deliver(self, t_s: float) -> tuple[list[RangeMeasurement], list[TargetEstimate]]:
+    def _deliver(self, t_s: float) -> tuple[ArrivedRanges | None, list[TargetEstimate]]:
         arrived = self._pending.pop_until(t_s)
         if arrived is None:
-            return [], []
+            return None, []
         self._delivered += arrived.target.size
-        vessel_ids, target_ids = self.vessel_ids, self.tracks.ids
-        # Lists of Python floats first: indexing numpy arrays element by element costs more; then
-        # the whole cycle validated in one call, which costs half of a model per range.
-        ranges = _RANGE_LIST.validate_python(
-            [
-                {
-                    "vessel": vessel_ids[v],
-                    "target": target_ids[j],
-                    "time": time_s,
-                    "sent_time": sent_time_s,
-                    "vessel_east": east,
-                    "vessel_north": north,
-                    "range_m": range_m,
-                    "std_m": std_m,
-                }
-                for v, j, time_s, sent_time_s, (east, north), range_m, std_m in zip(
-                    arrived.vessel.tolist(),
-                    arrived.target.tolist(),
-                    arrived.receive_time_s.tolist(),
-                    arrived.sent_time_s.tolist(),
-                    arrived.vessel_en.tolist(),
-                    arrived.range_m.tolist(),
-                    arrived.std_m.tolist(),
-                    strict=True,
-                )
-            ]
-        )
         changed = self.tracker.apply(
             RangeBatch(
                 target=arrived.target,
@@ -406,7 +389,9 @@ class World:
         )
         truth = targets.positions(self.tracks, self.tracker.time_s)  # each at its estimate's time
         x, P = self.tracker.x, self.tracker.P
-        return ranges, [self._estimate(int(j), truth[j], x[j], P[j]) for j in changed]
+        return ArrivedRanges(arrived, self.vessel_ids, self.tracks.ids), [
+            self._estimate(int(j), truth[j], x[j], P[j]) for j in changed
+        ]
 
     def _estimate(self, j: int, truth: np.ndarray, x: np.ndarray, P: np.ndarray) -> TargetEstimate:
         time_s = float(self.tracker.time_s[j])
@@ -511,6 +496,45 @@ class _Ranges:
     vessel_en: np.ndarray
     range_m: np.ndarray
     std_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class ArrivedRanges:
+    """The ranges one tick released, with the names of their vessels and targets."""
+
+    ranges: _Ranges
+    vessel_ids: Sequence[str]
+    target_ids: Sequence[str]
+
+    def messages(self) -> list[RangeMeasurement]:
+        """As RangeMeasurement messages, in arrival order."""
+        ranges, vessel_ids, target_ids = self.ranges, self.vessel_ids, self.target_ids
+        # Lists of Python floats first: indexing numpy arrays element by element costs more; then
+        # the whole cycle validated in one call, which costs half of a model per range.
+        return _RANGE_LIST.validate_python(
+            [
+                {
+                    "vessel": vessel_ids[v],
+                    "target": target_ids[j],
+                    "time": time_s,
+                    "sent_time": sent_time_s,
+                    "vessel_east": east,
+                    "vessel_north": north,
+                    "range_m": range_m,
+                    "std_m": std_m,
+                }
+                for v, j, time_s, sent_time_s, (east, north), range_m, std_m in zip(
+                    ranges.vessel.tolist(),
+                    ranges.target.tolist(),
+                    ranges.receive_time_s.tolist(),
+                    ranges.sent_time_s.tolist(),
+                    ranges.vessel_en.tolist(),
+                    ranges.range_m.tolist(),
+                    ranges.std_m.tolist(),
+                    strict=True,
+                )
+            ]
+        )
 
 
 class _PendingRanges:

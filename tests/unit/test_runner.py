@@ -221,7 +221,7 @@ def test_the_streams_through_zenoh_do_not_depend_on_the_speed():
                 sim_session.declare_publisher(keys.range_measurement(NAMESPACE, "asv1", "auv1")),
                 sim_session.declare_publisher(keys.target_estimate(NAMESPACE, "auv1")),
             ]
-            assert wait_for(lambda probes=probes: all(p.matching_status for p in probes))
+            assert wait_for(lambda probes=probes: all(p.matching_status.matching for p in probes))
             world = World(scenario())
             tee = Tee(ZenohPublisher(sim_session, NAMESPACE, world))
             run_to_end(world, [[], [], []], tee, RunOptions(speed=speed, duration_s=15.0))
@@ -234,6 +234,83 @@ def test_the_streams_through_zenoh_do_not_depend_on_the_speed():
             received[speed] = (tee.recorder.ranges, tee.recorder.estimates)
     assert received[None] == received[40.0]
     assert len(received[None][0]) > 100 and received[None][1]
+
+
+@pytest.mark.io
+def test_ranges_are_built_and_put_only_while_someone_subscribes_to_them():
+    """A planner takes the estimates: with nobody subscribed to the ranges, the ticks' range
+    messages are never built; a subscriber that comes later gets every range from then on."""
+    endpoint = f"tcp/{LOOPBACK}:{free_port()}"
+    estimates, ranges = [], []
+    with (
+        zenoh.open(zenoh_config(listen=[endpoint])) as sim_session,
+        zenoh.open(zenoh_config(connect=[endpoint])) as listener,
+    ):
+        world = World(scenario())
+        publisher = ZenohPublisher(sim_session, NAMESPACE, world)
+
+        def run_for(duration_s):
+            ticks, end_s = [], world.time_s + duration_s
+            while world.time_s < end_s - 1e-9:
+                tick = world.step(time.monotonic())
+                publisher.publish(tick)
+                ticks.append(tick)
+            return ticks
+
+        listener.declare_subscriber(
+            keys.target_estimates_all(NAMESPACE), lambda s: estimates.append(s)
+        )
+        probe = sim_session.declare_publisher(keys.target_estimate(NAMESPACE, "auv1"))
+        assert wait_for(lambda: probe.matching_status.matching)
+        unheard = run_for(10.0)
+        assert wait_for(lambda: len(estimates) == sum(len(t.estimates) for t in unheard))
+        assert estimates and not any("ranges" in vars(tick) for tick in unheard)
+
+        listener.declare_subscriber(
+            keys.ranges_all(NAMESPACE), lambda s: ranges.append(s.payload.to_bytes())
+        )
+        probe = sim_session.declare_publisher(keys.range_measurement(NAMESPACE, "asv2", "auv3"))
+        assert wait_for(lambda: probe.matching_status.matching)
+        heard = run_for(10.0)
+        published = [encode(r) for tick in heard for r in tick.ranges]
+        assert len(published) > 50
+        assert wait_for(lambda: len(ranges) >= len(published))
+        assert sorted(ranges) == sorted(published)
+
+
+@pytest.mark.io
+def test_mavlink_over_zenoh_is_framed_only_while_someone_subscribes():
+    endpoint = f"tcp/{LOOPBACK}:{free_port()}"
+    prefix = keys.vessel_prefix(NAMESPACE, "asv1")
+    heartbeat = mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0, 3
+    )
+    heard = []
+    with (
+        zenoh.open(zenoh_config(listen=[endpoint])) as sim_session,
+        zenoh.open(zenoh_config(connect=[endpoint])) as gcs_session,
+    ):
+        link = ZenohMavlinkLink(sim_session, prefix, 1, 1)
+        try:
+            for _ in range(5):
+                link.send(heartbeat)
+                link.flush()
+            assert link.mav.total_packets_sent == 0
+            parser = mavlink.MAVLink(None)
+            gcs_session.declare_subscriber(
+                keys.mavlink_raw_out(prefix),
+                lambda sample: heard.extend(parser.parse_buffer(sample.payload.to_bytes()) or []),
+            )
+
+            def beat():
+                link.send(heartbeat)
+                link.flush()
+                return bool(heard)
+
+            assert wait_for(beat)
+            assert heard[0].get_type() == "HEARTBEAT" and heard[0].get_srcSystem() == 1
+        finally:
+            link.close()
 
 
 def gcs_connection(port, key=None):
