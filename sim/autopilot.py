@@ -430,8 +430,11 @@ class RoverAutopilot:
         """What the mission protocol's timers send at ``link_time_s``, between ticks."""
         return self.server.poll(link_time_s)
 
-    def update(self, fix: Fix, sim_time_s: float, link_time_s: float) -> list[Outgoing]:
-        """One tick with the latest GPS fix: mission progress, protocol timeouts, telemetry due."""
+    def update(
+        self, fix: Fix, sim_time_s: float, link_time_s: float, *, heard: bool = True
+    ) -> list[Outgoing]:
+        """One tick with the latest GPS fix: mission progress, protocol timeouts, telemetry due
+        (kept to its schedule but not built while nobody hears the vessel: ``heard`` False)."""
         elapsed_s = sim_time_s - self._now_s
         self._fix = fix
         self._now_s = sim_time_s
@@ -446,6 +449,8 @@ class RoverAutopilot:
                 continue
             due = self._next_due_s[msg_id] + interval
             self._next_due_s[msg_id] = due if due > sim_time_s else sim_time_s + interval
+            if not heard:
+                continue
             message = self._build(msg_id, sim_time_s)
             if message is not None:
                 out.append(Outgoing(None, message))

@@ -47,6 +47,10 @@ class MavlinkLink(Protocol):
 
     name: str
 
+    @property
+    def heard(self) -> bool:
+        """Whether what is sent can reach anyone now (a ground station, a subscriber)."""
+
     def fileno(self) -> int | None:
         """A descriptor that becomes readable when input arrives, or None."""
 
@@ -82,8 +86,9 @@ class PymavlinkLink:
         fd = getattr(self.connection, "fd", None)
         return fd if isinstance(fd, int) and fd >= 0 else None
 
-    def _has_peer(self) -> bool:
-        # A udpin socket knows where to send only once a ground station has sent to it.
+    @property
+    def heard(self) -> bool:
+        """False on udpin until a ground station has sent to it (it knows nobody to send to)."""
         connection = self.connection
         return not (
             isinstance(connection, mavutil.mavudp)
@@ -103,7 +108,7 @@ class PymavlinkLink:
 
     def send(self, msg: Any) -> None:
         """Send one message now (nothing while no ground station has been heard on udpin)."""
-        if self._has_peer():
+        if self.heard:
             self.connection.mav.send(msg)
 
     def flush(self) -> None:
@@ -161,6 +166,11 @@ class ZenohMavlinkLink:
     def _on_matching(self, status: Any) -> None:
         # zenoh-python's stub calls matching_status a bool; it is a MatchingStatus.
         self._heard = bool(status.matching)
+
+    @property
+    def heard(self) -> bool:
+        """True while someone subscribes to the vessel's output."""
+        return self._heard
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self._inbox.put(sample.payload.to_bytes())

@@ -288,7 +288,8 @@ def run_world(
                 pace = 1.0 if pace is None else min(pace, 1.0)
             if pace != speed:
                 speed, anchor_wall, anchor_sim = pace, clock(), world.time_s
-            tick = world.step(clock())
+            heard = [any(link.heard for link in vessel_links) for vessel_links in links]
+            tick = world.step(clock(), heard)
             sink.publish(tick)
             for vessel_index, out in tick.mavlink:
                 loop.route(vessel_index, out)

@@ -235,8 +235,13 @@ class World:
             for out in autopilot.poll_protocol(link_time_s)
         ]
 
-    def step(self, link_time_s: float) -> Tick:
-        """Advance one tick (module docstring); ``link_time_s`` drives MAVLink protocol timeouts."""
+    def step(self, link_time_s: float, heard: Sequence[bool] | None = None) -> Tick:
+        """Advance one tick (module docstring); ``link_time_s`` drives MAVLink protocol timeouts.
+
+        ``heard[i]`` False: nobody hears vessel i (no ground station, no subscriber), so its
+        telemetry is kept to its schedule but not built (None: every vessel is heard).
+        """
+        heard = [True] * len(self.autopilots) if heard is None else heard
         if self._ticks % self.ping_every == 0:
             self._ping(self.time_s)
         self.states = vessel.step(
@@ -248,15 +253,21 @@ class World:
         arrived, estimates = self._deliver(t1)
         truth_due = self._ticks % self.ping_every == 0
         fix_geodetic, true_geodetic = self._geodetic(
-            fix=any(a.position_due(t1) for a in self.autopilots), truth=truth_due
+            fix=any(
+                vessel_heard and autopilot.position_due(t1)
+                for vessel_heard, autopilot in zip(heard, self.autopilots, strict=True)
+            ),
+            truth=truth_due,
         )
         fixes = self._fixes(fix_geodetic)
         target_truth = self._target_truth(t1) if truth_due else []
         vessel_truth = self._vessel_truth(t1, true_geodetic) if truth_due else []
         mavlink = [
             (index, out)
-            for index, (autopilot, fix) in enumerate(zip(self.autopilots, fixes, strict=True))
-            for out in autopilot.update(fix, t1, link_time_s)
+            for index, (autopilot, fix, vessel_heard) in enumerate(
+                zip(self.autopilots, fixes, heard, strict=True)
+            )
+            for out in autopilot.update(fix, t1, link_time_s, heard=vessel_heard)
         ]
         return Tick(
             time_s=t1,

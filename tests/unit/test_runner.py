@@ -62,6 +62,7 @@ class ScriptedGcs:
     """
 
     name = "scripted"
+    heard = True
 
     def __init__(self, world):
         self.world = world

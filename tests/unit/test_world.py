@@ -162,3 +162,25 @@ def test_ranges_reach_the_filters_in_time_order_when_sound_takes_longer_than_a_p
         assert times == sorted(times) and len(times) > 90
         far = [r for t in ticks for r in t.ranges if r.target == target and r.vessel == "asv3"]
         assert far and all(r.time - r.sent_time > 1.5 for r in far)
+
+
+def test_a_vessel_nobody_hears_sends_nothing_and_its_telemetry_keeps_its_schedule():
+    """No ground station, no subscriber: the world builds none of asv1's telemetry, and nothing
+    else changes; heard again, asv1 reports on the schedule it would have kept."""
+    heard_world, world = World(scenario(gps_std=0.5)), World(scenario(gps_std=0.5))
+    asv1_sent = {True: 0, False: 0}
+    for k in range(160):  # 40 s at 4 Hz: heartbeats, positions, mission state of each vessel
+        nobody = k < 80
+        expected = heard_world.step(0.0)
+        tick = world.step(0.0, heard=[not nobody, True, True])
+        sent = [(index, out.message.to_dict()) for index, out in tick.mavlink]
+        wanted = [
+            (index, out.message.to_dict())
+            for index, out in expected.mavlink
+            if index != 0 or not nobody
+        ]
+        assert sent == wanted
+        assert streams([tick]) == streams([expected])
+        assert [encode(v) for v in tick.vessel_truth] == [encode(v) for v in expected.vessel_truth]
+        asv1_sent[nobody] += sum(index == 0 for index, _ in expected.mavlink)
+    assert asv1_sent[True] > 40 and asv1_sent[False] > 40  # what it would have sent, each half
