@@ -37,6 +37,8 @@ class DemoRecorder:
     vessel_ids: list[str]
     time_s: float = 0.0
     truth: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    """Each target's latest truth: (time, east, north)."""
+    truth_velocity: dict[str, tuple[float, float]] = field(default_factory=dict)
     errors: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     tracks: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
     modes: dict[str, str] = field(default_factory=dict)
@@ -54,6 +56,7 @@ class DemoRecorder:
             elif key.startswith(f"{namespace}/sim/truth/targets/"):
                 truth = decode(TargetTruth, payload)
                 self.truth[truth.target] = (truth.time, truth.east, truth.north)
+                self.truth_velocity[truth.target] = (truth.ve, truth.vn)
             elif key.startswith(f"{namespace}/sim/truth/vessels/"):
                 state = decode(VesselState, payload)
                 self.tracks.setdefault(state.vessel, []).append(
@@ -68,7 +71,17 @@ class DemoRecorder:
     def _estimate(self, estimate: TargetEstimate) -> None:
         truth = self.truth.get(estimate.target)
         if truth is not None:
-            error = float(np.hypot(estimate.east - truth[1], estimate.north - truth[2]))
+            # The truth comes once a ping cycle, an estimate when its ranges arrive (up to a
+            # travel time later): the truth carried to the estimate's time, or a 1.5 m/s AUV's
+            # error would count its motion in that time too.
+            time_s, east, north = truth
+            ve, vn = self.truth_velocity[estimate.target]
+            lead_s = estimate.time - time_s
+            error = float(
+                np.hypot(
+                    estimate.east - (east + ve * lead_s), estimate.north - (north + vn * lead_s)
+                )
+            )
             self.errors.setdefault(estimate.target, []).append((estimate.time, error))
         if estimate.time - self._last_ellipse.get(estimate.target, -np.inf) >= _ELLIPSE_EVERY_S:
             self._last_ellipse[estimate.target] = estimate.time
