@@ -38,13 +38,13 @@ class DemoRecorder:
     time_s: float = 0.0
     truth: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     """Each target's latest truth: (time, east, north)."""
-    truth_velocity: dict[str, tuple[float, float]] = field(default_factory=dict)
     errors: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     tracks: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
     modes: dict[str, str] = field(default_factory=dict)
     ellipses: list[TargetEstimate] = field(default_factory=list)
     plans: list[FormationPlan] = field(default_factory=list)
     _last_ellipse: dict[str, float] = field(default_factory=dict)
+    _truth_velocity: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def fold(self, key: str, payload: bytes, namespace: str) -> None:
         """Take one sample from the bus."""
@@ -56,7 +56,7 @@ class DemoRecorder:
             elif key.startswith(f"{namespace}/sim/truth/targets/"):
                 truth = decode(TargetTruth, payload)
                 self.truth[truth.target] = (truth.time, truth.east, truth.north)
-                self.truth_velocity[truth.target] = (truth.ve, truth.vn)
+                self._truth_velocity[truth.target] = (truth.ve, truth.vn)
             elif key.startswith(f"{namespace}/sim/truth/vessels/"):
                 state = decode(VesselState, payload)
                 self.tracks.setdefault(state.vessel, []).append(
@@ -75,7 +75,7 @@ class DemoRecorder:
             # travel time later): the truth carried to the estimate's time, or a 1.5 m/s AUV's
             # error would count its motion in that time too.
             time_s, east, north = truth
-            ve, vn = self.truth_velocity[estimate.target]
+            ve, vn = self._truth_velocity[estimate.target]
             lead_s = estimate.time - time_s
             error = float(
                 np.hypot(
