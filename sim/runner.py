@@ -8,7 +8,8 @@ until the next tick is due: at ``speed`` K a tick of dt sim seconds takes dt / K
 behind its pace by more than MAX_LAG_S (its process stopped or starved of CPU) goes on at the pace
 from where it is, as ArduPilot's SITL does, instead of running the lost stretch at full speed: that
 would move the world on by a minute of sim time at 20x while the planner and the ground stations,
-on the wall clock, look on for a fraction of a second. Incoming messages are
+on the wall clock, look on for a fraction of a second. At ``speed`` None the sink hands its
+messages over every SINK_FLUSH_EVERY_S of wall time rather than every tick. Incoming messages are
 handed to the world between ticks, so that a run's ranges and estimates depend on the seed and on
 what was received before which tick, never on how fast the ticks came.
 
@@ -43,6 +44,7 @@ from sim.world import Tick, World, WorldStatus
 
 __all__ = [
     "MAX_LAG_S",
+    "SINK_FLUSH_EVERY_S",
     "LivelinessWaits",
     "RunOptions",
     "SimRunError",
@@ -57,6 +59,11 @@ __all__ = [
 
 MAX_LAG_S = 0.5
 """How far (wall s) a paced run may fall behind before it gives up the lost time."""
+
+SINK_FLUSH_EVERY_S = 0.005
+"""At ``speed`` None, the longest (wall s) a tick's messages wait in the sink: a zenoh put after a
+pause wakes the session's sending thread (some 20 us), so a few milliseconds of ticks (some ten
+at a 1000 s run's pace of ten by ten) go as one burst; a paced run hands them over every tick."""
 
 
 @dataclass(frozen=True)
@@ -73,7 +80,10 @@ class TickSink(Protocol):
     """Where a tick's ranges, estimates, truth and clock go."""
 
     def publish(self, tick: Tick) -> None:
-        """Take one tick's output."""
+        """Take one tick's output (it may be kept until :meth:`flush`)."""
+
+    def flush(self) -> None:
+        """Hand over everything taken so far."""
 
 
 class Wakeup:
@@ -109,7 +119,8 @@ class ZenohPublisher:
     """Publishes ticks on the zenoh contract's keys (JSON, application/json).
 
     Ranges, estimates and truth are published with CongestionControl.BLOCK, so that none is lost
-    to a congested subscriber; the clock with DROP, since the next one supersedes it.
+    to a congested subscriber; the clock with DROP, since the next one supersedes it. A tick's
+    messages are encoded at once and put, in order, at the next :meth:`flush`.
     """
 
     def __init__(self, session: zenoh.Session, namespace: str, world: World) -> None:
@@ -132,11 +143,15 @@ class ZenohPublisher:
             v: self._declare(keys.sim_truth(ns, "vessels", v), block) for v in world.vessel_ids
         }
         self._clock = self._declare(keys.sim_clock(ns), zenoh.CongestionControl.DROP)
-        # Never put on: its matching status says whether anyone subscribes to any range.
+        # Never put on: their matching status says whether anyone subscribes to any range, any
+        # truth.
         self._any_range = self._declare(keys.ranges_all(ns), block)
+        self._any_truth = self._declare(keys.sim_truth_all(ns), block)
+        self._pending: list[tuple[zenoh.Publisher, bytes]] = []
 
-    def _ranges_heard(self) -> bool:
-        status: Any = self._any_range.matching_status  # a MatchingStatus (the stub says bool)
+    @staticmethod
+    def _heard(probe: zenoh.Publisher) -> bool:
+        status: Any = probe.matching_status  # a MatchingStatus (the stub says bool)
         return bool(status.matching)
 
     def _declare(self, key: str, congestion: zenoh.CongestionControl) -> zenoh.Publisher:
@@ -145,20 +160,23 @@ class ZenohPublisher:
         )
 
     def publish(self, tick: Tick) -> None:
-        """Put every message of the tick on its key; the ranges only while someone subscribes to
-        them (built, encoded and put, they are most of a run's messages)."""
+        """Encode every message of the tick for its key; the ranges and the truth only while
+        someone subscribes to them (built, encoded and put, they are most of a run's messages)."""
         # Loops without a call of ours per message: some 130 000 messages a 1000 s run of ten by ten.
-        ranges, estimates = self._ranges, self._estimates
-        if tick.arrived is not None and self._ranges_heard():
-            for measurement in tick.ranges:
-                ranges[measurement.vessel, measurement.target].put(encode(measurement))
-        for estimate in tick.estimates:
-            estimates[estimate.target].put(encode(estimate))
-        for truth in tick.target_truth:
-            self._target_truth[truth.target].put(encode(truth))
-        for state in tick.vessel_truth:
-            self._vessel_truth[state.vessel].put(encode(state))
-        self._clock.put(encode(tick.clock))
+        ranges, estimates, pending = self._ranges, self._estimates, self._pending
+        if tick.arrived is not None and self._heard(self._any_range):
+            pending += [(ranges[m.vessel, m.target], encode(m)) for m in tick.ranges]
+        pending += [(estimates[e.target], encode(e)) for e in tick.estimates]
+        if tick.truth is not None and self._heard(self._any_truth):
+            pending += [(self._target_truth[t.target], encode(t)) for t in tick.target_truth]
+            pending += [(self._vessel_truth[v.vessel], encode(v)) for v in tick.vessel_truth]
+        pending.append((self._clock, encode(tick.clock)))
+
+    def flush(self) -> None:
+        """Put what :meth:`publish` encoded, in order."""
+        for publisher, payload in self._pending:
+            publisher.put(payload)
+        self._pending.clear()
 
 
 class LivelinessWaits:
@@ -280,6 +298,7 @@ def run_world(
         next_status = started
         speed = options.speed
         anchor_wall, anchor_sim = started, world.time_s  # where the present pace began
+        next_sink_flush = started + SINK_FLUSH_EVERY_S
         while not stop.is_set():
             if options.duration_s is not None and world.time_s >= options.duration_s - 1e-9:
                 break
@@ -291,6 +310,9 @@ def run_world(
             heard = [any(link.heard for link in vessel_links) for vessel_links in links]
             tick = world.step(clock(), heard)
             sink.publish(tick)
+            if speed is not None or clock() >= next_sink_flush:
+                sink.flush()
+                next_sink_flush = clock() + SINK_FLUSH_EVERY_S
             for vessel_index, out in tick.mavlink:
                 loop.route(vessel_index, out)
             loop.flush()
@@ -302,6 +324,7 @@ def run_world(
             if on_status is not None and clock() >= next_status:
                 on_status(world.status())
                 next_status = clock() + options.status_interval_s
+        sink.flush()
     finally:
         loop.selector.close()
     status = world.status()

@@ -54,7 +54,7 @@ from sim.autopilot import AutopilotConfig, Fix, RoverAutopilot
 from sim.mission_server import Outgoing
 from sim.tracking import RangeBatch, TargetTracker
 
-__all__ = ["MAX_TICK_S", "ArrivedRanges", "Tick", "World", "WorldStatus", "concern_rng"]
+__all__ = ["MAX_TICK_S", "ArrivedRanges", "Tick", "Truth", "World", "WorldStatus", "concern_rng"]
 
 MAX_TICK_S = 0.25
 """The longest sim-time step (a 4 Hz GPS, guidance and physics loop; a 2 m/s boat moves 0.5 m);
@@ -77,23 +77,33 @@ def concern_rng(seed: int, concern: int, *names: str) -> np.random.Generator:
 class Tick:
     """What one step produced, at sim time ``time_s`` (its end).
 
-    ``ranges``, the ranges that arrived in the tick as messages, are built (and validated) when
+    ``ranges``, the ranges that arrived in the tick as messages, and ``target_truth`` and
+    ``vessel_truth``, the ground truth at a ping time as messages, are built (and validated) when
     first asked for: a sink that has nobody to hear them, as when only the planner listens (it
-    takes the estimates), does not pay for some 100 000 messages a 1000 s run of ten by ten.
+    takes the estimates), does not pay for some 100 000 range and 20 000 truth messages a 1000 s
+    run of ten by ten.
     """
 
     time_s: float
     clock: SimClock
     arrived: ArrivedRanges | None
     estimates: list[TargetEstimate]
-    target_truth: list[TargetTruth]
-    vessel_truth: list[VesselState]
+    truth: Truth | None
+    """The ground truth at ``time_s``, a ping time (None between pings)."""
     mavlink: list[tuple[int, Outgoing]]
     """(vessel index, message) for every MAVLink message the autopilots send."""
 
     @functools.cached_property
     def ranges(self) -> list[RangeMeasurement]:
         return [] if self.arrived is None else self.arrived.messages()
+
+    @functools.cached_property
+    def target_truth(self) -> list[TargetTruth]:
+        return [] if self.truth is None else self.truth.target_messages()
+
+    @functools.cached_property
+    def vessel_truth(self) -> list[VesselState]:
+        return [] if self.truth is None else self.truth.vessel_messages()
 
 
 @dataclass(frozen=True)
@@ -172,7 +182,7 @@ class World:
             4,
         )
         self.fix_en = self._draw_fixes()
-        fixes = self._fixes(self._geodetic(fix=True, truth=False)[0])
+        fixes = self._fixes(self._fix_geodetic())
         self.autopilots = [
             RoverAutopilot(
                 AutopilotConfig(
@@ -251,17 +261,12 @@ class World:
         t1 = self.time_s
         self.fix_en = self._draw_fixes()
         arrived, estimates = self._deliver(t1)
-        truth_due = self._ticks % self.ping_every == 0
-        fix_geodetic, true_geodetic = self._geodetic(
-            fix=any(
-                vessel_heard and autopilot.position_due(t1)
-                for vessel_heard, autopilot in zip(heard, self.autopilots, strict=True)
-            ),
-            truth=truth_due,
+        fix_due = any(
+            vessel_heard and autopilot.position_due(t1)
+            for vessel_heard, autopilot in zip(heard, self.autopilots, strict=True)
         )
-        fixes = self._fixes(fix_geodetic)
-        target_truth = self._target_truth(t1) if truth_due else []
-        vessel_truth = self._vessel_truth(t1, true_geodetic) if truth_due else []
+        fixes = self._fixes(self._fix_geodetic() if fix_due else None)
+        truth = self._truth(t1) if self._ticks % self.ping_every == 0 else None
         mavlink = [
             (index, out)
             for index, (autopilot, fix, vessel_heard) in enumerate(
@@ -274,8 +279,7 @@ class World:
             clock=SimClock(time=t1),
             arrived=arrived,
             estimates=estimates,
-            target_truth=target_truth,
-            vessel_truth=vessel_truth,
+            truth=truth,
             mavlink=mavlink,
         )
 
@@ -299,25 +303,11 @@ class World:
             return vessel.gps_fix(self.states, 0.0, np.zeros((len(self.vessel_ids), 2)))
         return vessel.gps_fix(self.states, self.gps_std_m, self._gps_draws.next())
 
-    def _geodetic(self, *, fix: bool, truth: bool) -> tuple[list[Any] | None, list[Any] | None]:
-        """(lat, lon) lists of the GPS fixes and of the true positions, each only if asked for.
-
-        One conversion for both, without pymap3d's per-call overhead (it was a tenth of a run).
-        """
-        points = []
-        if fix:
-            points.append(self.fix_en)
-        if truth:
-            points.append(np.stack((self.states.east, self.states.north), axis=-1))
-        if not points:
-            return None, None
-        stacked = np.concatenate(points)
-        lat, lon = surface_enu2geodetic(stacked[:, 0], stacked[:, 1], self.datum)
-        pairs = np.stack((lat, lon), axis=-1).tolist()
-        n = len(self.vessel_ids)
-        fix_pairs = pairs[:n] if fix else None
-        true_pairs = pairs[-n:] if truth else None
-        return fix_pairs, true_pairs
+    def _fix_geodetic(self) -> list[Any]:
+        """The GPS fixes as WGS84 (lat, lon) pairs, without pymap3d's per-call overhead (it was a
+        tenth of a run)."""
+        lat, lon = surface_enu2geodetic(self.fix_en[:, 0], self.fix_en[:, 1], self.datum)
+        return np.stack((lat, lon), axis=-1).tolist()
 
     def _fixes(self, geodetic: list[Any] | None) -> list[Fix]:
         """Each autopilot's view of its boat, with WGS84 (lat, lon) pairs if given."""
@@ -422,42 +412,93 @@ class World:
             velocity_covariance=((P[2][2], P[2][3]), (P[3][2], P[3][3])),
         )
 
-    def _target_truth(self, t_s: float) -> list[TargetTruth]:
-        position = targets.positions(self.tracks, t_s).tolist()
-        velocity = targets.velocities(self.tracks, t_s).tolist()
+    def _truth(self, t_s: float) -> Truth:
+        velocity = vessel.ground_velocity(self.states, self.current_en)
+        return Truth(
+            time_s=t_s,
+            target_ids=self.tracks.ids,
+            target_en=targets.positions(self.tracks, t_s),
+            target_velocity=targets.velocities(self.tracks, t_s),
+            depth_m=self.tracks.depth_m,
+            vessel_ids=self.vessel_ids,
+            vessel_en=np.stack((self.states.east, self.states.north), axis=-1),
+            speed=np.hypot(velocity[:, 0], velocity[:, 1]),
+            heading_deg=self.states.heading_deg,
+            modes=[autopilot.mode.name for autopilot in self.autopilots],
+            armed=[autopilot.armed for autopilot in self.autopilots],
+            mission_current=[autopilot.mission_seq for autopilot in self.autopilots],
+            datum=self.datum,
+        )
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The ground truth at one ping time, as arrays: made into messages only when asked for."""
+
+    time_s: float
+    target_ids: Sequence[str]
+    target_en: np.ndarray
+    """(n, 2) east, north m."""
+    target_velocity: np.ndarray
+    """(n, 2) m/s."""
+    depth_m: np.ndarray
+    vessel_ids: Sequence[str]
+    vessel_en: np.ndarray
+    """(m, 2) the hulls' true east, north m."""
+    speed: np.ndarray
+    """(m,) over ground, m/s."""
+    heading_deg: np.ndarray
+    modes: list[str]
+    armed: list[bool]
+    mission_current: list[int]
+    datum: Any
+
+    def target_messages(self) -> list[TargetTruth]:
+        """One TargetTruth per target."""
         return [
-            TargetTruth(target=target_id, time=t_s, east=e, north=n, depth=depth, ve=ve, vn=vn)
+            TargetTruth(
+                target=target_id, time=self.time_s, east=e, north=n, depth=depth, ve=ve, vn=vn
+            )
             for target_id, (e, n), depth, (ve, vn) in zip(
-                self.tracks.ids, position, self.tracks.depth_m.tolist(), velocity, strict=True
+                self.target_ids,
+                self.target_en.tolist(),
+                self.depth_m.tolist(),
+                self.target_velocity.tolist(),
+                strict=True,
             )
         ]
 
-    def _vessel_truth(self, t_s: float, geodetic: list[Any] | None) -> list[VesselState]:
-        assert geodetic is not None
-        states = self.states
-        velocity = vessel.ground_velocity(states, self.current_en)
-        speed = np.hypot(velocity[:, 0], velocity[:, 1]).tolist()
-        east, north, heading = (
-            states.east.tolist(),
-            states.north.tolist(),
-            states.heading_deg.tolist(),
-        )
+    def vessel_messages(self) -> list[VesselState]:
+        """One VesselState per vessel, with its WGS84 position."""
+        lat, lon = surface_enu2geodetic(self.vessel_en[:, 0], self.vessel_en[:, 1], self.datum)
         return [
             VesselState(
                 vessel=vessel_id,
-                time=t_s,
-                east=east[i],
-                north=north[i],
-                lat=lat,
-                lon=lon,
-                speed=speed[i],
-                heading=heading[i],
-                mode=autopilot.mode.name,
-                armed=autopilot.armed,
-                mission_current=autopilot.mission_seq,
+                time=self.time_s,
+                east=east,
+                north=north,
+                lat=lat_deg,
+                lon=lon_deg,
+                speed=speed,
+                heading=heading,
+                mode=mode,
+                armed=armed,
+                mission_current=mission_current,
             )
-            for i, (vessel_id, autopilot, (lat, lon)) in enumerate(
-                zip(self.vessel_ids, self.autopilots, geodetic, strict=True)
+            for vessel_id, (
+                east,
+                north,
+            ), lat_deg, lon_deg, speed, heading, mode, armed, mission_current in zip(
+                self.vessel_ids,
+                self.vessel_en.tolist(),
+                lat.tolist(),
+                lon.tolist(),
+                self.speed.tolist(),
+                self.heading_deg.tolist(),
+                self.modes,
+                self.armed,
+                self.mission_current,
+                strict=True,
             )
         ]
 

@@ -1,6 +1,7 @@
 """Running the world against the wall clock (sim.runner) and the MAVLink links (sim.links)."""
 
 import copy
+import itertools
 import json
 import os
 import socket
@@ -22,7 +23,14 @@ from protocol.scenarios import scenario_dir
 from protocol.vocabulary import enable_signing
 from protocol.zenoh_config import zenoh_config
 from sim.links import PymavlinkLink, ZenohMavlinkLink
-from sim.runner import RunOptions, Wakeup, ZenohPublisher, open_links, run_world
+from sim.runner import (
+    SINK_FLUSH_EVERY_S,
+    RunOptions,
+    Wakeup,
+    ZenohPublisher,
+    open_links,
+    run_world,
+)
 from sim.world import World
 from tests.support.net import LOOPBACK, free_port, wait_for
 from tests.unit.mavlink_helpers import command_long, item_message
@@ -53,6 +61,9 @@ class Recorder:
         self.ranges += [encode(r) for r in tick.ranges]
         self.estimates += [encode(e) for e in tick.estimates]
         self.vessels += [encode(v) for v in tick.vessel_truth]
+
+    def flush(self):
+        """Nothing kept: publish took it all."""
 
 
 class ScriptedGcs:
@@ -162,6 +173,9 @@ class Stall:
             self.offset_s = self.stall_s
         self.ticks.append((self.clock(), tick.time_s))
 
+    def flush(self):
+        """Nothing kept: publish took it all."""
+
 
 def test_a_run_that_was_stopped_goes_on_at_its_pace_instead_of_racing_to_catch_up():
     """Stopped for 3 s at 40x, a run catching up would run two minutes of sim time at full speed
@@ -186,6 +200,45 @@ def test_a_run_that_was_stopped_goes_on_at_its_pace_instead_of_racing_to_catch_u
     assert last_wall - first_wall >= (last_sim - first_sim) / speed - 0.5 - 0.1
 
 
+class FlushLog:
+    """A TickSink that notes each publish and flush with the wall clock."""
+
+    def __init__(self) -> None:
+        self.events: list[tuple[str, float]] = []
+
+    def publish(self, tick):
+        self.events.append(("publish", time.monotonic()))
+
+    def flush(self):
+        self.events.append(("flush", time.monotonic()))
+
+
+@pytest.mark.parametrize("speed", [40.0, None])
+def test_the_sink_hands_over_every_tick_when_paced_and_in_bursts_at_full_speed(speed):
+    """Paced, each tick's messages go out before the runner waits; at full speed every
+    SINK_FLUSH_EVERY_S of wall time (a put after a pause costs zenoh a thread's wakeup), and the
+    last ones when the run ends."""
+    log = FlushLog()
+    stop, wakeup = threading.Event(), Wakeup()
+    run_world(
+        World(scenario()),
+        [[], [], []],
+        log,
+        RunOptions(speed=speed, duration_s=5.0 if speed else 120.0),
+        stop=stop,
+        wakeup=wakeup,
+    )
+    wakeup.close()
+    kinds = [kind for kind, _ in log.events]
+    assert kinds[-1] == "flush"
+    if speed is not None:
+        assert kinds[:-1] == ["publish", "flush"] * 20  # and the run's end
+    else:
+        flushes = [at for kind, at in log.events if kind == "flush"][:-1]
+        assert all(b - a >= SINK_FLUSH_EVERY_S for a, b in itertools.pairwise(flushes))
+        assert kinds.count("publish") == 480
+
+
 class Tee:
     """Publish on zenoh and keep what was published."""
 
@@ -196,6 +249,9 @@ class Tee:
     def publish(self, tick):
         self.publisher.publish(tick)
         self.recorder.publish(tick)
+
+    def flush(self):
+        self.publisher.flush()
 
 
 @pytest.mark.io
@@ -237,12 +293,27 @@ def test_the_streams_through_zenoh_do_not_depend_on_the_speed():
     assert len(received[None][0]) > 100 and received[None][1]
 
 
+@pytest.mark.parametrize(
+    ("all_keys", "one_key", "kinds"),
+    [
+        (keys.ranges_all, lambda ns: keys.range_measurement(ns, "asv2", "auv3"), ("ranges",)),
+        (
+            keys.sim_truth_all,
+            lambda ns: keys.sim_truth(ns, "vessels", "asv2"),
+            ("target_truth", "vessel_truth"),
+        ),
+    ],
+    ids=["ranges", "truth"],
+)
 @pytest.mark.io
-def test_ranges_are_built_and_put_only_while_someone_subscribes_to_them():
-    """A planner takes the estimates: with nobody subscribed to the ranges, the ticks' range
-    messages are never built; a subscriber that comes later gets every range from then on."""
+def test_ranges_and_truth_are_built_and_put_only_while_someone_subscribes_to_them(
+    all_keys, one_key, kinds
+):
+    """A planner takes the estimates: with nobody subscribed to the ranges (or the truth), the
+    ticks' range (truth) messages are never built; a subscriber that comes later gets every one
+    from then on."""
     endpoint = f"tcp/{LOOPBACK}:{free_port()}"
-    estimates, ranges = [], []
+    estimates, heard_samples = [], []
     with (
         zenoh.open(zenoh_config(listen=[endpoint])) as sim_session,
         zenoh.open(zenoh_config(connect=[endpoint])) as listener,
@@ -255,6 +326,7 @@ def test_ranges_are_built_and_put_only_while_someone_subscribes_to_them():
             while world.time_s < end_s - 1e-9:
                 tick = world.step(time.monotonic())
                 publisher.publish(tick)
+                publisher.flush()
                 ticks.append(tick)
             return ticks
 
@@ -265,18 +337,19 @@ def test_ranges_are_built_and_put_only_while_someone_subscribes_to_them():
         assert wait_for(lambda: probe.matching_status.matching)
         unheard = run_for(10.0)
         assert wait_for(lambda: len(estimates) == sum(len(t.estimates) for t in unheard))
-        assert estimates and not any("ranges" in vars(tick) for tick in unheard)
+        assert estimates
+        assert not any(kind in vars(tick) for tick in unheard for kind in kinds)
 
         listener.declare_subscriber(
-            keys.ranges_all(NAMESPACE), lambda s: ranges.append(s.payload.to_bytes())
+            all_keys(NAMESPACE), lambda s: heard_samples.append(s.payload.to_bytes())
         )
-        probe = sim_session.declare_publisher(keys.range_measurement(NAMESPACE, "asv2", "auv3"))
+        probe = sim_session.declare_publisher(one_key(NAMESPACE))
         assert wait_for(lambda: probe.matching_status.matching)
         heard = run_for(10.0)
-        published = [encode(r) for tick in heard for r in tick.ranges]
+        published = [encode(m) for tick in heard for kind in kinds for m in getattr(tick, kind)]
         assert len(published) > 50
-        assert wait_for(lambda: len(ranges) >= len(published))
-        assert sorted(ranges) == sorted(published)
+        assert wait_for(lambda: len(heard_samples) >= len(published))
+        assert sorted(heard_samples) == sorted(published)
 
 
 @pytest.mark.io
