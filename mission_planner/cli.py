@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Annotated
 import numpy as np
 import typer
 
-from protocol.console import FAILED, fail, note, output_console, version_callback
+from protocol.console import FAILED, fail, note, output_console, run_app, version_callback
 from protocol.jsonout import json_document
 from protocol.scenario import ScenarioError
 from protocol.scenarios import load_named_scenario
@@ -959,4 +959,4 @@ def _print_demo(summary: DemoSummary, plot: Path | None) -> None:
 
 def main() -> None:
     """Console-script entry point."""
-    app()
+    run_app(app)

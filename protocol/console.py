@@ -9,6 +9,7 @@ drops colour in the same cases.
 
 from __future__ import annotations
 
+import gc
 import os
 from collections.abc import Callable
 from importlib.metadata import version
@@ -27,6 +28,7 @@ __all__ = [
     "note",
     "output_console",
     "progress_console",
+    "run_app",
     "version_callback",
 ]
 
@@ -34,6 +36,21 @@ FAILED = 1
 """Exit code of a job that failed (a vessel, a link, a daemon, the run itself)."""
 BAD_INPUT = 2
 """Exit code of bad input (a file, an option): nothing was done."""
+
+
+def run_app(app: typer.Typer) -> None:
+    """Run a command line, as its console script's entry point.
+
+    On the way out the heap is frozen (gc.freeze): the interpreter's last garbage collection then
+    skips every object made so far, which for a command that loaded numpy, pydantic's models and
+    pymavlink's dialects (and scipy) is 60-70 ms of its exit. Whatever is left is still freed by
+    reference counting as the modules are cleared; only objects in a reference cycle go
+    unfinalised, and the commands close their files, sessions and connections themselves.
+    """
+    try:
+        app()
+    finally:
+        gc.freeze()
 
 
 def fail(message: str, code: int = BAD_INPUT) -> typer.Exit:

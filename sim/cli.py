@@ -13,16 +13,13 @@ from typing import TYPE_CHECKING, Annotated, Any
 import numpy as np
 import typer
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
-from rich.console import Console
-from rich.live import Live
-from rich.table import Table
-from rich.text import Text
 
 from protocol.console import (
     BAD_INPUT,
     FAILED,
     fail,
     progress_console,
+    run_app,
     task_progress,
     version_callback,
 )
@@ -32,6 +29,9 @@ from protocol.scenario import Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
 
 if TYPE_CHECKING:
+    from rich.console import Console
+    from rich.text import Text
+
     from sim.montecarlo import Comparison, Formation, FormationStats, Study
     from sim.world import WorldStatus
 
@@ -61,7 +61,7 @@ def _commands(
 
 def main() -> None:
     """Console-script entry point."""
-    app()
+    run_app(app)
 
 
 ScenarioArgument = Annotated[
@@ -115,6 +115,8 @@ def _parse_wait(value: str) -> tuple[float, str]:
 
 def _status_line(status: WorldStatus, speed: float | None, waiting_for: str | None = None) -> Text:
     """One line: sim time, each vessel's mode (armed marked), mean EKF error, ranges."""
+    from rich.text import Text  # rich loads only for a terminal (some 15 ms of start-up)
+
     pace = "max" if speed is None else f"x{speed:g}"
     if waiting_for is not None:
         pace += f", real time until {waiting_for}"
@@ -203,6 +205,8 @@ def run_command(
             stack.callback(wakeup.close)
             on_status = None
             if console is not None:  # a status line on a terminal; nothing in a pipe or a log
+                from rich.live import Live
+
                 live = stack.enter_context(Live(console=console, refresh_per_second=4))
 
                 def on_status(status: WorldStatus, waiting_for: str | None) -> None:
@@ -336,6 +340,8 @@ def _print_table(
     comparison: Comparison | None,
     elapsed_s: float,
 ) -> None:
+    from rich.table import Table
+
     table = Table(title="Monte Carlo EKF study (errors in metres; NEES: 2-dof position)")
     table.add_column("formation", no_wrap=True, min_width=max(len(s.name) for s in results))
     columns = ("F", "mean error", "summed", "final RMSE", "CRLB", "RMSE / CRLB", "NEES", "NIS")
@@ -529,6 +535,8 @@ def montecarlo(
             document["comparison"] = asdict(comparison)
         typer.echo(json_document(document, _UNDEFINED))
     else:
+        from rich.console import Console
+
         _print_table(Console(), results, comparison, elapsed_s)
 
 
@@ -575,6 +583,8 @@ def _policy_study(
     if as_json:
         typer.echo(policies_json(study, results, elapsed_s))
     else:
+        from rich.console import Console
+
         print_policies(Console(), results, elapsed_s)
 
 
@@ -625,5 +635,7 @@ def sweep(
     if as_json:
         typer.echo(json_document(summary))
     else:
+        from rich.console import Console
+
         print_summary(Console(), summary)
     raise typer.Exit(code)

@@ -7,6 +7,7 @@ where it runs unless asked, keep stderr free of progress, and print JSON that an
 
 from __future__ import annotations
 
+import gc
 import json
 import subprocess
 import sys
@@ -16,8 +17,10 @@ from pathlib import Path
 import pytest
 
 from mission_planner.cli import _load_config
+from mission_planner.cli import main as planner_main
 from protocol.scenario import load_scenario
 from protocol.scenarios import builtin_files, resolve_scenario, scenario_dir
+from sim.cli import main as sim_main
 from tests.support.net import LOOPBACK, free_port
 
 BIN = Path(sys.executable).parent
@@ -58,6 +61,21 @@ def test_version(tmp_path, command):
     result = run(tmp_path, command, "--version")
     assert result.returncode == 0, result.stderr
     assert result.stdout == f"{command} {version('auvloc')}\n"
+
+
+@pytest.mark.parametrize("main", [planner_main, sim_main], ids=["mission-planner", "mission-sim"])
+def test_a_command_freezes_the_heap_on_its_way_out(main, monkeypatch):
+    """So that the interpreter's last garbage collection skips what the imports made (60-70 ms
+    of each command's exit): protocol.console.run_app."""
+    monkeypatch.setattr(sys, "argv", ["command", "--version"])
+    frozen = gc.get_freeze_count()
+    try:
+        with pytest.raises(SystemExit) as exited:
+            main()
+        assert exited.value.code == 0
+        assert gc.get_freeze_count() > frozen
+    finally:
+        gc.unfreeze()
 
 
 @pytest.mark.io
