@@ -6,6 +6,10 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 LOCK := requirements.lock
 PIP_INSTALL := $(PY) -m pip install -q -c $(LOCK)
+# An editable install leaves our modules uncompiled, and where PYTHONDONTWRITEBYTECODE is set (as
+# on the CI machines) every command would compile them again at each start (40 ms of
+# `mission-sim`'s): byte-compiled once here, as a wheel's install does.
+COMPILE := $(PY) -m compileall -q protocol mission_planner sim
 
 .PHONY: test check static demo lint format bench lock clean
 
@@ -15,14 +19,17 @@ $(PY):
 
 $(VENV)/.runtime: pyproject.toml $(LOCK) | $(PY)
 	$(PIP_INSTALL) -e .
+	$(COMPILE)
 	touch $@
 
 $(VENV)/.test: pyproject.toml $(LOCK) | $(PY)
 	$(PIP_INSTALL) -e ".[test]"
+	$(COMPILE)
 	touch $(VENV)/.runtime $@
 
 $(VENV)/.bench: pyproject.toml $(LOCK) | $(PY)
 	$(PIP_INSTALL) -e ".[test,bench]"
+	$(COMPILE)
 	touch $(VENV)/.runtime $(VENV)/.test $@
 
 # ruff, the type checker and the import contracts, then the whole suite.
@@ -58,3 +65,4 @@ lock:
 
 clean:
 	rm -rf $(VENV) .venv-lock .pytest_cache .ruff_cache .mypy_cache .import_linter_cache build *.egg-info
+	find protocol mission_planner sim -name __pycache__ -type d -prune -exec rm -rf {} +
