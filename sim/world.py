@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 from pydantic import TypeAdapter
 
-from protocol.geo import surface_enu2geodetic
+from protocol.geo import Datum, surface_enu2geodetic
 from protocol.messages import (
     RangeMeasurement,
     SimClock,
@@ -451,7 +451,7 @@ class Truth:
     modes: list[str]
     armed: list[bool]
     mission_current: list[int]
-    datum: Any
+    datum: Datum
 
     def target_messages(self) -> list[TargetTruth]:
         """One TargetTruth per target."""
@@ -471,35 +471,33 @@ class Truth:
     def vessel_messages(self) -> list[VesselState]:
         """One VesselState per vessel, with its WGS84 position."""
         lat, lon = surface_enu2geodetic(self.vessel_en[:, 0], self.vessel_en[:, 1], self.datum)
+        rows = zip(
+            self.vessel_ids,
+            self.vessel_en.tolist(),
+            lat.tolist(),
+            lon.tolist(),
+            self.speed.tolist(),
+            self.heading_deg.tolist(),
+            self.modes,
+            self.armed,
+            self.mission_current,
+            strict=True,
+        )
         return [
             VesselState(
                 vessel=vessel_id,
                 time=self.time_s,
-                east=east,
-                north=north,
+                east=east_north[0],
+                north=east_north[1],
                 lat=lat_deg,
                 lon=lon_deg,
                 speed=speed,
                 heading=heading,
                 mode=mode,
                 armed=armed,
-                mission_current=mission_current,
+                mission_current=seq,
             )
-            for vessel_id, (
-                east,
-                north,
-            ), lat_deg, lon_deg, speed, heading, mode, armed, mission_current in zip(
-                self.vessel_ids,
-                self.vessel_en.tolist(),
-                lat.tolist(),
-                lon.tolist(),
-                self.speed.tolist(),
-                self.heading_deg.tolist(),
-                self.modes,
-                self.armed,
-                self.mission_current,
-                strict=True,
-            )
+            for vessel_id, east_north, lat_deg, lon_deg, speed, heading, mode, armed, seq in rows
         ]
 
 
