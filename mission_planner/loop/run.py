@@ -135,13 +135,15 @@ def run_demo(
             if on_progress is not None:
                 on_progress(recorder)
             if loop.planner is not None and recorder.time_s >= duration_s - 1.0:
-                with contextlib.suppress(Exception):
-                    status = ask_status(session, namespace, timeout_s=2.0)
                 break
             time.sleep(0.1)
         loop.check()
         if loop.planner is None:
             raise DemoError(f"the simulator ended before the warm-up was over:\n{loop.log('sim')}")
+        # Asked here, not only while the simulator runs: it may end between two looks (its last
+        # sim second is 50 ms at 20x), and the planner's counts stay as they were.
+        with contextlib.suppress(Exception):
+            status = ask_status(session, namespace, timeout_s=2.0)
         if not recorder.plans:
             raise DemoError(f"the planner made no plan:\n{loop.log('planner')}")
         while sim.poll() is None and time.monotonic() - started < duration_s * 10:
