@@ -396,14 +396,13 @@ class MissionServer:
 
     def next_wakeup_s(self) -> float:
         """The link time at which :meth:`poll` has something to do (inf: nothing waits)."""
-        return min(
-            (
-                store.upload.requested_at_s + self._timeout_s(store.upload)
-                for store in self._stores.values()
-                if store.upload is not None
-            ),
-            default=math.inf,
-        )
+        # A loop rather than min() of a generator: asked of every vessel between ticks.
+        wakeup_s = math.inf
+        for store in self._stores.values():
+            upload = store.upload
+            if upload is not None:
+                wakeup_s = min(wakeup_s, upload.requested_at_s + self._timeout_s(upload))
+        return wakeup_s
 
     def poll(self, now_s: float) -> list[Outgoing]:
         """Requests sent again, and uploads given up, because ``now_s`` has come."""

@@ -232,9 +232,10 @@ class World:
 
     def mavlink_wakeup_s(self) -> float:
         """The link time at which a vessel's MAVLink protocol timer runs out (inf: none)."""
-        return min(
-            (autopilot.protocol_wakeup_s() for autopilot in self.autopilots), default=math.inf
-        )
+        wakeup_s = math.inf
+        for autopilot in self.autopilots:
+            wakeup_s = min(wakeup_s, autopilot.protocol_wakeup_s())
+        return wakeup_s
 
     def poll_mavlink(self, link_time_s: float) -> list[tuple[int, Outgoing]]:
         """What the vessels' protocol timers send at ``link_time_s`` (between ticks: no sim time
