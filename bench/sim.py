@@ -6,10 +6,11 @@ Two runs of the built-in fleet-10x10 (protocol/scenarios/fleet-10x10.toml), same
 - the command, twice: `mission-sim run fleet-10x10 --speed max --duration 1000`
   as a process, with its 10 MAVLink UDP endpoints open (no ground station attached), MAVLink over
   zenoh for all 10 vessels, ranges, estimates, truth and clock published on zenoh. This process
-  listens as a planner would (estimates and clock: the ranges and the MAVLink over zenoh, which
-  nobody subscribes to, are then neither built nor put), then to everything under the namespace
-  (every telemetry frame framed and published, every range), and counts what arrives. Timed from start to exit
-  (start-up included) and between the first and the last clock sample (the run itself).
+  listens as a planner would (estimates and clock: the ranges, the truth and the MAVLink over
+  zenoh, which nobody subscribes to, are then neither built nor put), then to everything under the
+  namespace (every telemetry frame framed and published, every range, all the truth), and counts
+  what arrives. Timed from start to exit (start-up included) and between the first and the last
+  clock sample (the run itself).
 Prints each (medians and spreads of ROUNDS runs), the speed-up over real time, and the ratio to
 the baseline (target: under 2 s from start to exit). The machine's load average is printed too:
 the timings are only as good as the machine is quiet.

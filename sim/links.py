@@ -31,9 +31,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from protocol import keys
 from protocol.vocabulary import enable_signing
 
-__all__ = ["MavlinkLink", "PymavlinkLink", "ZenohMavlinkLink"]
+__all__ = ["MavlinkLink", "PymavlinkLink", "ZenohMavlinkLink", "subscribed"]
 
 _link_ids = itertools.count(1)
+
+
+def subscribed(status: Any) -> bool:
+    """Whether a zenoh publisher's matching status says that someone subscribes (zenoh-python's
+    stub calls matching_status a bool; it is a MatchingStatus)."""
+    return bool(status.matching)
 
 
 def _sign(mav: Any, key: bytes) -> None:
@@ -164,8 +170,7 @@ class ZenohMavlinkLink:
         self.rejected = 0
 
     def _on_matching(self, status: Any) -> None:
-        # zenoh-python's stub calls matching_status a bool; it is a MatchingStatus.
-        self._heard = bool(status.matching)
+        self._heard = subscribed(status)
 
     @property
     def heard(self) -> bool:

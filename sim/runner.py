@@ -38,7 +38,7 @@ from protocol.console import BAD_INPUT, FAILED
 from protocol.messages import ENCODING, encode
 from protocol.scenario import Scenario, read_signing_key
 from protocol.zenoh_config import session_endpoints, zenoh_config
-from sim.links import MavlinkLink, PymavlinkLink, ZenohMavlinkLink
+from sim.links import MavlinkLink, PymavlinkLink, ZenohMavlinkLink, subscribed
 from sim.mission_server import Outgoing
 from sim.world import Tick, World, WorldStatus
 
@@ -149,11 +149,6 @@ class ZenohPublisher:
         self._any_truth = self._declare(keys.sim_truth_all(ns), block)
         self._pending: list[tuple[zenoh.Publisher, bytes]] = []
 
-    @staticmethod
-    def _heard(probe: zenoh.Publisher) -> bool:
-        status: Any = probe.matching_status  # a MatchingStatus (the stub says bool)
-        return bool(status.matching)
-
     def _declare(self, key: str, congestion: zenoh.CongestionControl) -> zenoh.Publisher:
         return self.session.declare_publisher(
             key, encoding=zenoh.Encoding(ENCODING), congestion_control=congestion
@@ -164,10 +159,10 @@ class ZenohPublisher:
         someone subscribes to them (built, encoded and put, they are most of a run's messages)."""
         # Loops without a call of ours per message: some 130 000 messages a 1000 s run of ten by ten.
         ranges, estimates, pending = self._ranges, self._estimates, self._pending
-        if tick.arrived is not None and self._heard(self._any_range):
+        if tick.arrived is not None and subscribed(self._any_range.matching_status):
             pending += [(ranges[m.vessel, m.target], encode(m)) for m in tick.ranges]
         pending += [(estimates[e.target], encode(e)) for e in tick.estimates]
-        if tick.truth is not None and self._heard(self._any_truth):
+        if tick.truth is not None and subscribed(self._any_truth.matching_status):
             pending += [(self._target_truth[t.target], encode(t)) for t in tick.target_truth]
             pending += [(self._vessel_truth[v.vessel], encode(v)) for v in tick.vessel_truth]
         pending.append((self._clock, encode(tick.clock)))
