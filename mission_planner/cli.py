@@ -21,6 +21,10 @@ from protocol.scenarios import load_named_scenario
 from protocol.vocabulary import Method, PlanMode
 
 if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    from rich.console import Console
+
     from mission_planner.loop import DemoRecorder, DemoSummary
     from mission_planner.plan import HorizonPlanRun, PlanRun
     from mission_planner.service.config import PlannerConfig
@@ -61,7 +65,7 @@ def plan_command(
     ],
     method: Annotated[
         Method | None,
-        typer.Option("--method", help="Override the scenario's [planner] method."),
+        typer.Option("--method", help="Override the scenario's \\[planner] method."),
     ] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout, nothing else.")
@@ -176,8 +180,13 @@ def _print_horizon(run: HorizonPlanRun) -> None:
     )
     if result.max_violation >= 1e-3:  # a millimetre: the solver's own feasibility tolerance
         console.print(f"constraint violation: {result.max_violation:.3f} m")
-    for path in run.written:
-        console.print(f"wrote {path}")
+    _print_written(console, run.written)
+
+
+def _print_written(console: Console, paths: Iterable[Path]) -> None:
+    """A line for each file written, its path whole (not wrapped: a script reads it)."""
+    for path in paths:
+        console.print(f"wrote {path}", soft_wrap=True)
 
 
 def _print_plan(run: PlanRun) -> None:
@@ -194,8 +203,7 @@ def _print_plan(run: PlanRun) -> None:
     console.print(f"{result.n_starts} local solve(s), {result.elapsed_s:.3f} s")
     if result.max_violation > 0.0:
         console.print(f"constraint violation: {result.max_violation:.3f} m")
-    for path in run.written:
-        console.print(f"wrote {path}")
+    _print_written(console, run.written)
 
 
 scenarios_app = typer.Typer(
@@ -954,7 +962,7 @@ def _print_demo(summary: DemoSummary, plot: Path | None) -> None:
             f"(on the first path, from rest: {off['start_max']:.1f} m)"
         )
     if plot is not None:
-        console.print(f"wrote {plot}")
+        _print_written(console, [plot])
 
 
 def main() -> None:

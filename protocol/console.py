@@ -70,10 +70,12 @@ def note(message: str) -> None:
 
 
 def output_console() -> Console:
-    """The stdout Console a command prints its result on (numbers not highlighted)."""
+    """The stdout Console a command prints its result on: numbers not highlighted, and no markup,
+    since what it prints holds text from outside (a path, a plan's reason from the bus) that rich
+    would read as style tags, dropping "[old]" and failing on "[/x]"."""
     from rich.console import Console
 
-    return Console(highlight=False)
+    return Console(highlight=False, markup=False)
 
 
 def progress_console() -> Console | None:

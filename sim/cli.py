@@ -152,7 +152,7 @@ def run_command(
         typer.Option("--duration", metavar="S", min=0.0, help="Stop after S sim seconds."),
     ] = None,
     seed: Annotated[
-        int | None, typer.Option("--seed", min=0, help="Override the scenario's [sim] seed.")
+        int | None, typer.Option("--seed", min=0, help="Override the scenario's \\[sim] seed.")
     ] = None,
     connect: Annotated[
         list[str] | None,
@@ -178,7 +178,7 @@ def run_command(
         typer.Option(
             "--zenoh-config",
             metavar="FILE",
-            help="zenoh JSON5 config (TLS, authentication, ...) under the scenario's [zenoh].",
+            help="zenoh JSON5 config (TLS, authentication, ...) under the scenario's \\[zenoh].",
         ),
     ] = None,
 ) -> None:
@@ -595,7 +595,9 @@ def _policy_study(
 def sweep(
     sweep_path: Annotated[
         Path,
-        typer.Argument(metavar="SWEEP.toml", help="Sweep file: base scenario, [axes], [study]."),
+        typer.Argument(
+            metavar="SWEEP.toml", help="Sweep file: base scenario, \\[axes], \\[study]."
+        ),
     ],
     scheduler: Annotated[
         str | None,

@@ -1,0 +1,53 @@
+"""What the commands print holds text from outside: shown as it is, never read as rich markup.
+
+A path the user gave and a plan's reason (an operator's words, from the bus) are printed
+inside the commands' tables and lines; rich would take "[old]" for a style tag and drop it,
+and fail on "[/x]" after the work was done.
+"""
+
+from __future__ import annotations
+
+from typer.testing import CliRunner
+
+from mission_planner.cli import app
+from mission_planner.views import plan_view, status_view
+from protocol.console import output_console
+from protocol.messages import FormationPlan, PlannerStatus, SlotAssignment
+from protocol.scenarios import scenario_dir
+
+OUTSIDE_TEXT = "survey [old] then [/x] [bold]"
+
+
+def printed(renderable) -> str:
+    console = output_console()
+    with console.capture() as capture:
+        console.print(renderable)
+    return capture.get()
+
+
+def test_the_written_files_are_named_as_they_are_on_disk(tmp_path):
+    qgc_dir = tmp_path / "run [old]" / "[/x]"
+    result = CliRunner().invoke(
+        app, ["plan", str(scenario_dir() / "paper-multi.toml"), "--qgc-dir", str(qgc_dir)]
+    )
+    assert result.exit_code == 0, result.output
+    wrote = [line.removeprefix("wrote ") for line in result.stdout.splitlines() if "wrote" in line]
+    assert sorted(wrote) == sorted(str(path) for path in qgc_dir.glob("*.plan"))
+    assert len(wrote) == 3
+
+
+def test_text_from_the_bus_is_printed_as_it_came():
+    # a line as the hold command prints a vessel's result from the daemon's reply
+    assert printed(f"asv1: {OUTSIDE_TEXT}").strip() == f"asv1: {OUTSIDE_TEXT}"
+    plan = FormationPlan(
+        plan_id="p1",
+        time=1.0,
+        objective=7.3,
+        method="global",
+        reason=f"operator: {OUTSIDE_TEXT}",
+        slots=[SlotAssignment(vessel="asv1", east=1.0, north=2.0, lat=47.0, lon=8.0, travel=3.0)],
+        targets=[],
+    )
+    assert OUTSIDE_TEXT in " ".join(printed(plan_view(plan)).split())
+    status = PlannerStatus(time=2.0, state="planning", plan=plan)
+    assert OUTSIDE_TEXT in " ".join(printed(status_view(status)).split())
