@@ -8,7 +8,8 @@ refuses the same hostile files the same way, with one line that names the file:
   socket): refused before a byte is read, and a FIFO is opened without blocking, so nothing hangs;
 - a file larger than its cap (:data:`MAX_FILE_BYTES` unless the loader says less): refused, and
   never read past the cap, also when it grows while being read;
-- text that is not UTF-8: refused (``read_text``);
+- text that is not UTF-8 (or UTF-16 with its byte-order mark), or holds a NUL: refused
+  (``read_text``);
 - documents nested deeper than :data:`MAX_NESTING` (``check_nesting``, after parsing): refused,
   so that no validator or error message recurses without bound.
 
@@ -19,6 +20,7 @@ README.md, "Security: hostile input".
 
 from __future__ import annotations
 
+import codecs
 import os
 import re
 import stat
@@ -105,12 +107,25 @@ def read_bytes(path: str | Path, *, max_bytes: int = MAX_FILE_BYTES) -> bytes:
 
 
 def read_text(path: str | Path, *, max_bytes: int = MAX_FILE_BYTES) -> str:
-    """The UTF-8 text of the regular file at ``path`` (see :func:`read_bytes`)."""
+    """The text of the regular file at ``path`` (see :func:`read_bytes`): UTF-8, without the
+    byte-order mark some Windows editors put first; UTF-16 after its byte-order mark (what
+    Windows PowerShell 5's ``>`` writes)."""
     data = read_bytes(path, max_bytes=max_bytes)
+    if data.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+        try:
+            return data.decode("utf-16")  # the mark says which byte order, and is dropped
+        except UnicodeDecodeError as exc:
+            raise InputFileError(path, f"is not UTF-16 text (byte {exc.start})") from None
+    mark = len(codecs.BOM_UTF8) if data.startswith(codecs.BOM_UTF8) else 0
+    nul = data.find(b"\0")
+    if nul >= 0:  # valid UTF-8, but no text format of ours has one: UTF-16 with no mark, mostly
+        raise InputFileError(
+            path, f"is not UTF-8 text (a NUL at byte {nul}: UTF-16 without its mark?)"
+        )
     try:
-        return data.decode("utf-8")
+        return data[mark:].decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise InputFileError(path, f"is not UTF-8 text (byte {exc.start})") from None
+        raise InputFileError(path, f"is not UTF-8 text (byte {mark + exc.start})") from None
 
 
 def check_nesting(document: Any, path: str | Path, *, limit: int = MAX_NESTING) -> None:

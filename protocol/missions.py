@@ -417,7 +417,8 @@ class _FieldError(Exception):
 
 def _read_text(path: Path) -> str:
     """The text of a mission file (the one place both readers read one), through the project's
-    safe reader: a regular file, at most 4 MiB, UTF-8 (protocol.files)."""
+    safe reader: a regular file, at most 4 MiB, UTF-8 or UTF-16, without its byte-order mark
+    (protocol.files)."""
     try:
         return read_text(path)
     except InputFileError as exc:
@@ -426,7 +427,7 @@ def _read_text(path: Path) -> str:
 
 def _lines(text: str) -> list[str]:
     """The file's lines as an editor numbers them (LF or CRLF)."""
-    return [line.removesuffix("\r") for line in text.removeprefix("\ufeff").split("\n")]
+    return [line.removesuffix("\r") for line in text.split("\n")]
 
 
 def _integer(value: object, field: str, maximum: int) -> int:
@@ -551,7 +552,7 @@ def _is_comment(line: str) -> bool:
 
 
 def _looks_like_json(text: str) -> bool:
-    return text.removeprefix("\ufeff").lstrip().startswith("{")
+    return text.lstrip().startswith("{")
 
 
 def _parse_wpl(path: Path, text: str) -> tuple[list[MissionItem], tuple[float, float, float]]:
@@ -628,7 +629,7 @@ def _plan_params(raw: dict, where: str) -> list[tuple[object, str]]:
 
 def _parse_qgc_plan(path: Path, text: str) -> tuple[list[MissionItem], tuple[float, float, float]]:
     try:
-        document = json.loads(text.removeprefix("\ufeff"))
+        document = json.loads(text)
         check_nesting(document, path)
     except json.JSONDecodeError as exc:
         raise MissionFileError(f"{path}: line {exc.lineno}: not valid JSON: {exc.msg}") from None

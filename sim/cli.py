@@ -23,7 +23,7 @@ from protocol.console import (
     task_progress,
     version_callback,
 )
-from protocol.files import InputFileError, read_bytes
+from protocol.files import InputFileError, read_text
 from protocol.jsonout import json_document
 from protocol.scenario import Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
@@ -296,7 +296,7 @@ class _StudyInputError(Exception):
 def _file_formations(path: Path) -> list[tuple[str, np.ndarray]]:
     """(name, positions) of every formation in a --formations JSON file (a list of formations)."""
     try:
-        entries = TypeAdapter(list[FormationEntry]).validate_json(read_bytes(path))
+        entries = TypeAdapter(list[FormationEntry]).validate_json(read_text(path))
     except InputFileError as exc:
         raise _StudyInputError(str(exc)) from None
     except ValidationError as exc:
