@@ -14,7 +14,15 @@ from typing import TYPE_CHECKING, Annotated
 import numpy as np
 import typer
 
-from protocol.console import FAILED, fail, note, output_console, run_app, version_callback
+from protocol.console import (
+    FAILED,
+    fail,
+    figure_option,
+    note,
+    output_console,
+    run_app,
+    version_callback,
+)
 from protocol.jsonout import json_document
 from protocol.scenario import ScenarioError
 from protocol.scenarios import load_named_scenario
@@ -71,7 +79,13 @@ def plan_command(
         bool, typer.Option("--json", help="Print one JSON object on stdout, nothing else.")
     ] = False,
     plot: Annotated[
-        Path | None, typer.Option("--plot", metavar="PNG", help="Draw the formation to a PNG.")
+        Path | None,
+        typer.Option(
+            "--plot",
+            metavar="FILE",
+            callback=figure_option,
+            help="Draw the formation to a PNG (or PDF, SVG, ... by its suffix).",
+        ),
     ] = None,
     qgc_dir: Annotated[
         Path | None,
@@ -729,6 +743,10 @@ def upload_command(
     start: Annotated[
         bool, typer.Option("--start", help="Then run it from its first item.")
     ] = False,
+    arm: Annotated[
+        bool,
+        typer.Option("--arm", help="With --start: arm the vessel first if it is disarmed."),
+    ] = False,
     verify: Annotated[
         bool, typer.Option("--verify", help="Then download it back and compare.")
     ] = False,
@@ -753,6 +771,7 @@ def upload_command(
             sysid=sysid,
             compid=compid,
             start=start,
+            arm=arm,
             verify=verify,
             heartbeat_timeout_s=timeout,
             signing_key=signing_key,
@@ -781,7 +800,13 @@ def demo_command(
         bool, typer.Option("--json", help="Print the summary as one JSON object.")
     ] = False,
     plot: Annotated[
-        Path | None, typer.Option("--plot", metavar="PNG", help="Draw the run to a PNG.")
+        Path | None,
+        typer.Option(
+            "--plot",
+            metavar="FILE",
+            callback=figure_option,
+            help="Draw the run to a PNG (or PDF, SVG, ... by its suffix).",
+        ),
     ] = None,
     work_dir: Annotated[
         Path | None,

@@ -604,8 +604,9 @@ def plan_command_run(
         reason="mission-planner plan",
     )
     starts = np.array([[v.east, v.north] for v in scenario.vessels])
+    written: list[Path] = []
     try:
-        written = write_mission_files(
+        written += write_mission_files(
             plan,
             homes=_homes(scenario),
             acceptance_radius_m=scenario.planner.acceptance_radius,
@@ -633,8 +634,14 @@ def plan_command_run(
             )
             written.append(plot)
     except OSError as exc:
-        raise PlanInputError(f"cannot write output: {exc}") from None
+        raise PlanInputError(_cannot_write(exc, written)) from None
     return PlanRun(plan, result, starts, tuple(written))
+
+
+def _cannot_write(exc: OSError, written: list[Path]) -> str:
+    """The error of an output file that could not be written, naming those written before it."""
+    before = f"; written before it: {', '.join(map(str, written))}" if written else ""
+    return f"cannot write output: {exc}{before}"
 
 
 def _homes(scenario: Scenario) -> dict[str, tuple[float, float, float]]:
@@ -693,8 +700,9 @@ def _horizon_run(
         time=0.0,
         reason="mission-planner plan",
     )
+    written: list[Path] = []
     try:
-        written = write_mission_files(
+        written += write_mission_files(
             plan,
             homes=_homes(scenario),
             acceptance_radius_m=scenario.planner.acceptance_radius,
@@ -721,7 +729,7 @@ def _horizon_run(
             )
             written.append(plot)
     except OSError as exc:
-        raise PlanInputError(f"cannot write output: {exc}") from None
+        raise PlanInputError(_cannot_write(exc, written)) from None
     return HorizonPlanRun(
         plan,
         result,

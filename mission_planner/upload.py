@@ -42,16 +42,23 @@ def upload_mission_file(
     start: bool,
     verify: bool,
     heartbeat_timeout_s: float,
+    arm: bool = False,
     signing_key: Path | None,
     zenoh_config_file: Path | None = None,
 ) -> str:
     """Upload the mission in ``plan`` or ``wpl`` to vessel ``sysid``; the line that says so.
+
+    ``start`` runs it (ArduPilot: from its first item, in AUTO); ``arm`` arms a disarmed vessel
+    first (its motors: so only when asked). A vessel started disarmed does not move, and the
+    line says so.
 
     ``zenoh_config_file`` (zenoh JSON5: TLS, credentials) is for a ``zenoh:`` connection.
     """
     source = plan if wpl is None else wpl
     if source is None or (plan is not None and wpl is not None):
         raise UploadError("give exactly one of --plan FILE.plan and --wpl FILE", BAD_INPUT)
+    if arm and not start:
+        raise UploadError("--arm arms the vessel to run the mission: it needs --start", BAD_INPUT)
     try:
         items, _home = read_wpl(source) if source is wpl else read_qgc_plan(source)
     except MissionFileError as exc:
@@ -85,10 +92,18 @@ def upload_mission_file(
             raise UploadError(f"{outcome}" + ("" if problem is None else f" ({problem})"), FAILED)
         summary = _summary(sysid, items, outcome, verify)
         if start:
+            armed = client.state.armed  # as its latest HEARTBEAT says
+            if arm and not armed:
+                arming = client.arm(True)
+                if not arming.ok:
+                    raise UploadError(f"{summary}; arming failed: {arming}", FAILED)
+                armed = True
             started = client.start()
             if not started.ok:
                 raise UploadError(f"{summary}; start failed: {started}", FAILED)
             summary += ", mission started"
+            if not armed:
+                summary += " (the vessel is disarmed: it will not move until armed; --arm)"
     return summary
 
 

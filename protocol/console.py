@@ -13,6 +13,7 @@ import gc
 import os
 from collections.abc import Callable
 from importlib.metadata import version
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
@@ -25,6 +26,7 @@ __all__ = [
     "BAD_INPUT",
     "FAILED",
     "fail",
+    "figure_option",
     "note",
     "output_console",
     "progress_console",
@@ -109,6 +111,37 @@ def task_progress() -> Progress:
         transient=True,
         disable=console is None,
     )
+
+
+def figure_option(value: Path | None) -> Path | None:
+    """A ``--plot FILE`` option's callback: the file the figure will be written to, checked
+    before any work is done, so that a study is not lost to a bad name at its end.
+
+    Its suffix names the format (png, pdf, svg, ... as matplotlib writes them); a name without
+    one gets ``.png``, the file matplotlib writes then, so that "wrote FILE" names it. A suffix
+    matplotlib does not write, or a directory in its place, is bad input (exit 2); its missing
+    parent directories are made, as the mission files' directories are.
+    """
+    if value is None:
+        return None
+    if value.is_dir():
+        raise typer.BadParameter(f"{value}: is a directory")
+    from matplotlib.backend_bases import FigureCanvasBase  # deferred: the figure needs it anyway
+
+    path = value if value.suffix else value.with_suffix(".png")
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if path.suffix[1:].lower() not in formats:
+        raise typer.BadParameter(
+            f"{value}: {path.suffix!r} is no figure format matplotlib writes "
+            f"({', '.join(sorted(formats))})"
+        )
+    if path.is_dir():
+        raise typer.BadParameter(f"{value}: is a directory")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise typer.BadParameter(f"{value}: cannot make its directory: {exc.strerror}") from None
+    return path
 
 
 def version_callback(command: str) -> Callable[[bool], None]:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -46,12 +47,14 @@ __all__ = [
     "MissionItem",
     "deg_to_e7",
     "e7_to_deg",
+    "is_nav_command",
     "item_from_message",
     "item_message",
     "path_mission",
     "read_mission",
     "read_qgc_plan",
     "read_wpl",
+    "reported_current",
     "slot_mission",
     "write_qgc_plan",
     "write_wpl",
@@ -225,6 +228,29 @@ def slot_mission(
             param3=loiter_radius_m,
         ),
     ]
+
+
+def is_nav_command(command: int) -> bool:
+    """True for a navigation command (AP_Mission::is_nav_cmd)."""
+    return command <= mavlink.MAV_CMD_NAV_LAST or command == mavlink.MAV_CMD_NAV_SET_YAW_SPEED
+
+
+def reported_current(items: Sequence[MissionItem], seq: int) -> int:
+    """The item MISSION_CURRENT names once ArduPilot made item ``seq`` of ``items`` (as on the
+    vessel, home placeholder included) current: the first navigation command at or after it.
+
+    ArduPilot reports the navigation command it runs, and runs the do commands before it on the
+    way (AP_Mission::set_current_cmd): a path mission's item 1 is a DO_CHANGE_SPEED, so its
+    MISSION_CURRENT names item 2. Where a DO_JUMP comes first, or no navigation command follows,
+    ``seq`` itself (the jump's target is ArduPilot's to find).
+    """
+    for index in range(seq, len(items)):
+        command = items[index].command
+        if is_nav_command(command):
+            return index
+        if command == mavlink.MAV_CMD_DO_JUMP:
+            break
+    return seq
 
 
 def path_mission(

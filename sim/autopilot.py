@@ -82,10 +82,10 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol.geo import Datum, enu2geodetic, geodetic2enu
-from protocol.missions import MissionItem, deg_to_e7
+from protocol.missions import MissionItem, deg_to_e7, is_nav_command
 from protocol.vocabulary import RoverMode
 from sim.mission_server import MissionServer, Outgoing, Peer
-from sim.rover_mission import MissionSequencer, MissionState, is_nav_command
+from sim.rover_mission import MissionSequencer, MissionState
 from sim.vessel import GuidanceKind
 
 __all__ = [
@@ -695,9 +695,11 @@ class RoverAutopilot:
         self._nav = None
         self._condition = None
         self._guided_notify = False
-        if mode in (RoverMode.LOITER, RoverMode.GUIDED, RoverMode.AUTO):
+        if mode in (RoverMode.LOITER, RoverMode.GUIDED):
             self._keep_station()
         else:
+            # AUTO too, as Rover's ModeAuto enters its Stop submode before it resumes the mission:
+            # a DO_CHANGE_SPEED before the first waypoint then sets that leg's speed.
             self._drive = _Drive(_Submode.STOP)
         if mode == RoverMode.AUTO:
             self.mission.resume()

@@ -18,6 +18,7 @@ from protocol.console import (
     BAD_INPUT,
     FAILED,
     fail,
+    figure_option,
     progress_console,
     run_app,
     task_progress,
@@ -482,7 +483,14 @@ def montecarlo(
         ),
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-    plot: Annotated[Path | None, typer.Option(help="Write the figures to this PNG.")] = None,
+    plot: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="FILE",
+            callback=figure_option,
+            help="Write the figures to this PNG (or PDF, SVG, ... by its suffix).",
+        ),
+    ] = None,
 ) -> None:
     """The paper's Section 5 study: EKF error, CRLB, NEES and NIS of static formations; or,
     with --policies, of fleets that move as a planning policy commands.

@@ -37,9 +37,9 @@ from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from protocol.missions import MissionItem
+from protocol.missions import MissionItem, is_nav_command
 
-__all__ = ["LIBRARY_COMMANDS", "MissionSequencer", "MissionState", "is_nav_command"]
+__all__ = ["LIBRARY_COMMANDS", "MissionSequencer", "MissionState"]
 
 LIBRARY_COMMANDS = frozenset(
     {
@@ -63,11 +63,6 @@ LIBRARY_COMMANDS = frozenset(
 _REPEAT_FOREVER = -1
 _MAX_JUMPS_PER_SEARCH = 64
 _MAX_DO_COMMANDS_PER_ADVANCE = 255
-
-
-def is_nav_command(command: int) -> bool:
-    """True for a navigation command (AP_Mission::is_nav_cmd)."""
-    return command <= mavlink.MAV_CMD_NAV_LAST or command == mavlink.MAV_CMD_NAV_SET_YAW_SPEED
 
 
 class MissionState(Enum):

@@ -79,7 +79,7 @@ from mission_planner.mavlink.transfer import (
     UploadTransfer,
     check_items,
 )
-from protocol.missions import MissionItem
+from protocol.missions import MissionItem, reported_current
 from protocol.retransmit import RoundTripEstimator
 from protocol.vocabulary import LinkState, RoverMode
 
@@ -139,6 +139,9 @@ class MissionClient:
         self._timeout_s: float | None = None
         self.round_trip = RoundTripEstimator()
         """The link's measured round trip, kept across transfers: their retransmission timers."""
+        self._mission: tuple[MissionItem, ...] | None = None
+        """The vessel's mission as this client last uploaded or downloaded it (home placeholder
+        included): which item its MISSION_CURRENT names when an item is made current."""
 
     @property
     def state(self) -> VesselTelemetry:
@@ -232,7 +235,7 @@ class MissionClient:
             detail = f"vessel accepted the upload, but {checked.detail}"
             return Outcome(checked.result, detail, checked.step, uploaded.items)
 
-        return self._operate(MissionResult, body, timeout_s)
+        return self._remember(self._operate(MissionResult, body, timeout_s), mission_type)
 
     def download(
         self,
@@ -243,10 +246,11 @@ class MissionClient:
     ) -> Outcome:
         """Download the vessel's ``mission_type`` items as it holds them (ArduPilot: item 0 is its
         home; items.without_home_placeholder gives the slot items)."""
-        return self._operate(
-            MissionResult,
-            lambda: self._run(self._download(mission_type), progress),
-            timeout_s,
+        return self._remember(
+            self._operate(
+                MissionResult, lambda: self._run(self._download(mission_type), progress), timeout_s
+            ),
+            mission_type,
         )
 
     def clear(
@@ -263,9 +267,14 @@ class MissionClient:
         )
 
     def set_current(self, seq: int, *, timeout_s: float | None = None) -> Outcome:
-        """Make item ``seq`` the current one (the vessel heads there next)."""
+        """Make item ``seq`` the current one (the vessel heads there next; ArduPilot: to the first
+        navigation command from there, which its MISSION_CURRENT then names)."""
         return self._operate(
-            MissionResult, lambda: self._run(SetCurrentTransfer(seq, **self._target())), timeout_s
+            MissionResult,
+            lambda: self._run(
+                SetCurrentTransfer(seq, reported_seq=self._reported(seq), **self._target())
+            ),
+            timeout_s,
         )
 
     def set_mode(self, mode: RoverMode, *, timeout_s: float | None = None) -> Outcome:
@@ -340,9 +349,14 @@ class MissionClient:
             if not self._state.is_ardupilot:
                 return self._run(mission_start(first_seq or 0, **self._target()))
             seq = 1 if first_seq is None else first_seq
-            current = self._run(SetMissionCurrentCommand(seq, **self._target()))
+            reported = self._reported(seq)
+            current = self._run(
+                SetMissionCurrentCommand(seq, reported_seq=reported, **self._target())
+            )
             if current.result is CommandResult.UNSUPPORTED:
-                current = self._run(SetCurrentTransfer(seq, **self._target()))
+                current = self._run(
+                    SetCurrentTransfer(seq, reported_seq=reported, **self._target())
+                )
             if not current.ok:
                 return current
             auto = self._run(set_mode(RoverMode.AUTO, **self._target()))
@@ -351,6 +365,19 @@ class MissionClient:
             return Outcome(CommandResult.ACCEPTED, f"{current.detail}, in AUTO", auto.step)
 
         return self._operate(CommandResult, body, timeout_s)
+
+    def _remember(self, outcome: Outcome, mission_type: int) -> Outcome:
+        """Keep the mission an upload or download ``outcome`` shows on the vessel."""
+        if outcome.ok and mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+            self._mission = tuple(outcome.items)
+        return outcome
+
+    def _reported(self, seq: int) -> int:
+        """The item the vessel's MISSION_CURRENT names once ``seq`` is current (protocol.missions.
+        reported_current), as far as this client knows its mission (else ``seq``)."""
+        if self._mission is None or not self._state.is_ardupilot:
+            return seq
+        return reported_current(self._mission, seq)
 
     def _target(self) -> dict:
         return {

@@ -133,15 +133,18 @@ class SetMissionCurrentCommand(CommandTransfer):
     ArduPilot 4.5+ with param2 = 1 makes ``seq`` the current item, resets the DO_JUMP counters and
     resumes a stopped or completed mission; it answers COMMAND_ACK and volunteers MISSION_CURRENT.
     The command is done once both came (in either order): ACCEPTED alone is not enough, since it
-    is MISSION_CURRENT that shows the vessel heading for ``seq``. After the ACK the vessel's
-    MISSION_CURRENT stream is waited for as long as ``retries + 1`` answer timeouts, without
-    sending the command again.
+    is MISSION_CURRENT that shows the vessel heading for ``seq``. It names ``reported_seq``
+    (default ``seq``): ArduPilot reports the navigation command it runs, the first at or after
+    ``seq`` (protocol.missions.reported_current). After the ACK the vessel's MISSION_CURRENT
+    stream is waited for as long as ``retries + 1`` answer timeouts, without sending the command
+    again.
     """
 
     def __init__(
         self,
         seq: int,
         *,
+        reported_seq: int | None = None,
         target_system: int,
         target_component: int,
         timeouts: Timeouts = DEFAULT_TIMEOUTS,
@@ -154,10 +157,15 @@ class SetMissionCurrentCommand(CommandTransfer):
             timeouts=timeouts,
         )
         self.seq = seq
+        self.reported_seq = seq if reported_seq is None else reported_seq
         self._echoed = False
 
     def handle(self, msg: Message, now: float) -> list[Message]:
-        if self.outcome is None and msg.get_type() == "MISSION_CURRENT" and msg.seq == self.seq:
+        if (
+            self.outcome is None
+            and msg.get_type() == "MISSION_CURRENT"
+            and msg.seq == self.reported_seq
+        ):
             self._echoed = True
             if self.step is CommandStep.AWAIT_EFFECT:
                 self._done()
@@ -169,7 +177,8 @@ class SetMissionCurrentCommand(CommandTransfer):
             if self.outcome is None and now >= self.deadline:
                 self._finish(
                     CommandResult.TIMEOUT,
-                    f"vessel accepted {self.name} but no MISSION_CURRENT named item {self.seq}",
+                    f"vessel accepted {self.name} but no MISSION_CURRENT named item "
+                    f"{self.reported_seq}",
                 )
             return []
         return super().poll(now)
@@ -182,7 +191,10 @@ class SetMissionCurrentCommand(CommandTransfer):
             self.deadline = now + self.timeouts.timeout_s * (self.timeouts.retries + 1)
 
     def _done(self) -> None:
-        self._finish(CommandResult.ACCEPTED, f"vessel runs the mission from item {self.seq}")
+        heading = "" if self.reported_seq == self.seq else f", heading for item {self.reported_seq}"
+        self._finish(
+            CommandResult.ACCEPTED, f"vessel runs the mission from item {self.seq}{heading}"
+        )
 
 
 def set_mode(

@@ -712,7 +712,8 @@ class SetCurrentStep(Enum):
 
 
 class SetCurrentTransfer(Transfer[MissionResult, SetCurrentStep]):
-    """MISSION_SET_CURRENT -> MISSION_CURRENT with that item (other MISSION_CURRENT are ignored)."""
+    """MISSION_SET_CURRENT -> MISSION_CURRENT naming ``reported_seq`` (default ``seq``: ArduPilot
+    names the first navigation command at or after it); other MISSION_CURRENT are ignored."""
 
     results = MissionResult
 
@@ -720,12 +721,14 @@ class SetCurrentTransfer(Transfer[MissionResult, SetCurrentStep]):
         self,
         seq: int,
         *,
+        reported_seq: int | None = None,
         target_system: int,
         target_component: int,
         timeouts: Timeouts = DEFAULT_TIMEOUTS,
     ) -> None:
         super().__init__(SetCurrentStep.SEND_SET_CURRENT, target_system, target_component, timeouts)
         self.seq = seq
+        self.reported_seq = seq if reported_seq is None else reported_seq
         if not 0 <= seq < MAX_ITEMS:
             self._finish(MissionResult.INVALID_INPUT, f"item {seq} is not in 0..{MAX_ITEMS - 1}")
 
@@ -737,13 +740,18 @@ class SetCurrentTransfer(Transfer[MissionResult, SetCurrentStep]):
         ]
 
     def handle(self, msg: Message, now: float) -> list[Message]:
-        if self.outcome is None and msg.get_type() == "MISSION_CURRENT" and msg.seq == self.seq:
-            self._finish(MissionResult.SUCCESS, f"current item is {self.seq}")
+        if (
+            self.outcome is None
+            and msg.get_type() == "MISSION_CURRENT"
+            and msg.seq == self.reported_seq
+        ):
+            self._finish(MissionResult.SUCCESS, f"current item is {self.reported_seq}")
         return []
 
     def _timed_out(self) -> None:
         attempts = self.timeouts.retries + 1
         self._finish(
             MissionResult.TIMEOUT,
-            f"no MISSION_CURRENT naming item {self.seq} after {attempts} MISSION_SET_CURRENT",
+            f"no MISSION_CURRENT naming item {self.reported_seq} after {attempts} "
+            "MISSION_SET_CURRENT",
         )

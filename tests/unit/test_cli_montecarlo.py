@@ -121,6 +121,15 @@ def test_plot_writes_a_png(tmp_path: Path, formations_file: Path) -> None:
     assert png.stat().st_size > 50_000
 
 
+def test_a_plot_name_it_cannot_write_is_refused_before_the_study(tmp_path: Path) -> None:
+    result = invoke(MULTI, "--runs", 10, "--duration", 20, "--plot", tmp_path / "study.txt")
+    assert result.exit_code == 2
+    assert "'.txt' is no figure format matplotlib writes" in " ".join(
+        result.output.replace("│", " ").split()
+    )
+    assert "Monte Carlo EKF study" not in result.output  # nothing ran
+
+
 def planner_objective(method: str) -> float:
     command = [
         sys.executable,

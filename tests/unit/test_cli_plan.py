@@ -1,6 +1,8 @@
 """`mission-planner plan`: the table, --json, --plot, mission files, and every bad input."""
 
+import errno
 import json
+import os
 import subprocess
 import sys
 
@@ -8,6 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from mission_planner import plots
 from mission_planner.cli import app
 from protocol.geo import Datum, enu2geodetic
 from protocol.missions import read_qgc_plan, read_wpl
@@ -57,6 +60,53 @@ def test_plan_writes_a_plot(tmp_path):
     assert result.exit_code == 0, result.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert png.stat().st_size > 20_000
+
+
+def test_a_plot_without_a_suffix_is_a_png_named_as_written_in_a_directory_made_for_it(tmp_path):
+    result = invoke(SCENARIOS / "paper-multi.toml", "--plot", tmp_path / "new" / "dir" / "figure")
+    assert result.exit_code == 0, result.stderr
+    png = tmp_path / "new" / "dir" / "figure.png"
+    assert result.stdout.splitlines()[-1] == f"wrote {png}"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in (tmp_path / "new" / "dir").iterdir()) == ["figure.png"]
+
+
+def test_a_plot_in_another_format_is_written_in_it(tmp_path):
+    svg = tmp_path / "formation.svg"
+    result = invoke(SCENARIOS / "paper-multi.toml", "--plot", svg)
+    assert result.exit_code == 0, result.stderr
+    assert b"<svg" in svg.read_bytes()[:1000]
+
+
+@pytest.mark.parametrize(
+    ("name", "message"),
+    [
+        ("formation.txt", "'.txt' is no figure format matplotlib writes"),
+        ("a-dir", "is a directory"),
+    ],
+)
+def test_a_plot_that_cannot_be_written_is_refused_before_anything_is_done(name, message, tmp_path):
+    (tmp_path / "a-dir").mkdir()
+    result = invoke(
+        SCENARIOS / "paper-multi.toml", "--qgc-dir", tmp_path / "qgc", "--plot", tmp_path / name
+    )
+    assert result.exit_code == 2
+    assert message in " ".join(result.output.replace("│", " ").split())
+    assert not (tmp_path / "qgc").exists()  # nothing written
+
+
+def test_an_output_that_fails_names_the_files_written_before_it(tmp_path, monkeypatch):
+    def disk_full(path, **_):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+    monkeypatch.setattr(plots, "plot_formation", disk_full)
+    result = invoke(
+        SCENARIOS / "paper-multi.toml", "--qgc-dir", tmp_path / "qgc", "--plot", tmp_path / "f.png"
+    )
+    assert result.exit_code == 2
+    assert result.stderr.startswith("cannot write output: [Errno 28] No space left on device")
+    written = ", ".join(str(tmp_path / "qgc" / f"asv{k}.plan") for k in (1, 2, 3))
+    assert result.stderr.rstrip("\n").endswith(f"; written before it: {written}")
 
 
 def test_plan_writes_mission_files_that_read_back(tmp_path):

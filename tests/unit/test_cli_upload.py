@@ -70,14 +70,34 @@ def test_verify_and_start(plan_file):
     assert result.exit_code == 0, result.stderr
     assert result.stderr == (
         "system 7 accepted 10 items after the home placeholder, downloaded back and identical, "
-        "mission started\n"
+        "mission started (the vessel is disarmed: it will not move until armed; --arm)\n"
     )
     assert vessel.custom_mode == 10  # AUTO
     assert [m.command for m in vessel.received if m.get_type() == "COMMAND_LONG"] == [
         mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
         mavlink.MAV_CMD_DO_SET_MODE,
     ]
-    assert vessel.current_seq == 1
+    assert vessel.current_seq == 1 and not vessel.armed
+
+
+@pytest.mark.io
+def test_start_with_arm_arms_a_disarmed_vessel_first(plan_file):
+    vessel = ScriptedVessel()
+    with UdpVessel(vessel) as host:
+        result = invoke(
+            "--to", f"udpout:127.0.0.1:{host.port}", "--plan", plan_file, "--start", "--arm"
+        )  # fmt: skip
+
+    assert result.exit_code == 0, result.stderr
+    assert (
+        result.stderr == "system 1 accepted 10 items after the home placeholder, mission started\n"
+    )
+    assert vessel.armed and vessel.custom_mode == 10
+    assert [m.command for m in vessel.received if m.get_type() == "COMMAND_LONG"] == [
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
+        mavlink.MAV_CMD_DO_SET_MODE,
+    ]
 
 
 @pytest.mark.io
@@ -196,6 +216,7 @@ BAD_FILES = {
             "--signing-key: ",
         ),
         (["--to", "zenoh:", "--plan", "PLAN"], "--to: 'zenoh:': no key prefix after 'zenoh:'"),
+        (["--to", "udpout:127.0.0.1:9", "--plan", "PLAN", "--arm"], "--arm arms the vessel"),
     ],
     ids=[
         "neither",
@@ -209,6 +230,7 @@ BAD_FILES = {
         "complex-item",
         "bad-key",
         "bad-connection",
+        "arm-without-start",
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(arguments, message, plan_file, wpl_file, tmp_path):

@@ -7,8 +7,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink import CommandResult
 from mission_planner.mavlink.command import IN_PROGRESS_TIMEOUT_S, CommandStep
-from protocol.missions import slot_mission
+from protocol.geo import enu2geodetic
+from protocol.missions import path_mission, slot_mission
 from protocol.vocabulary import RoverMode
+from tests.support.boat import DATUM, SimulatedBoat
 from tests.support.fake_link import client_for
 from tests.support.vessel import ScriptedVessel
 
@@ -256,3 +258,47 @@ def test_commands_need_a_heartbeat_first():
 
     assert outcome.result is CommandResult.NO_HEARTBEAT
     assert link.sent == []
+
+
+def path_items(points_en: list[tuple[float, float]]) -> list:
+    """A path mission (a DO_CHANGE_SPEED before each leg's waypoint) through ENU points."""
+    points = [tuple(float(v) for v in enu2geodetic(e, n, DATUM)) for e, n in points_en]
+    return path_mission(points, [1.5] * len(points))
+
+
+def test_start_of_a_mission_that_begins_with_a_do_command_is_confirmed_at_its_first_waypoint():
+    # ArduPilot's MISSION_CURRENT names the navigation command it runs: item 2, after item 1's
+    # DO_CHANGE_SPEED (the path missions of horizon mode, and many a ground station's)
+    boat = SimulatedBoat()
+    client, _ = client_for(boat)
+    assert client.upload(path_items([(0.0, 40.0), (30.0, 60.0)])).ok
+    assert client.arm().ok
+
+    outcome = client.start()
+
+    assert outcome.ok, outcome
+    assert outcome.detail == "vessel runs the mission from item 1, heading for item 2, in AUTO"
+    client.poll(20.0)
+    assert client.state.rover_mode is RoverMode.AUTO and client.state.mission_current_seq == 2
+    # driven at the first leg's speed (Rover's AUTO takes it before its first waypoint)
+    assert abs(boat.speed - 1.5) < 0.05 and 25.0 < boat.position[1] < 32.0
+
+
+def test_set_current_on_a_do_command_is_confirmed_where_the_boat_heads():
+    client, _ = client_for(SimulatedBoat())
+    assert client.upload(path_items([(0.0, 40.0), (30.0, 60.0)])).ok
+
+    outcome = client.set_current(3)  # the second leg's DO_CHANGE_SPEED
+
+    assert outcome.ok, outcome
+    assert outcome.detail == "current item is 4"
+
+
+def test_a_mission_that_starts_with_a_waypoint_is_confirmed_at_it_as_before():
+    client, _ = client_for(SimulatedBoat())
+    assert client.upload(slot_mission(*(float(v) for v in enu2geodetic(0.0, 30.0, DATUM)))).ok
+
+    outcome = client.start()
+
+    assert outcome.ok, outcome
+    assert outcome.detail == "vessel runs the mission from item 1, in AUTO"
