@@ -25,6 +25,8 @@ if TYPE_CHECKING:
 __all__ = [
     "BAD_INPUT",
     "FAILED",
+    "LOG_WIDTH",
+    "directory_option",
     "fail",
     "figure_option",
     "note",
@@ -38,6 +40,8 @@ FAILED = 1
 """Exit code of a job that failed (a vessel, a link, a daemon, the run itself)."""
 BAD_INPUT = 2
 """Exit code of bad input (a file, an option): nothing was done."""
+LOG_WIDTH = 200
+"""Columns of a command's result in a pipe or a log: its widest table whole."""
 
 
 def run_app(app: typer.Typer) -> None:
@@ -74,10 +78,15 @@ def note(message: str) -> None:
 def output_console() -> Console:
     """The stdout Console a command prints its result on: numbers not highlighted, and no markup,
     since what it prints holds text from outside (a path, a plan's reason from the bus) that rich
-    would read as style tags, dropping "[old]" and failing on "[/x]"."""
+    would read as style tags, dropping "[old]" and failing on "[/x]". In a pipe or a log it is
+    :data:`LOG_WIDTH` columns wide (unless ``COLUMNS`` says), not rich's 80, which cut a study's
+    table down to "0.27…"."""
     from rich.console import Console
 
-    return Console(highlight=False, markup=False)
+    console = Console(highlight=False, markup=False)
+    if not console.is_terminal and "COLUMNS" not in os.environ:
+        console.width = LOG_WIDTH
+    return console
 
 
 def progress_console() -> Console | None:
@@ -142,6 +151,20 @@ def figure_option(value: Path | None) -> Path | None:
     except OSError as exc:
         raise typer.BadParameter(f"{value}: cannot make its directory: {exc.strerror}") from None
     return path
+
+
+def directory_option(value: Path | None) -> Path | None:
+    """An output directory option's callback (``--plot DIR``): checked before any work is done,
+    made with its parents; something else in its place is bad input (exit 2)."""
+    if value is None:
+        return None
+    if value.exists() and not value.is_dir():
+        raise typer.BadParameter(f"{value}: exists and is not a directory")
+    try:
+        value.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise typer.BadParameter(f"{value}: cannot make it: {exc.strerror}") from None
+    return value
 
 
 def version_callback(command: str) -> Callable[[bool], None]:

@@ -17,8 +17,10 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 from protocol.console import (
     BAD_INPUT,
     FAILED,
+    directory_option,
     fail,
     figure_option,
+    output_console,
     progress_console,
     run_app,
     task_progress,
@@ -30,6 +32,8 @@ from protocol.scenario import Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from rich.console import Console
     from rich.text import Text
 
@@ -331,8 +335,11 @@ def _stats_json(stats: FormationStats) -> dict[str, Any]:
     }
 
 
-def _inside(value: float, bounds: tuple[float, float]) -> str:
-    return f"{value:.3f}" if bounds[0] <= value <= bounds[1] else f"[red]{value:.3f}[/red]"
+def _inside(value: float, bounds: tuple[float, float]) -> Text:
+    """The value, red when it is outside its 95 % bounds."""
+    from rich.text import Text
+
+    return Text(f"{value:.3f}", style="" if bounds[0] <= value <= bounds[1] else "red")
 
 
 def _print_table(
@@ -526,10 +533,6 @@ def montecarlo(
     results = _run_with_progress(study, formations, workers or -1)
     comparison = compare(results)
     elapsed_s = time.perf_counter() - started
-    if plot is not None:
-        from sim.montecarlo_plot import plot_study  # matplotlib is slow to import: only when asked
-
-        plot_study(results, plot)
     if as_json:
         document: dict[str, Any] = {
             "runs": runs,
@@ -543,9 +546,19 @@ def montecarlo(
             document["comparison"] = asdict(comparison)
         typer.echo(json_document(document, _UNDEFINED))
     else:
-        from rich.console import Console
+        _print_table(output_console(), results, comparison, elapsed_s)
+    if plot is not None:  # after the results: a figure that fails loses none of them
+        from sim.montecarlo_plot import plot_study  # matplotlib is slow to import: only when asked
 
-        _print_table(Console(), results, comparison, elapsed_s)
+        _draw(lambda: plot_study(results, plot), plot)
+
+
+def _draw(write: Callable[[], None], plot: Path) -> None:
+    """Write a figure the results were printed before: a failure is one line, exit 1."""
+    try:
+        write()
+    except OSError as exc:
+        raise fail(f"--plot: cannot write {plot}: {exc.strerror or exc}", FAILED) from None
 
 
 def _policy_study(
@@ -586,14 +599,12 @@ def _policy_study(
             "montecarlo: interrupted; the solver is stopped, nothing was written", FAILED
         ) from None
     elapsed_s = time.perf_counter() - started
-    if plot is not None:
-        write_plot(study, results, plot)
     if as_json:
         typer.echo(policies_json(study, results, elapsed_s))
     else:
-        from rich.console import Console
-
-        print_policies(Console(), results, elapsed_s)
+        print_policies(output_console(), results, elapsed_s)
+    if plot is not None:
+        _draw(lambda: write_plot(study, results, plot), plot)
 
 
 # --- mission-sim sweep: sim/sweep_cli.py --------------------------------------------------------
@@ -629,7 +640,11 @@ def sweep(
     ] = False,
     plot: Annotated[
         Path | None,
-        typer.Option(metavar="DIR", help="Write metric-against-axis plots and heat maps here."),
+        typer.Option(
+            metavar="DIR",
+            callback=directory_option,
+            help="Write metric-against-axis plots and heat maps here.",
+        ),
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
@@ -645,7 +660,5 @@ def sweep(
     if as_json:
         typer.echo(json_document(summary))
     else:
-        from rich.console import Console
-
-        print_summary(Console(), summary)
+        print_summary(output_console(), summary)
     raise typer.Exit(code)

@@ -137,13 +137,21 @@ class SweepFile(Table):
 
 
 def _flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested tables to dotted keys; any other value (the axes' lists) is a leaf."""
+    """Nested tables to dotted keys; any other value (the axes' lists) is a leaf. An axis given
+    both ways (``noise.eta`` and ``"noise.eta"``: two keys to TOML) is refused, not one dropped."""
     flat: dict[str, Any] = {}
     for key, value in table.items():
-        if isinstance(value, dict):
-            flat.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            flat[f"{prefix}{key}"] = value
+        leaves = (
+            _flatten(value, f"{prefix}{key}.")
+            if isinstance(value, dict)
+            else {f"{prefix}{key}": value}
+        )
+        for dotted, leaf in leaves.items():
+            if dotted in flat:
+                raise KeyedError(
+                    f"axes.{dotted}", "given twice, as a dotted key and as a quoted one"
+                )
+            flat[dotted] = leaf
     return flat
 
 

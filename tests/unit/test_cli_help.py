@@ -13,6 +13,7 @@ from typing import Any
 
 import pytest
 import typer
+from typer import rich_utils
 from typer.main import get_command
 from typer.testing import CliRunner
 
@@ -45,9 +46,15 @@ CASES = [
 ]
 
 
+@pytest.fixture(autouse=True)
+def wide_help(monkeypatch):
+    """Help on a screen wide enough that no help text wraps (typer reads TERMINAL_WIDTH once)."""
+    monkeypatch.setattr(rich_utils, "MAX_WIDTH", 2000)
+
+
 @pytest.mark.parametrize(("app", "path", "command"), CASES)
 def test_every_help_text_is_shown_whole(app, path, command):
-    result = CliRunner().invoke(app, [*path, "--help"], env={"TERMINAL_WIDTH": "2000"})
+    result = CliRunner().invoke(app, [*path, "--help"])
     assert result.exit_code == 0, result.output
     screen = shown(result.output)
     texts = [command.help or ""] + [getattr(param, "help", None) or "" for param in command.params]
@@ -58,6 +65,6 @@ def test_every_help_text_is_shown_whole(app, path, command):
 
 
 def test_the_section_names_in_the_help_are_there():
-    result = CliRunner().invoke(sim_app, ["run", "--help"], env={"TERMINAL_WIDTH": "2000"})
+    result = CliRunner().invoke(sim_app, ["run", "--help"])
     assert "Override the scenario's [sim] seed." in shown(result.output)
     assert "under the scenario's [zenoh]." in shown(result.output)

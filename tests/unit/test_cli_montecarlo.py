@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -80,7 +81,10 @@ def test_json_is_one_object_with_the_documented_fields(formations_file: Path) ->
     assert "comparison" not in document  # no "optimal" formation to compare
 
 
-def test_table_names_every_formation(formations_file: Path) -> None:
+def test_table_names_every_formation(
+    formations_file: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("COLUMNS", raising=False)  # as in a pipe, where nothing sets it
     result = invoke(
         MULTI,
         "--formations",
@@ -97,6 +101,10 @@ def test_table_names_every_formation(formations_file: Path) -> None:
     assert result.exit_code == 0, result.stderr
     for text in ("Monte Carlo EKF study", "table-2", "skewed", "random-1", "summed", "NEES"):
         assert text in result.stdout
+    # in a pipe (or a log) every number whole: rich's 80 columns cut them to "0.27…"
+    assert "…" not in result.stdout
+    rows = [line for line in result.stdout.splitlines() if line.startswith("│ table-2")]
+    assert len(rows) == 1 and len(re.findall(r"\d+\.\d{3,4}\b", rows[0])) == 8
 
 
 def test_plot_writes_a_png(tmp_path: Path, formations_file: Path) -> None:

@@ -200,3 +200,13 @@ def test_a_scheduler_that_does_not_answer_exits_1(
     result = invoke(write_sweep(tmp_path), "--scheduler", address)
     assert result.exit_code == 1
     assert f"cannot reach the Dask scheduler at {address}" in result.stderr
+
+
+def test_a_plot_directory_with_a_file_in_its_place_is_refused_before_any_cell_runs(
+    tmp_path: Path,
+) -> None:
+    (tmp_path / "plots").write_text("not a directory")
+    result = invoke(write_sweep(tmp_path), "--plot", tmp_path / "plots")
+    assert result.exit_code == 2
+    assert "exists and is not a directory" in " ".join(result.output.replace("│", " ").split())
+    assert not (tmp_path / "sweep.parquet").exists()  # no cell ran

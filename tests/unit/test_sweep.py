@@ -88,6 +88,19 @@ def test_dotted_toml_keys_and_quoted_keys_are_the_same_axes(tmp_path: Path) -> N
     assert load_sweep(quoted).cells == load_sweep(dotted).cells
 
 
+@pytest.mark.parametrize("first", ["dotted", "quoted"])
+def test_an_axis_written_both_ways_is_refused_not_one_dropped(tmp_path: Path, first: str) -> None:
+    lines = {"dotted": "noise.eta = [0.01, 0.02]", "quoted": '"noise.eta" = [0.03]'}
+    second = "quoted" if first == "dotted" else "dotted"
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'base = "{MULTI}"\n[axes]\n{lines[first]}\n{lines[second]}\n')
+    with pytest.raises(ScenarioError) as raised:
+        load_sweep(path)
+    assert f"{path}: axes.noise.eta: given twice, as a dotted key and as a quoted one" in str(
+        raised.value
+    )
+
+
 def test_the_base_is_relative_to_the_sweep_file(tmp_path: Path) -> None:
     (tmp_path / "scenario.toml").write_text(MULTI.read_text())
     (tmp_path / "sweeps").mkdir()
