@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import itertools
 import queue
+import socket
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -103,13 +104,23 @@ class PymavlinkLink:
         )
 
     def receive(self) -> list[Any]:
-        """Every message that has arrived (bad CRC, bad or missing signature: counted, dropped)."""
+        """Every message that has arrived (bad CRC, bad or missing signature: counted, dropped).
+
+        On ``tcpin`` the descriptor changes: the listening socket's until a ground station
+        connects, then the connection's (pymavlink accepts it in its first read), and the
+        listening socket's again once that ground station hangs up, so that the next can
+        connect (pymavlink reads a closed connection as no data, for ever).
+        """
         messages = []
         while (msg := self.connection.recv_msg()) is not None:
             if msg.get_type() == "BAD_DATA":
                 self.rejected += 1
             else:
                 messages.append(msg)
+        if isinstance(self.connection, mavutil.mavtcpin) and _hung_up(self.connection.port):
+            self.connection.port.close()
+            self.connection.port = None
+            self.connection.fd = self.connection.listen.fileno()
         return messages
 
     def send(self, msg: Any) -> None:
@@ -123,6 +134,18 @@ class PymavlinkLink:
     def close(self) -> None:
         """Close the connection."""
         self.connection.close()
+
+
+def _hung_up(port: socket.socket | None) -> bool:
+    """Whether the peer of a connected TCP socket has closed it (what is left read already)."""
+    if port is None:
+        return False
+    try:
+        return port.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
+    except BlockingIOError:
+        return False
+    except OSError:  # reset by the peer
+        return True
 
 
 class _Buffer:

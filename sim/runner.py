@@ -369,6 +369,15 @@ class _Loop:
                 self.route(vessel_index, out)
         return bool(messages)
 
+    def _follow(self, registered: int, vessel_index: int, link: MavlinkLink) -> None:
+        """Register ``link`` by its descriptor again if a read changed it (tcpin: a ground
+        station connected or hung up)."""
+        fd = link.fileno()
+        if fd == registered or fd is None:
+            return
+        self.selector.unregister(registered)
+        self.selector.register(fd, selectors.EVENT_READ, (vessel_index, link))
+
     def serve(self, deadline: float | None, stop: threading.Event, wakeup: Wakeup) -> None:
         """Hand over whatever arrives until ``deadline`` (wall clock; None: what is there now),
         and send what the vessels' protocol timers ask for as they run out."""
@@ -384,6 +393,7 @@ class _Loop:
                 else:
                     vessel_index, link = key.data
                     handed_over |= self._hand_over(vessel_index, link, link.receive())
+                    self._follow(key.fd, vessel_index, link)
             for vessel_index, link in self.polled:
                 handed_over |= self._hand_over(vessel_index, link, link.receive())
             # Input handed over above may have started or ended an upload: ask again only then.

@@ -256,6 +256,66 @@ def test_one_vessel_serves_mavlink_and_takes_a_mission(tmp_path):
     assert process.returncode == 0, stderr
 
 
+def accepts(port: int) -> bool:
+    """Whether something listens on loopback TCP ``port`` (connected to, then hung up on)."""
+    try:
+        socket.create_connection((LOOPBACK, port), timeout=1.0).close()
+    except OSError:
+        return False
+    return True
+
+
+def test_a_vessel_on_tcpin_serves_one_ground_station_after_another(tmp_path):
+    # as ArduPilot SITL's TCP port: a ground station connects, uploads, hangs up; the next one too
+    port = free_port()
+    scenario = tmp_path / "one-boat.toml"
+    scenario.write_text(
+        tomli_w.dumps(
+            {
+                "datum": {"lat": 47.0, "lon": 8.0},
+                "targets": [{"id": "auv1", "east": 0.0, "north": 0.0, "depth": 30.0}],
+                "vessels": [
+                    {
+                        "id": "asv1",
+                        "sysid": 1,
+                        "mavlink": f"tcpin:{LOOPBACK}:{port}",
+                        "east": -50.0,
+                        "north": 0.0,
+                    }
+                ],
+            }
+        )
+    )
+    mission = tmp_path / "asv1.waypoints"
+    write_wpl(mission, slot_mission(47.0001, 8.0002), home=(47.0, 8.0, 0.0))
+    listen = f"tcp/{LOOPBACK}:{free_port()}"
+    process = subprocess.Popen(
+        [MISSION_SIM, "run", str(scenario), "--speed", "5", "--listen", listen],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    upload_command = [MISSION_PLANNER, "upload", "--to", f"tcp:{LOOPBACK}:{port}"]
+    upload_command += ["--wpl", str(mission), "--verify", "--timeout", "20"]
+    try:
+        # listening yet? (a first ground station that connects and hangs up at once)
+        assert wait_for(lambda: accepts(port), timeout_s=30.0)
+        uploads = [
+            subprocess.run(upload_command, capture_output=True, text=True, timeout=60, check=False)
+            for _ in range(2)
+        ]
+        process.send_signal(signal.SIGTERM)
+        _, stderr = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    for upload in uploads:
+        assert upload.returncode == 0, upload.stderr
+        assert upload.stderr.endswith("downloaded back and identical\n")
+    assert process.returncode == 0, stderr
+
+
 def test_a_wait_keeps_to_real_time_until_its_token_is_alive(tmp_path):
     endpoint = f"tcp/{LOOPBACK}:{free_port()}"
     ready, gate = "auvloc/alive/test/ready", "auvloc/alive/test/gate"
