@@ -7,6 +7,7 @@ Exit codes: 0 success, 1 a failure of the job itself (a vessel, a link, a daemon
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -16,6 +17,7 @@ import typer
 
 from protocol.console import (
     FAILED,
+    directory_option,
     fail,
     figure_option,
     note,
@@ -810,7 +812,12 @@ def demo_command(
     ] = None,
     work_dir: Annotated[
         Path | None,
-        typer.Option("--work-dir", metavar="DIR", help="Keep the run's files and logs here."),
+        typer.Option(
+            "--work-dir",
+            metavar="DIR",
+            callback=directory_option,
+            help="Keep the run's files and logs here.",
+        ),
     ] = None,
     mode: Annotated[
         PlanMode | None,
@@ -826,7 +833,7 @@ def demo_command(
     import socket
     import tempfile
 
-    from mission_planner.loop import DemoError, run_demo
+    from mission_planner.loop import DemoError, DemoInputError, run_demo
     from mission_planner.loop.processes import free_port
 
     # SIGTERM ends the demo as Ctrl-C does: its children (simulator, daemon, console) stopped.
@@ -846,10 +853,12 @@ def demo_command(
         )
     if speed != "max":
         try:
-            if float(speed) <= 0.0:
+            if not 0.0 < float(speed) < math.inf:  # a NaN too
                 raise ValueError
         except ValueError:
             raise fail(f"--speed: {speed!r} is not a positive number or max") from None
+    if not math.isfinite(duration):
+        raise fail(f"--duration: {duration!r} is not a number of sim seconds")
     with contextlib.ExitStack() as stack:
         directory = work_dir or Path(stack.enter_context(tempfile.TemporaryDirectory()))
         console_port = None
@@ -866,30 +875,44 @@ def demo_command(
                 on_progress=progress,
                 console_port=console_port,
             )
+        except DemoInputError as exc:
+            raise fail(f"mission-planner demo: {exc}") from None
         except DemoError as exc:
             raise fail(f"mission-planner demo: {exc}", FAILED) from None
         finally:
             progress.stop()
-        summary, recorder = run.summary, run.recorder
-        if plot is not None:
-            from mission_planner.plots import plot_demo
-
-            plot_demo(
-                plot,
-                tracks=recorder.tracks,
-                targets={t: recorder.truth[t][1:] for t in recorder.target_ids},
-                estimates=recorder.ellipses,
-                slots=summary.slots,
-                area=None if scenario.planner.area is None else np.array(scenario.planner.area),
-                title=(
-                    f"Closed loop: F {summary.objective_before:.3f} -> {summary.objective_after:.3f}, "
-                    f"EKF error {summary.error_before:.3f} -> {summary.error_after:.3f} m"
-                ),
-            )
+    summary, recorder = run.summary, run.recorder
     if as_json:
         sys.stdout.write(json_document(summary.to_json(), summary.undefined_reasons()) + "\n")
+    else:
+        _print_demo(summary)
+    if plot is None:  # the figure after the summary: one that fails loses nothing of the run
         return
-    _print_demo(summary, plot)
+    from mission_planner.plots import plot_demo
+
+    try:
+        plot_demo(
+            plot,
+            tracks=recorder.tracks,
+            targets={t: recorder.truth[t][1:] for t in recorder.target_ids},
+            estimates=recorder.ellipses,
+            slots=summary.slots,
+            area=None if scenario.planner.area is None else np.array(scenario.planner.area),
+            title=(
+                f"Closed loop: F {_number(summary.objective_before)} -> "
+                f"{_number(summary.objective_after)}, EKF error {_number(summary.error_before)} "
+                f"-> {_number(summary.error_after)} m"
+            ),
+        )
+    except OSError as exc:
+        raise fail(f"--plot: cannot write {plot}: {exc.strerror or exc}", FAILED) from None
+    if not as_json:
+        _print_written(output_console(), [plot])
+
+
+def _number(value: float | None) -> str:
+    """A figure's number to 3 decimals, or "n/a" where the run could not measure it."""
+    return "n/a" if value is None else f"{value:.3f}"
 
 
 def _console_port(fallback: int) -> int:
@@ -938,7 +961,7 @@ class _DemoProgress:
             self._live.stop()
 
 
-def _print_demo(summary: DemoSummary, plot: Path | None) -> None:
+def _print_demo(summary: DemoSummary) -> None:
     from rich.table import Table
 
     console = output_console()
@@ -986,8 +1009,6 @@ def _print_demo(summary: DemoSummary, plot: Path | None) -> None:
             f"{vessel} off its path: mean {off['mean']:.1f} m, largest {off['max']:.1f} m "
             f"(on the first path, from rest: {off['start_max']:.1f} m)"
         )
-    if plot is not None:
-        _print_written(console, [plot])
 
 
 def main() -> None:

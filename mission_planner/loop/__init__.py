@@ -15,6 +15,7 @@ between.
 
 from mission_planner.loop.processes import (
     DemoError,
+    DemoInputError,
     LoopFiles,
     LoopProcesses,
     free_port,
@@ -27,6 +28,7 @@ from mission_planner.loop.summary import DemoSummary, summarise
 
 __all__ = [
     "DemoError",
+    "DemoInputError",
     "DemoRecorder",
     "DemoRun",
     "DemoSummary",

@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +38,10 @@ LOOPBACK = "127.0.0.1"
 
 class DemoError(RuntimeError):
     """The loop did not run as it should; the message says where to look."""
+
+
+class DemoInputError(DemoError):
+    """The loop cannot run as asked (a duration too short for it): nothing was started."""
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -68,6 +73,19 @@ class LoopFiles:
     planner_endpoint: str
     demo_endpoint: str
     vessel_endpoints: dict[str, str]
+
+
+def _fresh_plan_log(path: Path) -> Path:
+    """``path`` for a new plan log: an earlier run's there (a --work-dir used again) is kept,
+    renamed after its last change, so that this run's daemon does not resume that run's plan
+    for vessels that start again from the beginning."""
+    if path.exists():
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(path.stat().st_mtime))
+        for suffix in ("", "-wal", "-shm"):  # SQLite's WAL files go with their database
+            old = Path(f"{path}{suffix}")
+            if old.exists():
+                old.rename(path.with_name(f"{path.stem}-{stamp}{path.suffix}{suffix}"))
+    return path
 
 
 def write_loop_files(
@@ -102,7 +120,7 @@ def write_loop_files(
         ),
         work_dir / "scenario.toml",
     )
-    plan_log = work_dir / "planner.sqlite"
+    plan_log = _fresh_plan_log(work_dir / "planner.sqlite")
     config = _planner_config(
         scenario,
         endpoints,

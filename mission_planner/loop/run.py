@@ -17,7 +17,12 @@ from pathlib import Path
 
 import zenoh
 
-from mission_planner.loop.processes import DemoError, LoopProcesses, write_loop_files
+from mission_planner.loop.processes import (
+    DemoError,
+    DemoInputError,
+    LoopProcesses,
+    write_loop_files,
+)
 from mission_planner.loop.recorder import DemoRecorder, listening
 from mission_planner.loop.summary import DemoSummary, summarise
 from mission_planner.service.bus import BusError, ask_status
@@ -98,9 +103,10 @@ def run_demo(
     vessel's link, other replan settings); with ``console_port`` the operator console runs
     beside the loop on 127.0.0.1:``console_port``.
     """
-    window_s = min(window_s, (duration_s - warmup_s) / 3.0)
-    if window_s < _MIN_WINDOW_S:
-        raise DemoError(
+    room_s = (duration_s - warmup_s) / 3.0
+    window_s = min(window_s, room_s)
+    if not (room_s >= _MIN_WINDOW_S and window_s >= _MIN_WINDOW_S):  # a NaN too
+        raise DemoInputError(
             f"--duration {duration_s:g} s leaves no time to re-place the fleet after the "
             f"{warmup_s:g} s warm-up: give at least {warmup_s + 3.0 * _MIN_WINDOW_S:g} s"
         )

@@ -37,6 +37,7 @@ uploads; the workers start no transfer.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import queue
 import socket
@@ -107,6 +108,7 @@ _PATH_SPEED_FRACTION = 0.8
 _PATH_TURN_DEG_PER_STEP = 90.0
 _NOW_INTERVAL_S = 1.0  # between measurements of F and the CRLB at the present positions
 _COMMIT_WITHIN_S = 120.0  # a dry run older than this is not committed: the fleet has moved on
+_SAME_PLACE_M = 1.0  # a logged slot's WGS84 and ENU this close: the plan is around our datum
 
 Position = tuple[float, float]
 
@@ -334,6 +336,10 @@ class PlannerDaemon:
         """Resume the last logged plan (missions the vessels hold are not sent again; in horizon
         mode none: it plans afresh), start the workers and the loop."""
         last = None if self._horizon else self._planlog.last_plan()
+        stale = None if last is None else self._not_for_us(last)
+        if last is not None and stale is not None:
+            log.warning("not resuming plan %s from the plan log: %s", last.plan_id, stale)
+            last = None
         if last is not None:
             log.info("resuming plan %s (%s)", last.plan_id, last.reason)
             with self._lock:
@@ -343,6 +349,23 @@ class PlannerDaemon:
             worker.start()
         self._started_at = self._clock()
         self._thread.start()
+
+    def _not_for_us(self, plan: FormationPlan) -> str | None:
+        """Why a logged ``plan`` is not one for this config (other vessels, other targets,
+        another datum), or None: a plan log kept across a change of config must not send the
+        fleet to a formation for targets it no longer tracks."""
+        vessels = {vessel.id for vessel in self.config.vessels}
+        others = sorted({slot.vessel for slot in plan.slots} - vessels)
+        if others:
+            return f"it places vessels {', '.join(others)}, which the config does not have"
+        targets = sorted(target.id for target in plan.targets)
+        if targets != sorted(target.id for target in self.config.targets):
+            return f"it was made for targets {', '.join(targets)}, not the config's"
+        for slot in plan.slots:
+            east, north = geodetic2enu(slot.lat, slot.lon, self._datum)
+            if math.hypot(float(east) - slot.east, float(north) - slot.north) > _SAME_PLACE_M:
+                return "it was made around another datum"
+        return None
 
     def stop(self, timeout_s: float = 30.0) -> None:
         """Stop planning, let every transfer in flight finish and be logged, then return."""

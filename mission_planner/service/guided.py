@@ -329,6 +329,19 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
         lat, lon = enu2geodetic(point.east, point.north, self._datum)
         return deg_to_e7(float(lat)), deg_to_e7(float(lon))
 
+    def _first_speed(self, speed_m_s: float) -> float | None:
+        """Set the path's speed on engaging; None where the vessel refused it, as Rover does
+        while it keeps station at a setpoint it has reached (a path at rest, after a hold): the
+        stream sets it once the setpoint moves on. A vessel that does not answer fails it."""
+        try:
+            self.port.change_speed(speed_m_s, timeout_s=self._timeout_s)
+        except VesselError as exc:
+            if not exc.cause.startswith("MAV_RESULT_"):
+                raise
+            log.debug("%s: speed %.1f m/s refused: %s", self.port.vessel_id, speed_m_s, exc)
+            return None
+        return speed_m_s
+
     def _engage(self, assignment: _Assignment) -> None:
         """GUIDED, the first target confirmed and the speed set; retried with backoff, then given
         up until the next plan."""
@@ -350,7 +363,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
                 self.port.set_position_target(lat_e7 / 1e7, lon_e7 / 1e7, timeout_s=self._timeout_s)
                 self._sent.append((lat_e7, lon_e7))
                 self._sent_at = self._clock()
-                self.port.change_speed(point.speed, timeout_s=self._timeout_s)
+                speed = self._first_speed(point.speed)
             except VesselError as exc:
                 self._planlog.end_upload(upload_id, exc.cause, exc.detail)
                 log.warning("%s: GUIDED attempt %d failed: %s", self.port.vessel_id, attempt, exc)
@@ -359,8 +372,12 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
                     return
                 backoff = min(2.0 * backoff, self._backoff_max_s)
                 continue
-            self._speed = point.speed
-            self._planlog.end_upload(upload_id, "ok", "guided: target taken, speed set")
+            self._speed = speed
+            self._planlog.end_upload(
+                upload_id,
+                "ok",
+                "guided: target taken, speed set" if speed is not None else "guided: target taken",
+            )
             self.uploads += 1
             self._engaged = assignment
             self.taken = True

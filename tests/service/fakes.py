@@ -140,12 +140,16 @@ def slots_of(plan):
 class FakeGuidedVessel(FakeVessel):
     """A FakeVessel that also takes GUIDED as Rover does, without a hull: engaged it is armed in
     GUIDED; a position target (outside GUIDED: none) becomes its reported target and, after
-    ``lag`` of the way, its position; a speed change needs a target first."""
+    ``lag`` of the way, its position; a speed change needs a target first, and is refused
+    altogether by a vessel ``at_rest`` (keeping station on a setpoint it has reached)."""
 
-    def __init__(self, vessel_id: str, east: float, north: float, *, lag: float = 0.0) -> None:
+    def __init__(
+        self, vessel_id: str, east: float, north: float, *, lag: float = 0.0, at_rest: bool = False
+    ) -> None:
         super().__init__(vessel_id, east, north)
         self.armed = False
         self.lag = lag
+        self.at_rest = at_rest
         self.engaged = 0
         self.targets: list[tuple[float, float]] = []
         self.speeds: list[float] = []
@@ -190,7 +194,7 @@ class FakeGuidedVessel(FakeVessel):
 
     def change_speed(self, speed_m_s, *, timeout_s):
         with self._lock:
-            if self.target is None:
+            if self.target is None or self.at_rest:
                 raise VesselError("MAV_RESULT_FAILED", "keeping station")
             self.speeds.append(speed_m_s)
 

@@ -6,6 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from mission_planner.service.config import parse_config
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog
 from protocol.geo import enu2geodetic
@@ -13,7 +14,7 @@ from protocol.messages import FormationPlan, ReplanError, ReplanRequest
 from protocol.vocabulary import LinkState
 from tests.support.net import wait_for
 
-from .fakes import DATUM, TARGETS, estimate_payload, fleet, make_config
+from .fakes import DATUM, TARGETS, config_data, estimate_payload, fleet, make_config
 
 
 @pytest.fixture
@@ -168,6 +169,39 @@ def test_restart_resumes_without_uploading_again(running, tmp_path):
         again.step()
     assert all(len(v.uploads) == 1 for v in same_vessels.values())
     assert current_plan(again).plan_id == plan.plan_id
+
+
+def other_targets(data):
+    data["targets"] = data["targets"][:1]
+
+
+def other_datum(data):
+    data["datum"] = {"lat": 47.01, "lon": 8.0}
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [
+        (other_targets, "it was made for targets auv1, auv2, auv3, not the config's"),
+        (other_datum, "it was made around another datum"),
+    ],
+    ids=["other-targets", "other-datum"],
+)
+def test_a_logged_plan_for_another_config_is_not_resumed(running, tmp_path, caplog, change, why):
+    daemon, vessels, log = running(log_path=tmp_path / "c.sqlite")
+    publish_all(daemon)
+    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
+    plan = current_plan(daemon)
+    daemon.stop(5.0)
+    log.close()
+    data = config_data()
+    change(data)
+    again, same_vessels, _ = running(
+        config=parse_config(data), vessels=vessels, log_path=tmp_path / "c.sqlite"
+    )
+    assert current_plan(again) is None  # planned afresh, once its targets' estimates come
+    assert f"not resuming plan {plan.plan_id} from the plan log: {why}" in caplog.text
+    assert all(v.downloads == 0 and len(v.uploads) == 1 for v in same_vessels.values())
 
 
 def test_restart_uploads_to_a_vessel_that_lost_its_mission(running, tmp_path):

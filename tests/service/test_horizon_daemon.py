@@ -107,6 +107,22 @@ def test_the_first_plan_gives_every_vessel_a_path_and_drives_it_in_guided(runnin
     assert {u.vessel for u in log.uploads(plan.plan_id) if u.result == "ok"} == set(vessels)
 
 
+def test_a_vessel_at_rest_on_its_setpoint_is_engaged_though_it_refuses_the_speed(running):
+    # Rover refuses DO_CHANGE_SPEED while it keeps station (a path at rest, after a hold): the
+    # engagement holds, the stream sets the speed once the setpoint moves on
+    daemon, vessels, log = running(vessels=guided_fleet(at_rest=True))
+    at(daemon, 0.0)
+    assert wait_for(lambda: all(v.targets for v in vessels.values()), timeout_s=10.0)
+    plan = plan_of(daemon)
+    assert wait_for(
+        lambda: {u.vessel for u in log.uploads(plan.plan_id) if u.result == "ok"} == set(vessels),
+        timeout_s=10.0,
+    )
+    assert all(u.result == "ok" for u in log.uploads(plan.plan_id))  # no attempt failed
+    assert all(v.engaged == 1 and v.mode == "GUIDED" for v in vessels.values())
+    assert all(vessel.mission == "following" for vessel in daemon.status().vessels)
+
+
 def test_it_plans_again_every_period_from_where_the_vessels_are(running):
     daemon, vessels, log = running()
     for time_s in np.arange(0.0, 31.0, 2.5):  # the simulator's clock at 25x
