@@ -789,7 +789,9 @@ def demo_command(
     scenario_arg: Annotated[
         str,
         typer.Option(
-            "--scenario", metavar="FILE|NAME", help="Scenario TOML file, or a built-in name."
+            "--scenario",
+            metavar="FILE|NAME",
+            help="Scenario TOML file, or a built-in name (see `scenarios`).",
         ),
     ] = "paper-multi",
     speed: Annotated[

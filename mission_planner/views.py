@@ -165,13 +165,18 @@ def status_view(status: PlannerStatus) -> Group:
             target.target, estimate, _number(target.age_s), _number(target.crlb_rmse, 3)
         )
     plan = status.plan
+    horizon = plan is not None and plan.mode == "horizon"
     plan_line = (
         "no plan yet"
         if plan is None
-        else f"plan {plan.plan_id}: F = {objective_text(plan.objective)}, {plan.reason}"
+        else f"plan {plan.plan_id}: {'Phi' if horizon else 'F'} = "
+        f"{objective_text(plan.objective)}, {plan.reason}"
     )
     if status.objective_now is not None:
-        plan_line += f"; F now {objective_text(status.objective_now)}"
+        # F of the present positions: the static criterion, which a path's Phi is not
+        plan_line += (
+            f"; {'static F' if horizon else 'F'} now {objective_text(status.objective_now)}"
+        )
     causes = ", ".join(
         f"{cause} {count}" for cause, count in sorted(status.rejected.by_cause.items())
     )

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import json
 import math
+import unicodedata
 from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from protocol.files import MAX_NESTING, nests_deeper
 from protocol.limits import (
@@ -81,6 +82,19 @@ Cov2 = tuple[tuple[float, float], tuple[float, float]]
 Offset = Annotated[float, Field(ge=-MAX_OFFSET_M, le=MAX_OFFSET_M)]
 Velocity = Annotated[float, Field(ge=-MAX_TARGET_SPEED_M_S, le=MAX_TARGET_SPEED_M_S)]
 Text = Annotated[str, Field(max_length=1000)]
+
+
+def _printable(text: str) -> str:
+    if any(unicodedata.category(character) == "Cc" for character in text):
+        raise ValueError(
+            "no control characters (a newline, a tab, an escape): the text goes into the "
+            "daemon's log lines and onto the operator's terminal as it is"
+        )
+    return text
+
+
+OperatorText = Annotated[str, Field(max_length=200), AfterValidator(_printable)]
+"""An operator's words (a replan's or a pause's reason): at most 200 characters, printable."""
 
 
 class Part(BaseModel):
@@ -260,7 +274,7 @@ class ReplanRequest(Message):
     is its latest dry run and the vessels it places are still online, instead of planning anew.
     """
 
-    reason: str = Field(default="operator", max_length=200)
+    reason: OperatorText = "operator"
     dry_run: bool = False
     commit: Id | None = None
 
@@ -269,7 +283,7 @@ class ControlRequest(Message):
     """An operator's pause, resume or hold (``{ns}/planner/pause|resume|hold``); ``reason`` is
     logged."""
 
-    reason: str = Field(default="operator", max_length=200)
+    reason: OperatorText = "operator"
 
 
 class ControlReply(Message):

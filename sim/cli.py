@@ -73,7 +73,8 @@ ScenarioArgument = Annotated[
     str,
     typer.Argument(
         metavar="SCENARIO",
-        help="Scenario TOML file, or a built-in name (paper-single, paper-multi, fleet-10x10).",
+        help="Scenario TOML file, or a built-in name such as paper-multi or fleet-10x10 "
+        "(`mission-planner scenarios` lists them all).",
     ),
 ]
 
@@ -157,7 +158,8 @@ def run_command(
         typer.Option("--duration", metavar="S", min=0.0, help="Stop after S sim seconds."),
     ] = None,
     seed: Annotated[
-        int | None, typer.Option("--seed", min=0, help="Override the scenario's \\[sim] seed.")
+        int | None,
+        typer.Option("--seed", min=0, max=2**32 - 1, help="Override the scenario's \\[sim] seed."),
     ] = None,
     connect: Annotated[
         list[str] | None,
@@ -463,7 +465,8 @@ def montecarlo(
         ),
     ] = None,
     seed: Annotated[
-        int, typer.Option(min=0, help="Seed of the noise and the random formations.")
+        int,
+        typer.Option(min=0, max=2**32 - 1, help="Seed of the noise and the random formations."),
     ] = 0,
     formations_file: Annotated[
         Path | None,

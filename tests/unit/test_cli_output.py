@@ -51,3 +51,21 @@ def test_text_from_the_bus_is_printed_as_it_came():
     assert OUTSIDE_TEXT in " ".join(printed(plan_view(plan)).split())
     status = PlannerStatus(time=2.0, state="planning", plan=plan)
     assert OUTSIDE_TEXT in " ".join(printed(status_view(status)).split())
+
+
+def test_a_horizon_plans_phi_is_not_shown_as_f():
+    # the paths' Phi (481) beside the static F of the present positions (7.3) read as "F"
+    plan = FormationPlan(
+        plan_id="p2",
+        time=1.0,
+        objective=481.2,
+        method="global",
+        mode="horizon",
+        reason="period",
+        slots=[SlotAssignment(vessel="asv1", east=1.0, north=2.0, lat=47.0, lon=8.0, travel=3.0)],
+        targets=[],
+    )
+    status = PlannerStatus(
+        time=2.0, state="planning", mode="horizon", plan=plan, objective_now=7.29
+    )
+    assert "plan p2: Phi = 481.2000, period; static F now 7.2900" in printed(status_view(status))

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from protocol import keys
 from protocol.geo import Datum, enu2geodetic, geodetic2enu, surface_enu2geodetic
 from protocol.messages import (
+    ControlRequest,
     DecodeError,
     FormationPlan,
     ReplanRequest,
@@ -186,6 +187,21 @@ def test_messages_round_trip_with_schema_version():
     )
     assert decode(FormationPlan, encode(plan)) == plan
     assert decode(ReplanRequest, b'{"schema": 1}') == ReplanRequest()
+
+
+@pytest.mark.parametrize("reason", ["two\nlines", "a\ttab", "\x1b[31mred", "nul\x00", "del\x7f"])
+@pytest.mark.parametrize("message", [ReplanRequest, ControlRequest])
+def test_an_operators_reason_with_a_control_character_is_refused(message, reason):
+    # it goes into the daemon's log lines and onto terminals: a newline would forge a log line
+    with pytest.raises(DecodeError, match="no control characters"):
+        decode(message, json.dumps({"schema": 1, "reason": reason}).encode())
+
+
+def test_an_operators_reason_may_be_any_printable_text():
+    reason = 'ünïcode, "quotes", [brackets] and boats 🚤'
+    assert decode(ReplanRequest, json.dumps({"schema": 1, "reason": reason}).encode()).reason == (
+        reason
+    )
 
 
 def estimate_with(**changes):
