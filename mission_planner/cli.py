@@ -114,14 +114,25 @@ def plan_command(
         raise fail(str(exc)) from None
     if isinstance(run, HorizonPlanRun):
         if as_json:
-            sys.stdout.write(json_document(_horizon_document(run)) + "\n")
+            sys.stdout.write(json_document(_undefined_start(_horizon_document(run))) + "\n")
         else:
             _print_horizon(run)
         return
     if as_json:
-        sys.stdout.write(json_document(run.report().model_dump(mode="json", by_alias=True)) + "\n")
+        document = run.report().model_dump(mode="json", by_alias=True)
+        sys.stdout.write(json_document(_undefined_start(document)) + "\n")
         return
     _print_plan(run)
+
+
+def _undefined_start(document: dict) -> dict:
+    """``objective_before``'s reason beside it where it is null (protocol.jsonout's rule)."""
+    if document.get("objective_before") is None:
+        document["objective_before_reason"] = (
+            "the objective is -inf where the vessels start: a target is not seen from two "
+            "directions there (vessels on one point, or out of planner.max_range)"
+        )
+    return document
 
 
 def _horizon_document(run: HorizonPlanRun) -> dict:
@@ -217,7 +228,7 @@ def _print_plan(run: PlanRun) -> None:
         )
     )
     console.print(f"{result.n_starts} local solve(s), {result.elapsed_s:.3f} s")
-    if result.max_violation > 0.0:
+    if result.max_violation >= 1e-3:  # a millimetre: the solver's own feasibility tolerance
         console.print(f"constraint violation: {result.max_violation:.3f} m")
     _print_written(console, run.written)
 

@@ -584,8 +584,14 @@ def plan_command_run(
     if result.method == "global" and not result.success:
         raise PlanInputError(
             f"{scenario_path}: planner.min_separation: no formation found that keeps the vessels "
-            f"{scenario.planner.min_separation:g} m apart inside planner.area "
-            f"(the best misses by {result.max_violation:.2f} m)"
+            f"{scenario.planner.min_separation:g} m apart "
+            + (
+                "inside planner.area"
+                if scenario.planner.area is not None
+                else f"within planner.max_distance ({scenario.planner.max_distance:g} m) of the "
+                "targets"
+            )
+            + f" (the best misses by {result.max_violation:.2f} m)"
         )
 
     datum = scenario.datum.geo()

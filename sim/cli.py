@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import signal
 import threading
 import time
@@ -312,6 +313,8 @@ def _file_formations(path: Path) -> list[tuple[str, np.ndarray]]:
             for error in exc.errors()
         )
         raise _StudyInputError(problems) from None
+    if not entries:
+        raise _StudyInputError(f"{path}: no formations in the list")
     names = [entry.name or f"formation-{index + 1}" for index, entry in enumerate(entries)]
     for index, name in enumerate(names):
         if names.index(name) != index:
@@ -508,6 +511,8 @@ def montecarlo(
     Optimal and paper formations: `mission-planner plan --json`; random ones: in planner.area.
     """
     started = time.perf_counter()
+    if not math.isfinite(duration):
+        raise fail(f"--duration: {duration!r} is not a number of sim seconds")
     if policies is not None:
         if formations_file is not None or random_count is not None:
             raise fail(

@@ -32,6 +32,7 @@ counted in ``foreign_datagrams``.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import logging
 import math
@@ -431,13 +432,16 @@ class ConnectionTransport(Transport):
         )
         self.connection = self.name = check_connection(connection)
         device, comma, baud_text = connection.partition(",")
-        self._conn = mavutil.mavlink_connection(
-            device,
-            baud=int(baud_text) if comma else baud,
-            source_system=source_system,
-            source_component=source_component,
-            dialect="ardupilotmega",
-        )
+        # pymavlink prints each retry of a TCP connect on stdout, which is the commands' output
+        # (`--json`): its reason comes back in the error raised all the same
+        with contextlib.redirect_stdout(io.StringIO()):
+            self._conn = mavutil.mavlink_connection(
+                device,
+                baud=int(baud_text) if comma else baud,
+                source_system=source_system,
+                source_component=source_component,
+                dialect="ardupilotmega",
+            )
         self._apply_signing(self._conn.mav, signing)
         # udpout: the one address we send to is the one we hear from (pymavlink takes anyone's).
         self._peer: tuple[str, int] | None = None

@@ -5,9 +5,11 @@ import json
 import os
 import subprocess
 import sys
+import tomllib
 
 import numpy as np
 import pytest
+import tomli_w
 from typer.testing import CliRunner
 
 from mission_planner import plots
@@ -107,6 +109,31 @@ def test_an_output_that_fails_names_the_files_written_before_it(tmp_path, monkey
     assert result.stderr.startswith("cannot write output: [Errno 28] No space left on device")
     written = ", ".join(str(tmp_path / "qgc" / f"asv{k}.plan") for k in (1, 2, 3))
     assert result.stderr.rstrip("\n").endswith(f"; written before it: {written}")
+
+
+def test_an_undefined_start_is_null_with_its_reason_in_the_json(tmp_path):
+    data = tomllib.loads(MULTI)
+    for vessel in data["vessels"]:
+        vessel["east"], vessel["north"] = 0.0, -80.0  # all on one point: F = -inf there
+    scenario = tmp_path / "one-point.toml"
+    scenario.write_text(tomli_w.dumps(data))
+    result = invoke(scenario, "--json")
+    assert result.exit_code == 0, result.stderr
+    document = json.loads(result.stdout)
+    assert document["objective_before"] is None
+    assert document["objective_before_reason"].startswith("the objective is -inf where the vessels")
+    assert document["objective"] > 7.0
+
+
+def test_too_wide_a_separation_without_an_area_names_the_bound_that_holds(tmp_path):
+    data = tomllib.loads(MULTI)
+    data["planner"]["min_separation"] = 10_000.0
+    del data["planner"]["area"]
+    scenario = tmp_path / "apart.toml"
+    scenario.write_text(tomli_w.dumps(data))
+    result = invoke(scenario)
+    assert result.exit_code == 2
+    assert "10000 m apart within planner.max_distance (2000 m) of the targets" in result.stderr
 
 
 def test_plan_writes_mission_files_that_read_back(tmp_path):

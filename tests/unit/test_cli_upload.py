@@ -12,6 +12,7 @@ from mission_planner.cli import app
 from protocol.missions import write_qgc_plan, write_wpl
 from tests.support.hosts import UdpVessel
 from tests.support.missions import mission
+from tests.support.net import free_port
 from tests.support.vessel import ScriptedVessel
 
 HOME = (47.0, 8.0, 0.0)
@@ -273,3 +274,13 @@ def test_a_connection_that_cannot_be_opened_is_one_line(plan_file, connection, c
     assert result.exit_code == code, result.output
     assert result.stderr.startswith(message), result.stderr
     assert result.stderr.count("\n") == 1
+
+
+@pytest.mark.io
+def test_a_tcp_port_nobody_listens_on_is_one_line_and_stdout_stays_empty(plan_file):
+    connection = f"tcp:127.0.0.1:{free_port()}"
+    result = invoke("--to", connection, "--plan", plan_file, "--timeout", 0.5)
+
+    assert result.exit_code == 1
+    assert result.stderr == f"cannot open {connection}: [Errno 111] Connection refused\n"
+    assert result.stdout == ""  # pymavlink's "... sleeping" retries are not our output
