@@ -98,8 +98,11 @@ def plan_command(
         typer.Option("--wpl-dir", metavar="DIR", help="Write one QGC WPL 110 file per vessel."),
     ] = None,
 ) -> None:
-    """Compute the formation for a scenario: each vessel's slot, each target's CRLB, F; in
-    horizon mode each vessel's path and each target's PCRLB at the horizon's end."""
+    """Compute the formation for a scenario, or in horizon mode the vessels' paths.
+
+    Static: each vessel's slot, each target's CRLB, F. Horizon: each vessel's path and each
+    target's PCRLB at the horizon's end.
+    """
     from mission_planner.plan import HorizonPlanRun, PlanInputError, plan_command_run
 
     try:

@@ -451,8 +451,9 @@ class PlannerStatus(Message):
     for the latest estimates (None: not measurable now). ``datum`` (lat, lon degrees) and ``area``
     (east, north m) say where the planner works.
 
-    ``pid``, ``host`` and ``plan_log`` say which process it is (a second daemon for the same
-    vessels is refused, naming it). ``mode`` is the planner's, ``static`` or ``horizon``.
+    ``pid``, ``host`` and ``plan_log`` say which process it is, and ``started_at`` (UNIX time,
+    s) when it started: of two daemons that command the same vessels, the later one stops,
+    naming the other. ``mode`` is the planner's, ``static`` or ``horizon``.
     """
 
     time: float
@@ -473,6 +474,7 @@ class PlannerStatus(Message):
     pid: int | None = None
     host: str | None = None
     plan_log: str | None = None
+    started_at: float | None = None
 
 
 class DecodeError(ValueError):

@@ -267,7 +267,7 @@ class Transport(ABC):
         if counts.signed_unchecked and not self._checks_signatures:
             return (
                 f"system {system_id} signs its frames and we have no key: a signing vessel "
-                "ignores unsigned commands (give the signing key)"
+                "ignores unsigned commands: give the signing key"
             )
         return None
 

@@ -230,6 +230,7 @@ class PlannerDaemon:
         }
         self._thread = self.health.thread("planner-loop", self._loop)
         self._started_at = clock()
+        self._started_wall_s = time.time()  # comparable with another process's: who came first
 
     def _worker(self, port: VesselPort) -> VesselWorker | GuidedWorker:
         execution = self.config.execution
@@ -571,6 +572,7 @@ class PlannerDaemon:
             pid=os.getpid(),
             host=socket.gethostname(),
             plan_log=str(self._planlog.path),
+            started_at=self._started_wall_s,
         )
 
     def _mission(

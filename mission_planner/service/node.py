@@ -12,6 +12,10 @@
   waits for every vessel's answer, within the upload timeout).
 - Publications: every new FormationPlan on ``{ns}/planner/plan``, PlannerStatus on
   ``{ns}/planner/status`` once per ``status_period_s``; a liveliness token ``{ns}/alive/planner/{name}``.
+- Other daemons' PlannerStatus publications, heard as they come (the status thread reads them):
+  one that commands a vessel of ours and started first is a rival (:func:`rival`), and
+  ``on_rival`` is told, once, so that this daemon stops. At start-up a peer may not yet reach
+  the others (zenoh's discovery takes a moment): this catches what the first query missed.
 
 Every thread is one of the daemon's ``health`` threads: a payload or query it cannot handle is
 counted and logged, and the thread goes on with the next.
@@ -19,12 +23,13 @@ counted and logged, and the thread goes on with the next.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import queue
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import TypeVar
 
@@ -38,13 +43,14 @@ from protocol.messages import (
     DecodeError,
     FormationPlan,
     Message,
+    PlannerStatus,
     ReplanError,
     ReplanRequest,
     decode,
     encode,
 )
 
-__all__ = ["REPLAN_TIMEOUT_S", "PlannerNode"]
+__all__ = ["REPLAN_TIMEOUT_S", "PlannerNode", "rival", "rival_text"]
 
 Request = TypeVar("Request", bound=Message)
 
@@ -52,10 +58,41 @@ log = logging.getLogger("auvloc.planner.zenoh")
 
 REPLAN_TIMEOUT_S = 20.0
 _POLL_S = 0.1
+_STATUSES_KEPT = 64  # other daemons' statuses waiting to be read (one a second each)
+
+
+def rival_text(shared: list[str], status: PlannerStatus) -> str:
+    """What a daemon says when vessels ``shared`` are another daemon's (``status``)."""
+    return (
+        f"vessels {', '.join(shared)} are commanded by another planner daemon: process "
+        f"{status.pid} on {status.host} (plan log {status.plan_log})"
+    )
+
+
+def rival(ours: PlannerStatus, theirs: PlannerStatus) -> str | None:
+    """Why this daemon (``ours``) must stop for the one whose status is ``theirs``, or None:
+    they share vessels and ``theirs`` started first (ties broken by host and process id; a
+    daemon that does not say when it started counts as the first)."""
+    if (theirs.pid, theirs.host, theirs.plan_log) == (ours.pid, ours.host, ours.plan_log):
+        return None
+    shared = sorted({v.vessel for v in ours.vessels} & {v.vessel for v in theirs.vessels})
+    if not shared:
+        return None
+    if theirs.started_at is not None and _seniority(ours) < _seniority(theirs):
+        return None  # this one came first: the other stops
+    return rival_text(shared, theirs) + ", which started first"
+
+
+def _seniority(status: PlannerStatus) -> tuple[float, str, int]:
+    """Which of two daemons started first: the smaller."""
+    return (status.started_at or 0.0, status.host or "", status.pid or 0)
 
 
 class PlannerNode:
-    """Serve ``daemon`` on ``session`` until :meth:`close`; use as a context manager."""
+    """Serve ``daemon`` on ``session`` until :meth:`close`; use as a context manager.
+
+    ``on_rival(message)`` is called (once, from the status thread) when another daemon that
+    started first commands a vessel of ours (:func:`rival`)."""
 
     def __init__(
         self,
@@ -66,6 +103,7 @@ class PlannerNode:
         name: str = "planner",
         status_period_s: float = 1.0,
         inbox_capacity: int = 100_000,
+        on_rival: Callable[[str], None] | None = None,
     ) -> None:
         self._session = session
         self._daemon = daemon
@@ -80,6 +118,12 @@ class PlannerNode:
         self._encoding = zenoh.Encoding(ENCODING)
         self._plan_publisher = session.declare_publisher(keys.planner_plan(namespace))
         self._status_publisher = session.declare_publisher(keys.planner_status(namespace))
+        self._on_rival = on_rival
+        self._rival: str | None = None
+        self._statuses: queue.Queue[bytes] = queue.Queue(maxsize=_STATUSES_KEPT)
+        self._status_subscriber = session.declare_subscriber(
+            keys.planner_status(namespace), self._on_status
+        )
         self._subscriber = session.declare_subscriber(
             keys.target_estimates_all(namespace), self._on_estimate
         )
@@ -135,6 +179,7 @@ class PlannerNode:
             thread.join(REPLAN_TIMEOUT_S + 5.0)
         for entity in (
             self._token,
+            self._status_subscriber,
             self._subscriber,
             self._clock_subscriber,
             self._status_queryable,
@@ -161,6 +206,10 @@ class PlannerNode:
             self._inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
         except queue.Full:
             self._daemon.rejected.reject("overload", "estimate inbox full; payload dropped")
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        with contextlib.suppress(queue.Full):  # a flood of statuses: the next ones will do
+            self._statuses.put_nowait(sample.payload.to_bytes())
 
     # Threads -----------------------------------------------------------------------------------
 
@@ -205,6 +254,26 @@ class PlannerNode:
                     self._status_publisher.put(
                         encode(self._daemon.status()), encoding=self._encoding
                     )
+            with self._health.guard("planner-status"):
+                self._check_rivals()
+
+    def _check_rivals(self) -> None:
+        """Read the statuses heard; tell ``on_rival`` of the first daemon this one yields to."""
+        ours: PlannerStatus | None = None
+        while not self._statuses.empty():
+            payload = self._statuses.get_nowait()
+            if self._rival is not None:
+                continue
+            try:
+                theirs = decode(PlannerStatus, payload)
+            except DecodeError:
+                continue  # a stranger's payload: the status queryable's answers are ours
+            ours = ours or self._daemon.status()
+            self._rival = rival(ours, theirs)
+            if self._rival is not None:
+                log.error("%s: stopping", self._rival)
+                if self._on_rival is not None:
+                    self._on_rival(self._rival)
 
     def _serve_replans(self) -> None:
         while not self._stop.is_set():

@@ -26,7 +26,7 @@ from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.health import ThreadHealth
 from mission_planner.service.mavlink_port import open_ports
 from mission_planner.service.mavlink_targets import open_target_sources
-from mission_planner.service.node import PlannerNode
+from mission_planner.service.node import PlannerNode, rival_text
 from mission_planner.service.planlog import PlanLog, PlanLogError
 from protocol import keys
 from protocol.console import FAILED
@@ -103,10 +103,7 @@ def _another_daemon(session: zenoh.Session, config: PlannerConfig) -> str | None
             continue
         shared = sorted(ours & {vessel.vessel for vessel in status.vessels})
         if shared:
-            return (
-                f"vessels {', '.join(shared)} are commanded by another planner daemon: process "
-                f"{status.pid} on {status.host} (plan log {status.plan_log})"
-            )
+            return rival_text(shared, status)
     return None
 
 
@@ -182,7 +179,15 @@ def serve(
             stack.callback(target_transport.close)
         for target in targets:
             stack.callback(target.close)
-        with PlannerNode(session, daemon, namespace=config.zenoh.namespace) as node:
+        rivals: list[str] = []
+
+        def on_rival(message: str) -> None:
+            rivals.append(message)
+            stop.set()
+
+        with PlannerNode(
+            session, daemon, namespace=config.zenoh.namespace, on_rival=on_rival
+        ) as node:
             nodes.append(node)
             try:
                 daemon.start()
@@ -204,3 +209,5 @@ def serve(
             log.info("stopped in %.1f s", time.monotonic() - started)
     if deaths:
         raise DaemonError(f"{deaths[0]}; the daemon stopped")
+    if rivals:
+        raise DaemonError(f"{rivals[0]}; this one stopped")

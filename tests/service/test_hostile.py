@@ -180,6 +180,45 @@ def test_a_second_daemon_for_the_same_vessels_names_the_first_and_exits_1(tmp_pa
     assert "Traceback" not in second.stderr
 
 
+@pytest.mark.io
+def test_a_second_daemon_met_only_through_another_peer_stops_naming_the_first(tmp_path):
+    # The deployed topology: every daemon connects to the simulator's peer, not to each other;
+    # the start-up query may miss the first daemon (test_node: its statuses heard a moment later
+    # do not), whichever catches it here
+    vessels = scripted_vessels()
+    hub = free_endpoint()
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(zenoh.open(zenoh_config(mode="peer", listen=[hub])))
+        hosts = {v: stack.enter_context(UdpVessel(vessel)) for v, vessel in vessels.items()}
+        ports = {v: h.port for v, h in hosts.items()}
+        (tmp_path / "first").mkdir()
+        (tmp_path / "second").mkdir()
+        first_config = write_config(
+            tmp_path / "first" / "planner.toml", ports, free_endpoint(), connect=[hub]
+        )
+        second_config = write_config(
+            tmp_path / "second" / "planner.toml", ports, free_endpoint(), connect=[hub]
+        )
+        with serving(first_config, tmp_path / "first.log") as first:
+            assert wait_for(
+                lambda: "planner up" in (tmp_path / "first.log").read_text(), timeout_s=30.0
+            )
+            second = subprocess.run(
+                [sys.executable, "-m", "mission_planner", "serve", "--config", str(second_config)],
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
+            assert first.poll() is None  # the first goes on
+
+    assert second.returncode == 1, second.stderr
+    assert (
+        f"vessels asv1, asv2, asv3 are commanded by another planner daemon: process {first.pid}"
+        in second.stderr
+    )
+    assert "Traceback" not in second.stderr
+
+
 def _answers(session: zenoh.Session) -> bool:
     try:
         ask_status(session, "auvloc", timeout_s=1.0)

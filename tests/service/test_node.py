@@ -12,7 +12,7 @@ from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.node import PlannerNode
 from mission_planner.service.planlog import PlanLog
 from protocol import keys
-from protocol.messages import FormationPlan, decode
+from protocol.messages import FormationPlan, decode, encode
 from protocol.zenoh_config import zenoh_config
 from tests.support.net import free_port, wait_for
 
@@ -127,3 +127,33 @@ def test_watch_shows_the_live_status_and_stops_after_its_duration(planner_on_bus
     assert result.exit_code == 0, result.stderr
     for text in ("asv1", "asv3", "auv2", daemon.status().plan.plan_id):
         assert text in result.stdout
+
+
+def test_a_rivals_status_heard_on_the_bus_stops_the_later_daemon(tmp_path):
+    # what the start-up query can miss: a daemon that started first, heard only later
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log = PlanLog(tmp_path / "plans.sqlite")
+    rivals: list[str] = []
+    with zenoh.open(zenoh_config(mode="peer", listen=[endpoint])) as session:
+        daemon = PlannerDaemon(make_config(), fleet(), log)
+        with PlannerNode(session, daemon, namespace="auvloc", on_rival=rivals.append):
+            daemon.start()
+            ours = daemon.status()
+            earlier = ours.model_copy(
+                update={"pid": 4242, "host": "topside", "started_at": ours.started_at - 60.0}
+            )
+            later = earlier.model_copy(update={"pid": 4343, "started_at": ours.started_at + 60.0})
+            with zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as other:
+                publisher = other.declare_publisher(keys.planner_status("auvloc"))
+                for _ in range(20):  # until the peers have met
+                    publisher.put(encode(later))
+                    publisher.put(b"not a status")
+                    time.sleep(0.1)
+                assert rivals == []  # a later daemon and a stranger's payload: no rival
+                assert wait_for(lambda: (publisher.put(encode(earlier)), rivals)[1], 10.0)
+            daemon.stop(5.0)
+    log.close()
+    assert rivals == [
+        "vessels asv1, asv2, asv3 are commanded by another planner daemon: process 4242 on "
+        f"topside (plan log {tmp_path / 'plans.sqlite'}), which started first"
+    ]
