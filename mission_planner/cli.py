@@ -23,6 +23,7 @@ from protocol.console import (
     note,
     output_console,
     run_app,
+    seconds_option,
     version_callback,
 )
 from protocol.jsonout import json_document
@@ -492,7 +493,8 @@ def status_command(
     listen: ListenOption = None,
     namespace: NamespaceOption = "auvloc",
     timeout: Annotated[
-        float, typer.Option("--timeout", help="Seconds to wait for the daemon.")
+        float,
+        typer.Option("--timeout", callback=seconds_option, help="Seconds to wait for the daemon."),
     ] = 3.0,
     zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
@@ -524,7 +526,8 @@ def replan_command(
     listen: ListenOption = None,
     namespace: NamespaceOption = "auvloc",
     timeout: Annotated[
-        float, typer.Option("--timeout", help="Seconds to wait for the plan.")
+        float,
+        typer.Option("--timeout", callback=seconds_option, help="Seconds to wait for the plan."),
     ] = 30.0,
     zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
@@ -592,7 +595,8 @@ JsonReplyOption = Annotated[
     bool, typer.Option("--json", help="Print the daemon's reply as one JSON object.")
 ]
 ControlTimeoutOption = Annotated[
-    float, typer.Option("--timeout", help="Seconds to wait for the daemon.")
+    float,
+    typer.Option("--timeout", callback=seconds_option, help="Seconds to wait for the daemon."),
 ]
 
 
@@ -644,9 +648,12 @@ def watch_command(
     listen: ListenOption = None,
     namespace: NamespaceOption = "auvloc",
     duration: Annotated[
-        float | None, typer.Option("--duration", help="Stop after this many seconds.")
+        float | None,
+        typer.Option("--duration", callback=seconds_option, help="Stop after this many seconds."),
     ] = None,
-    interval: Annotated[float, typer.Option("--interval", help="Seconds between updates.")] = 1.0,
+    interval: Annotated[
+        float, typer.Option("--interval", callback=seconds_option, help="Seconds between updates.")
+    ] = 1.0,
     zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
     """A live view of the planner's status (Ctrl-C to leave)."""

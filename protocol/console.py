@@ -10,6 +10,7 @@ drops colour in the same cases.
 from __future__ import annotations
 
 import gc
+import math
 import os
 from collections.abc import Callable
 from importlib.metadata import version
@@ -33,6 +34,7 @@ __all__ = [
     "output_console",
     "progress_console",
     "run_app",
+    "seconds_option",
     "version_callback",
 ]
 
@@ -164,6 +166,14 @@ def directory_option(value: Path | None) -> Path | None:
         value.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise typer.BadParameter(f"{value}: cannot make it: {exc.strerror}") from None
+    return value
+
+
+def seconds_option(value: float | None) -> float | None:
+    """A duration option's callback (``--timeout``, ``--interval``): a finite number of seconds
+    above 0, else bad input naming the option (a NaN passes a range check)."""
+    if value is not None and not 0.0 < value < math.inf:
+        raise typer.BadParameter(f"{value!r} is not a number of seconds above 0")
     return value
 
 
