@@ -369,7 +369,7 @@ def serve_command(
 
     from mission_planner.service.config import ConfigError
     from mission_planner.service.serve import DaemonError, configure_logging, serve
-    from protocol.zenoh_config import ZenohConfigError
+    from protocol.zenoh_config import ZenohConfigError, zenoh_reason
 
     try:
         config = _load_config(config_arg)
@@ -387,7 +387,9 @@ def serve_command(
         raise fail(f"zenoh: {exc}") from None
     except DaemonError as exc:
         raise fail(f"mission-planner serve: {exc}", exc.code) from None
-    except (OSError, ValueError, zenoh.ZError) as exc:
+    except zenoh.ZError as exc:  # an endpoint taken, say
+        raise fail(f"mission-planner serve: {zenoh_reason(exc)}", FAILED) from None
+    except (OSError, ValueError) as exc:
         raise fail(f"mission-planner serve: {exc}", FAILED) from None
 
 
@@ -422,7 +424,12 @@ def router_command(
 
     import zenoh
 
-    from protocol.zenoh_config import ZenohConfigError, session_endpoints, zenoh_config
+    from protocol.zenoh_config import (
+        ZenohConfigError,
+        session_endpoints,
+        zenoh_config,
+        zenoh_reason,
+    )
 
     try:
         conf = zenoh_config(mode="router", listen=listen or (), config_file=zenoh_config_file)
@@ -437,8 +444,9 @@ def router_command(
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
-        reason = str(exc).split(" at /")[0]  # zenoh appends its Rust source location
-        raise fail(f"cannot open the router on {', '.join(endpoints)}: {reason}", FAILED) from None
+        raise fail(
+            f"cannot open the router on {', '.join(endpoints)}: {zenoh_reason(exc)}", FAILED
+        ) from None
     with session:
         note(f"router up on {', '.join(endpoints)}")
         while not stop.wait(0.5):

@@ -77,7 +77,8 @@ def upload_mission_file(
     try:
         transport = open_transport(connection, signing=signing, zenoh_config_file=zenoh_config_file)
     except ValueError as exc:
-        raise UploadError(f"--to: {exc}", BAD_INPUT) from None
+        zenoh_form = "" if connection.startswith("zenoh:") else "; or zenoh:PREFIX[@ENDPOINT]"
+        raise UploadError(f"--to: {exc}{zenoh_form}", BAD_INPUT) from None
     except OSError as exc:
         raise UploadError(f"cannot open {connection}: {exc}", FAILED) from None
     with transport:

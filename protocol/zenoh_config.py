@@ -33,6 +33,7 @@ __all__ = [
     "ZenohMode",
     "session_endpoints",
     "zenoh_config",
+    "zenoh_reason",
 ]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -60,9 +61,9 @@ class ZenohConfigError(ValueError):
     """A zenoh config file or setting that cannot be used; the message names the file or key."""
 
 
-def _zenoh_reason(exc: Exception) -> str:
-    # zenoh's messages run over several lines (a parser's caret picture) and end with the Rust
-    # source location: keep the first line, without the location.
+def zenoh_reason(exc: Exception) -> str:
+    """A zenoh error in one line: its messages run over several lines (a parser's caret picture)
+    and end with the Rust source location, which is dropped."""
     return " ".join(str(exc).split(" at /")[0].split()).strip() or type(exc).__name__
 
 
@@ -78,7 +79,7 @@ def _load_file(path: str | Path) -> zenoh.Config:
     try:
         conf = zenoh.Config.from_json5(text)
     except zenoh.ZError as exc:
-        raise ZenohConfigError(f"{path}: not a zenoh config: {_zenoh_reason(exc)}") from None
+        raise ZenohConfigError(f"{path}: not a zenoh config: {zenoh_reason(exc)}") from None
     base = Path(path).parent
     for key in _FILE_KEYS:
         value = json.loads(conf.get_json(key))

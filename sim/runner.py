@@ -37,7 +37,7 @@ from protocol import keys
 from protocol.console import BAD_INPUT, FAILED
 from protocol.messages import ENCODING, encode
 from protocol.scenario import Scenario, read_signing_key
-from protocol.zenoh_config import session_endpoints, zenoh_config
+from protocol.zenoh_config import session_endpoints, zenoh_config, zenoh_reason
 from sim.links import MavlinkLink, PymavlinkLink, ZenohMavlinkLink, subscribed
 from sim.mission_server import Outgoing
 from sim.world import Tick, World, WorldStatus
@@ -457,8 +457,9 @@ def simulate(
         try:
             session = stack.enter_context(zenoh_module.open(conf))
         except zenoh_module.ZError as exc:
-            reason = str(exc).split(" at /")[0]  # zenoh appends its Rust source location
-            raise SimRunError(f"zenoh: cannot open a {mode} session: {reason}", FAILED) from None
+            raise SimRunError(
+                f"zenoh: cannot open a {mode} session: {zenoh_reason(exc)}", FAILED
+            ) from None
         stack.enter_context(
             session.liveliness().declare_token(keys.alive(namespace, "sim", "mission-sim"))
         )

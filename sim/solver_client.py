@@ -36,7 +36,7 @@ from protocol.messages import (
     decode,
     encode,
 )
-from protocol.zenoh_config import zenoh_config
+from protocol.zenoh_config import zenoh_config, zenoh_reason
 
 __all__ = ["SOLVE_TIMEOUT_S", "START_TIMEOUT_S", "SolverError", "SolverProcess"]
 
@@ -100,8 +100,9 @@ class SolverProcess:
                 zenoh.open(zenoh_config(mode="peer", listen=[endpoint]))
             )
         except zenoh.ZError as exc:
-            reason = str(exc).split(" at /")[0]
-            raise SolverError(f"cannot open a zenoh session on {endpoint}: {reason}") from None
+            raise SolverError(
+                f"cannot open a zenoh session on {endpoint}: {zenoh_reason(exc)}"
+            ) from None
         command = [sys.executable, "-m", "mission_planner", "solver", "--connect", endpoint]
         command += ["--namespace", self.namespace]
         if self.workers is not None:

@@ -54,7 +54,7 @@ from mission_planner.mavlink.link import LinkClosedError, Message
 from mission_planner.mavlink.signing import Signing, apply_signing
 from protocol import keys
 from protocol.connections import check_connection
-from protocol.zenoh_config import DEFAULT_ENDPOINT, session_endpoints, zenoh_config
+from protocol.zenoh_config import DEFAULT_ENDPOINT, session_endpoints, zenoh_config, zenoh_reason
 
 __all__ = [
     "DEFAULT_SOURCE_COMPONENT",
@@ -568,7 +568,7 @@ def open_transport(
         try:
             session = zenoh.open(conf)
         except zenoh.ZError as exc:
-            raise OSError(f"cannot open a zenoh session: {str(exc).split(' at /')[0]}") from None
+            raise OSError(f"cannot open a zenoh session: {zenoh_reason(exc)}") from None
         try:
             return ZenohTransport(session, prefix, signing=signing, owns_session=True)
         except Exception:

@@ -28,7 +28,7 @@ from protocol.messages import (
     decode,
     encode,
 )
-from protocol.zenoh_config import ZenohMode, session_endpoints, zenoh_config
+from protocol.zenoh_config import ZenohMode, session_endpoints, zenoh_config, zenoh_reason
 
 __all__ = ["CONTROLS", "BusError", "ask_control", "ask_replan", "ask_status", "open_session"]
 
@@ -66,8 +66,9 @@ def open_session(
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
         where = ", ".join([*connecting, *listening]) or "no endpoint"
-        reason = str(exc).split(" at /")[0]  # zenoh appends its Rust source location
-        raise BusError(f"cannot open a zenoh {mode_used} session at {where}: {reason}") from None
+        raise BusError(
+            f"cannot open a zenoh {mode_used} session at {where}: {zenoh_reason(exc)}"
+        ) from None
     with session:
         yield session
 

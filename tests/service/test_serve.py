@@ -195,3 +195,15 @@ def test_serve_takes_a_targets_estimates_from_its_mavlink_over_zenoh(tmp_path, f
     target = next(t for t in status["targets"] if t["target"] == "auv1")
     assert (target["east"], target["north"]) == pytest.approx((east, north), abs=0.02)
     assert status["rejected"]["total"] == 0
+
+
+@pytest.mark.io
+def test_a_listen_endpoint_in_use_is_one_line_without_zenohs_source_locations(tmp_path):
+    endpoint = free_endpoint()
+    config = write_config(tmp_path / "planner.toml", {"asv1": 9, "asv2": 10}, endpoint)
+    with zenoh.open(zenoh_config(mode="peer", listen=[endpoint])):  # the port taken
+        result = CliRunner().invoke(app, ["serve", "--config", str(config)])
+    assert result.exit_code == 1
+    assert result.stderr.startswith("mission-planner serve: ")
+    assert "Address already in use" in result.stderr
+    assert ".rs" not in result.stderr and result.stderr.count("\n") == 1

@@ -284,3 +284,11 @@ def test_a_tcp_port_nobody_listens_on_is_one_line_and_stdout_stays_empty(plan_fi
     assert result.exit_code == 1
     assert result.stderr == f"cannot open {connection}: [Errno 111] Connection refused\n"
     assert result.stdout == ""  # pymavlink's "... sleeping" retries are not our output
+
+
+def test_a_connection_it_does_not_know_is_answered_with_every_form_zenoh_too(plan_file):
+    result = invoke("--to", "bogus:::", "--plan", plan_file)
+    assert result.exit_code == 2
+    assert result.stderr.rstrip("\n").endswith(
+        "or a serial device (/dev/ttyUSB0[,BAUD]); or zenoh:PREFIX[@ENDPOINT]"
+    )
