@@ -7,6 +7,7 @@ check, so that the CLI answers within a few seconds when no daemon is there.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -74,6 +75,7 @@ def open_session(
 
 
 def _replies(session: zenoh.Session, key: str, payload: bytes | None, timeout_s: float) -> list:
+    started = time.monotonic()
     replies = list(
         session.get(
             key,
@@ -83,9 +85,12 @@ def _replies(session: zenoh.Session, key: str, payload: bytes | None, timeout_s:
         )
     )
     if not replies:
+        # zenoh ends a query at once when no queryable on the bus matches it
+        waited = time.monotonic() - started >= 0.5 * timeout_s
         raise BusError(
-            f"no planner daemon answered on {key} within {timeout_s:g} s "
-            "(is `mission-planner serve` running, and reachable through --connect?)"
+            f"no planner daemon answered on {key} "
+            + (f"within {timeout_s:g} s " if waited else "(none is on the bus) ")
+            + "(is `mission-planner serve` running, and reachable through --connect?)"
         )
     return replies
 

@@ -109,7 +109,10 @@ def test_status_without_a_daemon_fails_within_seconds():
     with zenoh.open(zenoh_config(mode="peer", listen=[endpoint])):
         result = cli("status", "--connect", endpoint, "--timeout", "1")
     assert result.exit_code == 1
-    assert "no planner daemon answered on auvloc/planner/status within 1 s" in result.stderr
+    # zenoh ends the query at once, no queryable matching it: the line says so, not "within 1 s"
+    assert "no planner daemon answered on auvloc/planner/status (none is on the bus)" in (
+        result.stderr
+    )
 
 
 def test_status_with_nothing_listening_fails_at_once():
