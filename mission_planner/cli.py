@@ -25,6 +25,7 @@ from protocol.console import (
     run_app,
     seconds_option,
     version_callback,
+    write_figure,
 )
 from protocol.jsonout import json_document
 from protocol.scenario import ScenarioError
@@ -921,8 +922,8 @@ def demo_command(
         return
     from mission_planner.plots import plot_demo
 
-    try:
-        plot_demo(
+    write_figure(
+        lambda: plot_demo(
             plot,
             tracks=recorder.tracks,
             targets={t: recorder.truth[t][1:] for t in recorder.target_ids},
@@ -934,9 +935,9 @@ def demo_command(
                 f"{_number(summary.objective_after)}, EKF error {_number(summary.error_before)} "
                 f"-> {_number(summary.error_after)} m"
             ),
-        )
-    except OSError as exc:
-        raise fail(f"--plot: cannot write {plot}: {exc.strerror or exc}", FAILED) from None
+        ),
+        plot,
+    )
     if not as_json:
         _print_written(output_console(), [plot])
 

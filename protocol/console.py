@@ -36,6 +36,7 @@ __all__ = [
     "run_app",
     "seconds_option",
     "version_callback",
+    "write_figure",
 ]
 
 FAILED = 1
@@ -135,24 +136,31 @@ def figure_option(value: Path | None) -> Path | None:
     """
     if value is None:
         return None
-    if value.is_dir():
+    path = value if value.suffix else value.with_suffix(".png")
+    if value.is_dir() or path.is_dir():  # a directory named, or one in the .png's place
         raise typer.BadParameter(f"{value}: is a directory")
     from matplotlib.backend_bases import FigureCanvasBase  # deferred: the figure needs it anyway
 
-    path = value if value.suffix else value.with_suffix(".png")
     formats = FigureCanvasBase.get_supported_filetypes()
     if path.suffix[1:].lower() not in formats:
         raise typer.BadParameter(
             f"{value}: {path.suffix!r} is no figure format matplotlib writes "
             f"({', '.join(sorted(formats))})"
         )
-    if path.is_dir():
-        raise typer.BadParameter(f"{value}: is a directory")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise typer.BadParameter(f"{value}: cannot make its directory: {exc.strerror}") from None
     return path
+
+
+def write_figure(write: Callable[[], object], path: Path) -> None:
+    """Draw a figure after the results were printed: an OSError (a full disk, a directory taken
+    away meanwhile) is one line and exit 1, the results already out."""
+    try:
+        write()
+    except OSError as exc:
+        raise fail(f"--plot: cannot write {path}: {exc.strerror or exc}", FAILED) from None
 
 
 def directory_option(value: Path | None) -> Path | None:

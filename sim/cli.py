@@ -26,6 +26,7 @@ from protocol.console import (
     run_app,
     task_progress,
     version_callback,
+    write_figure,
 )
 from protocol.files import InputFileError, read_text
 from protocol.jsonout import json_document
@@ -33,8 +34,6 @@ from protocol.scenario import Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
-
     from rich.console import Console
     from rich.text import Text
 
@@ -558,15 +557,7 @@ def montecarlo(
     if plot is not None:  # after the results: a figure that fails loses none of them
         from sim.montecarlo_plot import plot_study  # matplotlib is slow to import: only when asked
 
-        _draw(lambda: plot_study(results, plot), plot)
-
-
-def _draw(write: Callable[[], None], plot: Path) -> None:
-    """Write a figure the results were printed before: a failure is one line, exit 1."""
-    try:
-        write()
-    except OSError as exc:
-        raise fail(f"--plot: cannot write {plot}: {exc.strerror or exc}", FAILED) from None
+        write_figure(lambda: plot_study(results, plot), plot)
 
 
 def _policy_study(
@@ -612,7 +603,7 @@ def _policy_study(
     else:
         print_policies(output_console(), results, elapsed_s)
     if plot is not None:
-        _draw(lambda: write_plot(study, results, plot), plot)
+        write_figure(lambda: write_plot(study, results, plot), plot)
 
 
 # --- mission-sim sweep: sim/sweep_cli.py --------------------------------------------------------

@@ -121,8 +121,9 @@ class PlannerNode:
         self._on_rival = on_rival
         self._rival: str | None = None
         self._statuses: queue.Queue[bytes] = queue.Queue(maxsize=_STATUSES_KEPT)
+        # Others' statuses only: this session's own would cost a status of ours every period.
         self._status_subscriber = session.declare_subscriber(
-            keys.planner_status(namespace), self._on_status
+            keys.planner_status(namespace), self._on_status, allowed_origin=zenoh.Locality.REMOTE
         )
         self._subscriber = session.declare_subscriber(
             keys.target_estimates_all(namespace), self._on_estimate

@@ -149,13 +149,19 @@ def test_a_vessel_lost_and_back(running):
     assert wait_for(lambda: len(vessels["asv2"].uploads) == 2)
 
 
-def test_restart_resumes_without_uploading_again(running, tmp_path):
-    daemon, vessels, log = running(log_path=tmp_path / "a.sqlite")
+def placed_then_stopped(running, log_path):
+    """A daemon that planned and uploaded to every vessel, then stopped: (its plan, vessels)."""
+    daemon, vessels, log = running(log_path=log_path)
     publish_all(daemon)
     assert wait_for(lambda: all(v.uploads for v in vessels.values()))
     plan = current_plan(daemon)
     daemon.stop(5.0)
     log.close()
+    return plan, vessels
+
+
+def test_restart_resumes_without_uploading_again(running, tmp_path):
+    plan, vessels = placed_then_stopped(running, tmp_path / "a.sqlite")
     again, same_vessels, again_log = running(vessels=vessels, log_path=tmp_path / "a.sqlite")
     assert wait_for(lambda: all(v.downloads == 1 for v in same_vessels.values()))
     assert wait_for(
@@ -188,12 +194,7 @@ def other_datum(data):
     ids=["other-targets", "other-datum"],
 )
 def test_a_logged_plan_for_another_config_is_not_resumed(running, tmp_path, caplog, change, why):
-    daemon, vessels, log = running(log_path=tmp_path / "c.sqlite")
-    publish_all(daemon)
-    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
-    plan = current_plan(daemon)
-    daemon.stop(5.0)
-    log.close()
+    plan, vessels = placed_then_stopped(running, tmp_path / "c.sqlite")
     data = config_data()
     change(data)
     again, same_vessels, _ = running(
@@ -205,11 +206,7 @@ def test_a_logged_plan_for_another_config_is_not_resumed(running, tmp_path, capl
 
 
 def test_restart_uploads_to_a_vessel_that_lost_its_mission(running, tmp_path):
-    daemon, vessels, log = running(log_path=tmp_path / "b.sqlite")
-    publish_all(daemon)
-    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
-    daemon.stop(5.0)
-    log.close()
+    _, vessels = placed_then_stopped(running, tmp_path / "b.sqlite")
     vessels["asv1"].mission = []
     _, same_vessels, _ = running(vessels=vessels, log_path=tmp_path / "b.sqlite")
     assert wait_for(lambda: len(same_vessels["asv1"].uploads) == 2)

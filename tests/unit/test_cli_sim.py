@@ -1,5 +1,6 @@
 """`mission-sim run` as a process: exit codes, errors, status, clean stop on Ctrl-C and SIGTERM."""
 
+import contextlib
 import copy
 import os
 import pty
@@ -12,6 +13,7 @@ import sys
 import threading
 import time
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -204,56 +206,63 @@ def test_a_signal_stops_a_run_cleanly(tmp_path, signum):
     assert clocks == sorted(clocks)
 
 
-def test_one_vessel_serves_mavlink_and_takes_a_mission(tmp_path):
-    port = free_port(socket.SOCK_DGRAM)
-    scenario = tmp_path / "one-boat.toml"
+def one_boat(directory: Path, mavlink: str, **target: float) -> tuple[Path, Path]:
+    """(a scenario of one boat on ``mavlink`` and one target, a slot mission for the boat)."""
+    scenario = directory / "one-boat.toml"
     scenario.write_text(
         tomli_w.dumps(
             {
                 "datum": {"lat": 47.0, "lon": 8.0},
-                "targets": [{"id": "auv1", "east": 0.0, "north": 0.0, "depth": 30.0, "ve": 0.5}],
+                "targets": [{"id": "auv1", "east": 0.0, "north": 0.0, "depth": 30.0, **target}],
                 "vessels": [
-                    {
-                        "id": "asv1",
-                        "sysid": 1,
-                        "mavlink": f"udpin:{LOOPBACK}:{port}",
-                        "east": -50.0,
-                        "north": 0.0,
-                    }
+                    {"id": "asv1", "sysid": 1, "mavlink": mavlink, "east": -50.0, "north": 0.0}
                 ],
             }
         )
     )
-    mission = tmp_path / "asv1.waypoints"
+    mission = directory / "asv1.waypoints"
     write_wpl(mission, slot_mission(47.0001, 8.0002), home=(47.0, 8.0, 0.0))
+    return scenario, mission
+
+
+@contextlib.contextmanager
+def simulating(scenario: Path, stderr: Path) -> Iterator[subprocess.Popen]:
+    """`mission-sim run SCENARIO --speed 5` (its stderr to ``stderr``) until the block ends: then
+    SIGTERM and its exit, killed if it outlives the block by 30 s."""
     listen = f"tcp/{LOOPBACK}:{free_port()}"
-    process = subprocess.Popen(
-        [MISSION_SIM, "run", str(scenario), "--speed", "5", "--listen", listen],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    upload_command = [MISSION_PLANNER, "upload", "--to", f"udpout:{LOOPBACK}:{port}"]
-    upload_command += ["--wpl", str(mission), "--verify", "--timeout", "20"]
-    try:
-        upload = subprocess.run(
-            upload_command,
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=False,
+    with stderr.open("w") as log:
+        process = subprocess.Popen(
+            [MISSION_SIM, "run", str(scenario), "--speed", "5", "--listen", listen],
+            stdout=subprocess.DEVNULL,
+            stderr=log,
         )
-        process.send_signal(signal.SIGTERM)
-        _, stderr = process.communicate(timeout=30)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.communicate()
-    assert upload.returncode == 0, upload.stderr
-    assert upload.stderr == (
+        try:
+            yield process
+            process.send_signal(signal.SIGTERM)
+            process.wait(timeout=30)
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+
+
+def upload(connection: str, mission: Path) -> subprocess.CompletedProcess:
+    command = [MISSION_PLANNER, "upload", "--to", connection, "--wpl", str(mission), "--verify"]
+    return subprocess.run(
+        [*command, "--timeout", "20"], capture_output=True, text=True, timeout=60, check=False
+    )
+
+
+def test_one_vessel_serves_mavlink_and_takes_a_mission(tmp_path):
+    port = free_port(socket.SOCK_DGRAM)
+    scenario, mission = one_boat(tmp_path, f"udpin:{LOOPBACK}:{port}", ve=0.5)
+    with simulating(scenario, tmp_path / "sim.err") as process:
+        uploaded = upload(f"udpout:{LOOPBACK}:{port}", mission)
+    assert uploaded.returncode == 0, uploaded.stderr
+    assert uploaded.stderr == (
         "system 1 accepted 2 items after the home placeholder, downloaded back and identical\n"
     )
-    assert process.returncode == 0, stderr
+    assert process.returncode == 0, (tmp_path / "sim.err").read_text()
 
 
 def accepts(port: int) -> bool:
@@ -268,52 +277,15 @@ def accepts(port: int) -> bool:
 def test_a_vessel_on_tcpin_serves_one_ground_station_after_another(tmp_path):
     # as ArduPilot SITL's TCP port: a ground station connects, uploads, hangs up; the next one too
     port = free_port()
-    scenario = tmp_path / "one-boat.toml"
-    scenario.write_text(
-        tomli_w.dumps(
-            {
-                "datum": {"lat": 47.0, "lon": 8.0},
-                "targets": [{"id": "auv1", "east": 0.0, "north": 0.0, "depth": 30.0}],
-                "vessels": [
-                    {
-                        "id": "asv1",
-                        "sysid": 1,
-                        "mavlink": f"tcpin:{LOOPBACK}:{port}",
-                        "east": -50.0,
-                        "north": 0.0,
-                    }
-                ],
-            }
-        )
-    )
-    mission = tmp_path / "asv1.waypoints"
-    write_wpl(mission, slot_mission(47.0001, 8.0002), home=(47.0, 8.0, 0.0))
-    listen = f"tcp/{LOOPBACK}:{free_port()}"
-    process = subprocess.Popen(
-        [MISSION_SIM, "run", str(scenario), "--speed", "5", "--listen", listen],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    upload_command = [MISSION_PLANNER, "upload", "--to", f"tcp:{LOOPBACK}:{port}"]
-    upload_command += ["--wpl", str(mission), "--verify", "--timeout", "20"]
-    try:
+    scenario, mission = one_boat(tmp_path, f"tcpin:{LOOPBACK}:{port}")
+    with simulating(scenario, tmp_path / "sim.err") as process:
         # listening yet? (a first ground station that connects and hangs up at once)
         assert wait_for(lambda: accepts(port), timeout_s=30.0)
-        uploads = [
-            subprocess.run(upload_command, capture_output=True, text=True, timeout=60, check=False)
-            for _ in range(2)
-        ]
-        process.send_signal(signal.SIGTERM)
-        _, stderr = process.communicate(timeout=30)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.communicate()
-    for upload in uploads:
-        assert upload.returncode == 0, upload.stderr
-        assert upload.stderr.endswith("downloaded back and identical\n")
-    assert process.returncode == 0, stderr
+        uploads = [upload(f"tcp:{LOOPBACK}:{port}", mission) for _ in range(2)]
+    for uploaded in uploads:
+        assert uploaded.returncode == 0, uploaded.stderr
+        assert uploaded.stderr.endswith("downloaded back and identical\n")
+    assert process.returncode == 0, (tmp_path / "sim.err").read_text()
 
 
 def test_a_wait_keeps_to_real_time_until_its_token_is_alive(tmp_path):

@@ -26,8 +26,8 @@ PLANNER = ROOT / "mission_planner" / "configs" / "paper-multi-planner.toml"
 
 ENCODINGS = {
     "utf-8 with its mark": lambda text: codecs.BOM_UTF8 + text.encode("utf-8"),
-    "utf-16 little-endian": lambda text: text.encode("utf-16-le").join([codecs.BOM_UTF16_LE, b""]),
-    "utf-16 big-endian": lambda text: text.encode("utf-16-be").join([codecs.BOM_UTF16_BE, b""]),
+    "utf-16 little-endian": lambda text: codecs.BOM_UTF16_LE + text.encode("utf-16-le"),
+    "utf-16 big-endian": lambda text: codecs.BOM_UTF16_BE + text.encode("utf-16-be"),
 }
 
 
