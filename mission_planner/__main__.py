@@ -1,5 +1,12 @@
-"""`python -m mission_planner`: the same as the `mission-planner` console script."""
+"""`python -m mission_planner` and the `mission-planner` console script (mission_planner.cli)."""
 
-from mission_planner.cli import main
+from protocol.entry import launch
 
-main()
+
+def main() -> None:
+    """Console-script entry point."""
+    launch("mission_planner.cli")
+
+
+if __name__ == "__main__":
+    main()

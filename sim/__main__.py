@@ -1,5 +1,12 @@
-"""`python -m sim`: the same as the `mission-sim` console script."""
+"""`python -m sim` and the `mission-sim` console script (sim.cli)."""
 
-from sim.cli import main
+from protocol.entry import launch
 
-main()
+
+def main() -> None:
+    """Console-script entry point."""
+    launch("sim.cli")
+
+
+if __name__ == "__main__":
+    main()
