@@ -11,6 +11,7 @@ __all__ = [
     "MAX_DEPTH_M",
     "MAX_HORIZON_STEPS",
     "MAX_OFFSET_M",
+    "MAX_PING_ROUNDS",
     "MAX_RADIUS_M",
     "MAX_SEED",
     "MAX_STARTS",
@@ -33,6 +34,10 @@ MAX_RADIUS_M = 1000.0
 """Largest acceptance or loiter radius, m."""
 MAX_HORIZON_STEPS = 120
 """Most steps of a receding-horizon plan (its solve grows with vessels x targets x steps)."""
+MAX_PING_ROUNDS = 1_000_000
+"""Most ping rounds of one Monte Carlo or policy study (11.6 days at 1 s; a survey runs hours):
+its per-round sums grow with the rounds, and a mistyped duration should not run for days or ask
+for terabytes."""
 MAX_SEED = 2**32 - 1
 MAX_STARTS = 256
 """Most local solves of the global method (each a few ms to tens of ms)."""

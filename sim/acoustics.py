@@ -21,9 +21,31 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocol.limits import MAX_PING_ROUNDS
 from protocol.noise import NoiseModel, range_std
 
-__all__ = ["AcousticChannel", "Pings", "ping", "travel_time"]
+__all__ = ["AcousticChannel", "Pings", "ping", "ping_times", "travel_time"]
+
+
+def ping_times(duration_s: float, ping_interval_s: float) -> np.ndarray:
+    """A study's ping times, seconds: 0, ``ping_interval_s``, ... while t < ``duration_s``.
+
+    ValueError unless they are 2 rounds at least and :data:`~protocol.limits.MAX_PING_ROUNDS`
+    at most (counted before any array is made).
+    """
+    rounds = duration_s / ping_interval_s
+    if not rounds <= MAX_PING_ROUNDS:  # NaN too
+        raise ValueError(
+            f"duration {duration_s:g} s is {rounds:.3g} ping rounds of {ping_interval_s:g} s; a "
+            f"study runs at most {MAX_PING_ROUNDS:,} ({MAX_PING_ROUNDS * ping_interval_s:g} s)"
+        )
+    times = np.arange(0.0, duration_s, ping_interval_s)
+    if len(times) < 2:
+        raise ValueError(
+            f"duration must cover at least 2 ping rounds of {ping_interval_s:g} s, "
+            f"got {duration_s:g} s"
+        )
+    return times
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,7 @@ from shapely.geometry import Polygon
 
 from protocol.noise import NoiseModel, range_std
 from protocol.scenario import Scenario, ScenarioError
+from sim.acoustics import ping_times
 from sim.ekf import (
     BatchedRangeEkf,
     can_multilaterate,
@@ -141,11 +142,7 @@ class Study:
     def __post_init__(self) -> None:
         if self.runs < 1:
             raise ValueError(f"runs must be >= 1, got {self.runs}")
-        if len(self.times_s) < 2:
-            raise ValueError(
-                f"duration must cover at least 2 ping rounds of {self.ping_interval_s:g} s, "
-                f"got {self.duration_s:g} s"
-            )
+        ping_times(self.duration_s, self.ping_interval_s)
 
     def generator(self, stream: Literal["formations"]) -> np.random.Generator:
         """The seeded random stream of the random formations."""
@@ -158,7 +155,7 @@ class Study:
     @property
     def times_s(self) -> np.ndarray:
         """The ping times, seconds: one range from every vessel to every target at each."""
-        return np.arange(0.0, self.duration_s, self.ping_interval_s)
+        return ping_times(self.duration_s, self.ping_interval_s)
 
     def truth(self, time_s: float) -> np.ndarray:
         """The targets' true states [east, north, ve, vn] (m, 4) at ``time_s`` (constant velocity)."""

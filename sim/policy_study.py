@@ -116,11 +116,7 @@ class PolicyStudy:
     def __post_init__(self) -> None:
         if self.runs < 1:
             raise ValueError(f"runs must be >= 1, got {self.runs}")
-        if len(self.times_s) < 2:
-            raise ValueError(
-                f"duration must cover at least 2 ping rounds of "
-                f"{self.scenario.sim.ping_interval:g} s, got {self.duration_s:g} s"
-            )
+        acoustics.ping_times(self.duration_s, self.scenario.sim.ping_interval)
         sim = self.scenario.sim
         object.__setattr__(self, "tracks", targets.tracks_from_scenario(self.scenario.targets))
         object.__setattr__(
@@ -139,7 +135,7 @@ class PolicyStudy:
     @property
     def times_s(self) -> np.ndarray:
         """The ping times, seconds."""
-        return np.arange(0.0, self.duration_s, self.scenario.sim.ping_interval)
+        return acoustics.ping_times(self.duration_s, self.scenario.sim.ping_interval)
 
     def generator(self, stream: Literal["noise", "launch"]) -> np.random.Generator:
         """The seeded random stream of the ranges' noise or of the launch fixes: the same for

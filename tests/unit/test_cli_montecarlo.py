@@ -244,6 +244,17 @@ def test_a_too_short_study_exits_2() -> None:
     assert "at least 2 ping rounds" in result.stderr
 
 
+@pytest.mark.parametrize("policies", [None, "static"], ids=["formations", "policies"])
+def test_a_mistyped_huge_duration_exits_2_in_one_line(policies: str | None) -> None:
+    extra = () if policies is None else ("--policies", policies)
+    result = invoke(MULTI, "--duration", "1e9", "--runs", 2, *extra)
+    assert result.exit_code == 2
+    assert "Traceback" not in result.stderr
+    assert "duration 1e+09 s is 1e+09 ping rounds of 1 s; a study runs at most 1,000,000" in (
+        result.stderr
+    )
+
+
 @pytest.mark.io
 def test_one_vessel_exits_2_with_the_planners_reason(tmp_path: Path) -> None:
     text = MULTI.read_text()

@@ -193,6 +193,19 @@ def test_a_study_needs_two_ping_rounds() -> None:
         paper_study(duration_s=1.0)
 
 
+@pytest.mark.parametrize("duration_s", [1e12, 1e6 + 2.0, float("nan")])
+def test_a_study_of_more_ping_rounds_than_the_limit_is_refused_before_any_array(
+    duration_s: float,
+) -> None:
+    # 1e12 s would be a 7 TiB array of ping times, and its per-round sums more.
+    with pytest.raises(ValueError, match="a study runs at most 1,000,000"):
+        paper_study(duration_s=duration_s)
+
+
+def test_a_study_of_exactly_the_limit_has_that_many_rounds() -> None:
+    assert len(paper_study(duration_s=1e6).times_s) == 1_000_000
+
+
 def assert_same_stats(first: FormationStats, second: FormationStats) -> None:
     """Every number of two studies bit for bit (NaN where NaN), the time they took aside."""
     for field in fields(FormationStats):
