@@ -415,7 +415,7 @@ class PlannerDaemon:
         self.rejected.reject("rate_limited", f"{what} ({reason})")
         return ReplanError(
             error=f"rate limited: at most {limit} operator requests a minute; "
-            f"the next in {wait_s:.0f} s"
+            f"the next in {math.ceil(wait_s)} s"  # 0.3 s to wait is not "0 s"
         )
 
     def pause(self, reason: str) -> ControlReply | ReplanError:

@@ -288,6 +288,18 @@ def test_operator_requests_over_the_rate_limit_are_answered_and_counted(tmp_path
     assert daemon.status().rejected.by_cause == {"rate_limited": 2}
 
 
+def test_a_rate_limited_operator_is_told_a_wait_that_is_never_0_s(tmp_path):
+    now = [0.0]
+    log = PlanLog(tmp_path / "plans.sqlite")
+    daemon = PlannerDaemon(make_config(), fleet(), log, clock=lambda: now[0])
+    for _ in range(6):
+        daemon.request_replan(ReplanRequest(dry_run=True), timeout_s=0.01)
+    now[0] = 9.7  # 0.3 s before the next token (6 a minute)
+    refused = daemon.request_replan(ReplanRequest(dry_run=True), timeout_s=0.01)
+    log.close()
+    assert refused.error.endswith("the next in 1 s")
+
+
 class _Fatal(BaseException):
     """What no guard catches (as a MemoryError or a bug in a guard itself would escape)."""
 
