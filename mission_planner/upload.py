@@ -17,6 +17,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from mission_planner.mavlink import MissionClient, MissionResult, Outcome, Signing, open_transport
 from mission_planner.mavlink.transfer import check_items
+from mission_planner.mavlink.transport import Transport
 from protocol.console import BAD_INPUT, FAILED, progress_console
 from protocol.missions import MissionFileError, read_qgc_plan, read_wpl
 from protocol.scenario import read_signing_key
@@ -90,6 +91,8 @@ def upload_mission_file(
             raise UploadError(f"{source}: {outcome.detail}", BAD_INPUT)
         if not outcome.ok:
             problem = transport.signing_problem(sysid)
+            if problem is None and outcome.result is MissionResult.NO_HEARTBEAT:
+                problem = _silence(transport, sysid)
             raise UploadError(f"{outcome}" + ("" if problem is None else f" ({problem})"), FAILED)
         summary = _summary(sysid, items, outcome, verify)
         if start:
@@ -106,6 +109,21 @@ def upload_mission_file(
             if not armed:
                 summary += " (the vessel is disarmed: it will not move until armed; --arm)"
     return summary
+
+
+def _silence(transport: Transport, sysid: int) -> str | None:
+    """Why no heartbeat came from ``sysid``: the link reached nobody, other systems spoke, or
+    nothing at all was heard (a wrong port or prefix)."""
+    unreached = transport.unreached()
+    if unreached is not None:
+        return unreached
+    heard = transport.heard_systems()
+    if sysid in heard:
+        return None
+    if heard:
+        systems = f"system{'s' if len(heard) > 1 else ''} {', '.join(map(str, heard))}"
+        return f"heard {systems} there, not {sysid}: is --sysid right?"
+    return f"nothing at all was heard on {transport.name}"
 
 
 def _upload_with_progress(client: MissionClient, items: list, verify: bool) -> Outcome:

@@ -249,6 +249,14 @@ class Transport(ABC):
         """The counts of ``system_id``'s frames so far (a copy)."""
         return replace(self._counts.get(system_id) or FrameCounts())
 
+    def heard_systems(self) -> list[int]:
+        """The systems any frame came from so far, trusted or not, in order."""
+        return sorted(self._counts)
+
+    def unreached(self) -> str | None:
+        """Why this transport can hear no vessel at all, if it can tell (None: it cannot)."""
+        return None
+
     def signing_problem(self, system_id: int) -> str | None:
         """Why ``system_id`` may not be hearing us or we it, by its frames' signatures."""
         counts = self._counts.get(system_id)
@@ -529,6 +537,13 @@ class ZenohTransport(Transport):
             lambda sample: self._inbox.put_nowait(sample.payload.to_bytes()),
         )
         self._start()
+
+    def unreached(self) -> str | None:
+        """The session has no router or peer to hear frames from."""
+        info = self._session.info
+        if list(info.routers_zid()) or list(info.peers_zid()):
+            return None
+        return "the zenoh session reached no router or peer"
 
     def _read(self, timeout_s: float) -> list[Message]:
         try:

@@ -133,17 +133,47 @@ def test_a_vessel_that_signs_with_another_key_is_named_as_such(plan_file, tmp_pa
 
 
 @pytest.mark.io
-def test_no_heartbeat_is_one_line_and_exit_1(plan_file):
+def test_no_heartbeat_from_a_wrong_sysid_names_the_system_heard(plan_file):
     vessel = ScriptedVessel(system_id=2)
     with UdpVessel(vessel) as host:
         result = invoke(
             "--to", f"udpout:127.0.0.1:{host.port}", "--plan", plan_file, "--sysid", 9,
-            "--timeout", 0.3,
+            "--timeout", 1,
         )  # fmt: skip
 
     assert result.exit_code == 1
-    assert result.stderr == "no heartbeat: none from system 9 component 1 within 0.3 s\n"
+    assert result.stderr == (
+        "no heartbeat: none from system 9 component 1 within 1 s "
+        "(heard system 2 there, not 9: is --sysid right?)\n"
+    )
     assert result.stdout == ""
+
+
+@pytest.mark.io
+def test_no_heartbeat_on_a_silent_port_says_nothing_was_heard(plan_file):
+    connection = f"udpin:127.0.0.1:{free_port()}"
+    result = invoke("--to", connection, "--plan", plan_file, "--timeout", 0.3)
+
+    assert result.exit_code == 1
+    assert result.stderr == (
+        "no heartbeat: none from system 1 component 1 within 0.3 s "
+        f"(nothing at all was heard on {connection})\n"
+    )
+
+
+@pytest.mark.io
+def test_no_heartbeat_over_zenoh_that_reached_nobody_says_so(plan_file):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    result = invoke(
+        "--to", f"zenoh:auvloc/vessels/asv1/mavlink_raw@{endpoint}", "--plan", plan_file,
+        "--timeout", 0.3,
+    )  # fmt: skip
+
+    assert result.exit_code == 1
+    assert result.stderr == (
+        "no heartbeat: none from system 1 component 1 within 0.3 s "
+        "(the zenoh session reached no router or peer)\n"
+    )
 
 
 class Denies(ScriptedVessel):
