@@ -411,6 +411,12 @@ def _formations(
     from sim.planner_call import planner_formation
 
     if formations_file is None:
+        if len(scenario.vessels) < 3:  # before the planner is asked for a formation of them
+            raise _StudyInputError(
+                f"{scenario_path}: vessels: a study of static formations needs at least 3 "
+                f"vessels, got {len(scenario.vessels)}: the ranges of fewer, held still, leave "
+                "every target a mirror image (--policies studies vessels that move)"
+            )
         named = [
             (name, planner_formation(scenario_path, method))
             for name, method in (("optimal", "global"), ("paper", "paper"))
@@ -422,7 +428,7 @@ def _formations(
         try:
             formations.append(Formation(name, positions))
         except ValueError as exc:
-            source = "mission-planner" if formations_file is None else str(formations_file)
+            source = "the planner's" if formations_file is None else str(formations_file)
             raise _StudyInputError(f"{source}: {exc}") from None
     return formations + random_formations(
         random_count,

@@ -157,7 +157,9 @@ def print_policies(console: Console, results: list[PolicyStats], elapsed_s: floa
     for stats in results:
         if stats.undefined is not None:
             console.print(f"{stats.name}: {stats.undefined}")
-        if stats.plans == 0:
+        if stats.plans == 0 and stats.last_reason is None:
+            console.print(f"{stats.name}: no plan: the planner was never asked (no estimate yet)")
+        elif stats.plans == 0:
             console.print(f"{stats.name}: no plan; the planner: {stats.last_reason}")
         if stats.solve_errors:
             console.print(

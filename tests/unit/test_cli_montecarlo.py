@@ -255,14 +255,20 @@ def test_a_mistyped_huge_duration_exits_2_in_one_line(policies: str | None) -> N
     )
 
 
-@pytest.mark.io
-def test_one_vessel_exits_2_with_the_planners_reason(tmp_path: Path) -> None:
+@pytest.mark.parametrize("kept", [1, 2])
+def test_fewer_than_3_vessels_exit_2_naming_the_scenario_before_the_planner_runs(
+    tmp_path: Path, kept: int
+) -> None:
     text = MULTI.read_text()
-    one_vessel = text[: text.index('[[vessels]]\nid = "asv2"')] + text[text.index("[planner]") :]
-    path = write(tmp_path, one_vessel)
+    cut = text.index(f'[[vessels]]\nid = "asv{kept + 1}"')
+    path = write(tmp_path, text[:cut] + text[text.index("[planner]") :])
     result = invoke(path, "--runs", 2, "--duration", 5)
     assert result.exit_code == 2
-    assert f"{path}: vessels: a static formation needs at least 2 vessels, got 1" in result.stderr
+    assert result.stderr == (
+        f"{path}: vessels: a study of static formations needs at least 3 vessels, got {kept}: "
+        "the ranges of fewer, held still, leave every target a mirror image (--policies studies "
+        "vessels that move)\n"
+    )
     assert result.stdout == ""
 
 

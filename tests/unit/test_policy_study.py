@@ -4,16 +4,19 @@ that move as each policy commands, batched over runs, against the truth and the 
 from __future__ import annotations
 
 import copy
+import io
 import tomllib
 
 import numpy as np
 import pytest
+from rich.console import Console
 
 from mission_planner.service.solve import answer
 from protocol.messages import SolveReply, SolveRequest
 from protocol.scenario import parse_scenario
 from protocol.scenarios import scenario_dir
 from sim.montecarlo import posterior_crlb, study_from_scenario
+from sim.policy_cli import print_policies
 from sim.policy_study import PolicyStudy, PosteriorBound, run_policy
 
 PAPER = tomllib.loads((scenario_dir() / "paper-multi.toml").read_text())
@@ -135,6 +138,11 @@ def test_a_fleet_whose_ranges_never_fix_a_target_has_no_estimate_to_plan_from():
     stats = run_policy(study, "replan", counting)
     assert not counting.requests and stats.started == 0.0
     assert stats.undefined is not None and stats.undefined.startswith("no filter started")
+    console = Console(file=io.StringIO(), width=200)
+    print_policies(console, [stats], 1.0)
+    printed = console.file.getvalue()
+    assert "replan: no plan: the planner was never asked (no estimate yet)" in printed
+    assert "None" not in printed
 
 
 def test_a_filter_lost_at_a_lane_end_starts_again_and_the_study_counts_it():
