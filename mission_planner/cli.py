@@ -867,6 +867,7 @@ def demo_command(
 
     from mission_planner.loop import DemoError, DemoInputError, run_demo
     from mission_planner.loop.processes import free_port
+    from mission_planner.loop.run import HORIZON_MAX_SPEED, simulator_speed
 
     # SIGTERM ends the demo as Ctrl-C does: its children (simulator, daemon, console) stopped.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
@@ -891,6 +892,11 @@ def demo_command(
             raise fail(f"--speed: {speed!r} is not a positive number or max") from None
     if not math.isfinite(duration):
         raise fail(f"--duration: {duration!r} is not a number of sim seconds")
+    if simulator_speed(speed, scenario.planner.mode) != speed:
+        note(
+            f"horizon mode: --speed max runs the simulator at {HORIZON_MAX_SPEED:g}x, the fastest "
+            "the daemon keeps its paths at (it plans and streams them in wall time)"
+        )
     with contextlib.ExitStack() as stack:
         directory = work_dir or Path(stack.enter_context(tempfile.TemporaryDirectory()))
         console_port = None

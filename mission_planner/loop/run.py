@@ -29,11 +29,24 @@ from mission_planner.service.bus import BusError, ask_status
 from protocol import keys
 from protocol.messages import PlannerStatus
 from protocol.scenario import Scenario
+from protocol.vocabulary import PlanMode
 
-__all__ = ["DemoRun", "run_demo"]
+__all__ = ["HORIZON_MAX_SPEED", "DemoRun", "run_demo", "simulator_speed"]
 
 _MIN_WINDOW_S = 10.0
 _TAKEOVER_TIMEOUT_S = 60.0
+
+HORIZON_MAX_SPEED = 20.0
+"""`--speed max` in horizon mode, sim seconds per wall second. The daemon re-plans every period
+and streams each vessel's point every second of sim time, in wall time: `survey` for 900 s, mean
+distance off the paths 1.5-1.9 m at 10x, 2.0-3.0 m at 20x, 5.6-7.4 m at 40x, and 80-87 m at the
+simulator's full speed (some 500x: 9 plans where 70 were made at 20x), on the 2-core machine."""
+
+
+def simulator_speed(speed: str, mode: PlanMode) -> str:
+    """The simulator's ``--speed`` for the demo's: ``max`` is :data:`HORIZON_MAX_SPEED` in
+    horizon mode (the waits for the recorder and the take-over stay as at full speed)."""
+    return f"{HORIZON_MAX_SPEED:g}" if speed == "max" and mode == "horizon" else speed
 
 
 @dataclass(frozen=True)
@@ -92,7 +105,8 @@ def run_demo(
 ) -> DemoRun:
     """Run the closed loop on ``scenario`` (see the module docstring) and summarise it.
 
-    At ``speed`` max the simulator keeps to real time until this process's recorder is up and,
+    At ``speed`` max (:data:`HORIZON_MAX_SPEED` in horizon mode, :func:`simulator_speed`) the
+    simulator keeps to real time until this process's recorder is up and,
     from ``warmup_s``, until the daemon has taken the fleet over (every planned vessel's mission
     uploaded and started, or ``_TAKEOVER_TIMEOUT_S`` gone by): the daemon then acts in sim time
     as it would in the field, however fast the rest runs. The windows shrink to a third of what
@@ -120,7 +134,7 @@ def run_demo(
         LoopProcesses(
             files,
             work_dir,
-            speed=speed,
+            speed=simulator_speed(speed, scenario.planner.mode),
             duration_s=duration_s,
             waits=[(0.0, keys.alive(namespace, "demo", "recorder")), (warmup_s, taken_over)]
             if speed == "max"

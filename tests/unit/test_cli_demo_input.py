@@ -6,6 +6,7 @@ import pytest
 from typer.testing import CliRunner
 
 from mission_planner.cli import app
+from mission_planner.loop.run import HORIZON_MAX_SPEED, simulator_speed
 
 
 @pytest.mark.parametrize(
@@ -38,3 +39,27 @@ def test_bad_input_is_refused_before_the_loop_starts(arguments, message, tmp_pat
     assert result.exit_code == 2, result.output
     assert message in " ".join(result.output.replace("│", " ").split())
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]  # nothing written
+
+
+@pytest.mark.parametrize(
+    ("arguments", "noted"),
+    [
+        (["--scenario", "survey", "--speed", "max"], True),
+        (["--scenario", "paper-single", "--mode", "horizon", "--speed", "max"], True),
+        (["--scenario", "paper-single", "--speed", "max"], False),
+        (["--scenario", "survey", "--speed", "50"], False),
+    ],
+    ids=["survey-max", "horizon-max", "static-max", "horizon-50x"],
+)
+def test_speed_max_in_horizon_mode_says_it_runs_at_20x(arguments, noted):
+    # --duration 10 stops the run before anything starts, after the speed was settled.
+    result = CliRunner().invoke(app, ["demo", *arguments, "--duration", "10"])
+    assert result.exit_code == 2
+    note = "horizon mode: --speed max runs the simulator at 20x, the fastest the daemon keeps"
+    assert (note in result.stderr) is noted
+
+
+def test_the_simulator_speed_of_the_demo() -> None:
+    assert simulator_speed("max", "horizon") == "20" == f"{HORIZON_MAX_SPEED:g}"
+    assert simulator_speed("max", "static") == "max"
+    assert simulator_speed("7.5", "horizon") == "7.5"
