@@ -2,7 +2,8 @@
 
 Takes the plan log (one daemon per log), opens the zenoh session (the config's [zenoh] table,
 endpoints from the command line replacing its own), makes sure no other daemon in the namespace
-commands the same vessels, opens a MAVLink port per vessel, the daemon and its node; runs until
+commands the same vessels (asked at start-up, then heard for :data:`RIVAL_WATCH_S` before the
+daemon plans, and for as long as it runs), opens a MAVLink port per vessel, the daemon and its node; runs until
 ``stop`` is set (SIGTERM, SIGINT) or one of its threads dies; then stops planning, lets every
 transfer in flight finish and be logged, and closes everything in the reverse order.
 """
@@ -15,7 +16,7 @@ import logging
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TextIO
 
@@ -33,7 +34,11 @@ from protocol.console import FAILED
 from protocol.messages import DecodeError, FormationPlan, PlannerStatus, decode
 from protocol.zenoh_config import zenoh_config
 
-__all__ = ["DaemonError", "JsonLinesFormatter", "configure_logging", "serve"]
+__all__ = ["RIVAL_WATCH_S", "DaemonError", "JsonLinesFormatter", "configure_logging", "serve"]
+
+RIVAL_WATCH_S = 2.0
+"""Seconds a daemon listens to other daemons' statuses (each publishes one a second) before it
+plans: a rival that the start-up query missed is heard before this one commands anything."""
 
 log = logging.getLogger("auvloc.planner")
 
@@ -105,6 +110,34 @@ def _another_daemon(session: zenoh.Session, config: PlannerConfig) -> str | None
         if shared:
             return rival_text(shared, status)
     return None
+
+
+def _run(
+    daemon: PlannerDaemon,
+    config: PlannerConfig,
+    stop: threading.Event,
+    health: ThreadHealth,
+    on_death: Callable[[str, str], None],
+) -> None:
+    """Start ``daemon``, watch its threads until ``stop``, then stop it."""
+    try:
+        daemon.start()
+    except PlanLogError as exc:
+        raise DaemonError(str(exc), exc.code) from None
+    log.info(
+        "planner up: %d vessels, %d targets, namespace %s, plan log %s",
+        len(config.vessels),
+        len(config.targets),
+        config.zenoh.namespace,
+        config.log.plan_log,
+    )
+    while not stop.wait(0.5):
+        for name in health.dead():
+            on_death(name, "it is no longer running")
+    log.info("shutting down: finishing the transfers in flight")
+    started = time.monotonic()
+    daemon.stop(config.execution.upload_timeout_s * 2.0)
+    log.info("stopped in %.1f s", time.monotonic() - started)
 
 
 def serve(
@@ -189,24 +222,10 @@ def serve(
             session, daemon, namespace=config.zenoh.namespace, on_rival=on_rival
         ) as node:
             nodes.append(node)
-            try:
-                daemon.start()
-            except PlanLogError as exc:
-                raise DaemonError(str(exc), exc.code) from None
-            log.info(
-                "planner up: %d vessels, %d targets, namespace %s, plan log %s",
-                len(config.vessels),
-                len(config.targets),
-                config.zenoh.namespace,
-                config.log.plan_log,
-            )
-            while not stop.wait(0.5):
-                for name in health.dead():
-                    on_death(name, "it is no longer running")
-            log.info("shutting down: finishing the transfers in flight")
-            started = time.monotonic()
-            daemon.stop(config.execution.upload_timeout_s * 2.0)
-            log.info("stopped in %.1f s", time.monotonic() - started)
+            # The start-up query can miss a daemon that zenoh's discovery had not reached yet;
+            # its statuses, once a second, cannot be missed for this long: no plan before then.
+            if not stop.wait(RIVAL_WATCH_S):
+                _run(daemon, config, stop, health, on_death)
     if deaths:
         raise DaemonError(f"{deaths[0]}; the daemon stopped")
     if rivals:

@@ -219,6 +219,54 @@ def test_a_second_daemon_met_only_through_another_peer_stops_naming_the_first(tm
     assert "Traceback" not in second.stderr
 
 
+@pytest.mark.io
+def test_a_later_daemon_that_hears_its_rival_only_by_its_statuses_commands_nothing(tmp_path):
+    # The rival has no queryable here (the start-up query finds nothing, as when discovery had not
+    # reached it yet); its status comes once a second, as a daemon's does, and the estimates are
+    # there from the start: without the watch before the first plan, this daemon uploaded to the
+    # rival's fleet and stopped only a second later.
+    vessels = scripted_vessels()
+    hub = free_endpoint()
+    log = PlanLog(tmp_path / "rival.sqlite")
+    own = PlannerDaemon(make_config(), fleet(), log).status()
+    log.close()
+    rival = own.model_copy(update={"pid": 4242, "host": "topside", "started_at": 1.0})
+    stop = threading.Event()
+    with contextlib.ExitStack() as stack:
+        hub_session = stack.enter_context(zenoh.open(zenoh_config(mode="peer", listen=[hub])))
+        hosts = {v: stack.enter_context(UdpVessel(vessel)) for v, vessel in vessels.items()}
+        config = write_config(
+            tmp_path / "planner.toml", {v: h.port for v, h in hosts.items()}, free_endpoint(),
+            connect=[hub],
+        )  # fmt: skip
+
+        def bus() -> None:
+            next_status = 0.0
+            while not stop.wait(0.1):
+                for target, (east, north) in TARGETS.items():
+                    hub_session.put(*estimate_payload(target, east, north))
+                if time.monotonic() >= next_status:
+                    hub_session.put(keys.planner_status("auvloc"), encode(rival))
+                    next_status = time.monotonic() + 1.0
+
+        publisher = threading.Thread(target=bus)
+        publisher.start()
+        stack.callback(publisher.join)
+        stack.callback(stop.set)
+        second = subprocess.run(
+            [sys.executable, "-m", "mission_planner", "serve", "--config", str(config)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=tmp_path,
+        )
+
+    assert second.returncode == 1, second.stderr
+    assert "commanded by another planner daemon: process 4242 on topside" in second.stderr
+    assert [vessel.uploads_accepted for vessel in vessels.values()] == [0, 0, 0]
+    assert "first plan" not in second.stderr
+
+
 def _answers(session: zenoh.Session) -> bool:
     try:
         ask_status(session, "auvloc", timeout_s=1.0)
