@@ -884,6 +884,12 @@ def demo_command(
             f"{scenario_path}: vessels: the demo's planner places a static formation, which needs "
             'at least 2 vessels (one can be planned in [planner] mode = "horizon")'
         )
+    if len(scenario.vessels) == 1 and scenario.ekf.launch_std is None:
+        raise fail(
+            f"{scenario_path}: ekf.launch_std: the ranges of one vessel from where it waits never "
+            "fix a position, so the tracker would publish no estimate to plan for: give the AUVs' "
+            "launch fix (`launch_std = 5.0` under [ekf], metres), as single-beacon does"
+        )
     if speed != "max":
         try:
             if not 0.0 < float(speed) < math.inf:  # a NaN too

@@ -87,6 +87,10 @@ class DemoRecorder:
             self._last_ellipse[estimate.target] = estimate.time
             self.ellipses.append(estimate)
 
+    def unestimated(self) -> list[str]:
+        """The targets no estimate (with its truth) has been heard of."""
+        return [target for target in self.target_ids if target not in self.errors]
+
     def mean_error(self, start_s: float, end_s: float) -> dict[str, float]:
         """Each target's time-mean EKF error (m) over [start_s, end_s]."""
         result = {}

@@ -90,6 +90,14 @@ class _Takeover:
             self.token = self._session.liveliness().declare_token(self._key)
 
 
+def _no_estimate(recorder: DemoRecorder) -> str:
+    """The targets the bus carried no estimate of, the usual reason for no plan."""
+    missing = recorder.unestimated()
+    if not missing:
+        return ""
+    return f" (the simulator's tracker published no estimate of {', '.join(missing)})"
+
+
 def run_demo(
     scenario: Scenario,
     work_dir: Path,
@@ -165,7 +173,9 @@ def run_demo(
         with contextlib.suppress(Exception):
             status = ask_status(session, namespace, timeout_s=2.0)
         if not recorder.plans:
-            raise DemoError(f"the planner made no plan:\n{loop.log('planner')}")
+            raise DemoError(
+                f"the planner made no plan{_no_estimate(recorder)}:\n{loop.log('planner')}"
+            )
         while sim.poll() is None and time.monotonic() - started < duration_s * 10:
             time.sleep(0.1)
     summary = summarise(

@@ -7,6 +7,9 @@ from typer.testing import CliRunner
 
 from mission_planner.cli import app
 from mission_planner.loop.run import HORIZON_MAX_SPEED, simulator_speed
+from protocol.scenarios import scenario_dir
+
+SCENARIOS = scenario_dir()
 
 
 @pytest.mark.parametrize(
@@ -63,3 +66,32 @@ def test_the_simulator_speed_of_the_demo() -> None:
     assert simulator_speed("max", "horizon") == "20" == f"{HORIZON_MAX_SPEED:g}"
     assert simulator_speed("max", "static") == "max"
     assert simulator_speed("7.5", "horizon") == "7.5"
+
+
+def one_vessel_scenario(tmp_path, *, launch_std: bool) -> str:
+    text = (SCENARIOS / "paper-multi.toml").read_text()
+    text = text[: text.index('[[vessels]]\nid = "asv2"')] + text[text.index("[planner]") :]
+    if launch_std:
+        text = text.replace("[ekf]\n", "[ekf]\nlaunch_std = 5.0\n")
+    path = tmp_path / "one.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_one_vessel_without_a_launch_fix_is_refused_naming_the_key(tmp_path):
+    path = one_vessel_scenario(tmp_path, launch_std=False)
+    result = CliRunner().invoke(app, ["demo", "--scenario", path, "--mode", "horizon"])
+    assert result.exit_code == 2
+    assert result.stderr.startswith(
+        f"{path}: ekf.launch_std: the ranges of one vessel from where it waits never fix a position"
+    )
+
+
+def test_one_vessel_with_a_launch_fix_goes_on_to_the_run(tmp_path):
+    path = one_vessel_scenario(tmp_path, launch_std=True)
+    result = CliRunner().invoke(
+        app, ["demo", "--scenario", path, "--mode", "horizon", "--duration", "10"]
+    )
+    assert result.exit_code == 2
+    assert "launch_std" not in result.stderr
+    assert "--duration 10 s leaves no time" in result.stderr

@@ -43,3 +43,19 @@ def test_an_estimate_is_compared_with_the_truth_at_its_own_time(lead_s):
     ((time_s, error_m),) = recorder.errors["auv1"]
     assert time_s == 100.0 + lead_s
     assert math.isclose(error_m, 0.3, abs_tol=1e-9)
+
+
+def test_the_targets_never_estimated_are_named():
+    recorder = fold_truth_then_estimate(0.0, offset_m=0.3)
+    assert recorder.unestimated() == []
+    two = DemoRecorder(["auv1", "auv2"], ["asv1"])
+    assert two.unestimated() == ["auv1", "auv2"]
+    for key, payload in (
+        (keys.sim_truth(NAMESPACE, "targets", "auv1"), encode(TargetTruth(
+            target="auv1", time=1.0, east=0.0, north=0.0, depth=50.0, ve=0.0, vn=0.0))),
+        (keys.target_estimate(NAMESPACE, "auv1"), encode(TargetEstimate(
+            target="auv1", time=1.0, east=0.5, north=0.0, depth=50.0,
+            covariance=((1.0, 0.0), (0.0, 1.0))))),
+    ):  # fmt: skip
+        two.fold(key, payload, NAMESPACE)
+    assert two.unestimated() == ["auv2"]
