@@ -675,21 +675,29 @@ def watch_command(
     from mission_planner.views import status_view
 
     deadline = None if duration is None else time.monotonic() + duration
-    try:
-        with (
-            _operator_session(connect, listen, zenoh_config_file) as session,
-            Live(Text("waiting for the planner..."), refresh_per_second=4, transient=False) as live,
-        ):
+    answered = False
+    problem: str | None = None
+    with (
+        _operator_session(connect, listen, zenoh_config_file) as session,
+        Live(Text("waiting for the planner..."), refresh_per_second=4, transient=False) as live,
+    ):
+        try:
             while deadline is None or time.monotonic() < deadline:
                 try:
                     live.update(
                         status_view(ask_status(session, namespace, timeout_s=max(interval, 1.0)))
                     )
+                    answered = True
                 except BusError as exc:
-                    live.update(Text(str(exc)))
+                    problem = str(exc)
+                    live.update(Text(problem))
                 time.sleep(interval)
-    except KeyboardInterrupt:
-        return
+        except KeyboardInterrupt:
+            pass
+        if not answered:  # the reason goes to stderr, as the other operator commands put it
+            live.update(Text(""))
+    if not answered and problem is not None:
+        raise fail(problem, FAILED)
 
 
 @app.command("console")

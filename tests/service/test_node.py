@@ -121,6 +121,18 @@ def test_status_with_nothing_listening_fails_at_once():
     assert "cannot open a zenoh client session" in result.stderr
 
 
+def test_watch_without_a_daemon_exits_1_saying_so_on_stderr():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(zenoh_config(mode="peer", listen=[endpoint])):
+        result = cli("watch", "--connect", endpoint, "--duration", "1", "--interval", "0.3")
+    assert result.exit_code == 1
+    assert result.stderr.startswith(
+        "no planner daemon answered on auvloc/planner/status (none is on the bus)"
+    )
+    assert result.stderr.endswith("\n")
+    assert "no planner daemon" not in result.stdout
+
+
 def test_watch_shows_the_live_status_and_stops_after_its_duration(planner_on_bus):
     endpoint, daemon, _ = planner_on_bus
     for target, (east, north) in TARGETS.items():
