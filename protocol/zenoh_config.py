@@ -31,6 +31,7 @@ __all__ = [
     "DEFAULT_ENDPOINT",
     "ZenohConfigError",
     "ZenohMode",
+    "reached_nobody",
     "session_endpoints",
     "zenoh_config",
     "zenoh_reason",
@@ -59,6 +60,13 @@ _MAX_CONFIG_BYTES = 1024 * 1024
 
 class ZenohConfigError(ValueError):
     """A zenoh config file or setting that cannot be used; the message names the file or key."""
+
+
+def reached_nobody(session: zenoh.Session) -> bool:
+    """True when ``session`` has no router and no peer: none of its connect endpoints answered
+    (zenoh connects to those that are up before open() returns, and keeps trying the rest)."""
+    info = session.info
+    return not (list(info.routers_zid()) or list(info.peers_zid()))
 
 
 def zenoh_reason(exc: Exception) -> str:

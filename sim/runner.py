@@ -34,10 +34,10 @@ from typing import Any, Protocol
 import zenoh
 
 from protocol import keys
-from protocol.console import BAD_INPUT, FAILED
+from protocol.console import BAD_INPUT, FAILED, note
 from protocol.messages import ENCODING, encode
 from protocol.scenario import Scenario, read_signing_key
-from protocol.zenoh_config import session_endpoints, zenoh_config, zenoh_reason
+from protocol.zenoh_config import reached_nobody, session_endpoints, zenoh_config, zenoh_reason
 from sim.links import MavlinkLink, PymavlinkLink, ZenohMavlinkLink, subscribed
 from sim.mission_server import Outgoing
 from sim.world import Tick, World, WorldStatus
@@ -450,7 +450,7 @@ def simulate(
         )
     except ValueError as exc:
         raise SimRunError(f"zenoh: {exc}", BAD_INPUT) from None
-    mode = session_endpoints(conf)[0]
+    mode, _, endpoints = session_endpoints(conf)
     world = World(scenario, seed=seed)
     namespace = scenario.zenoh.namespace
     with contextlib.ExitStack() as stack:
@@ -460,6 +460,11 @@ def simulate(
             raise SimRunError(
                 f"zenoh: cannot open a {mode} session: {zenoh_reason(exc)}", FAILED
             ) from None
+        if endpoints and reached_nobody(session):
+            note(
+                f"zenoh: reached none of {', '.join(endpoints)}: the simulator runs on, and joins "
+                "them when they come up"
+            )
         stack.enter_context(
             session.liveliness().declare_token(keys.alive(namespace, "sim", "mission-sim"))
         )

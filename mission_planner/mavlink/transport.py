@@ -54,7 +54,13 @@ from mission_planner.mavlink.link import LinkClosedError, Message
 from mission_planner.mavlink.signing import Signing, apply_signing
 from protocol import keys
 from protocol.connections import check_connection
-from protocol.zenoh_config import DEFAULT_ENDPOINT, session_endpoints, zenoh_config, zenoh_reason
+from protocol.zenoh_config import (
+    DEFAULT_ENDPOINT,
+    reached_nobody,
+    session_endpoints,
+    zenoh_config,
+    zenoh_reason,
+)
 
 __all__ = [
     "DEFAULT_SOURCE_COMPONENT",
@@ -540,10 +546,9 @@ class ZenohTransport(Transport):
 
     def unreached(self) -> str | None:
         """The session has no router or peer to hear frames from."""
-        info = self._session.info
-        if list(info.routers_zid()) or list(info.peers_zid()):
-            return None
-        return "the zenoh session reached no router or peer"
+        return (
+            "the zenoh session reached no router or peer" if reached_nobody(self._session) else None
+        )
 
     def _read(self, timeout_s: float) -> list[Message]:
         try:

@@ -32,7 +32,7 @@ from mission_planner.service.planlog import PlanLog, PlanLogError
 from protocol import keys
 from protocol.console import FAILED
 from protocol.messages import DecodeError, FormationPlan, PlannerStatus, decode
-from protocol.zenoh_config import zenoh_config
+from protocol.zenoh_config import reached_nobody, session_endpoints, zenoh_config
 
 __all__ = ["RIVAL_WATCH_S", "DaemonError", "JsonLinesFormatter", "configure_logging", "serve"]
 
@@ -184,6 +184,12 @@ def serve(
         stack.callback(setattr, threading, "excepthook", previous_hook)
         stack.callback(planlog.close)
         session = stack.enter_context(zenoh.open(conf))
+        endpoints = session_endpoints(conf)[2]
+        if endpoints and reached_nobody(session):
+            log.warning(
+                "zenoh: reached none of %s: going on, and joining them when they come up",
+                ", ".join(endpoints),
+            )
         other = _another_daemon(session, config)
         if other is not None:
             raise DaemonError(other)

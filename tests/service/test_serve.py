@@ -207,3 +207,23 @@ def test_a_listen_endpoint_in_use_is_one_line_without_zenohs_source_locations(tm
     assert result.stderr.startswith("mission-planner serve: ")
     assert "Address already in use" in result.stderr
     assert ".rs" not in result.stderr and result.stderr.count("\n") == 1
+
+
+def test_a_connect_endpoint_nobody_listens_on_is_logged_and_the_daemon_goes_on(
+    tmp_path, fleet_on_udp
+):
+    _, hosts = fleet_on_udp
+    dead = free_endpoint()
+    config = write_config(
+        tmp_path / "planner.toml",
+        {v: h.port for v, h in hosts.items()},
+        free_endpoint(),
+        connect=[dead],
+    )
+    log = tmp_path / "serve.log"
+    with serving(config, log) as process:
+        assert wait_for(lambda: "planner up" in log.read_text(), timeout_s=30.0), log.read_text()
+        assert process.poll() is None
+    assert f"zenoh: reached none of {dead}: going on, and joining them when they come up" in (
+        log.read_text()
+    )

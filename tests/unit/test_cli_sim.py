@@ -65,6 +65,27 @@ def test_a_short_run_at_full_speed_is_quiet_in_a_pipe_and_exits_0(tmp_path):
     assert result.stdout == ""
 
 
+@pytest.mark.io
+def test_a_connect_endpoint_nobody_listens_on_is_said_and_the_run_goes_on(tmp_path):
+    path = write_scenario(tmp_path)
+    dead = f"tcp/{LOOPBACK}:{free_port()}"
+    listen = f"tcp/{LOOPBACK}:{free_port()}"
+    own = ("--listen", f"tcp/{LOOPBACK}:{free_port()}")
+    alone = mission_sim(
+        "run", str(path), "--speed", "max", "--duration", "5", "--connect", dead, *own
+    )
+    assert alone.returncode == 0, alone.stderr
+    assert alone.stderr == (
+        f"zenoh: reached none of {dead}: the simulator runs on, and joins them when they come up\n"
+    )
+    with zenoh.open(zenoh_config(mode="peer", listen=[listen])):
+        joined = mission_sim(
+            "run", str(path), "--speed", "max", "--duration", "5", "--connect", listen, *own
+        )
+    assert joined.returncode == 0, joined.stderr
+    assert joined.stderr == ""
+
+
 def on_a_terminal(command: list[str], env: dict[str, str], timeout_s: float = 120.0) -> str:
     """What ``command`` writes to its stderr when that is a terminal (a pseudo-terminal)."""
     controller, terminal = pty.openpty()
