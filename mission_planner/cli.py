@@ -230,9 +230,9 @@ def _print_plan(run: PlanRun) -> None:
         plan_view(
             plan,
             {slot.vessel: tuple(start) for slot, start in zip(plan.slots, run.starts, strict=True)},
+            note=f"{result.n_starts} local solve(s), {result.elapsed_s:.3f} s",
         )
     )
-    console.print(f"{result.n_starts} local solve(s), {result.elapsed_s:.3f} s")
     if result.max_violation >= 1e-3:  # a millimetre: the solver's own feasibility tolerance
         console.print(f"constraint violation: {result.max_violation:.3f} m")
     _print_written(console, run.written)

@@ -24,8 +24,13 @@ def _number(value: float | None, digits: int = 1) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
-def plan_view(plan: FormationPlan, starts: dict[str, tuple[float, float]] | None = None) -> Group:
-    """The slots and targets of a plan, and its F."""
+def plan_view(
+    plan: FormationPlan,
+    starts: dict[str, tuple[float, float]] | None = None,
+    *,
+    note: str | None = None,
+) -> Group:
+    """The slots and targets of a plan, and its F; its reason, or ``note`` in its place."""
     slots = Table(title="Slots", title_justify="left")
     columns = ["vessel", *(["from (E, N) m"] if starts else []), "slot (E, N) m", "lat", "lon"]
     for column in [*columns, "travel m"]:
@@ -54,7 +59,7 @@ def plan_view(plan: FormationPlan, starts: dict[str, tuple[float, float]] | None
     summary = Text(
         f"plan {plan.plan_id}: F = {objective_text(plan.objective)} "
         f"(from {objective_text(plan.objective_before)}), criterion {plan.criterion}, "
-        f"method {plan.method}" + (f", {plan.reason}" if plan.reason else "")
+        f"method {plan.method}" + (f", {note or plan.reason}" if note or plan.reason else "")
     )
     return Group(slots, bounds, summary)
 

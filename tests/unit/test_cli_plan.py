@@ -3,6 +3,7 @@
 import errno
 import json
 import os
+import re
 import subprocess
 import sys
 import tomllib
@@ -32,6 +33,13 @@ def test_plan_prints_slots_targets_and_objective():
     for text in ("asv1", "asv2", "asv3", "auv1", "auv3", "CRLB", "F = 7.3654", "method global"):
         assert text in result.stdout
     assert result.stderr == ""
+    # the summary in one line, as the README shows it: the search's count and time, no reason
+    last = result.stdout.splitlines()[-1]
+    assert re.fullmatch(
+        r"plan [0-9a-f]{12}: F = 7\.3654 \(from 2\.4291\), criterion D, method global, "
+        r"31 local solve\(s\), \d+\.\d{3} s",
+        last,
+    ), last
 
 
 def test_plan_json_is_one_object_with_the_documented_fields():
