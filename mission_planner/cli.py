@@ -79,6 +79,10 @@ def plan_command(
         Method | None,
         typer.Option("--method", help="Override the scenario's \\[planner] method."),
     ] = None,
+    mode: Annotated[
+        PlanMode | None,
+        typer.Option("--mode", help="Plan in this mode instead of the scenario's."),
+    ] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout, nothing else.")
     ] = False,
@@ -111,6 +115,7 @@ def plan_command(
         run = plan_command_run(
             scenario_arg,
             method=method,
+            mode=mode,
             qgc_dir=qgc_dir,
             wpl_dir=wpl_dir,
             plot=plot,

@@ -36,7 +36,7 @@ from protocol.messages import (
 )
 from protocol.scenario import Planner, Scenario, ScenarioError
 from protocol.scenarios import load_named_scenario
-from protocol.vocabulary import Method
+from protocol.vocabulary import Method, PlanMode
 
 if TYPE_CHECKING:
     from mission_planner.formation import HorizonResult
@@ -554,17 +554,21 @@ def plan_command_run(
     scenario_arg: str | Path,
     *,
     method: Method | None = None,
+    mode: PlanMode | None = None,
     qgc_dir: Path | None = None,
     wpl_dir: Path | None = None,
     plot: Path | None = None,
 ) -> PlanRun | HorizonPlanRun:
     """Load a scenario (a file or a built-in name), plan its formation (its paths, in horizon
-    mode), write the mission files and the plot asked for; PlanInputError for anything that
-    stops it (the CLI's exit 2)."""
+    mode; ``mode`` in place of the scenario's), write the mission files and the plot asked for;
+    PlanInputError for anything that stops it (the CLI's exit 2)."""
     try:
         scenario_path, scenario = load_named_scenario(scenario_arg)
     except ScenarioError as exc:
         raise PlanInputError(str(exc)) from None
+    if mode is not None:
+        planner = scenario.planner.model_copy(update={"mode": mode})
+        scenario = scenario.model_copy(update={"planner": planner})
     for directory, option in ((qgc_dir, "--qgc-dir"), (wpl_dir, "--wpl-dir")):
         if directory is not None and directory.exists() and not directory.is_dir():
             raise PlanInputError(f"{option}: {directory} exists and is not a directory")
@@ -580,6 +584,20 @@ def plan_command_run(
         raise PlanInputError(
             f"{scenario_path}: planner.max_range: no formation found that observes every target "
             "from two or more directions (F = -inf)"
+        )
+    if result.method == "paper" and not result.success:  # F is finite here: the constraints
+        kept = [
+            key
+            for key, given in (
+                ("planner.area", scenario.planner.area is not None),
+                ("planner.min_separation", scenario.planner.min_separation > 0.0),
+            )
+            if given
+        ]
+        raise PlanInputError(
+            f"{scenario_path}: planner.method: the paper's method keeps to no {' or '.join(kept)}, "
+            f"and its formation breaks them by {result.max_violation:.2f} m: plan with "
+            'method = "global" (or --method global), which does'
         )
     if result.method == "global" and not result.success:
         raise PlanInputError(

@@ -27,13 +27,14 @@ class PlannerInputError(ValueError):
 
 
 def planner_formation(scenario_path: Path, method: str | None = None) -> np.ndarray:
-    """The slots (n, 2), ENU metres, of `mission-planner plan SCENARIO [--method METHOD] --json`.
+    """The slots (n, 2), ENU metres, of `mission-planner plan SCENARIO --mode static [--method
+    METHOD] --json`: the static formation, also of a scenario planned in horizon mode.
 
     Without ``method`` the scenario's [planner] table decides. Raises PlannerInputError when the
     planner refuses the scenario (bad input here too), RuntimeError, with the planner's own
     message, when it fails, times out or prints no formation.
     """
-    options = [] if method is None else ["--method", method]
+    options = ["--mode", "static", *([] if method is None else ["--method", method])]
     name = " ".join(["`mission-planner plan", *options]) + "`"
     command = [sys.executable, "-m", "mission_planner", "plan", str(scenario_path), *options]
     try:

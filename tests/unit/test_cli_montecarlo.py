@@ -360,3 +360,19 @@ def test_bad_policy_options_exit_2(arguments: list[object], message: str) -> Non
     result = invoke(MULTI, *arguments)
     assert result.exit_code == 2
     assert message in result.stderr
+
+
+@pytest.mark.io
+def test_a_scenario_planned_in_horizon_mode_is_studied_with_its_static_formation(tmp_path):
+    # planner_call read horizon's `plan --json` as a static plan and failed with 8 pydantic errors
+    path = write(
+        tmp_path, MULTI.read_text().replace("[planner]\n", '[planner]\nmode = "horizon"\n')
+    )
+    result = invoke(path, "--runs", 4, "--duration", 20, "--random-formations", 1, "--json")
+    assert result.exit_code == 0, result.stderr
+    static = json.loads(invoke(MULTI, "--runs", 4, "--duration", 20, "--random-formations", 1,
+                               "--json").stdout)  # fmt: skip
+    document = json.loads(result.stdout)
+    assert [f["objective"] for f in document["formations"]] == [
+        f["objective"] for f in static["formations"]
+    ]

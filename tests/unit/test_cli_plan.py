@@ -144,6 +144,44 @@ def test_too_wide_a_separation_without_an_area_names_the_bound_that_holds(tmp_pa
     assert "10000 m apart within planner.max_distance (2000 m) of the targets" in result.stderr
 
 
+@pytest.mark.parametrize(
+    ("planner", "keys"),
+    [
+        ({"area": [[-40.0, -90.0], [40.0, -90.0], [40.0, 0.0], [-40.0, 0.0]]}, "planner.area"),
+        (
+            {"area": [[-40.0, -90.0], [40.0, -90.0], [40.0, 0.0], [-40.0, 0.0]],
+             "min_separation": 60.0},
+            "planner.area or planner.min_separation",
+        ),
+    ],
+    ids=["area", "area-and-separation"],
+)  # fmt: skip
+def test_the_paper_method_that_breaks_the_constraints_is_refused_and_writes_nothing(
+    tmp_path, planner, keys
+):
+    # A 80 m x 90 m operating area: the paper's iteration ends 11.3 m west of it.
+    data = tomllib.loads(MULTI)
+    data["planner"].update(planner)
+    scenario = tmp_path / "small.toml"
+    scenario.write_text(tomli_w.dumps(data))
+    result = invoke(scenario, "--method", "paper", "--wpl-dir", tmp_path / "wpl")
+    assert result.exit_code == 2
+    assert result.stderr.startswith(
+        f"{scenario}: planner.method: the paper's method keeps to no {keys}, and its formation "
+        "breaks them by "
+    )
+    assert not (tmp_path / "wpl").exists()
+    assert invoke(scenario, "--wpl-dir", tmp_path / "wpl").exit_code == 0  # global keeps to them
+
+
+def test_mode_plans_a_horizon_scenario_static_and_a_static_one_as_paths():
+    survey = json.loads(invoke("survey", "--mode", "static", "--json").stdout)
+    assert "paths" not in survey or survey["paths"] is None
+    assert len(survey["slots"]) == 3
+    paths = json.loads(invoke("paper-multi", "--mode", "horizon", "--json").stdout)
+    assert paths["horizon_s"] > 0 and len(paths["paths"]) == 3
+
+
 def test_plan_writes_mission_files_that_read_back(tmp_path):
     result = invoke(
         SCENARIOS / "paper-multi.toml",
