@@ -22,6 +22,7 @@ from protocol.console import (
     figure_option,
     note,
     output_console,
+    print_written,
     run_app,
     seconds_option,
     version_callback,
@@ -33,10 +34,6 @@ from protocol.scenarios import load_named_scenario
 from protocol.vocabulary import Method, PlanMode
 
 if TYPE_CHECKING:
-    from collections.abc import Iterable
-
-    from rich.console import Console
-
     from mission_planner.loop import DemoRecorder, DemoSummary
     from mission_planner.plan import HorizonPlanRun, PlanRun
     from mission_planner.service.config import PlannerConfig
@@ -217,13 +214,7 @@ def _print_horizon(run: HorizonPlanRun) -> None:
     )
     if result.max_violation >= 1e-3:  # a millimetre: the solver's own feasibility tolerance
         console.print(f"constraint violation: {result.max_violation:.3f} m")
-    _print_written(console, run.written)
-
-
-def _print_written(console: Console, paths: Iterable[Path]) -> None:
-    """A line for each file written, its path whole (not wrapped: a script reads it)."""
-    for path in paths:
-        console.print(f"wrote {path}", soft_wrap=True)
+    print_written(console, run.written)
 
 
 def _print_plan(run: PlanRun) -> None:
@@ -240,7 +231,7 @@ def _print_plan(run: PlanRun) -> None:
     )
     if result.max_violation >= 1e-3:  # a millimetre: the solver's own feasibility tolerance
         console.print(f"constraint violation: {result.max_violation:.3f} m")
-    _print_written(console, run.written)
+    print_written(console, run.written)
 
 
 scenarios_app = typer.Typer(
@@ -964,7 +955,7 @@ def demo_command(
         plot,
     )
     if not as_json:
-        _print_written(output_console(), [plot])
+        print_written(output_console(), [plot])
 
 
 def _number(value: float | None) -> str:

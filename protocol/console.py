@@ -12,7 +12,7 @@ from __future__ import annotations
 import gc
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from importlib.metadata import version
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -32,6 +32,7 @@ __all__ = [
     "figure_option",
     "note",
     "output_console",
+    "print_written",
     "progress_console",
     "run_app",
     "seconds_option",
@@ -152,6 +153,12 @@ def figure_option(value: Path | None) -> Path | None:
     except OSError as exc:
         raise typer.BadParameter(f"{value}: cannot make its directory: {exc.strerror}") from None
     return path
+
+
+def print_written(console: Console, paths: Iterable[Path]) -> None:
+    """A line for each file written, its path whole (not wrapped: a script reads it)."""
+    for path in paths:
+        console.print(f"wrote {path}", soft_wrap=True, markup=False)
 
 
 def write_figure(write: Callable[[], object], path: Path) -> None:

@@ -22,6 +22,7 @@ from protocol.console import (
     fail,
     figure_option,
     output_console,
+    print_written,
     progress_console,
     run_app,
     task_progress,
@@ -564,6 +565,8 @@ def montecarlo(
         from sim.montecarlo_plot import plot_study  # matplotlib is slow to import: only when asked
 
         write_figure(lambda: plot_study(results, plot), plot)
+        if not as_json:
+            print_written(output_console(), [plot])
 
 
 def _policy_study(
@@ -610,6 +613,8 @@ def _policy_study(
         print_policies(output_console(), results, elapsed_s)
     if plot is not None:
         write_figure(lambda: write_plot(study, results, plot), plot)
+        if not as_json:
+            print_written(output_console(), [plot])
 
 
 # --- mission-sim sweep: sim/sweep_cli.py --------------------------------------------------------

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 from rich.console import Console
 from rich.table import Table
 
-from protocol.console import progress_console
+from protocol.console import print_written, progress_console
 from protocol.scenario import ScenarioError
 from sim.sweep import Sweep, load_sweep, marginals
 
@@ -88,7 +88,7 @@ def run_sweep(
     if plot_dir is not None:
         from sim.sweep_plot import plot_sweep  # matplotlib is slow to import: only when asked
 
-        plot_sweep(sweep, store.rows(), plot_dir)
+        summary["figures"] = [str(path) for path in plot_sweep(sweep, store.rows(), plot_dir)]
     if run is not None and run.lost:
         stderr.print(
             f"the cluster lost {run.lost} cells before they finished (did its scheduler stop?); "
@@ -157,6 +157,7 @@ def print_summary(console: Console, summary: dict[str, Any]) -> None:
                 f"{entry['error_ratio']:.3f}",
             )
     console.print(table)
+    print_written(console, summary.get("figures", []))
     for failure in summary["failures"][:FAILURES_SHOWN]:
         console.print(f"failed: {failure['cell']}: {failure['error']}", markup=False)
     if len(summary["failures"]) > FAILURES_SHOWN:

@@ -127,6 +127,7 @@ def test_plot_writes_a_png(tmp_path: Path, formations_file: Path) -> None:
     assert result.exit_code == 0, result.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert png.stat().st_size > 50_000
+    assert result.stdout.endswith(f"wrote {png}\n")
 
 
 def test_a_plot_name_it_cannot_write_is_refused_before_the_study(tmp_path: Path) -> None:

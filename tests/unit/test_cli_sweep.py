@@ -102,6 +102,8 @@ def test_plot_writes_a_figure_per_axis_and_a_heat_map_per_pair(full_run: dict[st
     plots = full_run["out"].parent / "plots"
     names = sorted(path.name for path in plots.iterdir())
     assert names == ["noise.eta--noise.gamma.png", "noise.eta.png", "noise.gamma.png"]
+    figures = json.loads(full_run["done"].stdout)["figures"]
+    assert sorted(figures) == [str(plots / name) for name in names]
     for name in names:
         assert (plots / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert (plots / name).stat().st_size > 30_000
