@@ -94,7 +94,9 @@ def _parse_speed(value: str) -> float | None:
     except ValueError:
         speed = float("nan")
     if not speed > 0.0 or speed == float("inf"):
-        raise typer.BadParameter(f"{value!r} is neither a positive number nor 'max'")
+        raise typer.BadParameter(
+            f"{value!r} is neither a positive number nor 'max'", param_hint="--speed"
+        )
     return speed
 
 

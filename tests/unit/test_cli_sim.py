@@ -177,7 +177,7 @@ def test_a_bad_scenario_is_refused_naming_file_and_key(tmp_path, change, expecte
     ("args", "expected"),
     [
         (["--speed", "fast"], "'fast' is neither a positive number nor 'max'"),
-        (["--speed", "0"], "'0' is neither a positive number nor 'max'"),
+        (["--speed", "0"], "Invalid value for --speed: '0' is neither a positive number nor 'max'"),
         (["--listen", "127.0.0.1:7447"], "'127.0.0.1:7447' is not <protocol>/<address>"),
     ],
     ids=["speed-word", "speed-zero", "endpoint"],
