@@ -759,8 +759,9 @@ def upload_command(
         typer.Option(
             "--to",
             metavar="CONNECTION",
-            help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, a serial "
-            "device, or zenoh:PREFIX or zenoh:PREFIX@ENDPOINT (MAVLink over zenoh under "
+            help="udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT, udpbcast:HOST:PORT, "
+            "tcp:HOST:PORT, tcpin:HOST:PORT, a serial device (/dev/ttyUSB0[,BAUD]), or "
+            "zenoh:PREFIX or zenoh:PREFIX@ENDPOINT (MAVLink over zenoh under "
             "PREFIX/mavlink_raw, e.g. zenoh:auvloc/vessels/asv1).",
         ),
     ],

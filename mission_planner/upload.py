@@ -18,6 +18,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from mission_planner.mavlink import MissionClient, MissionResult, Outcome, Signing, open_transport
 from mission_planner.mavlink.transfer import check_items
 from mission_planner.mavlink.transport import Transport
+from protocol.connections import ConnectionStringError
 from protocol.console import BAD_INPUT, FAILED, progress_console
 from protocol.missions import MissionFileError, read_qgc_plan, read_wpl
 from protocol.scenario import read_signing_key
@@ -78,7 +79,8 @@ def upload_mission_file(
     try:
         transport = open_transport(connection, signing=signing, zenoh_config_file=zenoh_config_file)
     except ValueError as exc:
-        zenoh_form = "" if connection.startswith("zenoh:") else "; or zenoh:PREFIX[@ENDPOINT]"
+        unknown = isinstance(exc, ConnectionStringError) and exc.unknown_form
+        zenoh_form = "; or zenoh:PREFIX[@ENDPOINT]" if unknown else ""
         raise UploadError(f"--to: {exc}{zenoh_form}", BAD_INPUT) from None
     except OSError as exc:
         raise UploadError(f"cannot open {connection}: {exc}", FAILED) from None

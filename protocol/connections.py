@@ -33,7 +33,12 @@ _FORMS = (
 
 
 class ConnectionStringError(ValueError):
-    """A MAVLink connection string that is not one of the documented forms."""
+    """A MAVLink connection string that is not one of the documented forms; ``unknown_form``
+    when it is none of them at all (not a form with a bad port, host or baud rate)."""
+
+    def __init__(self, message: str, *, unknown_form: bool = False) -> None:
+        super().__init__(message)
+        self.unknown_form = unknown_form
 
 
 def check_connection(connection: str) -> str:
@@ -53,7 +58,9 @@ def check_connection(connection: str) -> str:
         return connection
     match = _SERIAL.match(connection)
     if match is None:
-        raise ConnectionStringError(f"{connection!r} is not a MAVLink connection: {_FORMS}")
+        raise ConnectionStringError(
+            f"{connection!r} is not a MAVLink connection: {_FORMS}", unknown_form=True
+        )
     if match.group(2) is not None and int(match.group(2)[1:]) not in _BAUD_RATES:
         raise ConnectionStringError(
             f"{connection!r}: baud rate {match.group(2)[1:]} is not in 50..4000000"

@@ -165,7 +165,7 @@ def test_no_heartbeat_on_a_silent_port_says_nothing_was_heard(plan_file):
 def test_no_heartbeat_over_zenoh_that_reached_nobody_says_so(plan_file):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     result = invoke(
-        "--to", f"zenoh:auvloc/vessels/asv1/mavlink_raw@{endpoint}", "--plan", plan_file,
+        "--to", f"zenoh:auvloc/vessels/asv1@{endpoint}", "--plan", plan_file,
         "--timeout", 0.3,
     )  # fmt: skip
 
@@ -304,6 +304,8 @@ def test_a_connection_that_cannot_be_opened_is_one_line(plan_file, connection, c
     assert result.exit_code == code, result.output
     assert result.stderr.startswith(message), result.stderr
     assert result.stderr.count("\n") == 1
+    # the zenoh form belongs to "none of the forms", not to a form with a bad port or host
+    assert ("zenoh:PREFIX" in result.stderr) is (connection == "bogus:::")
 
 
 @pytest.mark.io
