@@ -359,8 +359,9 @@ class SolveRequest(Message):
 
 class SolveOutcome(Part):
     """The answer to one SolveCase: whether there is a new plan (``plan``), why (``reason``), the
-    policy's memory to send with the next case, the drift gain measured (nats), or ``error`` when
-    the planner could not plan (the case's plan then stands)."""
+    policy's memory to send with the next case, the drift gain measured (nats; None also where
+    it is infinite, the plan's slots observing a target no more, as ``reason`` says), or
+    ``error`` when the planner could not plan (the case's plan then stands)."""
 
     replanned: bool
     reason: Text = ""

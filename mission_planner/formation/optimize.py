@@ -28,9 +28,14 @@ import numpy as np
 from scipy.optimize import OptimizeResult, minimize, minimize_scalar
 
 from mission_planner.formation.assignment import assign_slots
-from mission_planner.formation.constraints import Constraints, sample_in_area, violation
+from mission_planner.formation.constraints import (
+    Constraints,
+    inside_area,
+    sample_in_area,
+    violation,
+)
 from mission_planner.formation.fim import crlb_rmse
-from mission_planner.formation.noise import NoiseModel, information_weight
+from mission_planner.formation.noise import TAPER_FRACTION, NoiseModel, information_weight
 from mission_planner.formation.objective import FormationObjective
 from mission_planner.formation.threads import single_blas_thread
 from protocol.vocabulary import CRITERIA, METHODS, Criterion, Method
@@ -384,10 +389,48 @@ def _optimize_paper(
 def _draw(
     problem: _Problem, rng: np.random.Generator, count: int, centre: np.ndarray, scale: float
 ) -> np.ndarray:
-    """``count`` random vessel positions: in the area if there is one, else around the targets."""
+    """``count`` random vessel positions: in the area if there is one, else around the targets;
+    with a modem range, each within it of a target drawn at random (:func:`_draw_in_range`)."""
+    if problem.max_range is not None:
+        return _draw_in_range(problem, rng, count)
     if problem.constraints.area is not None:
         return sample_in_area(rng, count, problem.constraints.area)
     return centre + rng.normal(0.0, scale, size=(count, 2))
+
+
+_IN_RANGE_ROUNDS = 100
+
+
+def _draw_in_range(problem: _Problem, rng: np.random.Generator, count: int) -> np.ndarray:
+    """``count`` positions each uniform in the disc a target is heard from (slant range within
+    the taper's start, docs/math.md "Modem range"), in the area if there is one.
+
+    Starts drawn anywhere in an area or around the targets' centre are mostly where some target
+    is heard by fewer than two vessels: F is -inf there and flat (the taper is 0 beyond the
+    range), so that no local solve moves from them. Where the area leaves no such point, the rest
+    come from the whole area.
+    """
+    assert problem.max_range is not None
+    heard = (1.0 - TAPER_FRACTION) * problem.max_range
+    reach = np.sqrt(np.maximum(heard**2 - problem.depth**2, 0.0))  # (m,) horizontal
+    area = problem.constraints.area
+    drawn: list[np.ndarray] = []
+    have = 0
+    for _ in range(_IN_RANGE_ROUNDS if area is not None else 1):
+        target = rng.integers(len(problem.targets), size=count)
+        radius = reach[target] * np.sqrt(rng.uniform(size=count))  # uniform in the disc
+        bearing = rng.uniform(0.0, 2.0 * np.pi, size=count)
+        points = problem.targets[target] + radius[:, None] * np.column_stack(
+            [np.cos(bearing), np.sin(bearing)]
+        )
+        if area is not None:
+            points = points[inside_area(points, area)]
+        drawn.append(points)
+        have += len(points)
+        if have >= count:
+            return np.concatenate(drawn)[:count]
+    assert area is not None
+    return np.concatenate([*drawn, sample_in_area(rng, count - have, area)])
 
 
 def _spread(problem: _Problem) -> tuple[np.ndarray, float]:

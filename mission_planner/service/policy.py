@@ -16,7 +16,9 @@ gain by far less than the threshold around its floor, never does. A drift replan
 fleet with a local solve from the plan's slots carried along with the targets (:func:`re_place`),
 which is what the drift measure promised, keeps the formation the last global plan chose (no
 swing to an equivalent optimum elsewhere, no new shape unless it gains more than the threshold)
-and takes milliseconds.
+and takes milliseconds. From slots that observe a target no more (it left the modem range of all
+but one of them: F is -inf there, and flat, so no local solve finds it again) the drift is
+infinite and the drift replan a new plan (:func:`global_plan`).
 
 Every plan for moving targets is made for where they will be half a ``min_interval_s`` after the
 fleet arrives: the formation then lags as much before its next re-placement as it led after this
@@ -290,6 +292,8 @@ def plan_drift(
         planned_targets=planned_targets(plan, [e.target for e in estimates]),
         reshape_threshold=reshape_threshold,
     )
+    if not np.isfinite(drift.present):  # the slots observe a target no more: replan
+        return math.inf
     return drift.gain if np.isfinite(drift.adjusted) else None
 
 
@@ -331,7 +335,7 @@ def replan(
             lead_s=lead,
         )
     slots = {slot.vessel: (slot.east, slot.north) for slot in from_plan.slots}
-    return re_place(
+    result, targets = re_place(
         np.array([slots[vessel_id] for vessel_id in vessel_ids]),
         vessels,
         speeds,
@@ -345,6 +349,22 @@ def replan(
         planned_targets=planned_targets(from_plan, [e.target for e in estimates]),
         lead_s=lead,
         reshape_threshold=policy.replan_threshold,
+    )
+    if np.isfinite(result.objective):
+        return result, targets
+    # Beyond the modem range F is flat at -inf: from slots that lost a target, no local
+    # re-placement finds it again, and a new plan is the drift replan.
+    return global_plan(
+        planner,
+        noise,
+        vessels,
+        speeds,
+        estimates,
+        now,
+        depth,
+        weights=weights,
+        predict_arrival=policy.predict_arrival,
+        lead_s=lead,
     )
 
 
@@ -440,10 +460,10 @@ def decide(
             f"drift {excess:.3f}, next replan in {policy.min_interval_s - since:.0f} s",
             state,
         )
-    return Decision(
-        True,
-        f"drift: F can gain {gap:.3f}, {excess:.3f} more than after the plan "
-        f"(> {policy.replan_threshold:g})",
-        replace(state, last_drift_replan=now),
-        drift=True,
+    why = (
+        f"F can gain {gap:.3f}, {excess:.3f} more than after the plan "
+        f"(> {policy.replan_threshold:g})"
+        if math.isfinite(gap)
+        else "the plan's slots observe a target no more"
     )
+    return Decision(True, f"drift: {why}", replace(state, last_drift_replan=now), drift=True)

@@ -25,6 +25,7 @@ docs/design.md, "The solve service"; README, "The policy study".
 from __future__ import annotations
 
 import logging
+import math
 import multiprocessing
 import os
 import queue
@@ -100,7 +101,10 @@ def _policy_step(request: SolveRequest, case: SolveCase, noise: NoiseModel) -> S
         configured=len(positions),
     )
     held = SolveOutcome(
-        replanned=False, reason=decision.reason, memory=_memory(decision.state), gap=gap
+        replanned=False,
+        reason=decision.reason,
+        memory=_memory(decision.state),
+        gap=gap if gap is None or math.isfinite(gap) else None,  # infinite: the reason says
     )
     if not decision.replan:
         return held

@@ -167,6 +167,33 @@ def test_area_and_separation_are_respected():
     assert result.objective < unconstrained.objective
 
 
+@pytest.mark.parametrize(
+    ("max_range", "area"),
+    [
+        (100.0, [[-150.0, -150.0], [150.0, -150.0], [150.0, 150.0], [-150.0, 150.0]]),
+        (90.0, [[-150.0, -150.0], [150.0, -150.0], [150.0, 150.0], [-150.0, 150.0]]),
+        (90.0, None),
+    ],
+    ids=["100-m-in-an-area", "90-m-in-an-area", "90-m"],
+)
+def test_a_short_modem_range_is_planned_from_starts_where_the_targets_are_heard(max_range, area):
+    # paper-multi's vessels and targets (its 300 m area): every vessel starts out of a 90-100 m
+    # modem's range, and starts drawn anywhere in the area were too (F = -inf, flat: no solve
+    # moved); a ring 50 m round the targets' centre gives F = 6.6, the global search more.
+    start = np.array([[-20.0, -70.0], [0.0, -80.0], [20.0, -70.0]])
+    assert evaluate(start, MULTI_TARGETS, 50.0, PAPER, max_range=max_range) == -np.inf
+    result = optimize_formation(
+        start, MULTI_TARGETS, 50.0, PAPER, area=area, max_range=max_range, seed=0
+    )
+    assert result.success
+    assert result.objective > 6.6
+    heard = (
+        np.hypot(np.linalg.norm(result.slots[:, None] - MULTI_TARGETS[None], axis=-1), 50.0)
+        <= max_range
+    )
+    assert np.all(heard.sum(axis=0) >= 2)  # every target heard from two vessels or more
+
+
 def test_non_convex_area_is_respected():
     start = np.array([[-20.0, -70.0], [0.0, -80.0], [20.0, -70.0]])
     # A square with a notch cut into its north edge down to the origin.

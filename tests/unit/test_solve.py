@@ -109,7 +109,18 @@ def test_the_policy_step_takes_the_daemons_own_functions():
     speeds = dict.fromkeys(positions, 2.5)
     noise = NoiseModel()
     planner = Planner(starts=4, max_range=1000.0)
-    gap = plan_drift(plan, positions, speeds, later, 40.0, noise, planner, weights=None)
+    gap = plan_drift(
+        plan,
+        positions,
+        speeds,
+        later,
+        40.0,
+        noise,
+        planner,
+        weights=None,
+        predict_arrival=POLICY.predict_arrival,
+        reshape_threshold=POLICY.replan_threshold,
+    )
     decision = decide(
         now=40.0,
         policy=POLICY,
@@ -189,3 +200,33 @@ def test_a_batch_beyond_the_message_bound_decodes_only_with_the_solve_bound():
         decode(SolveRequest, payload)
     assert raised.value.cause == "oversize"
     assert len(decode(SolveRequest, payload, max_bytes=MAX_SOLVE_PAYLOAD_BYTES).cases) == 200
+
+
+def test_slots_that_lost_the_targets_out_of_modem_range_are_replaced_by_a_new_plan():
+    # The AUVs part, 1.1 km north and south: beyond the 1000 m modem range of every slot, and
+    # their mean has not moved. F is -inf there and flat, no local re-placement finds them again,
+    # and the policy held the fleet for ever ("holding").
+    fleet = vessels([*START, (0.0, -90.0)])
+    first = answer(
+        request("policy", [SolveCase(time=5.0, estimates=estimates(5.0), vessels=fleet)])
+    )
+    plan = first.outcomes[0].plan
+    assert plan is not None
+    apart = {"auv1": (-20.0, -1100.0), "auv2": (25.0, 1100.0)}
+    away = [
+        e.model_copy(update=dict(zip(("east", "north"), apart[e.target], strict=True)))
+        for e in estimates(60.0)
+    ]
+    at_slots = vessels([(s.east, s.north) for s in plan.slots])
+    case = SolveCase(
+        time=60.0, estimates=away, vessels=at_slots, plan=plan, memory=first.outcomes[0].memory
+    )
+    outcome = answer(request("policy", [case])).outcomes[0]
+    assert outcome.gap is None  # infinite, which JSON does not carry
+    assert outcome.replanned, outcome.reason
+    assert outcome.reason == "drift: the plan's slots observe a target no more"
+    assert outcome.plan is not None and np.isfinite(outcome.plan.objective)
+    slots = np.array([[s.east, s.north] for s in outcome.plan.slots])
+    for target in apart.values():
+        heard = np.hypot(np.linalg.norm(slots - target, axis=1), 50.0) <= 1000.0
+        assert heard.sum() >= 2  # each AUV observed again
