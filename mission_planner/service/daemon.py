@@ -316,6 +316,8 @@ class PlannerDaemon:
             anchor = self._rate_anchor
             if anchor is None or clock.time < anchor[0]:  # the first sample, or a restart
                 self._rate_anchor, self._sim_rate = (clock.time, heard), 1.0
+                # a period counted in the old time base would wait until the new one passed it
+                self._planned_from = -np.inf
             elif heard - anchor[1] >= _SIM_RATE_BASELINE_S:
                 # Over a second or more: samples arrive in bursts, and two of one burst would
                 # make the pace of a simulator at 20x look like 1000x.

@@ -147,6 +147,19 @@ def test_it_plans_again_every_period_from_where_the_vessels_are(running):
     assert all(vessel.engaged == 1 for vessel in vessels.values())  # once, then it follows
 
 
+def test_a_restarted_simulator_is_planned_for_in_its_own_time_base(running):
+    # The field report's run: 1000 s in, the simulator restarted at 0, and no period plan came
+    # until its new clock passed the old plan's time (100 s of wall time at 10x).
+    daemon, _, log = running()
+    at(daemon, 1000.0)
+    assert wait_for(lambda: plan_of(daemon) is not None, timeout_s=10.0)
+    at(daemon, 1.0)  # the simulator restarted
+    assert wait_for(lambda: plan_of(daemon).time < 100.0, timeout_s=10.0)
+    plans = [plan for plan in log.plans() if plan.mode == "horizon"]
+    assert [plan.reason for plan in plans][:2] == ["first plan", "period"]
+    assert plans[1].time == pytest.approx(1.0, abs=3.0)
+
+
 def test_status_shows_the_mode_each_vessels_place_on_its_path_and_its_target(running):
     daemon, vessels, _ = running()
     at(daemon, 0.0)
