@@ -418,7 +418,8 @@ def decide(
         The current plan's id: a new one starts a new floor.
     configured, waited_s : int, float
         How many vessels the daemon commands, and how long it has been up (s): the first plan
-        waits up to ``policy.first_plan_grace_s`` for all of them to come online.
+        waits up to ``policy.first_plan_grace_s`` for all of them to come online, and a plan
+        resumed from the plan log as long for its vessels (none of them is lost before).
     """
     if state.plan_id != plan_id:
         state = replace(state, plan_id=plan_id, floor=None)
@@ -442,6 +443,11 @@ def decide(
         return Decision(True, "first plan", state)
     lost = sorted(set(planned) - set(online))
     back = sorted(set(online) - set(planned))
+    if lost and configured is not None and waited_s < policy.first_plan_grace_s:
+        # a resumed plan's vessel not heard yet since the daemon started is not lost
+        return Decision(
+            False, f"waiting for vessels: {len(online)} of {len(planned)} planned online", state
+        )
     if lost or back:
         parts = [f"lost {', '.join(lost)}"] if lost else []
         parts += [f"back {', '.join(back)}"] if back else []
