@@ -731,6 +731,9 @@ class BatchedRangeEkf:
     them) and is unambiguous (its :func:`mirror_ambiguity` is at least the chi-square(1) quantile:
     the mirror image is that unlikely), or else when the buffer is full, from the most likely fix of
     the ranges it holds.
+    A NaN range is no measurement (a vessel out of modem range, a lost ping): a filter fits only
+    the positions it heard, and one that has not heard three not on one line does not start
+    (a range that no waiting filter heard is not buffered).
     A filter starts at its fix with velocity 0 and covariance blockdiag(fix covariance,
     ``initial_velocity_std``^2 I); from then on each update predicts to its time and applies
     :func:`range_update`. Filters of a batch may start at different times; :attr:`started` says
@@ -819,8 +822,10 @@ class BatchedRangeEkf:
             self._track(time_s, vessel, ranges)
             accepted = np.where(self.started, self._accepted, True)
         self.time_s = float(time_s)
-        self._buffer.append((vessel, ranges.copy()))
-        self._start()
+        # A range no waiting filter heard (a vessel out of every one's modem range) fixes nothing.
+        if not np.isnan(ranges[~self.started]).all():
+            self._buffer.append((vessel, ranges.copy()))
+            self._start()
         return accepted
 
     def _track(self, time_s: float, vessel: np.ndarray, ranges: np.ndarray | float) -> None:
@@ -837,30 +842,57 @@ class BatchedRangeEkf:
         self.time_s = float(time_s)
 
     def _start(self) -> None:
-        """Start every waiting filter whose buffered ranges give an unambiguous fix."""
+        """Start every waiting filter whose buffered ranges give an unambiguous fix.
+
+        A filter fits only the ranges it heard (NaN: none): filters that heard different vessels
+        fit from different positions, one fit for each set of them.
+        """
         positions = np.stack([p for p, _ in self._buffer])
-        if not can_multilaterate(positions):
-            return
         waiting = ~self.started  # fit those only: after the first rounds they are few
         ranges = np.stack([r for _, r in self._buffer], axis=-1)[waiting]
-        fix, information, ambiguity, cost = _multilaterate(
-            positions, ranges, self.depth_m[waiting], self.noise
-        )
+        depth = self.depth_m[waiting]
+        heard = ~np.isnan(ranges)
+        if heard.all():  # every filter heard every range: one fit
+            ready, start = self._fixes(positions, ranges, depth)
+        else:
+            patterns, group = np.unique(heard, axis=0, return_inverse=True)
+            group = group.reshape(-1)
+            ready = np.zeros(len(ranges), dtype=bool)
+            start = np.full((STATE_ROWS, len(ranges)), np.nan)
+            for index, pattern in enumerate(patterns):
+                members = group == index
+                ready[members], start[:, members] = self._fixes(
+                    positions[pattern], ranges[members][:, pattern], depth[members]
+                )
+        if not ready.any():
+            return
+        self.state[:, waiting] = np.where(ready, start, self.state[:, waiting])
+        self.started[waiting] = ready
+        if self.started.all():
+            self.initialised = True
+            self._buffer.clear()
+
+    def _fixes(
+        self, positions: np.ndarray, ranges: np.ndarray, depth: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(ready (w,), packed start states (14, w)) of w waiting filters that heard ``ranges``
+        (w, k) from ``positions`` (k, 2): the fix and its covariance where it is ready (it
+        explains its ranges and is unambiguous, or the buffer is full); nothing is ready where
+        the positions cannot fix a target."""
+        if not can_multilaterate(positions):
+            return np.zeros(len(ranges), dtype=bool), np.full((STATE_ROWS, len(ranges)), np.nan)
+        fix, information, ambiguity, cost = _multilaterate(positions, ranges, depth, self.noise)
         consistent = cost <= chi2_quantile(START_PROBABILITY, ranges.shape[-1] - 2)
         unambiguous = ambiguity >= chi2_quantile(START_PROBABILITY, 1)
         full = len(self._buffer) == self._buffer.maxlen
         ready = (consistent & unambiguous) | full
         if not ready.any():
-            return
+            return ready, np.full((STATE_ROWS, len(ranges)), np.nan)
         x = np.concatenate([fix, np.zeros_like(fix)], axis=-1)
         P = np.zeros((len(fix), 4, 4))
         P[:, _POSITION, _POSITION] = np.linalg.inv(information)
         P[:, _VELOCITY, _VELOCITY] = self.initial_velocity_std**2 * np.eye(2)
-        self.state[:, waiting] = np.where(ready, pack(x, P), self.state[:, waiting])
-        self.started[waiting] = ready
-        if self.started.all():
-            self.initialised = True
-            self._buffer.clear()
+        return ready, pack(x, P)
 
 
 class RangeEkf:

@@ -72,6 +72,7 @@ __all__ = [
     "chi2_bounds",
     "compare",
     "evaluation_function",
+    "modem_taper",
     "optimal_radius",
     "posterior_crlb",
     "random_formations",
@@ -93,6 +94,10 @@ NOISE_BLOCK_STEPS = 128
 
 CRLB_BATCH = 32
 """Formations whose posterior CRLB runs as one recursion."""
+
+TAPER_FRACTION = 0.05
+"""F's information fades to zero over the last 5 % of the modem range (docs/math.md, "Modem
+range"), as the planner's does."""
 
 
 @dataclass(frozen=True)
@@ -122,7 +127,9 @@ class Study:
 
     ``targets_en`` (m, 2) m and ``velocities_en`` (m, 2) m/s at t = 0; ``depth_m`` (m,) positive down;
     ``weights`` (m,) of F; ``process_noise`` m^2/s^3, ``initial_velocity_std`` m/s (the [ekf] table);
-    pings at t = 0, ``ping_interval_s``, ... while t < ``duration_s``.
+    pings at t = 0, ``ping_interval_s``, ... while t < ``duration_s``. ``max_range_m``: the modem's
+    range ([planner] max_range, None: none); a vessel hears no target whose true slant range is
+    beyond it, as in ``mission-sim run`` (:class:`sim.acoustics.AcousticChannel`).
     """
 
     target_ids: tuple[str, ...]
@@ -138,10 +145,15 @@ class Study:
     runs: int
     duration_s: float
     seed: int
+    max_range_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.runs < 1:
             raise ValueError(f"runs must be >= 1, got {self.runs}")
+        if self.max_range_m is not None and not (
+            np.isfinite(self.max_range_m) and self.max_range_m > 0.0
+        ):
+            raise ValueError(f"max_range_m must be finite and > 0, got {self.max_range_m!r}")
         ping_times(self.duration_s, self.ping_interval_s)
 
     def generator(self, stream: Literal["formations"]) -> np.random.Generator:
@@ -162,11 +174,17 @@ class Study:
         positions = self.targets_en + self.velocities_en * time_s
         return np.concatenate([positions, self.velocities_en], axis=1)
 
+    def heard(self, true_range_m: np.ndarray) -> np.ndarray | None:
+        """Where a range of true slant range ``true_range_m`` (m) is heard: within the modem's
+        range (sim/acoustics.py's rule); None without a range limit (every range is)."""
+        return None if self.max_range_m is None else true_range_m <= self.max_range_m
+
 
 def study_from_scenario(
     scenario: Scenario, *, runs: int, duration_s: float, seed: int, source: str = "<scenario>"
 ) -> Study:
-    """The study a scenario describes: its targets, [noise], [ekf] and [sim].ping_interval.
+    """The study a scenario describes: its targets, [noise], [ekf], [sim].ping_interval and the
+    modem range [planner].max_range.
 
     Raises ScenarioError (naming ``source`` and the key) for targets that follow waypoints: the
     study moves targets at constant velocity only; ValueError for bad ``runs`` or ``duration_s``.
@@ -196,17 +214,37 @@ def study_from_scenario(
         runs=runs,
         duration_s=duration_s,
         seed=seed,
+        max_range_m=scenario.planner.max_range,
     )
 
 
+def modem_taper(range_m: np.ndarray, max_range_m: float) -> np.ndarray:
+    """tau(r) = 3u^2 - 2u^3, u = clip((R - r) / (TAPER_FRACTION R), 0, 1): 1 within the modem
+    range R less its last 5 %, 0 beyond R, a C1 smoothstep between (docs/math.md, "Modem range").
+
+    The planner's taper, written here apart as the rest of this information model is: F
+    multiplies each range's information by it, so that F is the planner's F.
+    """
+    u = np.clip((max_range_m - range_m) / (TAPER_FRACTION * max_range_m), 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
 def _round_information(
-    vessels_en: np.ndarray, targets_en: np.ndarray, depth_m: np.ndarray, noise: NoiseModel
+    vessels_en: np.ndarray,
+    targets_en: np.ndarray,
+    depth_m: np.ndarray,
+    noise: NoiseModel,
+    max_range_m: float | None = None,
 ) -> np.ndarray:
-    """sum_i H_ij' R_ij^-1 H_ij, position block (m, 2, 2), 1/m^2: one range from every vessel."""
+    """sum_i tau(r_ij) H_ij' R_ij^-1 H_ij, position block (m, 2, 2), 1/m^2: one range from every
+    vessel, tau the modem taper (:func:`modem_taper`; 1 without a ``max_range_m``)."""
     offset = targets_en[None, :, :] - vessels_en[:, None, :]
     r = np.sqrt(np.sum(offset * offset, axis=-1) + depth_m[None, :] ** 2)
     g = offset / r[..., None]  # g_ij = dr_ij / dq_j (docs/math.md, "Geometry and units")
-    return np.einsum("ij,ijk,ijl->jkl", 1.0 / range_std(r, noise) ** 2, g, g)
+    c = 1.0 / range_std(r, noise) ** 2
+    if max_range_m is not None:
+        c = c * modem_taper(r, max_range_m)
+    return np.einsum("ij,ijk,ijl->jkl", c, g, g)
 
 
 def evaluation_function(
@@ -216,15 +254,19 @@ def evaluation_function(
     noise: NoiseModel,
     *,
     weights: np.ndarray | None = None,
+    max_range_m: float | None = None,
 ) -> float:
     """F = sum_j w_j ln det FIM_j (paper eq. 10; docs/math.md, "The criteria"), FIM_j the information of one range per
-    vessel at target j's true position: the filter's measurement model. -inf when any is singular.
+    vessel at target j's true position: the filter's measurement model, each range's information
+    faded out over the last 5 % of ``max_range_m`` as the planner's is (docs/math.md, "Modem
+    range"). -inf when any is singular.
     """
     information = _round_information(
         np.asarray(vessels_en, float),
         np.asarray(targets_en, float),
         np.asarray(depth_m, float),
         noise,
+        max_range_m,
     )
     sign, log_det = np.linalg.slogdet(information)
     w = np.ones(len(log_det)) if weights is None else np.asarray(weights, dtype=float)
@@ -242,28 +284,85 @@ def posterior_crlb(study: Study, vessels_en: np.ndarray) -> np.ndarray:
     :func:`sim.ekf.covariance_update_packed`), so that q = 0 or a zero velocity prior stay finite.
     With q = 0 and no velocity uncertainty it is the one-round bound divided by the number of
     rounds. ``vessels_en`` (n, 2), or (F, n, 2) for F formations at once: then (T, F, m).
+
+    Beyond the study's ``max_range_m`` a range is not heard and informs nothing (as the filters
+    hear it: a hard cut, no taper). A target starts, as its filter can, at the first round by
+    which the vessels it has heard can fix it (three not on one line), from the information of
+    every range heard up to then (what the filter multilaterates from); NaN before that, and
+    throughout for a target they never fix.
     """
     vessels = np.asarray(vessels_en, dtype=float)
     batch = vessels if vessels.ndim == 3 else vessels[None]
+    bound = _posterior_crlb(study, batch)[0]
+    return bound if vessels.ndim == 3 else bound[:, 0]
+
+
+def _posterior_crlb(study: Study, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(:func:`posterior_crlb` (T, F, m), how many vessels of each formation hear each target in
+    some round (F, m)) for formations ``batch`` (F, n, 2)."""
     times = study.times_s
     truth = np.stack([study.truth(t) for t in times])  # (T, m, 4)
     offset = truth[:, None, None, :, :2] - batch[None, :, :, None, :]  # (T, F, n, m, 2)
     r = np.sqrt(np.sum(offset * offset, axis=-1) + study.depth_m**2)
     g = np.moveaxis(offset / r[..., None], -1, 0)  # (2, T, F, n, m): H = [g, 0, 0]
     variance = range_std(r, study.noise) ** 2
+    heard = study.heard(r)
+    if heard is not None:
+        variance = np.where(heard, variance, np.inf)  # R^-1 = 0: a range not heard
+    first = _first_fix_rounds(batch, heard, len(study.target_ids))  # (F, m)
     information = np.einsum("fim,afim,bfim->fmab", 1.0 / variance[0], g[:, 0], g[:, 0])
-    P = np.zeros((*information.shape[:2], 4, 4))
-    P[..., :2, :2] = np.linalg.inv(information)  # the first round's fix
-    P[..., 2:, 2:] = study.initial_velocity_std**2 * np.eye(2)
-    state = pack(np.broadcast_to(truth[0], (*P.shape[:2], 4)), P)
-    bound = np.empty((len(times), *P.shape[:2]))
+    state = _crlb_start(study, truth[0], information, first == 0)
+    bound = np.empty((len(times), *state.shape[1:]))
     bound[0] = _trace_root(state)
+    later = first[(first > 0) & (first < len(times))]
+    last_start = int(later.max()) if later.size else 0
     for k in range(1, len(times)):
         state = predict_packed(state, times[k] - times[k - 1], study.process_noise)
         for i in range(batch.shape[1]):
             state = covariance_update_packed(state, g[:, k, :, i], variance[k, :, i])
+        if k <= last_start:  # a target that starts late, from every range it heard till now
+            information += np.einsum("fim,afim,bfim->fmab", 1.0 / variance[k], g[:, k], g[:, k])
+            starts = first == k
+            if starts.any():
+                state = np.where(starts, _crlb_start(study, truth[k], information, starts), state)
         bound[k] = _trace_root(state)
-    return bound if vessels.ndim == 3 else bound[:, 0]
+    if heard is None:
+        return bound, np.full(first.shape, batch.shape[1])
+    return bound, heard.any(axis=0).sum(axis=1)
+
+
+def _crlb_start(
+    study: Study, truth: np.ndarray, information: np.ndarray, starts: np.ndarray
+) -> np.ndarray:
+    """The packed bound (14, F, m) of the targets that start (``starts`` (F, m)): P the inverse
+    of their ranges' ``information`` (F, m, 2, 2) and the velocity prior, at the ``truth``
+    (m, 4); NaN elsewhere."""
+    P = np.zeros((*information.shape[:2], 4, 4))
+    if starts.all():
+        P[..., :2, :2] = np.linalg.inv(information)  # the first round's fix
+    else:
+        P[..., :2, :2] = np.nan
+        P[starts, :2, :2] = np.linalg.inv(information[starts])
+    P[..., 2:, 2:] = study.initial_velocity_std**2 * np.eye(2)
+    return pack(np.broadcast_to(truth, (*P.shape[:2], 4)), P)
+
+
+def _first_fix_rounds(batch: np.ndarray, heard: np.ndarray | None, targets: int) -> np.ndarray:
+    """The first round (F, m) by which the vessels of each formation ``batch`` (F, n, 2) that
+    have heard each of the m ``targets`` (``heard`` (T, F, n, m); None: every range) can fix it
+    (:func:`sim.ekf.can_multilaterate`); T where they never do."""
+    if heard is None:
+        return np.zeros((len(batch), targets), dtype=np.int64)
+    rounds = len(heard)
+    # the round each vessel first hears each target (T: never)
+    first_heard = np.where(heard.any(axis=0), heard.argmax(axis=0), rounds)  # (F, n, m)
+    first = np.full((len(batch), targets), rounds, dtype=np.int64)
+    for f, j in np.ndindex(first.shape):
+        for k in np.unique(first_heard[f, :, j]):
+            if k < rounds and can_multilaterate(batch[f, first_heard[f, :, j] <= k]):
+                first[f, j] = k
+                break
+    return first
 
 
 def _trace_root(state: np.ndarray) -> np.ndarray:
@@ -283,7 +382,8 @@ def chi2_bounds(samples: int, dof: int, probability: float = 0.95) -> tuple[floa
 class TargetStats:
     """One target under one formation. Errors in metres; NEES 2-dof position, NIS 1-dof; the
     ``rejected_fraction`` of ranges the gate refused; when its filters started, seconds (NaN for a
-    filter that never did). Statistics count each filter from its start."""
+    filter that never did); ``heard_by``, how many vessels hear it in some round (within the
+    modem range: all without one). Statistics count each filter from its start."""
 
     id: str
     mean_error: float
@@ -296,6 +396,7 @@ class TargetStats:
     rejected_fraction: float
     start_s_mean: float
     start_s_max: float
+    heard_by: int
 
 
 @dataclass(frozen=True)
@@ -425,17 +526,23 @@ def _run_chunk(
         measured = (
             true_range[:, :, None, :] + range_std(true_range, study.noise)[:, :, None, :] * draws
         )
+        heard = study.heard(true_range)  # (rounds, n, m); None: every range
+        if heard is not None:
+            measured = np.where(heard[:, :, None, :], measured, np.nan)  # NaN: none
+            every_heard = heard.all(axis=-1).tolist()  # (rounds, n): no NaN among the ranges
         for step, t in enumerate(block_times):
             k = first + step
             tracking = ekf.initialised
-            for vessel, ranges in zip(vessels, measured[step], strict=True):
+            for i, (vessel, ranges) in enumerate(zip(vessels, measured[step], strict=True)):
                 accepted = ekf.update(float(t), vessel, ranges)
-                if tracking:
+                # A filter that heard no range has no NIS (NaN) and refused nothing: the counts
+                # of the filters that heard, as in the start.
+                if tracking and (heard is None or every_heard[step][i]):
                     nis_sum += ekf.nis
                     accepted_tracked += accepted
                     updates_tracked += 1
                 else:
-                    counted = ~np.isnan(ekf.nis)  # the filters that had started
+                    counted = ~np.isnan(ekf.nis)  # the filters that had started and heard
                     nis_sum += np.where(counted, ekf.nis, 0.0)
                     nis_count += counted
                     rejected += counted & ~accepted
@@ -572,10 +679,10 @@ def run_formations(
     ]
 
 
-def _bounds(study: Study, formations: Sequence[Formation]) -> list[np.ndarray]:
-    """Each formation's posterior CRLB (T, m); formations of as many vessels CRLB_BATCH at a time,
-    as one recursion."""
-    bounds: dict[int, np.ndarray] = {}
+def _bounds(study: Study, formations: Sequence[Formation]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each formation's posterior CRLB (T, m) and how many of its vessels hear each target (m,);
+    formations of as many vessels CRLB_BATCH at a time, as one recursion."""
+    bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     by_size: dict[int, list[int]] = {}
     for index, formation in enumerate(formations):
         by_size.setdefault(len(formation.vessels_en), []).append(index)
@@ -583,16 +690,21 @@ def _bounds(study: Study, formations: Sequence[Formation]) -> list[np.ndarray]:
         for first in range(0, len(indices), CRLB_BATCH):
             batch = indices[first : first + CRLB_BATCH]
             vessels = np.stack([formations[index].vessels_en for index in batch])
-            bound = np.moveaxis(posterior_crlb(study, vessels), 1, 0)
-            for index, one in zip(batch, bound, strict=True):
-                bounds[index] = one
+            bound, heard_by = _posterior_crlb(study, vessels)
+            for index, one, hearing in zip(batch, np.moveaxis(bound, 1, 0), heard_by, strict=True):
+                bounds[index] = one, hearing
     return [bounds[index] for index in range(len(formations))]
 
 
 def _stats(
-    study: Study, formation: Formation, chunks: list[_ChunkSums], crlb_t: np.ndarray
+    study: Study,
+    formation: Formation,
+    chunks: list[_ChunkSums],
+    bound: tuple[np.ndarray, np.ndarray],
 ) -> FormationStats:
-    """The formation's statistics from its chunks' sums (in run order) and its CRLB (T, m)."""
+    """The formation's statistics from its chunks' sums (in run order), its CRLB (T, m) and how
+    many of its vessels hear each target (m,)."""
+    crlb_t, heard_by = bound
     vessels = formation.vessels_en
     runs, m = study.runs, len(study.target_ids)
 
@@ -607,7 +719,7 @@ def _stats(
     mse_t = _divide(joined("squared_error", axis=1).sum(axis=1), started_t)
     nees_t = _divide(joined("nees", axis=1).sum(axis=1), started_t)
     nis = _divide(nis_sum, nis_count)
-    nis_per_round = runs * len(vessels)  # NIS values in one target's mean of one round
+    nis_per_round = runs * heard_by  # NIS values in one target's mean of a round they all hear
     counted = np.isfinite(nees_t)
     per_target = tuple(
         TargetStats(
@@ -618,10 +730,11 @@ def _stats(
             nees=float(_mean_where(nees_t[:, j], counted[:, j])),
             nees_bounds=chi2_bounds(runs, NEES_DOF),
             nis=float(nis[j]),
-            nis_bounds=chi2_bounds(nis_per_round, 1),
+            nis_bounds=_nis_bounds(int(nis_per_round[j])),
             rejected_fraction=float(_divide(rejected[j], nis_count[j])),
             start_s_mean=float(np.mean(start_s[:, j])),
             start_s_max=float(np.max(start_s[:, j])),
+            heard_by=int(heard_by[j]),
         )
         for j, target_id in enumerate(study.target_ids)
     )
@@ -629,16 +742,26 @@ def _stats(
         name=formation.name,
         vessels_en=vessels,
         objective=evaluation_function(
-            vessels, study.targets_en, study.depth_m, study.noise, weights=study.weights
+            vessels,
+            study.targets_en,
+            study.depth_m,
+            study.noise,
+            weights=study.weights,
+            max_range_m=study.max_range_m,
         ),
-        mean_error=float(_divide(error_sum.sum(), error_count.sum())),
+        # over the targets: undefined when one has no filter (its vessels never fix it)
+        mean_error=(
+            float(_divide(error_sum.sum(), error_count.sum()))
+            if all(np.isfinite(target.mean_error) for target in per_target)
+            else np.nan
+        ),
         sum_error=float(sum(target.mean_error for target in per_target)),
         rmse=float(np.sqrt(np.mean(mse_t[-1]))),
         crlb_rmse=float(np.sqrt(np.mean(crlb_t[-1] ** 2))),
         nees=float(_mean_where(nees_t, counted)),
         nees_bounds=chi2_bounds(runs * m, NEES_DOF),
         nis=float(_divide(nis_sum.sum(), nis_count.sum())),
-        nis_bounds=chi2_bounds(nis_per_round * m, 1),
+        nis_bounds=_nis_bounds(int(nis_per_round.sum())),
         per_target=per_target,
         run_mean_error=_divide(error_sum, error_count),
         times_s=study.times_s,
@@ -646,6 +769,11 @@ def _stats(
         crlb_t=crlb_t,
         elapsed_s=sum(chunk.elapsed_s for chunk in chunks),
     )
+
+
+def _nis_bounds(samples: int) -> tuple[float, float]:
+    """The 95 % bounds of a mean of ``samples`` 1-dof NIS values; NaN for none (no vessel hears)."""
+    return chi2_bounds(samples, 1) if samples else (np.nan, np.nan)
 
 
 def _divide(total: np.ndarray, count: np.ndarray) -> np.ndarray:

@@ -378,8 +378,7 @@ class _Tracker:
         for i in range(positions.shape[0]):
             self._starter.update(t_s, positions[i], ranges[:, i, :])
         x, P = self._starter.estimate()
-        # A fix of a buffer that never resolved and held a lost range (NaN) is no start.
-        new = self._starter.started & ~self.started & np.isfinite(x).all(axis=-1)
+        new = self._starter.started & ~self.started  # from the ranges each filter heard
         if new.any():
             self.x[new], self.P[new] = x[new], P[new]
             self.time_s[new] = t_s
