@@ -321,8 +321,50 @@ def _file_formations(path: Path) -> list[tuple[str, np.ndarray]]:
     return [(name, entry.positions()) for name, entry in zip(names, entries, strict=True)]
 
 
-def _stats_json(stats: FormationStats) -> dict[str, Any]:
+def _out_of_range(stats: FormationStats, max_range_m: float | None) -> dict[str, str]:
+    """Why each target that the formation's vessels never fix has no filter and no bound:
+    {target id: reason}; none without a modem range (any formation fixes every target then)."""
+    if max_range_m is None:
+        return {}
     return {
+        target.id: (
+            f"no filter, no bound: {target.heard_by} of {len(stats.vessels_en)} vessels come "
+            f"within max_range ({max_range_m:g} m) of {target.id}, and a fix needs 3 not on one line"
+        )
+        for target in stats.per_target
+        if not np.isfinite(target.crlb_rmse)
+    }
+
+
+def _formation_reason(unfixed: dict[str, str], max_range_m: float | None) -> str:
+    """Why a formation's numbers over its targets are undefined: the targets it never fixes."""
+    return (
+        f"no filter, no bound for {', '.join(unfixed)}: fewer than 3 vessels not on one line "
+        f"come within max_range ({max_range_m:g} m) of it"
+    )
+
+
+def _with_reason(
+    document: dict[str, Any], reason: str, keep: tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """``document`` with each non-finite number (or list holding one), but those of ``keep``,
+    null and ``reason`` beside it as ``{key}_reason`` (what protocol.jsonout writes)."""
+    result: dict[str, Any] = {}
+    for key, value in document.items():
+        values = value if isinstance(value, list | tuple) else [value]
+        undefined = [isinstance(v, float) and not np.isfinite(v) for v in values]
+        if key in keep or not any(undefined):
+            result[key] = value
+            continue
+        cleaned = [None if bad else v for v, bad in zip(values, undefined, strict=True)]
+        result[key] = cleaned if isinstance(value, list | tuple) else cleaned[0]
+        result[f"{key}_reason"] = reason
+    return result
+
+
+def _stats_json(stats: FormationStats, max_range_m: float | None) -> dict[str, Any]:
+    unfixed = _out_of_range(stats, max_range_m)
+    document = {
         "name": stats.name,
         "objective": stats.objective,
         "mean_error": stats.mean_error,
@@ -335,15 +377,31 @@ def _stats_json(stats: FormationStats) -> dict[str, Any]:
         "nis_bounds": list(stats.nis_bounds),
         "vessels": stats.vessels_en.tolist(),
         "elapsed_s": stats.elapsed_s,
-        "per_target": [asdict(target) for target in stats.per_target],
+        "per_target": [
+            _with_reason(asdict(target), unfixed[target.id])
+            if target.id in unfixed
+            else asdict(target)
+            for target in stats.per_target
+        ],
     }
+    if not unfixed:
+        return document
+    # F has its own reason (-inf: singular information), true with or without a range
+    return _with_reason(document, _formation_reason(unfixed, max_range_m), keep=("objective",))
 
 
 def _inside(value: float, bounds: tuple[float, float]) -> Text:
-    """The value, red when it is outside its 95 % bounds."""
+    """The value, red when it is outside its 95 % bounds; "-" when undefined."""
     from rich.text import Text
 
+    if np.isnan(value):
+        return Text("-")
     return Text(f"{value:.3f}", style="" if bounds[0] <= value <= bounds[1] else "red")
+
+
+def _number(value: float, digits: int) -> str:
+    """``value`` to ``digits`` decimals; "-" when undefined (a target no filter tracked)."""
+    return "-" if np.isnan(value) else f"{value:.{digits}f}"
 
 
 def _print_table(
@@ -351,6 +409,7 @@ def _print_table(
     results: list[FormationStats],
     comparison: Comparison | None,
     elapsed_s: float,
+    max_range_m: float | None,
 ) -> None:
     from rich.table import Table
 
@@ -362,16 +421,19 @@ def _print_table(
     for stats in results:
         table.add_row(
             stats.name,
-            f"{stats.objective:.4f}",
-            f"{stats.mean_error:.4f}",
-            f"{stats.sum_error:.4f}",
-            f"{stats.rmse:.4f}",
-            f"{stats.crlb_rmse:.4f}",
-            f"{stats.rmse / stats.crlb_rmse:.3f}",
+            _number(stats.objective, 4),
+            _number(stats.mean_error, 4),
+            _number(stats.sum_error, 4),
+            _number(stats.rmse, 4),
+            _number(stats.crlb_rmse, 4),
+            _number(stats.rmse / stats.crlb_rmse, 3),
             _inside(stats.nees, stats.nees_bounds),
             _inside(stats.nis, stats.nis_bounds),
         )
     console.print(table)
+    for stats in results:
+        for reason in _out_of_range(stats, max_range_m).values():
+            console.print(f"{stats.name}: {reason}")
     first = results[0]
     console.print(
         f"NEES 95 % bounds {first.nees_bounds[0]:.3f}-{first.nees_bounds[1]:.3f}, "
@@ -552,14 +614,15 @@ def montecarlo(
             "duration": duration,
             "seed": seed,
             "nees_dof": NEES_DOF,
-            "formations": [_stats_json(stats) for stats in results],
+            "max_range": study.max_range_m,
+            "formations": [_stats_json(stats, study.max_range_m) for stats in results],
             "elapsed_s": elapsed_s,
         }
         if comparison is not None:
             document["comparison"] = asdict(comparison)
         typer.echo(json_document(document, _UNDEFINED))
     else:
-        _print_table(output_console(), results, comparison, elapsed_s)
+        _print_table(output_console(), results, comparison, elapsed_s, study.max_range_m)
     if plot is not None:  # after the results: a figure that fails loses none of them
         from sim.montecarlo_plot import plot_study  # matplotlib is slow to import: only when asked
 
