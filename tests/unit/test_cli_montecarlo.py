@@ -360,3 +360,104 @@ def test_bad_policy_options_exit_2(arguments: list[object], message: str) -> Non
     result = invoke(MULTI, *arguments)
     assert result.exit_code == 2
     assert message in result.stderr
+
+
+def with_modem_range(tmp_path: Path, max_range: float, vessels: list[list[float]]) -> Path:
+    """paper-multi with ``[planner] max_range`` and its vessels at ``vessels`` (ENU m)."""
+    text = MULTI.read_text()
+    edits = [('method = "global"\n', f'method = "global"\nmax_range = {max_range}\n')]
+    for (east, north), start in zip(
+        vessels, ["-20.0\nnorth = -70.0", "0.0\nnorth = -80.0", "20.0\nnorth = -70.0"], strict=True
+    ):
+        edits.append((f"east = {start}", f"east = {east}\nnorth = {north}"))
+    for old, new in edits:
+        assert text.count(old) == 1
+        text = text.replace(old, new)
+    return write(tmp_path, text, "ranged.toml")
+
+
+def formations_json(tmp_path: Path, vessels: list[list[float]]) -> Path:
+    path = tmp_path / "ranged.json"
+    slots = [{"east": east, "north": north} for east, north in vessels]
+    path.write_text(json.dumps([{"name": "f", "slots": slots}]))
+    return path
+
+
+def strict_json(text: str) -> dict:
+    """The document, refusing NaN and Infinity (which JSON has not)."""
+
+    def refuse(constant: str) -> None:
+        raise AssertionError(f"{constant} in --json")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.mark.io
+def test_f_under_a_modem_range_is_the_planners(tmp_path: Path) -> None:
+    """Vessels 117 m (0.975 R) from auv1 under a 120 m range: the planner's F of them, the
+    F at its start (`objective_before`), is the study's; without the taper (a hard cut at R,
+    which hears every one of these ranges) it would be 6.8445."""
+    vessels = [TABLE_2[0], TABLE_2[1], [85.8, -20.0]]
+    scenario = with_modem_range(tmp_path, 120.0, vessels)
+    command = [sys.executable, "-m", "mission_planner", "plan", str(scenario), "--json"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300, check=True)
+    planner = json.loads(done.stdout)["objective_before"]
+    result = invoke(
+        scenario,
+        "--formations",
+        formations_json(tmp_path, vessels),
+        "--runs",
+        8,
+        "--duration",
+        5,
+        "--random-formations",
+        0,
+        "--json",
+        "--workers",
+        1,
+    )
+    assert result.exit_code == 0, result.stderr
+    study = strict_json(result.stdout)["formations"][0]["objective"]
+    assert study == pytest.approx(planner, rel=1e-12)
+    assert planner == pytest.approx(6.5342, abs=1e-4)
+
+
+def test_targets_out_of_range_of_a_vessel_have_null_numbers_and_say_why(tmp_path: Path) -> None:
+    """Table 2 under a 100 m modem range: auv1 and auv3 are heard by 2 vessels, no filter
+    starts; auv2 by 3, tracked."""
+    scenario = with_modem_range(tmp_path, 100.0, TABLE_2)
+    arguments = [
+        scenario,
+        "--formations",
+        formations_json(tmp_path, TABLE_2),
+        "--runs",
+        8,
+        "--duration",
+        30,
+        "--random-formations",
+        0,
+        "--workers",
+        1,
+    ]
+    result = invoke(*arguments, "--json")
+    assert result.exit_code == 0, result.stderr
+    document = strict_json(result.stdout)
+    assert document["max_range"] == 100.0
+    formation = document["formations"][0]
+    auv1, auv2, auv3 = formation["per_target"]
+    for target in (auv1, auv3):
+        assert target["heard_by"] == 2
+        for key in ("mean_error", "rmse", "crlb_rmse", "nees", "nis", "start_s_mean"):
+            assert target[key] is None
+            assert target[f"{key}_reason"] == (
+                f"no filter, no bound: 2 of 3 vessels come within max_range (100 m) of "
+                f"{target['id']}, and a fix needs 3 not on one line"
+            )
+    assert auv2["heard_by"] == 3 and 0.0 < auv2["crlb_rmse"] < auv2["mean_error"] < 1.0
+    assert formation["mean_error"] is None and formation["sum_error"] is None
+    assert formation["mean_error_reason"].startswith("no filter, no bound for auv1, auv3:")
+    assert isinstance(formation["objective"], float)  # two vessels inform a target: F is finite
+    table = invoke(*arguments)
+    assert table.exit_code == 0, table.stderr
+    text = " ".join(table.stdout.split())
+    assert "f: no filter, no bound: 2 of 3 vessels come within max_range (100 m) of auv3" in text

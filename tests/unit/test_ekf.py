@@ -305,6 +305,31 @@ def test_the_start_waits_out_the_mirror_image() -> None:
     assert np.sum(np.linalg.norm(hasty.x[:, :2] - target, axis=-1) > 5.0) > 10
 
 
+def test_a_filter_starts_from_the_ranges_it_heard_and_not_before_three_vessels() -> None:
+    """Three filters hear vessels 0-2, vessels 0, 2 and 3, vessels 0 and 1 (NaN: a vessel out
+    of modem range): each fits the ranges it heard, as soon as they fix it; the third never."""
+    vessels = np.vstack([TRIANGLE, [[-90.0, 40.0]]])
+    target = np.array([10.0, -15.0])
+    heard = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 0], [0, 1, 0]], dtype=bool)  # (vessel, filter)
+    r = slant_ranges(vessels, target, DEPTH_M)
+    z = r + range_std(r, NOISE) * np.random.default_rng(13).standard_normal(4)
+    ekf = BatchedRangeEkf(DEPTH_M, NOISE, batch_shape=(3,), process_noise=0.0)
+    starts = []
+    for vessel, ranges, hears in zip(vessels, z, heard, strict=True):
+        ekf.update(0.0, vessel, np.where(hears, ranges, np.nan))
+        starts.append(ekf.started.tolist())
+    assert starts == [[False] * 3, [False] * 3, [True, False, False], [True, True, False]]
+    for f, heard_by in ((0, [0, 1, 2]), (1, [0, 2, 3])):
+        fix, covariance = multilaterate(vessels[heard_by], z[heard_by], DEPTH_M, NOISE)
+        np.testing.assert_allclose(ekf.x[f, :2], fix, rtol=1e-12)
+        np.testing.assert_allclose(ekf.P[f, :2, :2], covariance, rtol=1e-9)
+    assert np.isnan(ekf.x[2]).all()
+    for step in range(1, 2 * DEFAULT_START_BUFFER_SIZE):  # a full buffer starts no such filter
+        for vessel, ranges, hears in zip(vessels[:2], z[:2], heard[:2], strict=True):
+            ekf.update(float(step), vessel, np.where(hears, ranges, np.nan))
+    assert not ekf.started[2]
+
+
 def test_an_outlier_among_the_first_ranges_holds_the_start_until_the_buffer_is_full() -> None:
     rng = np.random.default_rng(12)
     target = np.array([10.0, -15.0])

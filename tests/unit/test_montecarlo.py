@@ -11,6 +11,7 @@ from shapely.geometry import Point, Polygon
 from protocol.noise import NoiseModel, range_std
 from protocol.scenario import ScenarioError, load_scenario, parse_scenario
 from protocol.scenarios import scenario_dir
+from sim import montecarlo
 from sim.montecarlo import (
     BLOCK_RUNS,
     Formation,
@@ -39,14 +40,18 @@ def paper_study(**changes: object) -> Study:
     return replace(study, **changes)
 
 
-def round_information(vessels: np.ndarray, study: Study) -> np.ndarray:
-    """FIM_j of one range per vessel, written out pair by pair (docs/math.md, "The per-target FIM")."""
+def round_information(
+    vessels: np.ndarray, study: Study, taper: dict[tuple[int, int], float] | None = None
+) -> np.ndarray:
+    """FIM_j of one range per vessel, written out pair by pair (docs/math.md, "The per-target FIM"),
+    the pair (vessel i, target j)'s information multiplied by ``taper[i, j]`` where given."""
     information = np.zeros((len(study.target_ids), 2, 2))
     for j, (target, depth) in enumerate(zip(study.targets_en, study.depth_m, strict=True)):
-        for vessel in vessels:
+        for i, vessel in enumerate(vessels):
             r = np.sqrt(np.sum((target - vessel) ** 2) + depth**2)
             g = (target - vessel) / r
-            information[j] += np.outer(g, g) / range_std(r, study.noise) ** 2
+            weight = 1.0 if taper is None else taper.get((i, j), 1.0)
+            information[j] += weight * np.outer(g, g) / range_std(r, study.noise) ** 2
     return information
 
 
@@ -97,6 +102,24 @@ def test_evaluation_function_of_table_2_is_the_papers() -> None:
     )
     first = np.log(np.linalg.det(round_information(TABLE_2, study)[0]))
     assert weighted == pytest.approx(objective + first, rel=1e-12)
+
+
+def test_f_fades_a_range_over_the_last_5_percent_of_the_modem_range_as_the_planners() -> None:
+    """docs/math.md, "Modem range": tau = 3u^2 - 2u^3, u = (R - r) / (0.05 R); a range of
+    0.975 R (u = 1/2) carries half its information, one beyond R none, one within 0.95 R all."""
+    study = paper_study()
+    max_range = 120.0
+    # 117 m (0.975 R) from auv1, 145 and 146 m from auv2 and auv3; Table 2 is 68-106 m away
+    halfway = study.targets_en[0] - [np.sqrt((0.975 * max_range) ** 2 - 50.0**2), 0.0]
+    vessels = np.vstack([TABLE_2, halfway])
+    objective = evaluation_function(
+        vessels, study.targets_en, study.depth_m, study.noise, max_range_m=max_range
+    )
+    taper = {(3, 0): 0.5, (3, 1): 0.0, (3, 2): 0.0}
+    expected = float(np.sum(np.log(np.linalg.det(round_information(vessels, study, taper)))))
+    assert objective == pytest.approx(expected, rel=1e-12)
+    unlimited = evaluation_function(vessels, study.targets_en, study.depth_m, study.noise)
+    assert unlimited - objective > 0.1  # the fourth vessel's information, most of it gone
 
 
 def test_optimal_radius_at_the_papers_depth() -> None:
@@ -267,3 +290,80 @@ def test_the_chunks_cover_every_run_once_in_whole_blocks() -> None:
 def test_a_bad_worker_count_is_refused() -> None:
     with pytest.raises(ValueError, match="workers must be >= 1, or -1 for every core, got 0"):
         run_formation(paper_study(runs=2, duration_s=2.0), Formation("f", TABLE_2), workers=0)
+
+
+def assert_close_stats(first: FormationStats, second: FormationStats) -> None:
+    """Every number of two studies to rounding (NaN where NaN), but the vessels and the time."""
+    for field in fields(FormationStats):
+        if field.name in ("name", "vessels_en", "elapsed_s"):
+            continue
+        a, b = getattr(first, field.name), getattr(second, field.name)
+        if field.name == "per_target":
+            for one, other in zip(a, b, strict=True):
+                numbers = [np.hstack(astuple(t)[1:]).astype(float) for t in (one, other)]
+                np.testing.assert_allclose(*numbers, rtol=1e-12, atol=1e-15, err_msg=one.id)
+        else:
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15, err_msg=field.name)
+
+
+FAR = np.array([[140.0, -140.0]])  # 206-219 m from every target of paper-multi
+
+
+def test_a_vessel_out_of_modem_range_contributes_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The tester's case: Table 2 (68-106 m from the targets) and a fourth vessel 206-219 m from
+    them, under a 120 m modem range, is Table 2 alone: the filters, the CRLB, F."""
+    study = paper_study(runs=2 * BLOCK_RUNS + 3, duration_s=80.0, max_range_m=120.0)
+    with_far = run_formation(study, Formation("far", np.vstack([TABLE_2, FAR])))
+    assert [target.heard_by for target in with_far.per_target] == [3, 3, 3]
+    # Table 2 alone, its ranges drawn with the noise its vessels had beside the fourth
+    blocks = montecarlo._noise_blocks
+    monkeypatch.setattr(
+        montecarlo, "_noise_blocks", lambda s, n, runs: (b[:, :3] for b in blocks(s, 4, runs))
+    )
+    alone = run_formation(study, Formation("table-2", TABLE_2))
+    assert alone.objective == pytest.approx(7.2929, abs=1e-4)  # the paper's Table 2 F
+    assert_close_stats(with_far, alone)
+    assert np.isfinite(alone.mean_error) and np.isfinite(alone.crlb_rmse)
+
+
+def test_a_moving_target_that_leaves_a_vessels_range_loses_its_ranges_from_then() -> None:
+    """auv1 at 0.5 m/s east leaves a fourth vessel (-90, -20) 120 m behind it at t = 79 s: the
+    bound is the unlimited one until then and above it after; the filter takes no range from
+    that vessel, refuses none, and stays consistent and efficient."""
+    velocities = np.array([[0.5, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    study = paper_study(runs=50, duration_s=200.0, velocities_en=velocities, max_range_m=120.0)
+    vessels = np.vstack([TABLE_2, [[-90.0, -20.0]]])
+    stats = run_formation(study, Formation("f", vessels))
+    unlimited = posterior_crlb(replace(study, max_range_m=None), vessels)
+    leaves = int(np.argmax(np.hypot(70.0 + 0.5 * study.times_s, 50.0) > 120.0))
+    assert leaves == 79
+    np.testing.assert_allclose(stats.crlb_t[:leaves], unlimited[:leaves], rtol=1e-12)
+    assert np.all(stats.crlb_t[leaves:, 0] > unlimited[leaves:, 0])
+    assert stats.crlb_t[-1, 0] > 1.1 * unlimited[-1, 0]  # 0.124 m against 0.110 m
+    np.testing.assert_allclose(stats.crlb_t[:, 1:], unlimited[:, 1:], rtol=1e-12)
+    auv1 = stats.per_target[0]
+    assert auv1.heard_by == 4
+    assert auv1.rejected_fraction < 0.01  # the ranges not heard are not counted as refused
+    assert auv1.nis_bounds[0] < auv1.nis < auv1.nis_bounds[1]
+    assert auv1.nees_bounds[0] < auv1.nees < auv1.nees_bounds[1]
+    assert auv1.rmse == pytest.approx(auv1.crlb_rmse, rel=0.2)
+
+
+def test_a_target_heard_by_two_vessels_never_starts_and_the_others_are_tracked_as_before() -> None:
+    """Table 2 under a 100 m modem range: auv1 and auv3 are 102 and 106 m from one vessel each
+    (heard by 2), auv2 is 68-81 m from all three: auv2's filters are what they are without the
+    range limit, bit for bit; auv1's and auv3's never start and have no bound."""
+    study = paper_study(runs=BLOCK_RUNS + 5, duration_s=60.0)
+    limited = run_formation(replace(study, max_range_m=100.0), Formation("f", TABLE_2))
+    unlimited = run_formation(study, Formation("f", TABLE_2))
+    assert [target.heard_by for target in limited.per_target] == [2, 3, 2]
+    for j in (0, 2):
+        target = limited.per_target[j]
+        undefined = (target.mean_error, target.rmse, target.crlb_rmse, target.nees, target.nis)
+        assert np.isnan(undefined).all() and np.isnan(target.start_s_max)
+        assert np.isnan(limited.crlb_t[:, j]).all()
+    assert np.isnan(limited.mean_error) and np.isnan(limited.sum_error)
+    assert astuple(limited.per_target[1]) == astuple(unlimited.per_target[1])
+    np.testing.assert_array_equal(limited.rmse_t[:, 1], unlimited.rmse_t[:, 1])
+    # two vessels fix no target, but inform it: F is finite (the planner's too)
+    assert np.isfinite(limited.objective)
