@@ -721,6 +721,20 @@ def reinitialise(
     return np.concatenate([x[_POSITION], np.zeros(2)]), P_new
 
 
+def _same_rows(mask: np.ndarray) -> list[np.ndarray]:
+    """The indices of the rows of a boolean ``mask`` (w, k) that are equal, one array per
+    distinct row: each row's bits packed into 64-bit words, so that the grouping sorts integers
+    (numpy's unique of boolean rows sorts them as raw bytes, 10x slower)."""
+    bits = np.packbits(mask, axis=1)
+    words = np.pad(bits, ((0, 0), (0, -bits.shape[1] % 8))).view(np.uint64)
+    if words.shape[1] == 1:
+        _, group = np.unique(words[:, 0], return_inverse=True)
+    else:
+        _, group = np.unique(words, axis=0, return_inverse=True)
+    order = np.argsort(group.reshape(-1), kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(group.reshape(-1)[order])) + 1)
+
+
 class BatchedRangeEkf:
     """A batch of range-only EKFs that hear the same vessel at the same times (runs x targets).
 
@@ -855,12 +869,10 @@ class BatchedRangeEkf:
         if heard.all():  # every filter heard every range: one fit
             ready, start = self._fixes(positions, ranges, depth)
         else:
-            patterns, group = np.unique(heard, axis=0, return_inverse=True)
-            group = group.reshape(-1)
             ready = np.zeros(len(ranges), dtype=bool)
             start = np.full((STATE_ROWS, len(ranges)), np.nan)
-            for index, pattern in enumerate(patterns):
-                members = group == index
+            for members in _same_rows(heard):
+                pattern = heard[members[0]]
                 ready[members], start[:, members] = self._fixes(
                     positions[pattern], ranges[members][:, pattern], depth[members]
                 )

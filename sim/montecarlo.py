@@ -1,8 +1,9 @@
 """The paper's Section 5 study, and further: Monte Carlo runs of the range-only EKF per formation.
 
 Formations in, statistics out. For each formation of static vessels, ``runs`` independent filters
-per target hear one range from every vessel every ``ping_interval_s`` for ``duration_s`` seconds,
-all advanced together by :class:`sim.ekf.BatchedRangeEkf` (no Python loop over runs: each range
+per target hear one range from every vessel within the modem range (``max_range_m``: none beyond
+it, as in ``mission-sim run``) every ``ping_interval_s`` for ``duration_s`` seconds, all advanced
+together by :class:`sim.ekf.BatchedRangeEkf` (no Python loop over runs: each range
 update is one array operation over all runs and targets). Each filter starts from the
 multilateration of its first ranges once that fix is unambiguous, never from the truth, and is
 counted from its start. Every formation sees the same standard-normal draws (common random
@@ -17,6 +18,9 @@ Statistics per formation and target: the position error averaged over time and r
 RMSE, the posterior CRLB of the filter's own motion model on the same measurement schedule
 (:func:`posterior_crlb`), the average 2-dof position NEES and 1-dof NIS with their 95 % chi-square
 bounds, and the D-optimal evaluation function F of the formation (:func:`evaluation_function`).
+The filters and the CRLB take no range beyond the modem range (a hard cut, the simulator's rule);
+F fades each range's information over its last 5 % (:func:`modem_taper`), as the planner's F does:
+it is the planner's criterion, reported beside the errors it is meant to predict.
 
 The information model here (one round's FIM, F, the CRLB, the optimal radius rho*) is the
 simulator's own, written apart from mission_planner.formation on purpose: it is the independent
@@ -490,14 +494,72 @@ def _run_chunk(
     study: Study, vessels: np.ndarray, runs: range, progress: Progress | None = None
 ) -> _ChunkSums:
     """Runs ``runs`` of the study against static ``vessels`` (n, 2): every round's ranges, the
-    filters' updates and the statistics, as array operations over the runs and targets."""
+    filters' updates and the statistics, as array operations over the runs and targets.
+
+    A target that the vessels within the modem range never fix (:func:`_fixable`) gets no
+    filters (they would never start, and hold the others' batch in its slower start): its sums
+    stay empty, as those of filters that never started."""
+    fixable = _fixable(study, vessels)
+    if fixable.all():
+        return _track_chunk(study, vessels, runs, None, progress)
+    targets = np.flatnonzero(fixable)
+    sums = _track_chunk(study, vessels, runs, targets, progress)
+    m = len(study.target_ids)
+
+    def widened(values: np.ndarray, fill: float) -> np.ndarray:
+        every = np.full((*values.shape[:-1], m), fill, dtype=values.dtype)
+        every[..., targets] = values
+        return every
+
+    return _ChunkSums(
+        error_sum=widened(sums.error_sum, 0.0),
+        error_count=widened(sums.error_count, 0),
+        start_s=widened(sums.start_s, np.nan),
+        nis_sum=widened(sums.nis_sum, 0.0),
+        nis_count=widened(sums.nis_count, 0),
+        rejected=widened(sums.rejected, 0),
+        squared_error=widened(sums.squared_error, 0.0),
+        nees=widened(sums.nees, 0.0),
+        started=widened(sums.started, 0),
+        elapsed_s=sums.elapsed_s,
+    )
+
+
+def _fixable(study: Study, vessels: np.ndarray) -> np.ndarray:
+    """Which targets (m,) the static ``vessels`` (n, 2) that hear them in some round of the
+    study can fix (:func:`sim.ekf.can_multilaterate`): every one without a modem range."""
+    m = len(study.target_ids)
+    if study.max_range_m is None:
+        return np.ones(m, dtype=bool)
+    times = study.times_s
+    ever = np.zeros((len(vessels), m), dtype=bool)
+    for first in range(0, len(times), NOISE_BLOCK_STEPS):
+        truth = np.stack([study.truth(t) for t in times[first : first + NOISE_BLOCK_STEPS]])
+        offset = truth[:, None, :, :2] - vessels[None, :, None, :]
+        heard = study.heard(np.sqrt(np.sum(offset * offset, axis=-1) + study.depth_m**2))
+        assert heard is not None
+        ever |= heard.any(axis=0)
+    return np.array([can_multilaterate(vessels[ever[:, j]]) for j in range(m)])
+
+
+def _track_chunk(
+    study: Study,
+    vessels: np.ndarray,
+    runs: range,
+    targets: np.ndarray | None,
+    progress: Progress | None,
+) -> _ChunkSums:
+    """:func:`_run_chunk` for the targets of index ``targets`` (None: every one); the sums'
+    target axis holds those alone."""
     clock = time.perf_counter()
     times = study.times_s
-    m, steps = len(study.target_ids), len(times)
+    every = slice(None) if targets is None else targets
+    depth = study.depth_m[every]
+    m, steps = len(depth), len(times)
     shape = (len(runs), m)
     blocks = -(-len(runs) // BLOCK_RUNS)
     ekf = BatchedRangeEkf(
-        study.depth_m,
+        depth,
         study.noise,
         batch_shape=shape,
         process_noise=study.process_noise,
@@ -518,11 +580,11 @@ def _run_chunk(
     accepted_tracked = np.zeros(shape, dtype=np.int64)
     noise = _noise_blocks(study, len(vessels), runs)
     for first in range(0, steps, NOISE_BLOCK_STEPS):
-        draws = next(noise)  # (rounds, n, runs, m)
+        draws = next(noise)[..., every]  # (rounds, n, runs, m): every target's, as in any study
         block_times = times[first : first + len(draws)]
-        truth = np.stack([study.truth(t) for t in block_times])  # (rounds, m, 4)
+        truth = np.stack([study.truth(t)[every] for t in block_times])  # (rounds, m, 4)
         offset = truth[:, None, :, :2] - vessels[None, :, None, :]
-        true_range = np.sqrt(np.sum(offset * offset, axis=-1) + study.depth_m**2)  # (rounds, n, m)
+        true_range = np.sqrt(np.sum(offset * offset, axis=-1) + depth**2)  # (rounds, n, m)
         measured = (
             true_range[:, :, None, :] + range_std(true_range, study.noise)[:, :, None, :] * draws
         )

@@ -259,11 +259,17 @@ def moving_study() -> Study:
 
 
 @pytest.mark.io
-@pytest.mark.parametrize("workers", [2, 3])
+@pytest.mark.parametrize(
+    ("workers", "max_range_m"),
+    [(2, None), (3, None), (2, 110.0), (3, 150.0)],
+    ids=["2", "3", "2-ranged-110", "3-ranged-150"],
+)
 def test_the_same_seed_gives_bit_identical_results_on_one_process_and_on_several(
-    workers: int,
+    workers: int, max_range_m: float | None
 ) -> None:
-    study = moving_study()
+    # ranged: the targets leave the range of some vessels during the runs; at 110 m the skewed
+    # formation fixes none of them, at 150 m all
+    study = replace(moving_study(), max_range_m=max_range_m)
     formations = [Formation("table-2", TABLE_2), Formation("skewed", SKEWED)]
     alone = run_formations(study, formations, workers=1)
     shared = run_formations(study, formations, workers=workers)
