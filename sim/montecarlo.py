@@ -99,6 +99,13 @@ NOISE_BLOCK_STEPS = 128
 CRLB_BATCH = 32
 """Formations whose posterior CRLB runs as one recursion."""
 
+FIXABLE_BLOCK_STEPS = 4096
+"""Rounds whose ranges :func:`_fixable` tests at a time."""
+
+RANDOM_DRAWS = 2000
+"""Draws of one random formation before the study gives up on finding one that fixes every
+target within the modem range."""
+
 TAPER_FRACTION = 0.05
 """F's information fades to zero over the last 5 % of the modem range (docs/math.md, "Modem
 range"), as the planner's does."""
@@ -531,11 +538,13 @@ def _fixable(study: Study, vessels: np.ndarray) -> np.ndarray:
     m = len(study.target_ids)
     if study.max_range_m is None:
         return np.ones(m, dtype=bool)
-    times = study.times_s
+    # static targets: the first round says it all
+    times = study.times_s if np.any(study.velocities_en) else study.times_s[:1]
     ever = np.zeros((len(vessels), m), dtype=bool)
-    for first in range(0, len(times), NOISE_BLOCK_STEPS):
-        truth = np.stack([study.truth(t) for t in times[first : first + NOISE_BLOCK_STEPS]])
-        offset = truth[:, None, :, :2] - vessels[None, :, None, :]
+    for first in range(0, len(times), FIXABLE_BLOCK_STEPS):
+        # the targets' positions at each round, as Study.truth computes them
+        block = times[first : first + FIXABLE_BLOCK_STEPS, None, None]
+        offset = (study.targets_en + study.velocities_en * block)[:, None] - vessels[:, None]
         heard = study.heard(np.sqrt(np.sum(offset * offset, axis=-1) + study.depth_m**2))
         assert heard is not None
         ever |= heard.any(axis=0)
@@ -589,9 +598,12 @@ def _track_chunk(
             true_range[:, :, None, :] + range_std(true_range, study.noise)[:, :, None, :] * draws
         )
         heard = study.heard(true_range)  # (rounds, n, m); None: every range
+        every_heard: list[list[bool]] | None = None  # (rounds, n): no NaN among the ranges
         if heard is not None:
             measured = np.where(heard[:, :, None, :], measured, np.nan)  # NaN: none
-            every_heard = heard.all(axis=-1).tolist()  # (rounds, n): no NaN among the ranges
+            every_heard = [
+                [bool(all_heard) for all_heard in row] for row in np.asarray(heard.all(axis=-1))
+            ]
         for step, t in enumerate(block_times):
             k = first + step
             tracking = ekf.initialised
@@ -599,7 +611,7 @@ def _track_chunk(
                 accepted = ekf.update(float(t), vessel, ranges)
                 # A filter that heard no range has no NIS (NaN) and refused nothing: the counts
                 # of the filters that heard, as in the start.
-                if tracking and (heard is None or every_heard[step][i]):
+                if tracking and (every_heard is None or every_heard[step][i]):
                     nis_sum += ekf.nis
                     accepted_tracked += accepted
                     updates_tracked += 1
@@ -883,6 +895,9 @@ def random_formations(
     """``count`` formations of ``n_vessels`` drawn uniformly in ``area`` ("random-1", ...).
 
     Without an area: the square around the targets with room for the optimal radius on every side.
+    Under a modem range, only formations whose vessels in range fix every target (as the
+    planner's must observe every one): a draw that does not is drawn again, RANDOM_DRAWS times
+    at most (ValueError then).
     """
     if area is None:
         low, high = study.targets_en.min(axis=0), study.targets_en.max(axis=0)
@@ -893,11 +908,22 @@ def random_formations(
         area = shapely.box(*(centre - half), *(centre + half))
     min_e, min_n, max_e, max_n = area.bounds
     formations: list[Formation] = []
+    refused = 0
     while len(formations) < count:
         points = rng.uniform((min_e, min_n), (max_e, max_n), size=(4 * n_vessels, 2))
         points = points[shapely.contains_xy(area, points[:, 0], points[:, 1])]
-        if len(points) >= n_vessels:
-            formations.append(Formation(f"random-{len(formations) + 1}", points[:n_vessels]))
+        if len(points) < n_vessels:
+            continue
+        if not _fixable(study, points[:n_vessels]).all():
+            refused += 1
+            if refused == RANDOM_DRAWS * (len(formations) + 1):
+                raise ValueError(
+                    f"random formations: {refused} draws of {n_vessels} vessels, and only "
+                    f"{len(formations)} fix every target within max_range "
+                    f"{study.max_range_m:g} m; a larger max_range, or --random-formations 0"
+                )
+            continue
+        formations.append(Formation(f"random-{len(formations) + 1}", points[:n_vessels]))
     return formations
 
 

@@ -85,10 +85,11 @@ def plot_study(results: Sequence[FormationStats], path: Path) -> None:
 
     ax = axes[len(target_ids) + 2]
     random = [s.mean_error for s in results if s.name.startswith("random-")]
-    if random:
-        ax.hist(random, bins=min(30, max(5, len(random) // 3)), color="tab:blue", alpha=0.6)
+    defined = [error for error in random if np.isfinite(error)]  # NaN: a target never tracked
+    if defined:
+        ax.hist(defined, bins=min(30, max(5, len(defined) // 3)), color="tab:blue", alpha=0.6)
     for stats in results:
-        if not stats.name.startswith("random-"):
+        if not stats.name.startswith("random-") and np.isfinite(stats.mean_error):
             colour, _ = styles[stats.name]
             ax.axvline(stats.mean_error, c=colour, label=f"{stats.name} {stats.mean_error:.3f} m")
     ax.set(

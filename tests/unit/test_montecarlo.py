@@ -154,6 +154,22 @@ def test_random_formations_without_an_area_leave_room_for_the_optimal_radius() -
     assert np.all(np.abs(points - centre).max(axis=0) > 0.95 * half)
 
 
+def test_random_formations_under_a_modem_range_fix_every_target() -> None:
+    """paper-multi's area, 300 m square, under 120 m: most draws leave a target heard by fewer
+    than 3 vessels (19 of the 20 the study drew at seed 0 did, before this rule); those are
+    drawn again, and a range no draw can meet is said."""
+    study = paper_study(max_range_m=120.0)
+    area = Polygon([(-150.0, -150.0), (150.0, -150.0), (150.0, 150.0), (-150.0, 150.0)])
+    for formation in random_formations(20, 3, study, area=area, rng=np.random.default_rng(1)):
+        offset = study.targets_en[None] - formation.vessels_en[:, None]
+        slant = np.sqrt(np.sum(offset * offset, axis=-1) + study.depth_m**2)
+        assert np.all(slant <= 120.0)  # three vessels: every one hears every target
+    with pytest.raises(ValueError, match="only 0 fix every target within max_range 60 m"):
+        random_formations(
+            1, 3, paper_study(max_range_m=60.0), area=area, rng=np.random.default_rng(1)
+        )
+
+
 def test_a_formation_on_one_line_is_refused() -> None:
     with pytest.raises(ValueError, match="not all on one line"):
         Formation("line", np.array([[0.0, 0.0], [10.0, 10.0], [20.0, 20.0]]))
