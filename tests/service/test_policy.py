@@ -213,19 +213,23 @@ def test_a_resumed_plans_vessel_not_heard_yet_is_not_lost_within_the_grace():
     # A restarted daemon resumed its plan and heard two of its three vessels in its first
     # second: it replanned for two ("fleet changed: lost asv3"), then for three a second later.
     policy = Policy()
-    common = dict(
-        now=100.0,
-        policy=policy,
-        state=PolicyState(),
-        missing_targets=[],
-        online=["asv1", "asv2"],
-        planned=VESSELS,
-        gap=0.0,
-        plan_id="resumed",
-        configured=3,
-    )
-    early = decide(**common, waited_s=1.0)
+
+    def after(waited_s: float):
+        return decide(
+            now=100.0,
+            policy=policy,
+            state=PolicyState(),
+            missing_targets=[],
+            online=["asv1", "asv2"],
+            planned=VESSELS,
+            gap=0.0,
+            plan_id="resumed",
+            configured=3,
+            waited_s=waited_s,
+        )
+
+    early = after(1.0)
     assert not early.replan
     assert early.reason == "waiting for vessels: 2 of 3 planned online"
-    late = decide(**common, waited_s=policy.first_plan_grace_s + 0.1)
+    late = after(policy.first_plan_grace_s + 0.1)
     assert late.replan and late.reason == "fleet changed: lost asv3"
