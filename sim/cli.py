@@ -622,7 +622,7 @@ def montecarlo(
             "elapsed_s": elapsed_s,
         }
         if comparison is not None:
-            document["comparison"] = asdict(comparison)
+            document["comparison"] = _with_reasons(asdict(comparison))
         typer.echo(json_document(document, _UNDEFINED))
     else:
         _print_table(output_console(), results, comparison, elapsed_s, study.max_range_m)
@@ -632,6 +632,16 @@ def montecarlo(
         write_figure(lambda: plot_study(results, plot), plot)
         if not as_json:
             print_written(output_console(), [plot])
+
+
+def _with_reasons(comparison: dict[str, Any]) -> dict[str, Any]:
+    """The comparison with a reason beside each null (protocol.jsonout's rule for numbers)."""
+    reasons = {
+        key: "no formation named paper among those studied (a --formations file without one)"
+        for key in ("paper_mean_error", "paper_sum_error")
+        if comparison.get(key) is None
+    }
+    return {**comparison, **{f"{key}_reason": why for key, why in reasons.items()}}
 
 
 def _policy_study(

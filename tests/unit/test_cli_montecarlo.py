@@ -478,3 +478,16 @@ def test_targets_out_of_range_of_a_vessel_have_null_numbers_and_say_why(tmp_path
     assert table.exit_code == 0, table.stderr
     text = " ".join(table.stdout.split())
     assert "f: no filter, no bound: 2 of 3 vessels come within max_range (100 m) of auv3" in text
+
+
+def test_a_comparison_without_a_paper_formation_gives_its_nulls_a_reason(tmp_path: Path) -> None:
+    path = tmp_path / "optimal.json"
+    slots = [{"east": east, "north": north} for east, north in TABLE_2]
+    path.write_text(json.dumps([{"name": "optimal", "slots": slots}]))
+    result = invoke(MULTI, "--formations", path, "--runs", 8, "--duration", 20,
+                    "--random-formations", 1, "--json")  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    comparison = json.loads(result.stdout)["comparison"]
+    for key in ("paper_mean_error", "paper_sum_error"):
+        assert comparison[key] is None
+        assert comparison[f"{key}_reason"].startswith("no formation named paper")
