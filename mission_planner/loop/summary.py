@@ -84,7 +84,8 @@ class DemoSummary:
             "window_run": [self.window_before[1], self.window_after[1]],
             "run_error": self.run_error,
             "run_max_error": self.run_max_error,
-            "off_path_m": self.off_path_m,
+            # a static plan has no paths to be off: the key is horizon mode's (README)
+            **({"off_path_m": self.off_path_m} if self.mode == "horizon" else {}),
         }
 
 

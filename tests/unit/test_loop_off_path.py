@@ -3,7 +3,7 @@ track sample against where the newest plan made by then put its vessel."""
 
 import pytest
 
-from mission_planner.loop.summary import off_path
+from mission_planner.loop.summary import DemoSummary, off_path
 from protocol.messages import FormationPlan, PathPoint, SlotAssignment, VesselPath
 
 
@@ -46,3 +46,17 @@ def test_each_sample_is_measured_against_the_newest_plan_and_the_first_path_apar
     assert result["asv1"] == pytest.approx({"mean": 1.0, "max": 3.0, "start_max": 6.0})
     assert set(result) == {"asv1"}  # asv2 has no path
     assert off_path({"asv1": track}, []) == {}  # static mode
+
+
+@pytest.mark.parametrize(("mode", "keyed"), [("horizon", True), ("static", False)])
+def test_the_demo_json_has_off_path_m_in_horizon_mode_only(mode, keyed):
+    summary = DemoSummary(
+        objective_before=2.4, objective_after=7.4, error_before=0.3, error_after=0.1,
+        crlb_before=0.5, crlb_after=0.2, replans=1, uploads=3, elapsed_s=40.0, per_target={},
+        formation_before={}, formation_after={}, slots={}, settled=True,
+        window_before=(30.0, 60.0), window_after=(330.0, 360.0), mode=mode,
+        off_path_m={"asv1": {"mean": 1.5, "max": 3.1}} if mode == "horizon" else {},
+    )  # fmt: skip
+    document = summary.to_json()
+    assert ("off_path_m" in document) is keyed
+    assert document["mode"] == mode
