@@ -749,7 +749,7 @@ def console_command(
             on_ready=ready,
         )
     except ConsoleError as exc:
-        raise fail(str(exc)) from None
+        raise fail(str(exc), exc.code) from None
 
 
 @app.command("upload")

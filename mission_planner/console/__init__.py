@@ -22,6 +22,7 @@ import uvicorn
 from mission_planner.console.bus import ConsoleBus
 from mission_planner.console.model import ConsoleModel
 from mission_planner.console.server import Access, console_app, is_loopback
+from protocol.console import BAD_INPUT, FAILED
 from protocol.files import InputFileError, read_text
 from protocol.zenoh_config import ZenohMode, zenoh_config
 
@@ -34,7 +35,12 @@ MAX_TOKEN_BYTES = 1024
 
 
 class ConsoleError(ValueError):
-    """Bad console options (an address, a token file); the message says which and why."""
+    """Bad console options (an address, a token file), ``code`` 2; or an address that cannot be
+    listened on, ``code`` 1, as for the simulator and the router. The message says which and why."""
+
+    def __init__(self, message: str, code: int = BAD_INPUT) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 @dataclass(frozen=True)
@@ -95,7 +101,7 @@ def _listening_socket(address: HttpAddress) -> socket.socket:
     except OSError as exc:
         sock.close()
         raise ConsoleError(
-            f"--http: cannot listen on {address.host}:{address.port}: {exc.strerror}"
+            f"--http: cannot listen on {address.host}:{address.port}: {exc.strerror}", FAILED
         ) from None
     sock.set_inheritable(True)
     return sock

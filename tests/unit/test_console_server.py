@@ -6,6 +6,9 @@ daemon; these pin down the rules, one case each.
 
 import logging
 import os
+import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -105,6 +108,26 @@ def test_only_loopback_addresses_count_as_loopback(host, loopback):
 def test_off_the_loopback_the_console_does_not_start_without_a_token():
     with pytest.raises(ConsoleError, match=r"--http 0\.0\.0\.0: only the loopback"):
         serve_console(HttpAddress("0.0.0.0", 0))
+
+
+@pytest.mark.io
+def test_a_port_in_use_exits_1_as_for_the_simulator_and_the_router():
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen(1)
+    try:
+        port = taken.getsockname()[1]
+        result = subprocess.run(  # its own process: the command sets up logging
+            [sys.executable, "-m", "mission_planner", "console", "--http", f"127.0.0.1:{port}"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+    finally:
+        taken.close()
+    assert result.returncode == 1  # not bad input: the same command runs once the port is free
+    assert result.stderr.startswith(f"--http: cannot listen on 127.0.0.1:{port}: ")
 
 
 @pytest.mark.parametrize(
