@@ -395,10 +395,13 @@ def _load_config(value: str) -> PlannerConfig:
     taken from the current directory rather than from inside the installed package."""
     from mission_planner.service.config import ConfigError, load_config, parse_config
     from protocol.scenario import read_toml
-    from protocol.scenarios import resolve_builtin
+    from protocol.scenarios import builtin_files, resolve_builtin
 
     path = resolve_builtin(value, CONFIG_PACKAGE)
     if path == Path(value):
+        if not path.exists():
+            names = ", ".join(builtin.name for builtin in builtin_files(CONFIG_PACKAGE))
+            raise ConfigError(value, [("(file)", f"no such file, nor a built-in config ({names})")])
         return load_config(path)
     return parse_config(read_toml(path, ConfigError), source=str(path), base=Path.cwd())
 

@@ -18,6 +18,7 @@ import pytest
 
 from mission_planner.cli import _load_config
 from mission_planner.cli import main as planner_main
+from mission_planner.service.config import ConfigError
 from protocol.scenario import load_scenario
 from protocol.scenarios import builtin_files, resolve_scenario, scenario_dir
 from sim.cli import main as sim_main
@@ -119,6 +120,15 @@ def test_the_built_in_planner_config_keeps_its_plan_log_where_it_runs(tmp_path, 
 
 
 @pytest.mark.io
+def test_a_config_that_is_neither_a_file_nor_a_built_in_lists_the_built_ins(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ConfigError) as raised:
+        _load_config("paper-multi-plann")  # a typo of paper-multi-planner
+    assert str(raised.value) == (
+        "paper-multi-plann: (file): no such file, nor a built-in config (paper-multi-planner)"
+    )
+
+
 def test_the_whole_cli_surface_from_an_empty_directory(tmp_path):
     plan = run(tmp_path, "mission-planner", "plan", "paper-multi", "--json")
     assert plan.returncode == 0, plan.stderr
