@@ -24,6 +24,9 @@ __all__ = [
 HEARTBEAT_STALE_AFTER_S = 3.0  # three missed beats at MAVLink's 1 Hz
 HEARTBEAT_LOST_AFTER_S = 10.0
 _HEADING_UNKNOWN = 0xFFFF
+REBOOT_DROP_MS = 1000
+"""A time_boot_ms this much below the last one heard is a reboot (a late UDP datagram is older by
+a few hundred milliseconds at most)."""
 
 
 @dataclass(frozen=True)
@@ -32,7 +35,8 @@ class VesselTelemetry:
 
     Positions are WGS84 degrees x 1e7 as in GLOBAL_POSITION_INT; velocities in m/s; ``*_at_s``
     when the message that set them was read. None: not heard yet. ``target_*`` is the point the
-    vessel says it drives to or keeps station at (POSITION_TARGET_GLOBAL_INT).
+    vessel says it drives to or keeps station at (POSITION_TARGET_GLOBAL_INT). ``boots`` counts
+    the reboots heard: GLOBAL_POSITION_INT's time_boot_ms going back (:data:`REBOOT_DROP_MS`).
     """
 
     system_id: int
@@ -57,6 +61,8 @@ class VesselTelemetry:
     target_at_s: float | None = None
     target_lat_e7: int | None = None
     target_lon_e7: int | None = None
+    time_boot_ms: int | None = None
+    boots: int = 0
 
     def link_status(self, now_s: float) -> LinkState:
         """ONLINE, STALE or LOST by the age of the last HEARTBEAT at ``now_s``; UNKNOWN before."""
@@ -108,8 +114,14 @@ def apply_message(
             system_status=msg.system_status,
         )
     if kind == "GLOBAL_POSITION_INT":
+        rebooted = (
+            state.time_boot_ms is not None
+            and msg.time_boot_ms + REBOOT_DROP_MS < state.time_boot_ms
+        )
         return replace(
             state,
+            time_boot_ms=msg.time_boot_ms,
+            boots=state.boots + rebooted,
             position_at_s=now_s,
             lat_e7=msg.lat,
             lon_e7=msg.lon,

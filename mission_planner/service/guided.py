@@ -20,7 +20,8 @@ simulation) without waiting, changes the speed when it should change by more tha
 :data:`SPEED_STEP_M_S`, and checks the vessel's POSITION_TARGET_GLOBAL_INT against the points it
 sent. A vessel switched out of GUIDED (by its operator, its failsafe) is streamed nothing and
 is not taken back by the plan of every period: only by a plan given with ``take_over`` (the
-operator's replan, or the vessel joining the plan). Failures are retried with backoff, as mission
+operator's replan, or the vessel joining the plan); one that rebooted (it comes back disarmed
+in its initial mode) is engaged again as a new one. Failures are retried with backoff, as mission
 uploads are (service/worker.py), and logged in the plan log. While the planner is paused no
 vessel is put into GUIDED (one that follows its path goes on; one the operator's hold stopped
 stays in HOLD until resume puts it back on its path).
@@ -222,6 +223,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
         self._backoff_max_s = backoff_max_s
         self._desired: _Assignment | None = None
         self._engaged: _Assignment | None = None
+        self._boots = 0  # the reboots of the vessel seen (VesselSnapshot.boots)
         self._given_up: _Assignment | None = None
         self._sent: deque[tuple[int, int]] = deque(maxlen=_REPORTS_KEPT)
         self._sent_at = -np.inf
@@ -294,6 +296,9 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
         if snapshot.link != LinkState.ONLINE:
             self._set_state(WorkerState.WAITING_FOR_LINK, self.last_error)
             return
+        if snapshot.boots != self._boots:  # out of GUIDED by a reboot, not by its operator
+            self._boots = snapshot.boots
+            self._engaged = None
         engaged = self._engaged
         in_guided = snapshot.mode == "GUIDED" and snapshot.armed
         if engaged is None or (engaged.plan_id != assignment.plan_id and not in_guided):

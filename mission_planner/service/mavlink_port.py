@@ -95,6 +95,7 @@ class MavlinkVesselPort:
             target_lat=None if state.target_lat_e7 is None else e7_to_deg(state.target_lat_e7),
             target_lon=None if state.target_lon_e7 is None else e7_to_deg(state.target_lon_e7),
             heading_deg=state.heading_deg,
+            boots=state.boots,
         )
 
     def upload_mission(self, items: list[MissionItem], *, timeout_s: float) -> None:

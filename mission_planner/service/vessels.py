@@ -26,7 +26,8 @@ class VesselSnapshot:
     that claimed to be the vessel's and were dropped for their signature. ``target_lat``,
     ``target_lon``: the point it reports driving to or keeping station at
     (POSITION_TARGET_GLOBAL_INT), None until reported. ``heading_deg``: its heading, degrees
-    clockwise from north (None: not reported).
+    clockwise from north (None: not reported). ``boots``: the reboots heard since the daemon
+    started (mission_planner.mavlink.state.VesselTelemetry).
     """
 
     vessel: str
@@ -41,6 +42,7 @@ class VesselSnapshot:
     target_lat: float | None = None
     target_lon: float | None = None
     heading_deg: float | None = None
+    boots: int = 0
 
 
 class VesselError(RuntimeError):

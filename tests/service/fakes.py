@@ -151,6 +151,7 @@ class FakeGuidedVessel(FakeVessel):
         self.lag = lag
         self.at_rest = at_rest
         self.engaged = 0
+        self.boots = 0
         self.targets: list[tuple[float, float]] = []
         self.speeds: list[float] = []
         self.target: tuple[float, float] | None = None
@@ -168,7 +169,14 @@ class FakeGuidedVessel(FakeVessel):
                 armed=self.armed,
                 target_lat=None if target is None else target[0],
                 target_lon=None if target is None else target[1],
+                boots=self.boots,
             )
+
+    def reboot(self):
+        """Back up as ArduPilot Rover boots: disarmed in MANUAL, no target, its boot counted."""
+        with self._lock:
+            self.boots += 1
+            self.armed, self.mode, self.target = False, "MANUAL", None
 
     def engage_guided(self, *, timeout_s):
         with self._lock:

@@ -237,6 +237,22 @@ def test_a_vessel_its_operator_took_out_of_guided_is_left_alone_until_an_operato
     assert vessels["asv2"].mode == "GUIDED"
 
 
+def test_a_vessel_that_rebooted_is_engaged_again_without_an_operator(running):
+    # The field report's restarted simulator: every boat came back in MANUAL, disarmed, and was
+    # left there as if its operator had taken it out of GUIDED.
+    daemon, vessels, _ = running()
+    at(daemon, 0.0)
+    assert wait_for(lambda: all(v.speeds for v in vessels.values()), timeout_s=10.0)
+    vessels["asv2"].reboot()
+    vessels["asv3"].mode = "HOLD"  # its operator's: left alone
+    for time_s in (5.0, 10.0, 15.0):
+        at(daemon, time_s)
+        time.sleep(0.3)
+    assert wait_for(lambda: vessels["asv2"].engaged == 2, timeout_s=10.0)
+    assert vessels["asv2"].mode == "GUIDED" and vessels["asv2"].armed
+    assert vessels["asv3"].mode == "HOLD" and vessels["asv3"].engaged == 1
+
+
 def test_hold_stops_every_vessel_in_guided_and_resume_puts_them_back_on_their_paths(running):
     daemon, vessels, log = running()
     at(daemon, 0.0)

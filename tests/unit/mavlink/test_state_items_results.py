@@ -89,6 +89,14 @@ def test_messages_of_other_systems_and_components_leave_the_state_alone(source, 
     assert apply_message(state, over_the_wire(heartbeat(), *source), 0.0) == state, why
 
 
+def test_a_time_since_boot_that_goes_back_is_a_reboot_and_a_late_datagram_is_not():
+    state = VesselTelemetry(1, 1)
+    for time_boot_ms, boots in ((600_000, 0), (601_000, 0), (600_700, 0), (3_000, 1), (4_000, 1)):
+        msg = mavlink.MAVLink_global_position_int_message(time_boot_ms, 1, 2, 0, 0, 0, 0, 0, 0)
+        state = apply_message(state, over_the_wire(msg), 0.0)
+        assert (state.time_boot_ms, state.boots) == (time_boot_ms, boots)
+
+
 def test_unknown_heading_is_none():
     msg = mavlink.MAVLink_global_position_int_message(0, 1, 2, 0, 0, 0, 0, 0, 0xFFFF)
 
