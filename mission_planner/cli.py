@@ -543,7 +543,7 @@ def replan_command(
     from pydantic import ValidationError
 
     from mission_planner.service.bus import BusError, ask_replan
-    from mission_planner.views import plan_view
+    from mission_planner.views import horizon_plan_view, plan_view
     from protocol.messages import ReplanRequest
 
     try:
@@ -558,7 +558,8 @@ def replan_command(
     if as_json:
         sys.stdout.write(plan.model_dump_json(by_alias=True) + "\n")
         return
-    output_console().print(plan_view(plan))
+    # a horizon plan's number is Phi of its paths, as `plan` shows it, not a formation's F
+    output_console().print(horizon_plan_view(plan) if plan.paths is not None else plan_view(plan))
 
 
 def _control(

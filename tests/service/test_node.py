@@ -16,7 +16,7 @@ from protocol.messages import FormationPlan, decode, encode
 from protocol.zenoh_config import zenoh_config
 from tests.support.net import free_port, wait_for
 
-from .fakes import TARGETS, estimate_payload, fleet, make_config
+from .fakes import TARGETS, estimate_payload, fleet, guided_fleet, make_config
 
 pytestmark = pytest.mark.io
 
@@ -172,3 +172,26 @@ def test_a_rivals_status_heard_on_the_bus_stops_the_later_daemon(tmp_path):
         "vessels asv1, asv2, asv3 are commanded by another planner daemon: process 4242 on "
         f"topside (plan log {tmp_path / 'plans.sqlite'}), which started first"
     ]
+
+
+def test_a_horizon_replan_prints_its_paths_and_phi(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log = PlanLog(tmp_path / "plans.sqlite")
+    horizon = {"mode": "horizon", "horizon": {"horizon_s": 60.0, "step_s": 10.0, "period_s": 10.0}}
+    daemon = PlannerDaemon(make_config(planner=horizon), guided_fleet(), log)
+    with (
+        zenoh.open(zenoh_config(mode="peer", listen=[endpoint])) as session,
+        PlannerNode(session, daemon, namespace="auvloc", status_period_s=0.2),
+    ):
+        daemon.start()
+        try:
+            for target, (east, north) in TARGETS.items():
+                daemon.ingest_estimate(*estimate_payload(target, east, north, ve=1.0, vn=0.5))
+            assert wait_for(lambda: daemon.status().plan is not None)
+            result = cli("replan", "--dry-run", "--connect", endpoint)
+        finally:
+            daemon.stop(5.0)
+    log.close()
+    assert result.exit_code == 0, result.stderr
+    assert "Paths (E, N) m" in result.stdout
+    assert ": Phi = " in result.stdout and ": F = " not in result.stdout
