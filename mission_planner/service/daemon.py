@@ -584,15 +584,18 @@ class PlannerDaemon:
         plan_id: str | None,
         distance_m: float | None,
     ) -> str:
-        """The ``mission`` field of a vessel's status, as its mode of execution has it."""
+        """The ``mission`` field of a vessel's status, as its mode of execution has it; of a
+        vessel not heard for a while, what it last said, marked so."""
         worker = self._workers[vessel_id]
         if isinstance(worker, GuidedWorker):
-            return guided_state(worker, snapshot, plan_id)
-        if self._horizon:
-            return path_mission_state(worker, snapshot, plan_id)
-        return mission_state(
-            worker, snapshot, plan_id, distance_m, self._station_radius_m[vessel_id]
-        )
+            state = guided_state(worker, snapshot, plan_id)
+        elif self._horizon:
+            state = path_mission_state(worker, snapshot, plan_id)
+        else:
+            state = mission_state(
+                worker, snapshot, plan_id, distance_m, self._station_radius_m[vessel_id]
+            )
+        return f"last heard: {state}" if snapshot.link == LinkState.LOST else state
 
     # The loop ----------------------------------------------------------------------------------
 

@@ -143,6 +143,10 @@ def test_a_vessel_lost_and_back(running):
     vessels["asv2"].link = LinkState.LOST
     assert wait_for(lambda: [s.vessel for s in current_plan(daemon).slots] == ["asv1", "asv3"])
     assert "lost asv2" in current_plan(daemon).reason
+    # what a boat nobody hears last said is not what it does now: marked so
+    missions = {v.vessel: v.mission for v in daemon.status().vessels}
+    assert missions["asv2"].startswith("last heard: ")
+    assert not missions["asv1"].startswith("last heard")
     vessels["asv2"].link = LinkState.ONLINE
     assert wait_for(lambda: len(current_plan(daemon).slots) == 3)
     assert "back asv2" in current_plan(daemon).reason
