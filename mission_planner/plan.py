@@ -161,15 +161,18 @@ def solve_horizon(
 ) -> HorizonResult:
     """Each vessel's path over ``planner.horizon`` from ``vessels`` (n, 2) at ``now``, for the
     targets as ``estimates`` say they move (the tracker's motion model, ``process_noise`` q in
-    m^2/s^3; one range per vessel and target every ``ping_interval_s``).
+    m^2/s^3; one range per vessel and target every ``ping_interval_s``), within what a boat can
+    follow: :func:`~mission_planner.formation.paths.followable_limits` of each vessel's top speed
+    ``max_speed`` (n,) m/s and turn rate ``max_turn_rate`` (n,) deg/s (None: not known).
 
     With ``previous`` (a horizon FormationPlan of the same ``vessel_ids``, in order) the solve
     starts from its paths moved on by its age (a warm start), else cold (docs/math.md, "The
     horizon solver").
     """
-    from mission_planner.formation import optimize_horizon
+    from mission_planner.formation import followable_limits, optimize_horizon
 
     horizon = planner.horizon
+    speed, turn_rate = followable_limits(max_speed, max_turn_rate, horizon.step_s)
     states, covariance, ages = estimate_states(estimates, now)
     initial = None
     if (
@@ -184,8 +187,8 @@ def solve_horizon(
         covariance,
         np.array([e.depth for e in estimates]),
         noise,
-        max_speed=max_speed,
-        max_turn_rate=max_turn_rate,
+        max_speed=speed,
+        max_turn_rate=turn_rate,
         heading_deg=heading_deg,
         horizon_s=horizon.horizon_s,
         step_s=horizon.step_s,

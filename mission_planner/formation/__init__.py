@@ -28,7 +28,12 @@ if TYPE_CHECKING:
         optimize_horizon,
         shift_paths,
     )
-    from mission_planner.formation.paths import PathLimits
+    from mission_planner.formation.paths import (
+        FOLLOW_SPEED_FRACTION,
+        FOLLOW_TURN_PER_STEP_DEG,
+        PathLimits,
+        followable_limits,
+    )
     from mission_planner.formation.pcrlb import (
         HorizonBound,
         constant_velocity_model,
@@ -46,7 +51,12 @@ _HORIZON_NAMES = {
         "optimize_horizon",
         "shift_paths",
     ),
-    "mission_planner.formation.paths": ("PathLimits",),
+    "mission_planner.formation.paths": (
+        "FOLLOW_SPEED_FRACTION",
+        "FOLLOW_TURN_PER_STEP_DEG",
+        "PathLimits",
+        "followable_limits",
+    ),
     "mission_planner.formation.pcrlb": (
         "HorizonBound",
         "constant_velocity_model",
@@ -68,6 +78,8 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
+    "FOLLOW_SPEED_FRACTION",
+    "FOLLOW_TURN_PER_STEP_DEG",
     "GRADIENTS",
     "Constraints",
     "FormationError",
@@ -82,6 +94,7 @@ __all__ = [
     "crlb_rmse",
     "evaluate",
     "fim",
+    "followable_limits",
     "horizon_objective_and_gradient",
     "information_weight",
     "objective_and_gradient",

@@ -19,6 +19,10 @@ g(x) >= 0 with its Jacobian, in the form ``scipy.optimize.minimize(method="SLSQP
   are left out.
 
 A vessel that stops may turn freely (a pivot turn): the turn rate binds between legs that move.
+
+:func:`followable_limits` gives the speed and turn rate a plan is made with from each vessel's own:
+the one rule of the daemon, the solve service and `mission-planner plan` (docs/math.md, "The
+horizon constraints").
 """
 
 from __future__ import annotations
@@ -34,7 +38,23 @@ from mission_planner.formation.constraints import (
     signed_distance,
 )
 
-__all__ = ["ENTRY_SPEED_FRACTION", "SEPARATION_OPENING_FRACTION", "PathLimits"]
+__all__ = [
+    "ENTRY_SPEED_FRACTION",
+    "FOLLOW_SPEED_FRACTION",
+    "FOLLOW_TURN_PER_STEP_DEG",
+    "SEPARATION_OPENING_FRACTION",
+    "PathLimits",
+    "followable_limits",
+]
+
+FOLLOW_SPEED_FRACTION = 0.8
+"""The fraction of its top speed a vessel's path is planned at: the rest lets it catch up after a
+turn the path takes at once and after the delay before a new path reaches it (service/guided.py)."""
+
+FOLLOW_TURN_PER_STEP_DEG = 90.0
+"""The largest turn a path is planned with from one leg to the next, and from the vessel's heading
+into the first, degrees: a path that doubles back on a boat under way at 2 m/s leaves it 15-20 m
+behind."""
 
 ENTRY_SPEED_FRACTION = 0.8
 """The least fraction of its top speed at which a vessel outside the area must head into it."""
@@ -42,6 +62,23 @@ ENTRY_SPEED_FRACTION = 0.8
 SEPARATION_OPENING_FRACTION = 0.5
 """The least rate at which two vessels that start too close must open their gap: this fraction of
 the slower one's top speed (several pairs may have to open at once)."""
+
+
+def followable_limits(
+    max_speed: np.ndarray, max_turn_rate: np.ndarray | None, step_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The speed v_i (m/s) and turn rate omega_i (deg/s) each vessel's path is planned with, (n,)
+    each, from its top speed ``max_speed`` (n,) m/s and turn rate ``max_turn_rate`` (n,) deg/s
+    (None: not known) at ``step_s`` seconds a step (docs/math.md, "The horizon constraints"):
+
+        v_i = FOLLOW_SPEED_FRACTION max_speed_i,
+        omega_i = min(max_turn_rate_i, FOLLOW_TURN_PER_STEP_DEG / step_s).
+    """
+    speed = FOLLOW_SPEED_FRACTION * np.asarray(max_speed, dtype=float)
+    turn = np.full(speed.shape, FOLLOW_TURN_PER_STEP_DEG / step_s)
+    if max_turn_rate is not None:
+        turn = np.minimum(turn, np.asarray(max_turn_rate, dtype=float))
+    return speed, turn
 
 
 def _legs(start: np.ndarray, paths: np.ndarray) -> np.ndarray:

@@ -100,12 +100,6 @@ log = logging.getLogger("auvloc.planner")
 
 _SIM_CLOCK_FRESH_S = 30.0  # a simulator clock heard this recently is the estimates' time base
 _SIM_RATE_BASELINE_S = 1.0  # the simulator's pace is measured over at least this (our clock)
-# Paths are planned below each vessel's top speed, so that it can catch up after a turn the path
-# takes at once and after the delay before a new path reaches it (service/guided.py).
-_PATH_SPEED_FRACTION = 0.8
-# and with at most this turn from one leg to the next, and from the vessel's heading into the
-# first: a path that doubles back on a boat under way at 2 m/s leaves it 15-20 m behind.
-_PATH_TURN_DEG_PER_STEP = 90.0
 _NOW_INTERVAL_S = 1.0  # between measurements of F and the CRLB at the present positions
 _COMMIT_WITHIN_S = 120.0  # a dry run older than this is not committed: the fleet has moved on
 _SAME_PLACE_M = 1.0  # a logged slot's WGS84 and ENU this close: the plan is around our datum
@@ -882,11 +876,10 @@ class PlannerDaemon:
                 starts,
                 estimates,
                 start_time,
-                max_speed=_PATH_SPEED_FRACTION
-                * np.array([self._speeds[vessel_id] for vessel_id in online]),
-                max_turn_rate=np.full(
-                    len(online), _PATH_TURN_DEG_PER_STEP / self.config.planner.horizon.step_s
-                ),
+                # Planned within what they can follow (formation.paths.followable_limits); the
+                # config knows no turn rate.
+                max_speed=np.array([self._speeds[vessel_id] for vessel_id in online]),
+                max_turn_rate=None,
                 heading_deg=headings,
                 process_noise=tracker.process_noise,
                 ping_interval_s=tracker.ping_interval,

@@ -12,7 +12,9 @@ the replan policy's memory; nothing stays behind in the service.
   or the new plan (:func:`~mission_planner.service.policy.replan`). The outcome is the decision,
   its reason, the new plan if any and the policy's memory to send with the next case.
 - ``kind = "horizon"``: each vessel's path over ``[planner.horizon]``, warm-started from the
-  case's plan (:func:`~mission_planner.plan.solve_horizon`).
+  case's plan (:func:`~mission_planner.plan.solve_horizon`), within what the vessel can follow
+  as the daemon plans it: the case carries the vessels' own limits, the rule
+  (:func:`~mission_planner.formation.paths.followable_limits`) is applied here.
 
 :class:`Solver` answers a request's cases on a pool of worker processes (one per core by
 default); :func:`serve_solver` puts it on the bus (`mission-planner solver`).

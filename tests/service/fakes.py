@@ -54,8 +54,11 @@ def make_config(**overrides):
 class FakeVessel:
     """A vessel that holds what it is sent; ``failures`` uploads fail first with ``cause``."""
 
-    def __init__(self, vessel_id: str, east: float, north: float) -> None:
+    def __init__(
+        self, vessel_id: str, east: float, north: float, *, heading_deg: float = 45.0
+    ) -> None:
         self.vessel_id = vessel_id
+        self.heading_deg = heading_deg
         self.link = LinkState.ONLINE
         lat, lon = enu2geodetic(east, north, DATUM)
         self.lat, self.lon = float(lat), float(lon)
@@ -81,7 +84,7 @@ class FakeVessel:
             mode=self.mode,
             mission_current=self.current,
             mission_count=len(self.mission),
-            heading_deg=45.0,
+            heading_deg=self.heading_deg,
         )
 
     def upload_mission(self, items, *, timeout_s):

@@ -8,20 +8,33 @@ import time
 import numpy as np
 import pytest
 
+from mission_planner.plan import plan_scenario_horizon, scenario_estimates
 from mission_planner.service.config import ConfigError, parse_config
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog
+from mission_planner.service.solve import answer
 from mission_planner.service.vessels import VesselError
+from protocol import keys
 from protocol.geo import geodetic2enu
-from protocol.messages import FormationPlan, ReplanRequest
+from protocol.messages import (
+    FormationPlan,
+    ReplanRequest,
+    SolveCase,
+    SolveRequest,
+    SolveVessel,
+    encode,
+)
+from protocol.scenarios import load_named_scenario
 from protocol.vocabulary import LinkState
 from tests.support.net import wait_for
+from tests.support.paths import leg_speeds, turns_deg
 
 from .fakes import (
     DATUM,
     STARTS,
     TARGETS,
     FakeGuidedVessel,
+    FakeVessel,
     clock_payload,
     config_data,
     estimate_payload,
@@ -301,6 +314,97 @@ def test_mission_execution_uploads_each_path_as_waypoints_with_their_speeds(runn
         lambda: {v.mission for v in daemon.status().vessels} <= {"on path", "started"},
         timeout_s=5.0,
     )
+
+
+def test_the_daemon_the_solver_and_plan_plan_one_path_within_what_a_boat_follows(tmp_path):
+    # `survey` as `mission-planner demo` gives it to the daemon, the policy study to the solver
+    # (the vessels' own limits) and `plan` plans it: one rule of path limits for all three.
+    _, scenario = load_named_scenario("survey")
+    config = parse_config(
+        {
+            "datum": scenario.datum.model_dump(),
+            "noise": scenario.noise.model_dump(),
+            "planner": {
+                **scenario.planner.model_dump(exclude_none=True),
+                "horizon": {**scenario.planner.horizon.model_dump(), "execution": "mission"},
+            },
+            "tracker": {
+                "ping_interval": scenario.sim.ping_interval,
+                "process_noise": scenario.ekf.process_noise,
+            },
+            "targets": [{"id": t.id, "weight": t.weight} for t in scenario.targets],
+            "vessels": [
+                {
+                    "id": v.id,
+                    "sysid": v.sysid,
+                    "max_speed": v.max_speed,
+                    "connection": f"udpout:127.0.0.1:{14561 + index}",
+                }
+                for index, v in enumerate(scenario.vessels)
+            ],
+        }
+    )
+    vessels = {
+        v.id: FakeVessel(v.id, v.east, v.north, heading_deg=v.heading) for v in scenario.vessels
+    }
+    estimates = scenario_estimates(scenario)
+    log = PlanLog(tmp_path / "plans.sqlite")
+    # A clock that stands still: the plan is made for the estimates' time, t = 0, as plan's.
+    daemon = PlannerDaemon(config, vessels, log, clock=lambda: 0.0)
+    daemon.start()
+    try:
+        daemon.ingest_clock(clock_payload(0.0))
+        for estimate in estimates:
+            daemon.ingest_estimate(
+                keys.target_estimate("auvloc", estimate.target), encode(estimate)
+            )
+        assert wait_for(lambda: all(v.uploads for v in vessels.values()), timeout_s=20.0)
+        plan = plan_of(daemon)
+    finally:
+        daemon.stop(5.0)
+        log.close()
+    assert plan.time == 0.0 and plan.reason == "first plan"
+    paths = np.array([[[p.east, p.north] for p in path.points] for path in plan.paths])
+    solved = answer(
+        SolveRequest(
+            kind="horizon",
+            datum=scenario.datum,
+            noise=scenario.noise,
+            planner=scenario.planner,
+            process_noise=scenario.ekf.process_noise,
+            ping_interval=scenario.sim.ping_interval,
+            weights=[t.weight for t in scenario.targets],
+            cases=[
+                SolveCase(
+                    time=0.0,
+                    estimates=estimates,
+                    vessels=[
+                        SolveVessel(
+                            id=v.id,
+                            east=v.east,
+                            north=v.north,
+                            heading=v.heading,
+                            max_speed=v.max_speed,
+                            max_turn_rate=v.max_turn_rate,
+                        )
+                        for v in scenario.vessels
+                    ],
+                )
+            ],
+        )
+    ).outcomes[0]
+    assert solved.plan is not None and solved.plan.paths is not None
+    solver_paths = np.array(
+        [[[p.east, p.north] for p in path.points] for path in solved.plan.paths]
+    )
+    np.testing.assert_allclose(solver_paths, paths, atol=1e-6)
+    np.testing.assert_allclose(plan_scenario_horizon(scenario).paths, paths, atol=1e-6)
+    # 0.8 of the boats' 2.5 m/s, at most 90 degrees a step, from their heading on (north).
+    assert leg_speeds(paths, 10.0).max() == pytest.approx(2.0, abs=1e-6)
+    assert turns_deg(paths, [v.heading for v in scenario.vessels]).max() <= 90.0 + 1e-3
+    for vessel in vessels.values():
+        speeds = [item.param2 for item in vessel.uploads[-1] if item.command == 178]
+        assert max(speeds) <= 2.0 + 1e-6  # DO_CHANGE_SPEED, under the boats' 2.5 m/s
 
 
 def test_the_simulators_pace_is_measured_over_a_second_not_between_two_samples_of_a_burst(

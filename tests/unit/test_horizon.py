@@ -10,6 +10,7 @@ from mission_planner.formation import (
     constant_velocity_model,
     evaluate,
     fim,
+    followable_limits,
     horizon_objective_and_gradient,
     optimal_radius,
     optimize_formation,
@@ -418,6 +419,16 @@ def test_turn_rate_binds_the_heading_change_per_step():
     )
     assert moving.sum() >= 6
     assert np.all(turns[moving] <= 20.0 + 0.1)
+
+
+def test_a_plan_is_made_at_0_8_of_top_speed_and_90_degrees_a_step_within_the_boats_own_rate():
+    # Survey's boats (2.5 m/s, 30 deg/s: 300 degrees a 10 s step) and a slow-turning one.
+    speed, turn = followable_limits(np.array([2.5, 2.0]), np.array([30.0, 5.0]), 10.0)
+    np.testing.assert_allclose(speed, [2.0, 1.6])
+    np.testing.assert_allclose(turn, [9.0, 5.0])
+    # The daemon's config knows no turn rate: 90 degrees a step, here of 5 s.
+    _, unknown = followable_limits(np.array([2.0]), None, 5.0)
+    np.testing.assert_allclose(unknown, [18.0])
 
 
 def test_warm_start_reaches_the_same_optimum_at_least_as_fast():

@@ -126,7 +126,9 @@ def test_one_vessel_held_still_is_unobservable_and_one_that_moves_is_not():
     assert static.unobservable_runs == 3 and np.isnan(static.rmse)
     horizon = run_policy(study, "horizon", answer)
     assert horizon.undefined is None and horizon.travel > 200.0
-    assert horizon.final_rmse < 3.0
+    # Localised as well as its path's geometry allows (the paths at 0.8 of its 2.5 m/s, as the
+    # daemon plans them: a final PCRLB of 5.4 m here, 3.6 m at full speed).
+    assert horizon.final_rmse < 1.3 * horizon.final_pcrlb_rmse < 10.0
 
 
 def test_a_fleet_whose_ranges_never_fix_a_target_has_no_estimate_to_plan_from():

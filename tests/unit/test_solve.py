@@ -22,6 +22,7 @@ from protocol.messages import (
 )
 from protocol.noise import NoiseModel
 from protocol.scenario import DatumTable, Planner, Policy
+from tests.support.paths import leg_speeds, turns_deg
 
 DATUM = DatumTable(lat=47.0, lon=8.0)
 POLICY = Policy(replan_threshold=0.1, min_interval_s=20.0)
@@ -146,8 +147,10 @@ def test_horizon_cases_plan_paths_from_the_vessels_within_their_speed_then_warm(
     times = np.array([p.t for p in plan.paths[0].points])
     assert points.shape == (3, 13, 2) and times[-1] == 120.0
     np.testing.assert_allclose(points[:, 0], START)
-    speeds = np.linalg.norm(np.diff(points, axis=1), axis=-1) / np.diff(times)
-    assert speeds.max() <= 2.5 + 1e-3
+    # What a boat can follow, as the daemon plans it: 0.8 of the vessels' 2.5 m/s, at most
+    # 90 degrees a step (their 30 deg/s would allow 300), from their heading (north) on.
+    assert leg_speeds(points, 10.0).max() <= 0.8 * 2.5 + 1e-6
+    assert turns_deg(points, [0.0, 0.0, 0.0]).max() <= 90.0 + 1e-3
     assert [(s.east, s.north) for s in plan.slots] == [tuple(p[-1]) for p in points]
     # Ten seconds on, from where the vessels got to: warm from the plan moved on one step.
     there = vessels([tuple(p) for p in points[:, 1]])
