@@ -128,8 +128,10 @@ def plan_command(
     if as_json:
         document = run.report().model_dump(mode="json", by_alias=True)
         sys.stdout.write(json_document(_undefined_start(document)) + "\n")
-        return
-    _print_plan(run)
+    else:
+        _print_plan(run)
+    if run.crowded is not None:
+        note(run.crowded)
 
 
 def _undefined_start(document: dict) -> dict:

@@ -19,9 +19,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mission_planner.formation import (
+    CROWDED_M,
     FormationError,
     FormationResult,
     NoiseModel,
+    crowded_pairs,
     optimize_formation,
 )
 from protocol.geo import Datum, enu2geodetic
@@ -50,6 +52,7 @@ __all__ = [
     "PlanRun",
     "StaticComparison",
     "constraint_options",
+    "crowded_slots",
     "estimate_states",
     "formation_plan",
     "horizon_formation_plan",
@@ -69,6 +72,24 @@ __all__ = [
 class PlanInputError(ValueError):
     """What `mission-planner plan` cannot plan or write: one line per problem, naming the file
     and the key or the option."""
+
+
+def crowded_slots(plan: FormationPlan, min_separation_m: float) -> str | None:
+    """What to say of a static plan's slots closer than :data:`~mission_planner.formation.CROWDED_M`
+    that no ``min_separation`` keeps apart (None: nothing)."""
+    if plan.paths is not None or min_separation_m >= CROWDED_M:
+        return None
+    pairs = crowded_pairs(np.array([[slot.east, slot.north] for slot in plan.slots]))
+    if not pairs:
+        return None
+    named = ", ".join(
+        f"{plan.slots[i].vessel} and {plan.slots[k].vessel} {gap:.1f} m apart"
+        for i, k, gap in pairs
+    )
+    return (
+        f"slots closer than {CROWDED_M:g} m: {named}: two boats on one point collide, and "
+        "[planner] min_separation keeps them apart"
+    )
 
 
 def objective_options(planner: Planner) -> dict[str, Any]:
@@ -535,12 +556,14 @@ def write_mission_files(
 @dataclass(frozen=True)
 class PlanRun:
     """What `mission-planner plan` made: the plan message, the engine's result, the vessels'
-    start positions (ENU m, in the plan's order) and the files written."""
+    start positions (ENU m, in the plan's order), the files written, and what to say of slots
+    too close together (:func:`crowded_slots`)."""
 
     plan: FormationPlan
     result: FormationResult
     starts: np.ndarray
     written: tuple[Path, ...]
+    crowded: str | None = None
 
     def report(self) -> PlanReport:
         """The protocol message of `mission-planner plan --json`."""
@@ -662,7 +685,9 @@ def plan_command_run(
             written.append(plot)
     except OSError as exc:
         raise PlanInputError(_cannot_write(exc, written)) from None
-    return PlanRun(plan, result, starts, tuple(written))
+    return PlanRun(
+        plan, result, starts, tuple(written), crowded_slots(plan, scenario.planner.min_separation)
+    )
 
 
 def _cannot_write(exc: OSError, written: list[Path]) -> str:

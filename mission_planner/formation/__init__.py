@@ -10,7 +10,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 from mission_planner.formation.assignment import assign_slots
-from mission_planner.formation.constraints import Constraints
+from mission_planner.formation.constraints import CROWDED_M, Constraints, crowded_pairs
 from mission_planner.formation.fim import crlb, crlb_rmse, fim
 from mission_planner.formation.noise import NoiseModel, information_weight, range_std
 from mission_planner.formation.objective import evaluate, objective_and_gradient
@@ -78,6 +78,7 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
+    "CROWDED_M",
     "FOLLOW_SPEED_FRACTION",
     "FOLLOW_TURN_PER_STEP_DEG",
     "GRADIENTS",
@@ -92,6 +93,7 @@ __all__ = [
     "constant_velocity_model",
     "crlb",
     "crlb_rmse",
+    "crowded_pairs",
     "evaluate",
     "fim",
     "followable_limits",

@@ -18,13 +18,31 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "CROWDED_M",
     "Constraints",
     "area_constraint",
+    "crowded_pairs",
     "inside_area",
     "sample_in_area",
     "signed_distance",
     "violation",
 ]
+
+
+CROWDED_M = 5.0
+"""Slots closer than this put two boats in each other's way (two station circles of ArduPilot's
+2 m LOIT_RADIUS, and GPS), m: said when no ``min_separation`` keeps them apart."""
+
+
+def crowded_pairs(slots: np.ndarray, within_m: float = CROWDED_M) -> list[tuple[int, int, float]]:
+    """The pairs (i, k, distance m), i < k, of ``slots`` (n, 2) closer than ``within_m``.
+
+    Without a separation constraint the optimum can put two vessels on one point: their ranges
+    count twice in F (docs/math.md, "The per-target FIM"), and the boats collide.
+    """
+    gaps = np.linalg.norm(slots[:, None, :] - slots[None, :, :], axis=-1)
+    first, second = np.nonzero(np.triu(gaps < within_m, k=1))
+    return [(int(i), int(k), float(gaps[i, k])) for i, k in zip(first, second, strict=True)]
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,7 @@ import numpy as np
 
 from mission_planner.formation import FormationError, crlb_rmse, evaluate
 from mission_planner.plan import (
+    crowded_slots,
     formation_plan,
     horizon_formation_plan,
     mission_items,
@@ -849,6 +850,9 @@ class PlannerDaemon:
             len(online),
             " (dry run, nothing uploaded)" if dry_run else "",
         )
+        crowded = crowded_slots(plan, self.config.planner.min_separation)
+        if crowded is not None:
+            log.warning("plan %s: %s", plan.plan_id, crowded)
         return self._adopt(plan, view, estimates, dry_run=dry_run)
 
     def _replan_horizon(

@@ -1,6 +1,7 @@
 """`mission-planner plan`: the table, --json, --plot, mission files, and every bad input."""
 
 import errno
+import itertools
 import json
 import os
 import re
@@ -181,6 +182,30 @@ def test_mode_plans_a_horizon_scenario_static_and_a_static_one_as_paths():
     assert len(survey["slots"]) == 3
     paths = json.loads(invoke("paper-multi", "--mode", "horizon", "--json").stdout)
     assert paths["horizon_s"] > 0 and len(paths["paths"]) == 3
+
+
+@pytest.mark.parametrize("min_separation", [0.0, 10.0])
+def test_slots_on_one_point_are_said_unless_a_separation_keeps_them_apart(tmp_path, min_separation):
+    # paper-multi's three targets and seven vessels: the D-optimum puts two of them on one point
+    data = tomllib.loads(MULTI)
+    data["vessels"] += [
+        {"id": f"asv{4 + i}", "sysid": 4 + i, "east": -60.0 + 25.0 * i, "north": -95.0}
+        for i in range(4)
+    ]
+    data["planner"]["min_separation"] = min_separation
+    scenario = tmp_path / "seven.toml"
+    scenario.write_text(tomli_w.dumps(data))
+    result = invoke(scenario, "--json")
+    assert result.exit_code == 0, result.stderr
+    slots = np.array([[s["east"], s["north"]] for s in json.loads(result.stdout)["slots"]])
+    gaps = [np.linalg.norm(a - b) for a, b in itertools.combinations(slots, 2)]
+    if min_separation == 0.0:
+        assert min(gaps) < 1.0
+        assert result.stderr.startswith("slots closer than 5 m: ")
+        assert result.stderr.rstrip().endswith("[planner] min_separation keeps them apart")
+    else:
+        assert min(gaps) >= 10.0 - 1e-3
+        assert result.stderr == ""
 
 
 def test_plan_writes_mission_files_that_read_back(tmp_path):
