@@ -119,7 +119,6 @@ def test_the_built_in_planner_config_keeps_its_plan_log_where_it_runs(tmp_path, 
     assert [vessel.id for vessel in config.vessels] == ["asv1", "asv2", "asv3"]
 
 
-@pytest.mark.io
 def test_a_config_that_is_neither_a_file_nor_a_built_in_lists_the_built_ins(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ConfigError) as raised:
@@ -129,6 +128,7 @@ def test_a_config_that_is_neither_a_file_nor_a_built_in_lists_the_built_ins(tmp_
     )
 
 
+@pytest.mark.io
 def test_the_whole_cli_surface_from_an_empty_directory(tmp_path):
     plan = run(tmp_path, "mission-planner", "plan", "paper-multi", "--json")
     assert plan.returncode == 0, plan.stderr

@@ -485,7 +485,7 @@ def test_a_comparison_without_a_paper_formation_gives_its_nulls_a_reason(tmp_pat
     slots = [{"east": east, "north": north} for east, north in TABLE_2]
     path.write_text(json.dumps([{"name": "optimal", "slots": slots}]))
     result = invoke(MULTI, "--formations", path, "--runs", 8, "--duration", 20,
-                    "--random-formations", 1, "--json")  # fmt: skip
+                    "--random-formations", 1, "--workers", 1, "--json")  # fmt: skip
     assert result.exit_code == 0, result.stderr
     comparison = json.loads(result.stdout)["comparison"]
     for key in ("paper_mean_error", "paper_sum_error"):
