@@ -51,10 +51,13 @@ FOLLOW_SPEED_FRACTION = 0.8
 """The fraction of its top speed a vessel's path is planned at: the rest lets it catch up after a
 turn the path takes at once and after the delay before a new path reaches it (service/guided.py)."""
 
-FOLLOW_TURN_PER_STEP_DEG = 90.0
+FOLLOW_TURN_PER_STEP_DEG = 180.0
 """The largest turn a path is planned with from one leg to the next, and from the vessel's heading
-into the first, degrees: a path that doubles back on a boat under way at 2 m/s leaves it 15-20 m
-behind."""
+into the first, degrees: any, so that a vessel's own turn rate is the limit where it is lower. At
+90 degrees (a path that doubles back leaves a boat under way 15-20 m behind) the closed loop on
+single-beacon lost its AUV when it turned back (`mission-planner demo --scenario single-beacon
+--speed 10 --duration 900`: final EKF error 436 m; at 180: 2.3 m, the boat as close to its path,
+1.4 m on average)."""
 
 ENTRY_SPEED_FRACTION = 0.8
 """The least fraction of its top speed at which a vessel outside the area must head into it."""

@@ -27,7 +27,7 @@ from protocol.messages import (
 from protocol.scenarios import load_named_scenario
 from protocol.vocabulary import LinkState
 from tests.support.net import wait_for
-from tests.support.paths import leg_speeds, turns_deg
+from tests.support.paths import leg_speeds
 
 from .fakes import (
     DATUM,
@@ -428,9 +428,8 @@ def test_the_daemon_the_solver_and_plan_plan_one_path_within_what_a_boat_follows
     )
     np.testing.assert_allclose(solver_paths, paths, atol=1e-6)
     np.testing.assert_allclose(plan_scenario_horizon(scenario).paths, paths, atol=1e-6)
-    # 0.8 of the boats' 2.5 m/s, at most 90 degrees a step, from their heading on (north).
+    # 0.8 of the boats' 2.5 m/s.
     assert leg_speeds(paths, 10.0).max() == pytest.approx(2.0, abs=1e-6)
-    assert turns_deg(paths, [v.heading for v in scenario.vessels]).max() <= 90.0 + 1e-3
     for vessel in vessels.values():
         speeds = [item.param2 for item in vessel.uploads[-1] if item.command == 178]
         assert max(speeds) <= 2.0 + 1e-6  # DO_CHANGE_SPEED, under the boats' 2.5 m/s

@@ -19,7 +19,7 @@ from mission_planner.cli import app
 from protocol.geo import Datum, enu2geodetic
 from protocol.missions import read_qgc_plan, read_wpl
 from protocol.scenarios import scenario_dir
-from tests.support.paths import leg_speeds, turns_deg
+from tests.support.paths import leg_speeds
 
 SCENARIOS = scenario_dir()
 MULTI = (SCENARIOS / "paper-multi.toml").read_text()
@@ -398,10 +398,8 @@ def test_horizon_plan_json_adds_paths_that_start_at_the_vessels_within_their_spe
             assert (point["lat"], point["lon"]) == pytest.approx((float(lat), float(lon)))
         track = np.array([[p["east"], p["north"]] for p in points])
         assert tuple(track[0]) == starts[path["vessel"]]
-        # What a boat can follow, as the daemon plans it: 0.8 of its 2.5 m/s, at most 90 degrees
-        # a step (its 30 deg/s would allow 300), from its heading (north) on.
+        # What a boat can follow, as the daemon plans it: 0.8 of its 2.5 m/s.
         assert leg_speeds(track[None], 10.0).max() <= 0.8 * 2.5 + 1e-6
-        assert turns_deg(track[None], [0.0]).max() <= 90.0 + 1e-3
         assert (slot["east"], slot["north"]) == tuple(track[-1])  # the slot is where it ends
     for target in document["targets"]:
         # Paths that follow the AUVs against a formation they drive away from.
@@ -417,10 +415,9 @@ def test_a_single_vessel_gets_a_path_and_the_static_comparison_holds_it_in_place
     assert document["static"] == {"held": True, "slots": None}
     (target,) = document["targets"]
     assert target["crlb_rmse"] < 0.2 * target["static_pcrlb_rmse"]
-    # Circling the AUV within what the boat can follow: 0.8 of 2.5 m/s, 90 degrees a step.
+    # Circling the AUV within what the boat can follow: 0.8 of 2.5 m/s.
     track = np.array([[[p["east"], p["north"]] for p in document["paths"][0]["points"]]])
     assert leg_speeds(track, 10.0).max() <= 0.8 * 2.5 + 1e-6
-    assert turns_deg(track, [0.0]).max() <= 90.0 + 1e-3
     text = invoke(SCENARIOS / "single-beacon.toml").stdout
     assert "held in place" in text and "one vessel has no static formation" in text
 

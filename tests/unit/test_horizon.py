@@ -421,14 +421,14 @@ def test_turn_rate_binds_the_heading_change_per_step():
     assert np.all(turns[moving] <= 20.0 + 0.1)
 
 
-def test_a_plan_is_made_at_0_8_of_top_speed_and_90_degrees_a_step_within_the_boats_own_rate():
-    # Survey's boats (2.5 m/s, 30 deg/s: 300 degrees a 10 s step) and a slow-turning one.
+def test_a_plan_is_made_at_0_8_of_top_speed_and_within_the_boats_own_turn_rate():
+    # Survey's boats (2.5 m/s, 30 deg/s: 300 degrees a 10 s step, any turn) and a slow-turning one.
     speed, turn = followable_limits(np.array([2.5, 2.0]), np.array([30.0, 5.0]), 10.0)
     np.testing.assert_allclose(speed, [2.0, 1.6])
-    np.testing.assert_allclose(turn, [9.0, 5.0])
-    # The daemon's config knows no turn rate: 90 degrees a step, here of 5 s.
+    np.testing.assert_allclose(turn, [18.0, 5.0])
+    # The daemon's config knows no turn rate: any turn, 180 degrees a step, here of 5 s.
     _, unknown = followable_limits(np.array([2.0]), None, 5.0)
-    np.testing.assert_allclose(unknown, [18.0])
+    np.testing.assert_allclose(unknown, [36.0])
 
 
 def test_warm_start_reaches_the_same_optimum_at_least_as_fast():

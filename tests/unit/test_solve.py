@@ -149,7 +149,9 @@ def test_one_vessel_gets_no_static_plan_and_says_why():
 
 
 def test_horizon_cases_plan_paths_from_the_vessels_within_their_speed_then_warm():
-    case = SolveCase(time=5.0, estimates=estimates(5.0, speed=1.5), vessels=vessels())
+    # Slow-turning boats, 5 deg/s: at most 50 degrees a 10 s step
+    slow = [vessel.model_copy(update={"max_turn_rate": 5.0}) for vessel in vessels()]
+    case = SolveCase(time=5.0, estimates=estimates(5.0, speed=1.5), vessels=slow)
     cold = answer(request("horizon", [case], process_noise=0.01)).outcomes[0]
     assert cold.replanned and cold.reason.startswith("horizon (cold start")
     plan = cold.plan
@@ -158,10 +160,10 @@ def test_horizon_cases_plan_paths_from_the_vessels_within_their_speed_then_warm(
     times = np.array([p.t for p in plan.paths[0].points])
     assert points.shape == (3, 13, 2) and times[-1] == 120.0
     np.testing.assert_allclose(points[:, 0], START)
-    # What a boat can follow, as the daemon plans it: 0.8 of the vessels' 2.5 m/s, at most
-    # 90 degrees a step (their 30 deg/s would allow 300), from their heading (north) on.
+    # What a boat can follow, as the daemon plans it: 0.8 of the vessels' 2.5 m/s, and their
+    # own turn rate, from their heading (north) on.
     assert leg_speeds(points, 10.0).max() <= 0.8 * 2.5 + 1e-6
-    assert turns_deg(points, [0.0, 0.0, 0.0]).max() <= 90.0 + 1e-3
+    assert turns_deg(points, [0.0, 0.0, 0.0]).max() <= 50.0 + 1e-3
     assert [(s.east, s.north) for s in plan.slots] == [tuple(p[-1]) for p in points]
     # Ten seconds on, from where the vessels got to: warm from the plan moved on one step.
     there = vessels([tuple(p) for p in points[:, 1]])
