@@ -321,39 +321,27 @@ def replan(
     speeds = np.array([max_speed_m_s[vessel_id] for vessel_id in vessel_ids])
     depth = np.array([e.depth for e in estimates])
     lead = policy.min_interval_s / 2.0
-    if from_plan is None:
-        return global_plan(
-            planner,
-            noise,
+    if from_plan is not None:
+        slots = {slot.vessel: (slot.east, slot.north) for slot in from_plan.slots}
+        result, targets = re_place(
+            np.array([slots[vessel_id] for vessel_id in vessel_ids]),
             vessels,
             speeds,
             estimates,
             now,
             depth,
+            noise,
+            planner,
             weights=weights,
             predict_arrival=policy.predict_arrival,
+            planned_targets=planned_targets(from_plan, [e.target for e in estimates]),
             lead_s=lead,
+            reshape_threshold=policy.replan_threshold,
         )
-    slots = {slot.vessel: (slot.east, slot.north) for slot in from_plan.slots}
-    result, targets = re_place(
-        np.array([slots[vessel_id] for vessel_id in vessel_ids]),
-        vessels,
-        speeds,
-        estimates,
-        now,
-        depth,
-        noise,
-        planner,
-        weights=weights,
-        predict_arrival=policy.predict_arrival,
-        planned_targets=planned_targets(from_plan, [e.target for e in estimates]),
-        lead_s=lead,
-        reshape_threshold=policy.replan_threshold,
-    )
-    if np.isfinite(result.objective):
-        return result, targets
-    # Beyond the modem range F is flat at -inf: from slots that lost a target, no local
-    # re-placement finds it again, and a new plan is the drift replan.
+        if np.isfinite(result.objective):
+            return result, targets
+        # Beyond the modem range F is flat at -inf: from slots that lost a target, no local
+        # re-placement finds it again, and a new plan is the drift replan.
     return global_plan(
         planner,
         noise,
