@@ -10,6 +10,7 @@ config are built as their models and written by the one writer of those files
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -44,12 +45,20 @@ class DemoInputError(DemoError):
     """The loop cannot run as asked (a duration too short for it): nothing was started."""
 
 
+def free_ports(count: int, kind: int = socket.SOCK_STREAM) -> list[int]:
+    """``count`` different ports of 127.0.0.1 that were free a moment ago (TCP by default, or
+    socket.SOCK_DGRAM). The probes stay bound until all are chosen: one at a time, the system
+    can hand out the same port twice (two vessels of one run were given one)."""
+    with contextlib.ExitStack() as stack:
+        probes = [stack.enter_context(socket.socket(socket.AF_INET, kind)) for _ in range(count)]
+        for probe in probes:
+            probe.bind((LOOPBACK, 0))
+        return [int(probe.getsockname()[1]) for probe in probes]
+
+
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
     """A port of 127.0.0.1 that was free a moment ago (TCP by default, or socket.SOCK_DGRAM)."""
-    with socket.socket(socket.AF_INET, kind) as probe:
-        probe.bind((LOOPBACK, 0))
-        port: int = probe.getsockname()[1]
-        return port
+    return free_ports(1, kind)[0]
 
 
 def planner_connection(sim_endpoint: str) -> str:
@@ -100,17 +109,16 @@ def write_loop_files(
     ``policy`` overrides keys of the daemon's [policy]; ``connections`` replaces the planner's
     side of some vessels' links (a proxy in between).
     """
+    ports = iter(free_ports(len(scenario.vessels), socket.SOCK_DGRAM))
     vessels = [
         vessel
         if vessel.mavlink is not None
-        else vessel.model_copy(
-            update={"mavlink": f"udpin:{LOOPBACK}:{free_port(socket.SOCK_DGRAM)}"}
-        )
+        else vessel.model_copy(update={"mavlink": f"udpin:{LOOPBACK}:{next(ports)}"})
         for vessel in scenario.vessels
     ]
     endpoints = {vessel.id: str(vessel.mavlink) for vessel in vessels}
     sim_endpoint, planner_endpoint, demo_endpoint = (
-        f"tcp/{LOOPBACK}:{free_port()}" for _ in range(3)
+        f"tcp/{LOOPBACK}:{port}" for port in free_ports(3)
     )
     namespace = scenario.zenoh.namespace
     work_dir.mkdir(parents=True, exist_ok=True)

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import socket
+
 import pytest
 
-from mission_planner.loop.processes import write_loop_files
+from mission_planner.loop.processes import free_ports, write_loop_files
 from protocol.scenario import load_scenario
 from protocol.scenarios import scenario_dir
 
@@ -23,3 +25,22 @@ def test_a_work_dir_used_again_keeps_the_earlier_plan_log_under_another_name(tmp
     assert len(kept) == 2 and kept[0].endswith("Z.sqlite") and kept[1] == f"{kept[0]}-wal"
     assert (tmp_path / kept[0]).read_bytes() == b"the first run's plans"
     assert (tmp_path / kept[1]).read_bytes() == b"its last transactions"
+
+
+@pytest.mark.io
+@pytest.mark.parametrize("kind", [socket.SOCK_DGRAM, socket.SOCK_STREAM], ids=["udp", "tcp"])
+def test_the_ports_of_one_run_are_all_different(kind):
+    # One probe at a time, the system handed out one UDP port to two vessels of a SITL run
+    # (the simulator then refused its scenario: duplicate mavlink).
+    for _ in range(20):
+        ports = free_ports(30, kind)
+        assert len(set(ports)) == 30
+
+
+@pytest.mark.io
+def test_every_vessel_of_a_fleet_gets_its_own_endpoint(tmp_path):
+    fleet = load_scenario(scenario_dir() / "fleet-10x10.toml")
+    unlinked = [vessel.model_copy(update={"mavlink": None}) for vessel in fleet.vessels]
+    files = write_loop_files(fleet.model_copy(update={"vessels": unlinked}), tmp_path)
+    endpoints = [vessel.mavlink for vessel in load_scenario(files.scenario).vessels]
+    assert len(set(endpoints)) == len(endpoints) == 10
