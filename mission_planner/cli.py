@@ -194,6 +194,8 @@ def _print_horizon(run: HorizonPlanRun) -> None:
                 for target, bound in zip(plan.targets, static.pcrlb_rmse[:, -1], strict=True)
             },
             static_label="static" if static.slots is not None else "held in place",
+            note=f"{'solved' if result.success else 'solver stopped: ' + result.message}, "
+            f"{result.n_iterations} iterations, {result.elapsed_s:.3f} s",
         )
     )
     if static.slots is None:
@@ -209,10 +211,6 @@ def _print_horizon(run: HorizonPlanRun) -> None:
         f"tracker: q = {run.process_noise:g} m^2/s^3, {run.ranges_per_step:g} ranges per vessel "
         f"and target per step; the targets taken as known now to {PLAN_POSITION_STD_M:g} m and "
         f"{PLAN_VELOCITY_STD_M_S:g} m/s (1 sigma per axis)"
-    )
-    console.print(
-        f"{'solved' if result.success else 'solver stopped: ' + result.message}, "
-        f"{result.n_iterations} iterations, {result.elapsed_s:.3f} s"
     )
     if result.max_violation >= 1e-3:  # a millimetre: the solver's own feasibility tolerance
         console.print(f"constraint violation: {result.max_violation:.3f} m")

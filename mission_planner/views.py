@@ -74,10 +74,12 @@ def horizon_plan_view(
     now: dict[str, tuple[float, float]] | None = None,
     static_rmse: dict[str, float] | None = None,
     static_label: str = "static formation",
+    note: str | None = None,
 ) -> Group:
     """A horizon plan: each vessel's path (a row per step), its length and top leg speed, each
     target's PCRLB RMSE at the end of the horizon (beside ``static_rmse``, the static
-    formation's, when given; ``now``: where each target is at the start), and Phi."""
+    formation's, when given; ``now``: where each target is at the start), and Phi; its reason,
+    or ``note`` in its place."""
     assert plan.paths is not None
     paths = Table(title="Paths (E, N) m", title_justify="left")
     paths.add_column("t s", justify="right")
@@ -122,42 +124,34 @@ def horizon_plan_view(
         f"plan {plan.plan_id}: Phi = {objective_text(plan.objective)} "
         f"(holding still: {objective_text(plan.objective_before)}), criterion {plan.criterion}, "
         f"horizon {end_s:.0f} s in {len(plan.paths[0].points) - 1} steps"
-        + (f", {plan.reason}" if plan.reason else "")
+        + (f", {note or plan.reason}" if note or plan.reason else "")
     )
     return Group(paths, travel, bounds, summary)
 
 
 def status_view(status: PlannerStatus) -> Group:
-    """Vessels, targets, the current plan and rejected input."""
+    """Vessels, targets, the current plan and rejected input; under a horizon plan each vessel's
+    place on its path now and how far it is off it, instead of a slot."""
+    plan = status.plan
+    horizon = plan is not None and plan.mode == "horizon"
     vessels = Table(title=f"Vessels (planner {status.state})", title_justify="left")
-    for column in (
-        "vessel",
-        "link",
-        "mode",
-        "position (E, N) m",
-        "slot (E, N) m",
-        "to slot m",
-        "mission",
-        "last error",
-    ):
-        vessels.add_column(
-            column,
-            justify="left"
-            if column in ("vessel", "link", "mode", "mission", "last error")
-            else "right",
-        )
+    place, off = ("path now (E, N) m", "off path m") if horizon else ("slot (E, N) m", "to slot m")
+    numbers = ("position (E, N) m", place, off)
+    for column in ("vessel", "link", "mode", *numbers, "mission", "last error"):
+        vessels.add_column(column, justify="right" if column in numbers else "left")
     for vessel in status.vessels:
         position = "-" if vessel.east is None else f"{vessel.east:.1f}, {vessel.north:.1f}"
-        slot = (
-            "-" if vessel.slot_east is None else f"{vessel.slot_east:.1f}, {vessel.slot_north:.1f}"
-        )
+        if horizon:
+            east, north, distance = vessel.path_east, vessel.path_north, vessel.off_path_m
+        else:
+            east, north, distance = vessel.slot_east, vessel.slot_north, vessel.distance_to_slot
         vessels.add_row(
             vessel.vessel,
             vessel.online,
             vessel.mode or "-",
             position,
-            slot,
-            _number(vessel.distance_to_slot),
+            "-" if east is None or north is None else f"{east:.1f}, {north:.1f}",
+            _number(distance),
             vessel.mission,
             vessel.last_error or "",
         )
@@ -169,8 +163,6 @@ def status_view(status: PlannerStatus) -> Group:
         targets.add_row(
             target.target, estimate, _number(target.age_s), _number(target.crlb_rmse, 3)
         )
-    plan = status.plan
-    horizon = plan is not None and plan.mode == "horizon"
     plan_line = (
         "no plan yet"
         if plan is None

@@ -263,7 +263,8 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
     def _set_state(
         self, state: WorkerState, error: str | None = None, *, retry_in_s: float | None = None
     ) -> None:
-        status = WorkerStatus(state, error, retry_in_s)
+        retry_at_s = None if retry_in_s is None else time.monotonic() + retry_in_s
+        status = WorkerStatus(state, error, retry_at_s)
         if status != self.status:
             self.status = status
             self._on_change()
@@ -303,6 +304,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
         in_guided = snapshot.mode == "GUIDED" and snapshot.armed
         if engaged is None or (engaged.plan_id != assignment.plan_id and not in_guided):
             if self._paused:
+                self._set_state(WorkerState.PAUSED, self.last_error)
                 return
             if engaged is None or assignment.take_over:
                 self._engage(assignment)
@@ -362,6 +364,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
                 with self._commanding:
                     if self._paused:  # a hold came: engaged again after the pause
                         self._planlog.end_upload(upload_id, "paused", "a hold came first")
+                        self._set_state(WorkerState.PAUSED, self.last_error)
                         return
                     self.port.engage_guided(timeout_s=self._timeout_s)
                 lat_e7, lon_e7 = self._target(point)
@@ -424,7 +427,7 @@ def guided_state(worker: GuidedWorker, snapshot: VesselSnapshot, plan_id: str | 
     """What the vessel does with its path, from what it reports: ``following`` (its reported
     target is one the worker sent), ``target not taken``, ``stopped in MODE`` outside GUIDED,
     otherwise what the worker is doing (``setting GUIDED``, ``retrying in ... s``, ...)."""
-    doing = str(worker.status)
+    doing = worker.doing()
     if plan_id is None or worker.held_plan != plan_id:
         return doing
     if snapshot.mode != "GUIDED":

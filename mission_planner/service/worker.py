@@ -57,20 +57,17 @@ class WorkerState(StrEnum):
     ENGAGING = "setting GUIDED"  # arming, GUIDED, the first target and its speed
     FOLLOWING = "following"  # streaming its path; the vessel reports a target it was sent
     NOT_TAKEN = "target not taken"  # streaming, but the vessel reports another target
+    PAUSED = "paused"  # it had something to command, and waits for the end of a pause
 
 
 @dataclass(frozen=True)
 class WorkerStatus:
-    """A worker's state, the last error it met and, while retrying, the wait before the next try."""
+    """A worker's state, the last error it met and, while retrying, when (time.monotonic, s) the
+    next try is due."""
 
     state: WorkerState = WorkerState.IDLE
     last_error: str | None = None
-    retry_in_s: float | None = None
-
-    def __str__(self) -> str:
-        if self.state is WorkerState.RETRYING and self.retry_in_s is not None:
-            return f"retrying in {self.retry_in_s:.1f} s"
-        return self.state.value
+    retry_at_s: float | None = None
 
 
 @dataclass
@@ -147,6 +144,16 @@ class VesselExecutor(ABC, Generic[PortT]):
     def last_error(self) -> str | None:
         """The last error the worker met (None: none since its last success)."""
         return self.status.last_error
+
+    def doing(self) -> str:
+        """What the worker is doing, as status shows it: a retry counts down to its next try, or
+        says it waits for the end of a pause (its wait does not run out while paused)."""
+        status = self.status
+        if status.state is WorkerState.RETRYING and status.retry_at_s is not None:
+            if self._paused:
+                return "retrying after the pause"
+            return f"retrying in {max(status.retry_at_s - time.monotonic(), 0.0):.1f} s"
+        return status.state.value
 
     @abstractmethod
     def _run(self) -> None:
@@ -225,7 +232,8 @@ class VesselWorker(VesselExecutor[VesselPort]):
     def _set_state(
         self, state: WorkerState, error: str | None = None, *, retry_in_s: float | None = None
     ) -> None:
-        self.status = WorkerStatus(state, error, retry_in_s)
+        retry_at_s = None if retry_in_s is None else time.monotonic() + retry_in_s
+        self.status = WorkerStatus(state, error, retry_at_s)
         self._on_change()
 
     def _next(self) -> _Assignment | None:
@@ -272,8 +280,10 @@ class VesselWorker(VesselExecutor[VesselPort]):
     def _execute(self, assignment: _Assignment) -> None:
         backoff = self._backoff_initial_s
         for attempt in range(1, self._retries + 2):
-            if self._paused and not self._pause(0.0, assignment):
-                return
+            if self._paused:
+                self._set_state(WorkerState.PAUSED, self.last_error)
+                if not self._pause(0.0, assignment):
+                    return
             while self.port.snapshot().link != LinkState.ONLINE:
                 self._set_state(WorkerState.WAITING_FOR_LINK, self.last_error)
                 if not self._pause(_LINK_POLL_S, assignment):
@@ -381,9 +391,9 @@ def mission_state(
     ``off station`` with the loiter item current but outside it (it drifted or was pushed off);
     ``to slot`` with the waypoint current; ``no mission`` when it reports other items than the
     mission's (lost or replaced); ``stopped in MODE`` outside AUTO; otherwise what the worker is
-    doing (:class:`WorkerStatus`: ``uploading``, ``retrying in ... s``, ``failed``, ...).
+    doing (:meth:`VesselExecutor.doing`: ``uploading``, ``retrying in ... s``, ``failed``, ...).
     """
-    doing = str(worker.status)
+    doing = worker.doing()
     if plan_id is None or worker.held_plan != plan_id:
         return doing
     count = snapshot.mission_count
@@ -404,7 +414,7 @@ def path_mission_state(worker: VesselWorker, snapshot: VesselSnapshot, plan_id: 
     """What the vessel does with a horizon plan's path mission (protocol.missions.path_mission),
     from what it reports: ``on path`` on any of its items but the last, ``at the path's end`` on
     its final loiter; ``no mission`` and ``stopped in MODE`` as :func:`mission_state` has them."""
-    doing = str(worker.status)
+    doing = worker.doing()
     if plan_id is None or worker.held_plan != plan_id:
         return doing
     count = snapshot.mission_count

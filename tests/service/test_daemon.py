@@ -241,6 +241,21 @@ def test_vessel_that_keeps_failing_is_reported(running):
     assert "MAV_MISSION_DENIED" in status.last_error
 
 
+def test_a_retry_counts_down_and_waits_out_a_pause(running):
+    vessels = fleet()
+    vessels["asv1"].failures = 1
+    config = make_config(execution={"backoff_initial_s": 30.0, "backoff_max_s": 60.0})
+    daemon, _, _ = running(config, vessels)
+    publish_all(daemon)
+    assert wait_for(lambda: vessel_status(daemon, "asv1").mission.startswith("retrying in"))
+    first = float(vessel_status(daemon, "asv1").mission.split()[2])
+    assert wait_for(lambda: float(vessel_status(daemon, "asv1").mission.split()[2]) < first - 0.5)
+    daemon.pause("test")
+    assert vessel_status(daemon, "asv1").mission == "retrying after the pause"
+    daemon.resume("test")
+    assert vessel_status(daemon, "asv1").mission.startswith("retrying in")
+
+
 def test_moving_targets_are_planned_where_they_will_be(running):
     daemon, _, _ = running()
     publish_all(daemon, ve=1.0, vn=0.0)

@@ -266,6 +266,23 @@ def test_a_vessel_that_rebooted_is_engaged_again_without_an_operator(running):
     assert vessels["asv3"].mode == "HOLD" and vessels["asv3"].engaged == 1
 
 
+def test_a_vessel_that_rebooted_during_a_pause_shows_it_waits_for_the_resume(running):
+    daemon, vessels, _ = running()
+    at(daemon, 0.0)
+    assert wait_for(lambda: all(v.speeds for v in vessels.values()), timeout_s=10.0)
+    daemon.pause("test")
+    vessels["asv2"].reboot()
+
+    def missions():
+        return {v.vessel: v.mission for v in daemon.status().vessels}
+
+    assert wait_for(lambda: missions()["asv2"] == "paused", timeout_s=5.0)
+    assert missions()["asv1"] == "following" and vessels["asv2"].mode == "MANUAL"
+    daemon.resume("test")
+    assert wait_for(lambda: vessels["asv2"].engaged == 2, timeout_s=10.0)
+    assert wait_for(lambda: missions()["asv2"] == "following", timeout_s=5.0)
+
+
 def test_hold_stops_every_vessel_in_guided_and_resume_puts_them_back_on_their_paths(running):
     daemon, vessels, log = running()
     at(daemon, 0.0)

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from mission_planner.cli import app
 from mission_planner.views import plan_view, status_view
 from protocol.console import output_console
-from protocol.messages import FormationPlan, PlannerStatus, SlotAssignment
+from protocol.messages import FormationPlan, PlannerStatus, SlotAssignment, VesselStatus
 from protocol.scenarios import scenario_dir
 
 OUTSIDE_TEXT = "survey [old] then [/x] [bold]"
@@ -69,3 +69,38 @@ def test_a_horizon_plans_phi_is_not_shown_as_f():
         time=2.0, state="planning", mode="horizon", plan=plan, objective_now=7.29
     )
     assert "plan p2: Phi = 481.2000, period; static F now 7.2900" in printed(status_view(status))
+
+
+def test_status_under_a_horizon_plan_shows_each_vessels_place_on_its_path_and_how_far_off():
+    vessel = VesselStatus(
+        vessel="asv1",
+        online="online",
+        mode="GUIDED",
+        east=10.0,
+        north=20.0,
+        slot_east=400.0,
+        slot_north=500.0,
+        distance_to_slot=632.5,
+        path_east=13.0,
+        path_north=24.0,
+        off_path_m=5.0,
+        mission="following",
+    )
+    plan = FormationPlan(
+        plan_id="p3",
+        time=1.0,
+        objective=481.2,
+        method="global",
+        mode="horizon",
+        slots=[
+            SlotAssignment(vessel="asv1", east=400.0, north=500.0, lat=47.0, lon=8.0, travel=3.0)
+        ],
+        targets=[],
+    )
+    horizon = printed(
+        status_view(PlannerStatus(time=2.0, state="planning", vessels=[vessel], plan=plan))
+    )
+    assert "off path m" in horizon and "13.0, 24.0" in horizon and "5.0" in horizon
+    assert "to slot" not in horizon and "632.5" not in horizon
+    static = printed(status_view(PlannerStatus(time=2.0, state="planning", vessels=[vessel])))
+    assert "to slot m" in static and "400.0, 500.0" in static and "632.5" in static
