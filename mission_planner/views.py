@@ -177,6 +177,8 @@ def status_view(status: PlannerStatus) -> Group:
     causes = ", ".join(
         f"{cause} {count}" for cause, count in sorted(status.rejected.by_cause.items())
     )
+    if status.policy is not None and not status.paused:
+        plan_line += f"\npolicy: {status.policy}"
     return Group(
         vessels,
         targets,

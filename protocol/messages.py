@@ -449,7 +449,9 @@ class PlannerStatus(Message):
 
     ``state`` is ``waiting`` (no plan yet), ``planning`` or ``paused`` (an operator's pause or
     hold: no replans, no uploads). ``objective_now`` is F at the online vessels' present positions
-    for the latest estimates (None: not measurable now). ``datum`` (lat, lon degrees) and ``area``
+    for the latest estimates (None: not measurable now). ``policy`` is the replan policy's last
+    decision: why it replanned, or why it holds or waits (``holding``, ``waiting for estimates of
+    auv2``, ``drift 0.300, next replan in 40 s``; None before its first). ``datum`` (lat, lon degrees) and ``area``
     (east, north m) say where the planner works.
 
     ``pid``, ``host`` and ``plan_log`` say which process it is, and ``started_at`` (UNIX time,
@@ -462,6 +464,7 @@ class PlannerStatus(Message):
     mode: Literal["static", "horizon"] = "static"
     paused: bool = False
     objective_now: float | None = None
+    policy: str | None = None
     datum: tuple[float, float] | None = None
     area: list[tuple[float, float]] | None = None
     vessels: list[VesselStatus] = Field(default_factory=list)

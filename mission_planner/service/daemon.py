@@ -195,6 +195,7 @@ class PlannerDaemon:
         self._estimates: dict[str, tuple[TargetEstimate, float]] = {}
         self._plan: FormationPlan | None = None
         self._policy_state = PolicyState()
+        self._policy_word: str | None = None  # the policy's last decision, as status shows it
         self._last_gap: float | None = None
         self._last_check = -np.inf
         self._dirty = True
@@ -483,6 +484,7 @@ class PlannerDaemon:
             counts = dict(self._counts)
             paused = self._paused
             objective_now, bounds_now = self._now
+            policy_word = self._policy_word
         state = "paused" if paused else "planning" if plan is not None else "waiting"
         slots = {} if plan is None else {slot.vessel: slot for slot in plan.slots}
         paths = {} if plan is None or plan.paths is None else {p.vessel: p for p in plan.paths}
@@ -552,6 +554,7 @@ class PlannerDaemon:
             mode=self.config.planner.mode,
             paused=paused,
             objective_now=objective_now,
+            policy=policy_word,
             datum=(self._datum.lat, self._datum.lon),
             area=None if area is None else [(float(e), float(n)) for e, n in area],
             vessels=vessels,
@@ -692,15 +695,17 @@ class PlannerDaemon:
         )
         self._policy_state = decision.state
         reason = decision.reason if decision.replan else None
-        if (
-            reason is None
-            and self._horizon
-            and plan is not None
-            and not view.missing
-            and self._reference_time(wall) - self._planned_from
-            >= self.config.planner.horizon.period_s
-        ):
-            reason = "period"
+        word = decision.reason
+        if reason is None and self._horizon and plan is not None and not view.missing:
+            next_path_s = self.config.planner.horizon.period_s - (
+                self._reference_time(wall) - self._planned_from
+            )
+            if next_path_s <= 0.0:
+                reason = word = "period"
+            elif word == "holding":
+                word = f"holding; the next path in {next_path_s:.0f} s"
+        with self._lock:
+            self._policy_word = word
         if reason is not None:
             self._replan_now(
                 reason, view, dry_run=False, from_plan=plan if decision.drift else None

@@ -367,3 +367,21 @@ def test_a_mission_someone_else_replaced_is_found_by_download_and_uploaded_again
     assert wait_for(lambda: len(vessels["asv3"].uploads) == 2, timeout_s=15.0)
     assert vessels["asv3"].mission == ours
     assert all(len(vessels[v].uploads) == 1 for v in ("asv1", "asv2"))
+
+
+def test_status_says_why_the_planner_holds_and_that_it_waits_for_estimates_gone_stale(tmp_path):
+    now = [1000.0]
+    log = PlanLog(tmp_path / "plans.sqlite")
+    daemon = PlannerDaemon(make_config(), fleet(), log, clock=lambda: now[0])
+    assert daemon.status().policy is None
+    publish_all(daemon)
+    daemon.step()
+    assert daemon.status().policy == "first plan"
+    daemon.step()
+    assert daemon.status().policy == "holding"
+    now[0] += 61.0  # estimate_timeout_s is 60 s: every estimate has gone stale
+    daemon.step()
+    status = daemon.status()
+    log.close()
+    assert status.state == "planning"  # it still has its plan
+    assert status.policy == "waiting for estimates of auv1, auv2, auv3"

@@ -183,6 +183,8 @@ def test_status_shows_the_mode_each_vessels_place_on_its_path_and_its_target(run
         assert vessel.mission == "following"
         assert vessel.off_path_m is not None and vessel.off_path_m < 30.0
         assert vessel.path_east is not None and vessel.target_east is not None
+    assert status.policy is not None and status.policy.startswith("holding; the next path in ")
+    assert 0.0 <= float(status.policy.split()[-2]) <= HORIZON["horizon"]["period_s"]
 
 
 def test_an_operator_replan_and_a_dry_run_plan_paths_too(running):

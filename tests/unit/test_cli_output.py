@@ -104,3 +104,11 @@ def test_status_under_a_horizon_plan_shows_each_vessels_place_on_its_path_and_ho
     assert "to slot" not in horizon and "632.5" not in horizon
     static = printed(status_view(PlannerStatus(time=2.0, state="planning", vessels=[vessel])))
     assert "to slot m" in static and "400.0, 500.0" in static and "632.5" in static
+
+
+def test_status_prints_the_policys_last_decision_unless_paused():
+    waiting = "waiting for estimates of auv2"
+    status = PlannerStatus(time=2.0, state="planning", policy=waiting)
+    assert f"policy: {waiting}" in printed(status_view(status))
+    paused = status.model_copy(update={"state": "paused", "paused": True})
+    assert "policy:" not in printed(status_view(paused))
