@@ -32,10 +32,12 @@ __all__ = [
     "evaluate",
     "information_gradient",
     "objective_and_gradient",
+    "target_weights",
 ]
 
 
-def _weights(weights: np.ndarray | None, m: int) -> np.ndarray:
+def target_weights(weights: np.ndarray | None, m: int) -> np.ndarray:
+    """The weights w_j of m targets (docs/math.md "The criteria"), checked: all 1 when None."""
     if weights is None:
         return np.ones(m)
     w = np.asarray(weights, dtype=float)
@@ -120,7 +122,7 @@ class FormationObjective:
         self.depth_m = depth
         self.noise = noise
         self.criterion = criterion
-        self.weights = _weights(weights, targets.shape[0])
+        self.weights = target_weights(weights, targets.shape[0])
         self.full_gaussian = full_gaussian
         self.max_range = max_range
         self._targets_en = np.ascontiguousarray(targets.T)

@@ -300,6 +300,8 @@ def optimize_formation(
         raise FormationError(f"max_distance must be finite and > 0, got {max_distance!r}")
     if not (isinstance(starts, int) and starts >= 1):
         raise FormationError(f"starts must be an integer >= 1, got {starts!r}")
+    if max_iter is not None and not (isinstance(max_iter, int) and max_iter >= 1):
+        raise FormationError(f"max_iter must be an integer >= 1, got {max_iter!r}")
     if hops is None:
         hops = starts - 1
     if not (isinstance(hops, int) and hops >= 0):
@@ -328,12 +330,17 @@ def optimize_formation(
     with single_blas_thread():
         if method == "paper":
             formation, iterations, message, reached = _optimize_paper(
-                problem, vessels, mu=mu, max_iter=max_iter or 100_000
+                problem, vessels, mu=mu, max_iter=100_000 if max_iter is None else max_iter
             )
             n_starts = 1
         else:
             formation, iterations, message, reached, n_starts = _optimize_global(
-                problem, vessels, starts=starts, hops=hops, seed=seed, max_iter=max_iter or 2000
+                problem,
+                vessels,
+                starts=starts,
+                hops=hops,
+                seed=seed,
+                max_iter=2000 if max_iter is None else max_iter,
             )
     slots, travel = assign_slots(vessels, formation)
     objective = problem.value(slots)
@@ -503,9 +510,11 @@ def _local_solve(
         bounds=bounds,
         options={"maxiter": max_iter, "ftol": 1e-10, "gtol": 1e-6, "maxcor": 20},
     )
-    if not scipy_constraints or (
-        np.isfinite(free.fun)
-        and violation(free.x.reshape(-1, 2), problem.constraints) <= _FEASIBILITY_TOL_M
+    # A feasible end at F = -inf (the penalty: no target heard) is kept too: SLSQP from the same
+    # flat start would not move either.
+    if (
+        not scipy_constraints
+        or violation(free.x.reshape(-1, 2), problem.constraints) <= _FEASIBILITY_TOL_M
     ):
         return free
     constrained = minimize(

@@ -49,7 +49,11 @@ import numpy as np
 
 from mission_planner.formation.fim import PairGeometry, outer_sums
 from mission_planner.formation.noise import NoiseModel, information_weight
-from mission_planner.formation.objective import criterion_terms, information_gradient
+from mission_planner.formation.objective import (
+    criterion_terms,
+    information_gradient,
+    target_weights,
+)
 from protocol.vocabulary import Criterion
 
 __all__ = [
@@ -203,7 +207,7 @@ def horizon_objective_and_gradient(
         ranges_per_step=ranges_per_step,
     )
     m = tracks.shape[1]
-    w = np.ones(m) if weights is None else np.asarray(weights, dtype=float)
+    w = target_weights(weights, m)
     ja, jb, je = forward.position_information
     value, fa, fb, fe, _ = criterion_terms(ja, jb, je, w, criterion)
     if not gradient:

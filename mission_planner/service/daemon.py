@@ -226,7 +226,7 @@ class PlannerDaemon:
         }
         self._thread = self.health.thread("planner-loop", self._loop)
         self._started_at = clock()
-        self._started_wall_s = time.time()  # comparable with another process's: who came first
+        self._started_wall_s = wall_clock()  # comparable with another process's: who came first
 
     def _worker(self, port: VesselPort) -> VesselWorker | GuidedWorker:
         execution = self.config.execution
@@ -381,7 +381,8 @@ class PlannerDaemon:
                 pending = self._requests.get_nowait()
             except queue.Empty:
                 break
-            pending.answer.set_result(ReplanError(error="the planner is shutting down"))
+            if pending.answer.set_running_or_notify_cancel():
+                pending.answer.set_result(ReplanError(error="the planner is shutting down"))
 
     # Operator ----------------------------------------------------------------------------------
 
@@ -400,7 +401,12 @@ class PlannerDaemon:
         try:
             return pending.answer.result(timeout_s)
         except FutureTimeout:
-            return ReplanError(error=f"no plan within {timeout_s:g} s")
+            if pending.answer.cancel():  # the loop has not taken it: it never will
+                return ReplanError(error=f"no plan within {timeout_s:g} s; nothing was changed")
+            return ReplanError(
+                error=f"no plan within {timeout_s:g} s; the replan had begun and goes on "
+                "(status shows its plan)"
+            )
 
     def _rate_limited(self, what: str, reason: str) -> ReplanError | None:
         """None if an operator's request may go ahead, else the refusal (counted)."""
@@ -549,7 +555,7 @@ class PlannerDaemon:
             )
         area = self.config.planner.area
         return PlannerStatus(
-            time=time.time(),
+            time=self._wall_clock(),
             state=state,
             mode=self.config.planner.mode,
             paused=paused,
@@ -659,6 +665,8 @@ class PlannerDaemon:
                 pending = self._requests.get_nowait()
             except queue.Empty:
                 break
+            if not pending.answer.set_running_or_notify_cancel():
+                continue  # its asker was told there was no plan
             pending.answer.set_result(self._operator_replan(pending.request, view))
             plan = self._plan
 

@@ -4,7 +4,7 @@ useless.
 
 :class:`ThreadHealth` names every thread. A thread's loop wraps each unit of work in
 ``health.guard(name)``: an exception there is counted against the thread, logged (the first of a
-kind at once, then at most once a minute per thread) and swallowed. ``health.thread(name,
+kind at once, then that kind at most once a minute per thread) and swallowed. ``health.thread(name,
 target)`` makes a thread whose death (an exception out of ``target``, or ``target`` returning
 before :meth:`ThreadHealth.stopping`) calls ``on_death``; ``watch`` adds threads made elsewhere
 (MAVLink readers and pumps), checked by :meth:`dead`.
@@ -17,7 +17,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from protocol.messages import ThreadStatus
 
@@ -33,7 +33,7 @@ class _Entry:
     thread: threading.Thread | None = None
     errors: int = 0
     last_error: str | None = None
-    logged_at: float = -float("inf")
+    logged_at: dict[str, float] = field(default_factory=dict)  # by the exception's type name
     died: str | None = None
 
 
@@ -76,15 +76,18 @@ class ThreadHealth:
             self.fault(name, exc)
 
     def fault(self, name: str, exc: BaseException) -> None:
-        """Count and (at most once a minute) log one fault of thread ``name``."""
+        """Count one fault of thread ``name``, and log it: the first of its kind (its exception's
+        type) at once, the same kind again at most once a minute (a new kind is never hidden
+        behind a stream of an old one)."""
         now = time.monotonic()
+        kind = type(exc).__name__
         with self._lock:
             entry = self._entries.setdefault(name, _Entry())
             entry.errors += 1
-            entry.last_error = f"{type(exc).__name__}: {exc}"[:300]
-            due = now - entry.logged_at >= _LOG_INTERVAL_S
+            entry.last_error = f"{kind}: {exc}"[:300]
+            due = now - entry.logged_at.get(kind, -float("inf")) >= _LOG_INTERVAL_S
             if due:
-                entry.logged_at = now
+                entry.logged_at[kind] = now
             errors = entry.errors
         if due:
             log.error(

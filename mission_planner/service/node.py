@@ -59,6 +59,10 @@ log = logging.getLogger("auvloc.planner.zenoh")
 REPLAN_TIMEOUT_S = 20.0
 _POLL_S = 0.1
 _STATUSES_KEPT = 64  # other daemons' statuses waiting to be read (one a second each)
+# Queries waiting for their thread: a flood beyond these is answered "overloaded" at once, not
+# held open (each holds its asker waiting) and queued without bound.
+_STATUS_QUERIES_KEPT = 256
+_REQUESTS_KEPT = 32
 
 
 def rival_text(shared: list[str], status: PlannerStatus) -> str:
@@ -112,9 +116,10 @@ class PlannerNode:
         self._stop = threading.Event()
         self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=inbox_capacity)
         self._clock_key = keys.sim_clock(namespace)
-        self._status_queries: queue.Queue[zenoh.Query] = queue.Queue()
-        self._replan_queries: queue.Queue[zenoh.Query] = queue.Queue()
-        self._control_queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue()
+        self._closing = threading.Lock()
+        self._status_queries: queue.Queue[zenoh.Query] = queue.Queue(_STATUS_QUERIES_KEPT)
+        self._replan_queries: queue.Queue[zenoh.Query] = queue.Queue(_REQUESTS_KEPT)
+        self._control_queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue(_REQUESTS_KEPT)
         self._encoding = zenoh.Encoding(ENCODING)
         self._plan_publisher = session.declare_publisher(keys.planner_plan(namespace))
         self._status_publisher = session.declare_publisher(keys.planner_status(namespace))
@@ -130,10 +135,12 @@ class PlannerNode:
         )
         self._clock_subscriber = session.declare_subscriber(self._clock_key, self._on_estimate)
         self._status_queryable = session.declare_queryable(
-            keys.planner_status(namespace), self._status_queries.put_nowait
+            keys.planner_status(namespace),
+            functools.partial(self._enqueue, self._status_queries, "status"),
         )
         self._replan_queryable = session.declare_queryable(
-            keys.planner_replan(namespace), self._replan_queries.put_nowait
+            keys.planner_replan(namespace),
+            functools.partial(self._enqueue, self._replan_queries, "replan"),
         )
         self._control_queryables = [
             session.declare_queryable(
@@ -164,18 +171,33 @@ class PlannerNode:
     def __exit__(self, *exc_info: object) -> None:
         self.close()
 
+    def _enqueue(self, pending: queue.Queue[zenoh.Query], what: str, query: zenoh.Query) -> None:
+        try:
+            pending.put_nowait(query)
+        except queue.Full:
+            self._overloaded(what, query)
+
     def _enqueue_control(self, control: str, query: zenoh.Query) -> None:
-        self._control_queries.put_nowait((control, query))
+        try:
+            self._control_queries.put_nowait((control, query))
+        except queue.Full:
+            self._overloaded(control, query)
+
+    def _overloaded(self, what: str, query: zenoh.Query) -> None:
+        self._daemon.rejected.reject("overload", f"{what} queries queued full; query refused")
+        with query:
+            query.reply_err(encode(ReplanError(error="the planner is overloaded: ask again")))
 
     def publish_plan(self, plan: FormationPlan) -> None:
         """Publish a new plan (called by the daemon's loop thread, never from a zenoh callback)."""
         self._plan_publisher.put(encode(plan), encoding=self._encoding)
 
     def close(self) -> None:
-        """Stop the threads and undeclare everything (idempotent)."""
-        if self._stop.is_set():
-            return
-        self._stop.set()
+        """Stop the threads and undeclare everything (idempotent, from any thread)."""
+        with self._closing:
+            if self._stop.is_set():
+                return
+            self._stop.set()
         for thread in self._threads:
             thread.join(REPLAN_TIMEOUT_S + 5.0)
         for entity in (

@@ -67,6 +67,16 @@ CREATE INDEX IF NOT EXISTS uploads_by_plan ON uploads(plan_id, vessel);
 """
 
 
+def _prepare(db: sqlite3.Connection) -> None:
+    """WAL, the schema, and a quick check that the file is a sound database."""
+    db.execute("PRAGMA journal_mode=WAL")
+    db.execute("PRAGMA synchronous=NORMAL")
+    db.executescript(_SCHEMA)
+    (verdict,) = db.execute("PRAGMA quick_check").fetchone()
+    if verdict != "ok":
+        raise sqlite3.DatabaseError(verdict)
+
+
 @dataclass(frozen=True)
 class UploadRecord:
     """One upload attempt as logged; ``result`` is None while it is in flight."""
@@ -97,13 +107,12 @@ class PlanLog:
             ) from None
         self._lock = threading.Lock()
         try:
-            self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=NORMAL")
-            self._db.executescript(_SCHEMA)
-            (verdict,) = self._db.execute("PRAGMA quick_check").fetchone()
-            if verdict != "ok":
-                raise sqlite3.DatabaseError(verdict)
+            db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+            try:
+                _prepare(db)
+            except sqlite3.Error:
+                db.close()  # else its file stays open until the garbage collector finds it
+                raise
         except sqlite3.OperationalError as exc:
             self._holder.close()
             raise PlanLogError(f"cannot open plan log {self.path}: {exc}", CANNOT_USE) from None
@@ -112,6 +121,7 @@ class PlanLog:
             raise PlanLogError(
                 f"plan log {self.path} is not a usable SQLite plan log: {exc}", BAD_INPUT
             ) from None
+        self._db = db
 
     def close(self) -> None:
         """Close the database and let the log go (idempotent)."""
@@ -171,11 +181,13 @@ class PlanLog:
             )
 
     def last_plan(self) -> FormationPlan | None:
-        """The most recent executed plan (not a dry run), or None; PlanLogError if it does not
-        decode (a log written by something else, or edited)."""
+        """The executed plan (not a dry run) written last, or None; PlanLogError if it does not
+        decode (a log written by something else, or edited). The order is the rows' (the table
+        only grows), not their ``created_at``: a boat's clock set from GPS after boot can step
+        back, and the newest plan would then look older than the one before."""
         with self._lock:
             row = self._db.execute(
-                "SELECT plan FROM plans WHERE executed = 1 ORDER BY created_at DESC, rowid DESC LIMIT 1"
+                "SELECT plan FROM plans WHERE executed = 1 ORDER BY rowid DESC LIMIT 1"
             ).fetchone()
         if row is None:
             return None
@@ -187,9 +199,9 @@ class PlanLog:
             ) from None
 
     def plans(self) -> list[FormationPlan]:
-        """Every plan, oldest first."""
+        """Every plan, in the order written."""
         with self._lock:
-            rows = self._db.execute("SELECT plan FROM plans ORDER BY created_at, rowid").fetchall()
+            rows = self._db.execute("SELECT plan FROM plans ORDER BY rowid").fetchall()
         return [decode(FormationPlan, row[0]) for row in rows]
 
     def uploads(self, plan_id: str | None = None) -> list[UploadRecord]:

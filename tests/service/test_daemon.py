@@ -385,3 +385,26 @@ def test_status_says_why_the_planner_holds_and_that_it_waits_for_estimates_gone_
     log.close()
     assert status.state == "planning"  # it still has its plan
     assert status.policy == "waiting for estimates of auv1, auv2, auv3"
+
+
+def test_an_operator_replan_that_timed_out_is_not_carried_out_later(tmp_path):
+    # The loop busy with a long solve: the ask runs out before the loop takes it.
+    vessels = fleet()
+    log = PlanLog(tmp_path / "plans.sqlite")
+    daemon = PlannerDaemon(make_config(), vessels, log)
+    publish_all(daemon)
+    answer = daemon.request_replan(ReplanRequest(reason="now"), timeout_s=0.2)
+    assert isinstance(answer, ReplanError)
+    assert answer.error == "no plan within 0.2 s; nothing was changed"
+    daemon.step()  # the loop comes round: the first plan of the policy, not the operator's
+    reasons = [plan.reason for plan in log.plans()]
+    log.close()
+    assert reasons == ["first plan"]
+
+
+def test_status_stamps_its_time_and_start_with_the_daemons_wall_clock(tmp_path):
+    log = PlanLog(tmp_path / "plans.sqlite")
+    daemon = PlannerDaemon(make_config(), fleet(), log, wall_clock=lambda: 1_750_000_000.0)
+    status = daemon.status()
+    log.close()
+    assert (status.time, status.started_at) == (1_750_000_000.0, 1_750_000_000.0)

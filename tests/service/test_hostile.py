@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import re
 import sqlite3
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -21,7 +23,7 @@ from mission_planner.service.bus import ask_status
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog, PlanLogError
 from protocol import keys
-from protocol.messages import ReplanRequest, TargetEstimate, encode
+from protocol.messages import FormationPlan, ReplanRequest, TargetEstimate, encode
 from protocol.zenoh_config import zenoh_config
 from tests.service.fakes import estimate_payload, fleet, make_config
 from tests.service.serving import (
@@ -289,6 +291,28 @@ def test_a_plan_log_that_is_not_one_is_refused(tmp_path, content, code, message)
     with pytest.raises(PlanLogError, match=message) as raised:
         PlanLog(path)
     assert raised.value.code == code
+    open_files = [os.readlink(fd) for fd in Path("/proc/self/fd").iterdir() if fd.is_symlink()]
+    assert str(path) not in open_files  # refused, and let go of
+
+
+def test_a_clock_stepped_back_does_not_make_a_restart_resume_an_older_plan(tmp_path, monkeypatch):
+    # A boat's computer that sets its clock from GPS after boot: the second plan is stamped
+    # earlier than the first.
+    log = PlanLog(tmp_path / "plans.sqlite")
+    plans = []
+    for plan_id, stamp in (("older", 1_800_000_000.0), ("newer", 1_700_000_000.0)):
+        monkeypatch.setattr(time, "time", lambda stamp=stamp: stamp)
+        plan = FormationPlan(
+            plan_id=plan_id, time=0.0, objective=1.0, method="global", slots=[], targets=[]
+        )
+        log.record_plan(plan, {}, executed=True)
+        plans.append(plan_id)
+    monkeypatch.undo()
+    try:
+        assert log.last_plan().plan_id == "newer"
+        assert [plan.plan_id for plan in log.plans()] == plans
+    finally:
+        log.close()
 
 
 def test_an_empty_plan_log_file_becomes_a_plan_log(tmp_path):

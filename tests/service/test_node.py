@@ -195,3 +195,23 @@ def test_a_horizon_replan_prints_its_paths_and_phi(tmp_path):
     assert result.exit_code == 0, result.stderr
     assert "Paths (E, N) m" in result.stdout
     assert ": Phi = " in result.stdout and ": F = " not in result.stdout
+
+
+def test_a_flood_of_status_queries_is_answered_overloaded_not_queued_without_bound(planner_on_bus):
+    endpoint, daemon, _ = planner_on_bus
+    answer_status = daemon.status
+
+    def slow_status():  # a daemon busy elsewhere: 10 ms a status
+        time.sleep(0.01)
+        return answer_status()
+
+    daemon.status = slow_status
+    with zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as session:
+        time.sleep(0.3)
+        asks = [session.get(keys.planner_status("auvloc"), timeout=20.0) for _ in range(600)]
+        replies = [reply for ask in asks for reply in ask]
+    errors = [reply.err.payload.to_bytes() for reply in replies if reply.err is not None]
+    assert len(replies) == 600  # every asker had its answer
+    assert errors and all(b"the planner is overloaded: ask again" in error for error in errors)
+    assert len(replies) - len(errors) >= 256
+    assert daemon.rejected.counts().by_cause["overload"] == len(errors)

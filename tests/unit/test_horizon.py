@@ -76,6 +76,31 @@ def test_adjoint_gradient_matches_finite_differences(criterion, full_gaussian, m
     np.testing.assert_allclose(gradient, expected, rtol=1e-5, atol=1e-6 * np.abs(expected).max())
 
 
+@pytest.mark.parametrize(
+    ("weights", "match"),
+    [
+        (np.ones(3), r"weights must have shape \(2,\), got \(3,\)"),
+        (np.array([1.0, 0.0]), "weights must be finite and > 0"),
+    ],
+    ids=["three-for-two-targets", "zero"],
+)
+def test_the_horizon_objective_refuses_weights_that_do_not_fit_its_targets(weights, match):
+    paths = np.zeros((2, 2, 2))
+    tracks = np.array([[[30.0, 0.0], [0.0, 30.0]]] * 3)
+    covariance = np.broadcast_to(np.eye(4), (2, 4, 4)).copy()
+    with pytest.raises(ValueError, match=match):
+        horizon_objective_and_gradient(
+            paths,
+            tracks,
+            np.full(2, DEPTH_M),
+            covariance,
+            PAPER,
+            step_s=10.0,
+            process_noise=0.01,
+            weights=weights,
+        )
+
+
 def covariance_form_bounds(paths, tracks, depth, covariance, step_s, q):
     """The PCRLB in covariance form, one range at a time (the matrix inversion lemma), written
     independently of the information form under test: P = F P F' + Q, then for each vessel

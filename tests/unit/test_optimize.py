@@ -233,6 +233,7 @@ def test_other_criteria_place_vessels_on_a_ring_for_one_target(criterion):
         ({"criterion": "T"}, "criterion must be one of"),
         ({"mu": 1.5}, r"mu must be in \(0, 1\)"),
         ({"starts": 0}, "starts must be an integer >= 1"),
+        ({"max_iter": 0}, "max_iter must be an integer >= 1, got 0"),
         ({"weights": np.array([1.0, -1.0])}, "weights must be 1 numbers > 0"),
         ({"max_range": -3.0}, "max_range must be finite and > 0"),
         ({"area": [[0.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 1.0]]}, "simple polygon"),
