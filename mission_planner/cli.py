@@ -587,7 +587,7 @@ def _control(
         try:
             reply = ask_control(session, namespace, control, request, timeout_s=timeout)
         except BusError as exc:
-            raise fail(str(exc), 1) from None
+            raise fail(str(exc), FAILED) from None
     if as_json:
         sys.stdout.write(reply.model_dump_json(by_alias=True) + "\n")
     else:
@@ -596,7 +596,7 @@ def _control(
         for vessel, result in sorted(reply.vessels.items()):
             console.print(f"{vessel}: {'HOLD' if result == 'ok' else result}")
     if any(result != "ok" for result in reply.vessels.values()):
-        raise typer.Exit(1)
+        raise typer.Exit(FAILED)
 
 
 ReasonOption = Annotated[str, typer.Option("--reason", help="Why, for the daemon's log.")]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -73,6 +74,7 @@ __all__ = [
     "parse_scenario",
     "read_signing_key",
     "read_toml",
+    "signing_key_paths",
     "validation_problems",
     "write_toml",
 ]
@@ -517,20 +519,35 @@ def read_signing_key(path: str | Path) -> bytes:
     return key
 
 
-def _resolve_signing_keys(scenario: Scenario, base: Path, source: str) -> Scenario:
+def signing_key_paths(
+    keys: Sequence[str | None], base: Path
+) -> tuple[list[str | None], list[tuple[str, str]]]:
+    """The vessels' signing-key files (``keys``, in vessel order; None: unsigned) taken from
+    ``base``, a file's directory, and each read and checked: their absolute paths, and the
+    problems found as (``vessels[i].signing_key``, message)."""
+    paths: list[str | None] = []
     problems = []
-    vessels = []
-    for index, vessel in enumerate(scenario.vessels):
-        if vessel.signing_key is not None:
-            key_path = base / vessel.signing_key
-            try:
-                read_signing_key(key_path)
-            except ValueError as exc:
-                problems.append((f"vessels[{index}].signing_key", str(exc)))
-            vessel = vessel.model_copy(update={"signing_key": str(key_path.resolve())})
-        vessels.append(vessel)
+    for index, key in enumerate(keys):
+        if key is None:
+            paths.append(None)
+            continue
+        key_path = (base / key).resolve()
+        try:
+            read_signing_key(key_path)
+        except ValueError as exc:
+            problems.append((f"vessels[{index}].signing_key", str(exc)))
+        paths.append(str(key_path))
+    return paths, problems
+
+
+def _resolve_signing_keys(scenario: Scenario, base: Path, source: str) -> Scenario:
+    paths, problems = signing_key_paths([vessel.signing_key for vessel in scenario.vessels], base)
     if problems:
         raise ScenarioError(source, problems)
+    vessels = [
+        vessel.model_copy(update={"signing_key": path})
+        for vessel, path in zip(scenario.vessels, paths, strict=True)
+    ]
     return scenario.model_copy(update={"vessels": vessels})
 
 

@@ -172,7 +172,7 @@ class PathLimits:
 
         return {"type": "ineq", "fun": fun, "jac": jac}
 
-    def _heading_legs(self, n: int) -> np.ndarray | None:
+    def _heading_legs(self) -> np.ndarray | None:
         """The present heading as a leg of one step's reach, (1, n, 2), or None."""
         if self.heading_deg is None:
             return None
@@ -181,7 +181,7 @@ class PathLimits:
 
     def _turn_constraint(self, start: np.ndarray, steps: int, cosine: np.ndarray) -> dict[str, Any]:
         n = start.shape[0]
-        heading = self._heading_legs(n)
+        heading = self._heading_legs()
         scale = self.reach_m**2
 
         def pairs(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -212,9 +212,9 @@ class PathLimits:
                 leg_after = (
                     p + 1 - first_leg + 1
                 )  # the step k of the leg after: d(k) = p(k) - p(k-1)
-                _add_leg(out[p], vessel, leg_after, d_after[p], steps)
+                _add_leg(out[p], vessel, leg_after, d_after[p])
                 if heading is None or p > 0:
-                    _add_leg(out[p], vessel, leg_after - 1, d_before[p], steps)
+                    _add_leg(out[p], vessel, leg_after - 1, d_before[p])
             return out.reshape(count * n, steps * n * 2)
 
         return {"type": "ineq", "fun": fun, "jac": jac}
@@ -293,7 +293,7 @@ class PathLimits:
         """The heading change into each leg, (K, n) degrees: from the present heading into the
         first leg (0 when it is not known) and between consecutive legs; 0 where a leg is empty."""
         legs = _legs(start, paths)
-        heading = self._heading_legs(start.shape[0])
+        heading = self._heading_legs()
         before = np.concatenate([legs[:1] if heading is None else heading, legs[:-1]])
         dot = np.einsum("knj,knj->kn", before, legs)
         norms = np.linalg.norm(before, axis=-1) * np.linalg.norm(legs, axis=-1)
@@ -301,7 +301,7 @@ class PathLimits:
         return np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
 
 
-def _add_leg(out: np.ndarray, vessel: np.ndarray, step: int, slope: np.ndarray, steps: int) -> None:
+def _add_leg(out: np.ndarray, vessel: np.ndarray, step: int, slope: np.ndarray) -> None:
     """Add the derivative ``slope`` (n, 2) with respect to leg d(step) into ``out`` (n, K, n, 2):
     +slope on p(step), -slope on p(step - 1) where that is a decision (step >= 2)."""
     out[vessel, step - 1, vessel] += slope

@@ -79,9 +79,7 @@ class LoopFiles:
     planner_config: Path
     plan_log: Path
     sim_endpoint: str
-    planner_endpoint: str
     demo_endpoint: str
-    vessel_endpoints: dict[str, str]
 
 
 def _fresh_plan_log(path: Path) -> Path:
@@ -90,10 +88,15 @@ def _fresh_plan_log(path: Path) -> Path:
     for vessels that start again from the beginning."""
     if path.exists():
         stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(path.stat().st_mtime))
+        kept = path.with_name(f"{path.stem}-{stamp}{path.suffix}")
+        copy = 1
+        while kept.exists():  # two earlier runs that ended within one second: keep both
+            copy += 1
+            kept = path.with_name(f"{path.stem}-{stamp}-{copy}{path.suffix}")
         for suffix in ("", "-wal", "-shm"):  # SQLite's WAL files go with their database
             old = Path(f"{path}{suffix}")
             if old.exists():
-                old.rename(path.with_name(f"{path.stem}-{stamp}{path.suffix}{suffix}"))
+                old.rename(Path(f"{kept}{suffix}"))
     return path
 
 
@@ -141,15 +144,7 @@ def write_loop_files(
         connections=connections or {},
     )
     planner_config = write_toml(config, work_dir / "planner.toml")
-    return LoopFiles(
-        run_scenario,
-        planner_config,
-        plan_log,
-        sim_endpoint,
-        planner_endpoint,
-        demo_endpoint,
-        endpoints,
-    )
+    return LoopFiles(run_scenario, planner_config, plan_log, sim_endpoint, demo_endpoint)
 
 
 def _planner_config(

@@ -103,8 +103,8 @@ UNREAD_GRACE_S = 0.5
 than a daemon pump's slice (0.02 s) or an operation's wait for its turn (see link_status)."""
 
 Progress = Callable[[int, int], None]
-Results = type[MissionResult] | type[CommandResult]
 """``progress(done, total)``: items sent (upload) or received (download) so far."""
+Results = type[MissionResult] | type[CommandResult]
 
 
 class MissionClient:

@@ -33,8 +33,8 @@ from protocol.scenario import (
     Weight,
     ZenohTable,
     check_unique,
-    read_signing_key,
     read_toml,
+    signing_key_paths,
     validation_problems,
 )
 
@@ -245,17 +245,11 @@ def parse_config(
         raise ConfigError(source, validation_problems(exc)) from None
     if base is None:
         return config
-    problems: list[tuple[str, str]] = []
-    vessels = []
-    for index, vessel in enumerate(config.vessels):
-        if vessel.signing_key is not None:
-            key_path = (base / vessel.signing_key).resolve()
-            try:
-                read_signing_key(key_path)
-            except ValueError as exc:
-                problems.append((f"vessels[{index}].signing_key", str(exc)))
-            vessel = vessel.model_copy(update={"signing_key": str(key_path)})
-        vessels.append(vessel)
+    key_paths, problems = signing_key_paths([vessel.signing_key for vessel in config.vessels], base)
+    vessels = [
+        vessel.model_copy(update={"signing_key": path})
+        for vessel, path in zip(config.vessels, key_paths, strict=True)
+    ]
     plan_log = (base / config.log.plan_log).resolve()
     if plan_log.exists() and not plan_log.is_file():
         kind = "a directory" if plan_log.is_dir() else "not a regular file"

@@ -265,6 +265,7 @@ def test_a_vessel_that_rebooted_is_engaged_again_without_an_operator(running):
         time.sleep(0.3)
     assert wait_for(lambda: vessels["asv2"].engaged == 2, timeout_s=10.0)
     assert vessels["asv2"].mode == "GUIDED" and vessels["asv2"].armed
+    assert wait_for(lambda: plan_of(daemon).time >= 10.0, timeout_s=10.0)  # a period plan came
     assert vessels["asv3"].mode == "HOLD" and vessels["asv3"].engaged == 1
 
 

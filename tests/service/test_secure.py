@@ -188,7 +188,12 @@ def test_estimates_from_identities_that_are_no_tracker_never_reach_the_daemon(de
                 intruder.put(key, encode(forged), encoding=zenoh.Encoding(ENCODING))
                 intruder.put(key, b'{"schema": 99}')
             time.sleep(0.05)
-        time.sleep(1.0)
+        # Then ten more of the simulator's: what was forged before them has had its turn.
+        sent = ask_status(operator, "auvloc").estimates.accepted
+        assert wait_for(
+            lambda: ask_status(operator, "auvloc").estimates.accepted >= sent + 10,
+            timeout_s=20.0,
+        )
     after = ask_status(operator, "auvloc")
 
     assert after.estimates.accepted > before.estimates.accepted  # the simulator's keep coming

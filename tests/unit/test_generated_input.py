@@ -11,6 +11,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import tomli_w
 from hypothesis import HealthCheck, given, settings
@@ -137,8 +138,16 @@ def test_the_simulator_runs_every_scenario_it_accepts(path, value):
     except ScenarioError:
         return
     world = World(scenario, seed=0)
+    estimates = []
     for tick in range(1, 6):
-        world.step(float(tick))
+        estimates += world.step(float(tick)).estimates
+    assert world.time_s == pytest.approx(5 * world.dt_s)
+    states = world.states
+    for values in (states.east, states.north, states.heading_deg, states.speed):
+        assert np.isfinite(values).all()
+    for estimate in estimates:
+        assert math.isfinite(estimate.east) and math.isfinite(estimate.north)
+        assert np.isfinite(estimate.covariance).all()
 
 
 CONFIG = config_data()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import socket
 
 import pytest
@@ -25,6 +26,18 @@ def test_a_work_dir_used_again_keeps_the_earlier_plan_log_under_another_name(tmp
     assert len(kept) == 2 and kept[0].endswith("Z.sqlite") and kept[1] == f"{kept[0]}-wal"
     assert (tmp_path / kept[0]).read_bytes() == b"the first run's plans"
     assert (tmp_path / kept[1]).read_bytes() == b"its last transactions"
+
+
+@pytest.mark.io
+def test_two_earlier_plan_logs_of_one_second_are_both_kept(tmp_path):
+    scenario = load_scenario(scenario_dir() / "paper-multi.toml")
+    files = write_loop_files(scenario, tmp_path)
+    for run in ("first", "second"):
+        files.plan_log.write_bytes(f"the {run} run's plans".encode())
+        os.utime(files.plan_log, (1_750_000_000, 1_750_000_000))  # both ended in one second
+        write_loop_files(scenario, tmp_path)
+    kept = {p.read_bytes() for p in tmp_path.glob("planner-*.sqlite")}
+    assert kept == {b"the first run's plans", b"the second run's plans"}
 
 
 @pytest.mark.io

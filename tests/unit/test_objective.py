@@ -6,6 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mission_planner.formation import NoiseModel, evaluate, objective_and_gradient
+from mission_planner.formation.fim import outer_sums, pair_geometry
+from mission_planner.formation.noise import information_weight
+from mission_planner.formation.objective import criterion_terms, information_gradient
 
 PAPER = NoiseModel(0.1, 0.05, 1.0)
 
@@ -43,6 +46,40 @@ def test_gradient_matches_finite_differences(criterion, full_gaussian, max_range
     assert np.isfinite(value)
     expected = finite_difference_gradient(vessels, targets, depth, **options)
     np.testing.assert_allclose(gradient, expected, rtol=2e-5, atol=1e-7 * np.abs(expected).max())
+
+
+@pytest.mark.parametrize("criterion", ["D", "A", "E"])
+@pytest.mark.parametrize("full_gaussian", [False, True], ids=["paper", "full-gaussian"])
+@pytest.mark.parametrize("max_range", [None, 160.0], ids=["unlimited", "max-range"])
+def test_the_static_and_the_horizon_forms_of_the_gradient_agree(
+    criterion, full_gaussian, max_range
+):
+    # FormationObjective writes the pair formula its own way, for speed; the horizon's adjoint
+    # uses information_gradient. Both must be the same derivative.
+    rng = np.random.default_rng(7)
+    compared = 0
+    for _ in range(5):
+        vessels = rng.uniform(-120.0, 120.0, size=(rng.integers(2, 11), 2))
+        targets = rng.uniform(-60.0, 60.0, size=(rng.integers(1, 20), 2))
+        depth = rng.uniform(20.0, 100.0, size=targets.shape[0])
+        weights = rng.uniform(0.5, 2.0, size=targets.shape[0])
+        options = {"full_gaussian": full_gaussian, "max_range": max_range}
+        geometry = pair_geometry(vessels, targets, depth)
+        c, dc = information_weight(geometry.r, PAPER, **options)
+        a, b, e = outer_sums(geometry, c / geometry.r**2)
+        value, fa, fb, fe, bad = criterion_terms(a, b, e, weights, criterion)
+        if bad.any():
+            continue
+        horizon_form = information_gradient(geometry, c, dc, fa, fb, fe)
+        static_value, static_form = objective_and_gradient(
+            vessels, targets, depth, PAPER, criterion=criterion, weights=weights, **options
+        )
+        assert static_value == pytest.approx(value, rel=1e-12)
+        np.testing.assert_allclose(
+            static_form, horizon_form, rtol=1e-9, atol=1e-12 * np.abs(horizon_form).max()
+        )
+        compared += 1
+    assert compared >= 3
 
 
 def test_paper_table_2_formation_has_the_known_objective():
