@@ -145,9 +145,12 @@ def status_view(status: PlannerStatus) -> Group:
             east, north, distance = vessel.path_east, vessel.path_north, vessel.off_path_m
         else:
             east, north, distance = vessel.slot_east, vessel.slot_north, vessel.distance_to_slot
+        link = vessel.online
+        if vessel.rejected_frames:  # frames dropped for their signature: a key that differs?
+            link += f", {vessel.rejected_frames} frames rejected"
         vessels.add_row(
             vessel.vessel,
-            vessel.online,
+            link,
             vessel.mode or "-",
             position,
             "-" if east is None or north is None else f"{east:.1f}, {north:.1f}",

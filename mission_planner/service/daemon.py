@@ -196,6 +196,7 @@ class PlannerDaemon:
         self._plan: FormationPlan | None = None
         self._policy_state = PolicyState()
         self._policy_word: str | None = None  # the policy's last decision, as status shows it
+        self._link_problems: set[str] = set()  # the vessels whose link problem was logged
         self._last_gap: float | None = None
         self._last_check = -np.inf
         self._dirty = True
@@ -535,7 +536,7 @@ class PlannerDaemon:
                         None if slot is None or plan is None else plan.plan_id,
                         distance,
                     ),
-                    last_error=self._workers[vessel_id].last_error,
+                    last_error=self._workers[vessel_id].last_error or snapshot.link_problem,
                     rejected_frames=snapshot.rejected_frames,
                     heading=snapshot.heading_deg,
                 )
@@ -619,6 +620,15 @@ class PlannerDaemon:
         east, north = geodetic2enu(snapshot.lat, snapshot.lon, self._datum)
         return float(east), float(north)
 
+    def _warn_of_link_problem(self, vessel: VesselSnapshot) -> None:
+        """Log a vessel's link problem once, when it is first seen (a wrong signing key leaves a
+        vessel that is never heard: no operation fails to say why)."""
+        if vessel.link_problem is None:
+            self._link_problems.discard(vessel.vessel)
+        elif vessel.vessel not in self._link_problems:
+            self._link_problems.add(vessel.vessel)
+            log.warning("%s: %s", vessel.vessel, vessel.link_problem)
+
     def _snapshot(self, wall: float) -> LoopSnapshot:
         """What the loop knows at ``wall`` (our clock; see :class:`LoopSnapshot`)."""
         positions: dict[str, Position] = {}
@@ -626,6 +636,7 @@ class PlannerDaemon:
         online = []
         for vessel_id, port in self._ports.items():
             vessel = port.snapshot()
+            self._warn_of_link_problem(vessel)
             east, north = self._enu(vessel)
             if east is None or north is None:
                 continue

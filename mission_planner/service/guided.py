@@ -360,7 +360,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
                 return
             upload_id = self._planlog.start_upload(assignment.plan_id, self.port.vessel_id, attempt)
             try:
-                self._set_state(WorkerState.ENGAGING)
+                self._set_state(WorkerState.ENGAGING, self.last_error)
                 with self._commanding:
                     if self._paused:  # a hold came: engaged again after the pause
                         self._planlog.end_upload(upload_id, "paused", "a hold came first")

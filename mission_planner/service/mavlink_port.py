@@ -96,6 +96,9 @@ class MavlinkVesselPort:
             target_lon=None if state.target_lon_e7 is None else e7_to_deg(state.target_lon_e7),
             heading_deg=state.heading_deg,
             boots=state.boots,
+            link_problem=None
+            if self._transport is None
+            else self._transport.signing_problem(self._client.target_system),
         )
 
     def upload_mission(self, items: list[MissionItem], *, timeout_s: float) -> None:

@@ -232,7 +232,9 @@ def serve(
             # its statuses, once a second, cannot be missed for this long: no plan before then.
             if not stop.wait(RIVAL_WATCH_S):
                 _run(daemon, config, stop, health, on_death)
+            else:  # stopped before it began: the node's threads end now by design
+                health.stopping()
+    if rivals:  # the cause, also of the node's threads that ended when it stopped
+        raise DaemonError(f"{rivals[0]}; this one stopped")
     if deaths:
         raise DaemonError(f"{deaths[0]}; the daemon stopped")
-    if rivals:
-        raise DaemonError(f"{rivals[0]}; this one stopped")

@@ -27,7 +27,9 @@ class VesselSnapshot:
     ``target_lon``: the point it reports driving to or keeping station at
     (POSITION_TARGET_GLOBAL_INT), None until reported. ``heading_deg``: its heading, degrees
     clockwise from north (None: not reported). ``boots``: the reboots heard since the daemon
-    started (mission_planner.mavlink.state.VesselTelemetry).
+    started (mission_planner.mavlink.state.VesselTelemetry). ``link_problem``: why it may not
+    hear us or we it, from its frames' signatures (a key that differs from ours; None: nothing
+    wrong seen).
     """
 
     vessel: str
@@ -43,6 +45,7 @@ class VesselSnapshot:
     target_lon: float | None = None
     heading_deg: float | None = None
     boots: int = 0
+    link_problem: str | None = None
 
 
 class VesselError(RuntimeError):

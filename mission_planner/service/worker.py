@@ -295,9 +295,12 @@ class VesselWorker(VesselExecutor[VesselPort]):
                     self._planlog.end_upload(upload_id, "already_held", "mission matches the plan")
                     self._now_held(assignment, WorkerState.STARTED if started else WorkerState.HELD)
                     return
-                self._set_state(WorkerState.UPLOADING)
+                if self._stopping:  # a shutdown came during the check: begin no transfer
+                    self._planlog.end_upload(upload_id, "stopped", "the daemon was stopping")
+                    return
+                self._set_state(WorkerState.UPLOADING, self.last_error)
                 self.port.upload_mission(assignment.items, timeout_s=self._upload_timeout_s)
-                started = self._start(assignment)
+                started = not self._stopping and self._start(assignment)
             except VesselError as exc:
                 self._planlog.end_upload(upload_id, exc.cause, exc.detail)
                 log.warning("%s: attempt %d failed: %s", self.port.vessel_id, attempt, exc)

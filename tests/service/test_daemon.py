@@ -1,6 +1,8 @@
 """The planner daemon's core against scripted vessels and published estimates (no sockets)."""
 
 import json
+import threading
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -215,6 +217,40 @@ def test_restart_uploads_to_a_vessel_that_lost_its_mission(running, tmp_path):
     _, same_vessels, _ = running(vessels=vessels, log_path=tmp_path / "b.sqlite")
     assert wait_for(lambda: len(same_vessels["asv1"].uploads) == 2)
     assert len(same_vessels["asv2"].uploads) == 1
+
+
+def test_a_shutdown_during_the_check_of_a_resumed_mission_begins_no_upload(running, tmp_path):
+    # A boat that answers slowly (or not at all: a wrong signing key) is checked after a restart;
+    # SIGTERM comes meanwhile. The upload after the check would outlast docker's 10 s grace.
+    _, vessels = placed_then_stopped(running, tmp_path / "c.sqlite")
+    vessels["asv1"].mission = []
+    checking = threading.Event()
+    slow_download = vessels["asv1"].download_mission
+
+    def download_mission(*, timeout_s):
+        checking.set()
+        time.sleep(1.0)
+        return slow_download(timeout_s=timeout_s)
+
+    vessels["asv1"].download_mission = download_mission
+    daemon, _, log = running(vessels=vessels, log_path=tmp_path / "c.sqlite")
+    assert checking.wait(10.0)
+    daemon.stop(10.0)
+    assert len(vessels["asv1"].uploads) == 1  # the first daemon's only
+    assert [u.result for u in log.uploads() if u.vessel == "asv1"][-1] == "stopped"
+
+
+def test_a_failing_vessels_last_error_stays_while_it_is_tried_again(running):
+    vessels = fleet()
+    vessels["asv2"].failures = 2
+    vessels["asv2"].upload_delay_s = 0.5  # the next attempt takes a while, as over a radio
+    daemon, _, _ = running(vessels=vessels)
+    publish_all(daemon)
+    assert wait_for(lambda: vessel_status(daemon, "asv2").mission.startswith("retrying"))
+    assert wait_for(lambda: vessel_status(daemon, "asv2").mission == "uploading")
+    assert "MAV_MISSION_DENIED" in vessel_status(daemon, "asv2").last_error
+    assert wait_for(lambda: len(vessels["asv2"].uploads) == 1, timeout_s=10.0)
+    assert wait_for(lambda: vessel_status(daemon, "asv2").last_error is None)
 
 
 def test_failing_vessel_is_retried_with_backoff_and_shows_in_status(running):

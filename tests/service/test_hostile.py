@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import re
 import sqlite3
@@ -12,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -20,7 +22,9 @@ from typer.testing import CliRunner
 
 from mission_planner.cli import app
 from mission_planner.service.bus import ask_status
+from mission_planner.service.config import parse_config
 from mission_planner.service.daemon import PlannerDaemon
+from mission_planner.service.mavlink_port import open_ports
 from mission_planner.service.planlog import PlanLog, PlanLogError
 from protocol import keys
 from protocol.messages import FormationPlan, ReplanRequest, TargetEstimate, encode
@@ -267,6 +271,9 @@ def test_a_later_daemon_that_hears_its_rival_only_by_its_statuses_commands_nothi
     assert "commanded by another planner daemon: process 4242 on topside" in second.stderr
     assert [vessel.uploads_accepted for vessel in vessels.values()] == [0, 0, 0]
     assert "first plan" not in second.stderr
+    # It stopped for its rival, and says so last; no thread of it died.
+    assert "died" not in second.stderr and "CRITICAL" not in second.stderr
+    assert second.stderr.rstrip().endswith("which started first; this one stopped")
 
 
 def _answers(session: zenoh.Session) -> bool:
@@ -409,3 +416,51 @@ def test_a_thread_that_dies_stops_the_daemon_with_exit_1(tmp_path, monkeypatch):
         "mission-planner serve: thread planner-ingest died: _Fatal: the ingest thread is gone"
         in result.stderr
     )
+
+
+@pytest.mark.io
+def test_a_vessel_that_signs_with_another_key_is_named_in_the_log_and_in_status(tmp_path, caplog):
+    # The boat was given a new key, or the wrong file was copied: it is never heard, so no
+    # operation on it ever fails to say why; it showed "waiting for link" and nothing else.
+    (tmp_path / "asv1.key").write_bytes(bytes(range(32)))
+    vessels = scripted_vessels()
+    with (
+        UdpVessel(vessels["asv1"], signing_key=bytes(32)) as signing,
+        UdpVessel(vessels["asv2"]) as second,
+        UdpVessel(vessels["asv3"]) as third,
+        zenoh.open(zenoh_config(mode="peer", listen=[free_endpoint()])) as session,
+    ):
+        path = write_config(
+            tmp_path / "planner.toml",
+            {"asv1": signing.port, "asv2": second.port, "asv3": third.port},
+            free_endpoint(),
+        )
+        data = tomllib.loads(path.read_text())
+        data["vessels"][0]["signing_key"] = "asv1.key"
+        config = parse_config(data, source=str(path), base=tmp_path)
+        ports, transports = open_ports(config, session)
+        log = PlanLog(tmp_path / "plans.sqlite")
+        daemon = PlannerDaemon(config, ports, log)
+        try:
+            with caplog.at_level(logging.WARNING, logger="auvloc.planner"):
+                assert wait_for(
+                    lambda: (daemon.step(), vessel_of(daemon, "asv1").last_error)[1] is not None,
+                    timeout_s=15.0,
+                )
+                for _ in range(20):
+                    daemon.step()
+            status = vessel_of(daemon, "asv1")
+        finally:
+            for port in ports.values():
+                port.close()
+            for transport in transports.values():
+                transport.close()
+            log.close()
+    assert status.online != "online" and status.rejected_frames > 0
+    assert "system 1 signs with another key" in status.last_error
+    warned = [r.getMessage() for r in caplog.records if "signs with another key" in r.getMessage()]
+    assert len(warned) == 1 and warned[0].startswith("asv1: system 1 signs with another key")
+
+
+def vessel_of(daemon: PlannerDaemon, vessel_id: str):
+    return next(v for v in daemon.status().vessels if v.vessel == vessel_id)
