@@ -470,6 +470,7 @@ def solver_command(
     """Answer {ns}/planner/solve (stateless, batched) until SIGTERM or Ctrl-C."""
     import signal
     import threading
+    from concurrent.futures.process import BrokenProcessPool
 
     from mission_planner.service.serve import configure_logging
     from mission_planner.service.solve import Solver, serve_solver
@@ -485,11 +486,14 @@ def solver_command(
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
-    with (
-        Solver(workers) as solver,
-        _operator_session(connect, listen, zenoh_config_file) as session,
-    ):
-        serve_solver(session, namespace, solver, stop)
+    try:
+        with (
+            Solver(workers) as solver,
+            _operator_session(connect, listen, zenoh_config_file) as session,
+        ):
+            serve_solver(session, namespace, solver, stop)
+    except BrokenProcessPool:  # killed from outside (the OOM killer): nothing left to answer with
+        raise fail("a worker process of the solver died; the solver stopped", FAILED) from None
 
 
 @app.command("status")

@@ -31,10 +31,13 @@ import math
 import multiprocessing
 import os
 import queue
+import signal
 import threading
 import time
 import uuid
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
+from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 import zenoh
@@ -57,7 +60,7 @@ from protocol.messages import (
     encode,
 )
 
-__all__ = ["Solver", "answer", "answer_case", "serve_solver"]
+__all__ = ["Solver", "SolverStoppedError", "answer", "answer_case", "serve_solver"]
 
 log = logging.getLogger("auvloc.planner.solve")
 
@@ -200,6 +203,18 @@ def _ready() -> int:
     return os.getpid()
 
 
+def _leave_interrupts_to_the_parent() -> None:
+    # A terminal's Ctrl-C goes to the whole process group: the parent stops the pool.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class SolverStoppedError(RuntimeError):
+    """The solver was asked to stop while it answered a request (its answer is not sent)."""
+
+
+_CHUNKS_PER_WORKER = 8  # a stop waits for at most the chunks running, an eighth of a share each
+
+
 class Solver:
     """Answers SolveRequests, their cases spread over ``workers`` processes (default: the cores;
     1: in this process). Use as a context manager: the workers are started on entry (spawned,
@@ -212,7 +227,9 @@ class Solver:
     def __enter__(self) -> Solver:
         if self.workers > 1:
             self._pool = ProcessPoolExecutor(
-                self.workers, mp_context=multiprocessing.get_context("spawn")
+                self.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_leave_interrupts_to_the_parent,
             )
             # Each worker imports the planner now, not while the first request waits.
             for started in [self._pool.submit(_ready) for _ in range(self.workers)]:
@@ -224,21 +241,41 @@ class Solver:
             self._pool.shutdown(cancel_futures=True)
             self._pool = None
 
-    def answer(self, request: SolveRequest) -> SolveReply:
-        """Every case of ``request``, in order."""
+    def answer(self, request: SolveRequest, stop: threading.Event | None = None) -> SolveReply:
+        """Every case of ``request``, in order; SolverStoppedError as soon as ``stop`` is set (the
+        cases being solved then are finished, no other is begun)."""
         started = time.perf_counter()
         cases = request.cases
+
+        def stopping() -> bool:
+            return stop is not None and stop.is_set()
+
+        outcomes: list[SolveOutcome] = []
         if self._pool is None or len(cases) == 1:
-            outcomes = answer(request).outcomes
-        else:
-            # Chunks interleaved across the workers: the cases of one request take about as long.
-            chunks = [cases[k :: self.workers] for k in range(self.workers) if cases[k:]]
-            answers = self._pool.map(
-                _answer_chunk, [request.model_copy(update={"cases": c}) for c in chunks]
+            for case in cases:
+                if stopping():
+                    raise SolverStoppedError
+                outcomes.append(answer_case(request, case))
+            return SolveReply(outcomes=outcomes, elapsed_s=time.perf_counter() - started)
+        size = math.ceil(len(cases) / (_CHUNKS_PER_WORKER * self.workers))
+        chunks: list[Future[list[SolveOutcome]]] = [
+            self._pool.submit(
+                _answer_chunk, request.model_copy(update={"cases": cases[k : k + size]})
             )
-            outcomes = [SolveOutcome(replanned=False)] * len(cases)
-            for k, chunk_outcomes in enumerate(answers):
-                outcomes[k :: self.workers] = chunk_outcomes
+            for k in range(0, len(cases), size)
+        ]
+        try:
+            for chunk in chunks:
+                while True:
+                    try:
+                        outcomes += chunk.result(timeout=_POLL_S)
+                        break
+                    except FutureTimeout:
+                        if stopping():
+                            raise SolverStoppedError from None
+        finally:
+            for chunk in chunks:
+                chunk.cancel()
         return SolveReply(outcomes=outcomes, elapsed_s=time.perf_counter() - started)
 
 
@@ -278,7 +315,17 @@ def serve_solver(
                     error = ReplanError(error=f"bad solve request: {exc}"[:1000])
                     query.reply_err(encode(error), encoding=encoding)
                     continue
-                reply = solver.answer(request)
+                try:
+                    reply = solver.answer(request, stop)
+                except SolverStoppedError:
+                    log.info("stopping: %d case(s) left unanswered", len(request.cases))
+                    error = ReplanError(error="the solver is shutting down")
+                    query.reply_err(encode(error), encoding=encoding)
+                    break
+                except BrokenProcessPool:
+                    error = ReplanError(error="a worker process of the solver died")
+                    query.reply_err(encode(error), encoding=encoding)
+                    raise
                 log.debug(
                     "%d %s case(s) in %.3f s", len(request.cases), request.kind, reply.elapsed_s
                 )
@@ -289,3 +336,4 @@ def serve_solver(
         while not pending.empty():
             with pending.get_nowait() as query:
                 query.reply_err(encode(ReplanError(error="the solver is shutting down")))
+        log.info("solver stopped")

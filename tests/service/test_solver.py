@@ -4,16 +4,19 @@ hang; it is gone when the study is done, or stopped."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
-from mission_planner.service.solve import answer
+from mission_planner.service.solve import Solver, SolverStoppedError, answer
 from protocol import keys
 from protocol.messages import (
     ReplanError,
@@ -22,9 +25,12 @@ from protocol.messages import (
     SolveVessel,
     TargetEstimate,
     decode,
+    encode,
 )
 from protocol.scenario import DatumTable, Planner
+from protocol.zenoh_config import zenoh_config
 from sim.solver_client import SolverError, SolverProcess
+from tests.support.net import free_port
 
 pytestmark = pytest.mark.io
 
@@ -114,3 +120,53 @@ def test_a_study_stopped_by_sigterm_stops_its_solver_and_says_so():
     for solver in solvers:
         with pytest.raises(ProcessLookupError):
             os.kill(solver, 0)
+
+
+def test_two_workers_answer_every_case_in_order_as_one_process_does():
+    many = request().model_copy(update={"cases": request().cases * 4})
+    with Solver(workers=2) as solver:
+        pooled = solver.answer(many)
+    local = answer(many)
+    assert [o.plan.slots for o in pooled.outcomes] == [o.plan.slots for o in local.outcomes]
+
+
+def test_a_stop_during_a_request_ends_it_without_solving_the_rest():
+    many = request().model_copy(update={"cases": request().cases * 100})
+    stop = threading.Event()
+    with Solver(workers=2) as solver:
+        threading.Timer(1.0, stop.set).start()  # 300 cases take several seconds on two workers
+        with pytest.raises(SolverStoppedError):
+            solver.answer(many, stop)
+
+
+def test_ctrl_c_in_a_terminal_stops_the_solver_and_its_workers_with_one_line_and_exit_0():
+    # A terminal's Ctrl-C is a SIGINT to the whole process group: the workers too.
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    command = [sys.executable, "-m", "mission_planner", "solver", "--listen", endpoint]
+    command += ["--workers", "2", "--namespace", "ctrl-c"]
+    solver = subprocess.Popen(command, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    many = request().model_copy(update={"cases": request().cases * 200})
+    replies: list = []
+    try:
+        with zenoh.open(zenoh_config(mode="peer", connect=[endpoint])) as session:
+            key = keys.planner_solve("ctrl-c")
+            deadline = time.monotonic() + 60.0
+            while not list(session.get(key, payload=b"{}", timeout=1.0)):
+                assert time.monotonic() < deadline, "the solver never answered"
+            asking = threading.Thread(
+                target=lambda: replies.extend(session.get(key, payload=encode(many), timeout=60.0))
+            )
+            asking.start()
+            time.sleep(2.0)  # solving
+            os.killpg(solver.pid, signal.SIGINT)
+            asking.join(30.0)
+            _, err = solver.communicate(timeout=30)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(solver.pid, signal.SIGKILL)
+    assert solver.returncode == 0, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert len(replies) == 1 and replies[0].ok is None
+    assert decode(ReplanError, replies[0].err.payload.to_bytes()).error == (
+        "the solver is shutting down"
+    )
