@@ -384,8 +384,10 @@ def serve_command(
         raise fail(f"zenoh: {exc}") from None
     except DaemonError as exc:
         raise fail(f"mission-planner serve: {exc}", exc.code) from None
-    except zenoh.ZError as exc:  # an endpoint taken, say
-        raise fail(f"mission-planner serve: {zenoh_reason(exc)}", FAILED) from None
+    except zenoh.ZError as exc:  # an endpoint taken, no router to connect to
+        raise fail(
+            f"mission-planner serve: cannot open its zenoh session: {zenoh_reason(exc)}", FAILED
+        ) from None
     except (OSError, ValueError) as exc:
         raise fail(f"mission-planner serve: {exc}", FAILED) from None
 

@@ -91,8 +91,14 @@ def _load_file(path: str | Path) -> zenoh.Config:
     base = Path(path).parent
     for key in _FILE_KEYS:
         value = json.loads(conf.get_json(key))
-        if isinstance(value, str) and value and not Path(value).is_absolute():
-            conf.insert_json5(key, json.dumps(str((base / value).resolve())))
+        if not (isinstance(value, str) and value):
+            continue
+        named = (base / value).resolve()
+        # zenoh would say only "Unable to connect", as for a router that is down
+        if not named.is_file():
+            kind = "a directory" if named.is_dir() else "no such file"
+            raise ZenohConfigError(f"{path}: {key}: {kind} ({named})")
+        conf.insert_json5(key, json.dumps(str(named)))
     return conf
 
 

@@ -1,6 +1,7 @@
 """docker-compose.yml and the Dockerfile, checked by reading them (no Docker engine here)."""
 
 import json
+import shutil
 import tomllib
 from importlib.metadata import version
 from pathlib import Path
@@ -12,7 +13,7 @@ from typer.testing import CliRunner
 from mission_planner.cli import app as planner_app
 from mission_planner.service.config import load_config, parse_config
 from protocol.scenario import load_scenario, parse_scenario, read_toml
-from protocol.zenoh_config import session_endpoints, zenoh_config
+from protocol.zenoh_config import ZenohConfigError, session_endpoints, zenoh_config
 from sim.cli import app as sim_app
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -100,14 +101,25 @@ def in_container(service, path):
     raise AssertionError(f"{service}: {path} is not mounted")
 
 
-def test_the_secure_router_is_zenohd_on_tls_with_its_files_under_its_working_dir():
+def router_config(tmp_path):
+    """The secure router's config as zenoh reads it, once make-secrets.sh has made its files
+    (stand-ins here: a zenoh config naming a file that is not there is refused)."""
+    made = tmp_path / "secure"
+    shutil.copytree(SECURE_DIR, made, ignore=shutil.ignore_patterns("secrets"))
+    (made / "secrets").mkdir()
+    for name in ("router-key.pem", "router.pem", "users.txt"):
+        (made / "secrets" / name).write_text("made by make-secrets.sh\n")
+    return zenoh_config(config_file=made / "router.json5")
+
+
+def test_the_secure_router_is_zenohd_on_tls_with_its_files_under_its_working_dir(tmp_path):
     router = SECURE["services"]["zenohd"]
     assert router["image"] == COMPOSE["services"]["zenohd"]["image"]
     assert router["command"][0] == "-c"
     config_path = in_container("zenohd", router["command"][1])
     assert config_path == SECURE_DIR / "router.json5"
     assert in_container("zenohd", router["working_dir"] + "/x").parent == SECURE_DIR
-    conf = zenoh_config(config_file=config_path)
+    conf = router_config(tmp_path)
     assert session_endpoints(conf) == ("router", ["tls/0.0.0.0:7447"], [])
     assert router["ports"] == ["7447:7447"]
     script = (SECURE_DIR / "make-secrets.sh").read_text()
@@ -119,8 +131,14 @@ def test_the_secure_router_is_zenohd_on_tls_with_its_files_under_its_working_dir
     assert json.loads(conf.get_json("access_control/default_permission")) == "deny"
 
 
-def test_every_acl_identity_is_made_by_the_secrets_script():
-    conf = zenoh_config(config_file=SECURE_DIR / "router.json5")
+def test_the_secure_router_config_before_make_secrets_names_the_file_it_lacks(tmp_path):
+    shutil.copy(SECURE_DIR / "router.json5", tmp_path)
+    with pytest.raises(ZenohConfigError, match=r"router.json5: transport/link/tls/\w+: no such"):
+        zenoh_config(config_file=tmp_path / "router.json5")
+
+
+def test_every_acl_identity_is_made_by_the_secrets_script(tmp_path):
+    conf = router_config(tmp_path)
     subjects = json.loads(conf.get_json("access_control/subjects"))
     users = {user for subject in subjects for user in subject["usernames"]}
     roles = set(
