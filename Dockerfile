@@ -6,10 +6,11 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     MAVLINK20=1
 
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md requirements.lock ./
 COPY protocol ./protocol
 COPY mission_planner ./mission_planner
 COPY sim ./sim
-RUN pip install --no-cache-dir . && useradd --create-home auvloc && mkdir -p /var/lib/auvloc \
+# The versions the tests ran with (requirements.lock), eclipse-zenoh that of the router image.
+RUN pip install --no-cache-dir -c requirements.lock . && useradd --create-home auvloc && mkdir -p /var/lib/auvloc \
     && chown auvloc /var/lib/auvloc
 USER auvloc

@@ -12,6 +12,7 @@ services:
     command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
     ports:
       - "7447:7447"
+    restart: unless-stopped
 
   sim:
     build: .
@@ -22,6 +23,7 @@ services:
       - ./configs/docker/scenario.toml:/config/scenario.toml:ro
     depends_on:
       - zenohd
+    restart: unless-stopped
 
   planner:
     build: .
@@ -34,6 +36,7 @@ services:
     depends_on:
       - zenohd
       - sim
+    restart: unless-stopped  # exit 1 when a thread of it died: started again
 
 volumes:
   planner-log:

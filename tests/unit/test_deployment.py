@@ -77,7 +77,18 @@ def test_dockerfile_installs_the_project_on_python_3_11():
     assert dockerfile.splitlines()[1].startswith("FROM python:3.11")
     for package in ("protocol", "mission_planner", "sim"):
         assert f"COPY {package} ./{package}" in dockerfile
-    assert "pip install --no-cache-dir ." in dockerfile
+    assert "COPY pyproject.toml README.md requirements.lock ./" in dockerfile
+    assert "pip install --no-cache-dir -c requirements.lock ." in dockerfile
+
+
+def test_the_image_gets_the_zenoh_of_the_router_image():
+    # Without the lock the image took the newest eclipse-zenoh 1.x, whatever the router's.
+    pinned = [
+        line.split("==")[1].split()[0]
+        for line in (ROOT / "requirements.lock").read_text().splitlines()
+        if line.startswith("eclipse-zenoh==")
+    ]
+    assert pinned == [COMPOSE["services"]["zenohd"]["image"].split(":")[1]]
 
 
 SECURE = yaml.safe_load((ROOT / "docker-compose.secure.yml").read_text())
@@ -94,11 +105,47 @@ def secure_mounts(service):
 
 
 def in_container(service, path):
-    """The host file behind a container path of a bind-mounted directory."""
+    """The host file behind a container path of a bind-mounted file or directory."""
     for target, source in secure_mounts(service).items():
+        if path == target:
+            return source
         if path.startswith(target + "/"):
             return source / path[len(target) + 1 :]
     raise AssertionError(f"{service}: {path} is not mounted")
+
+
+# What each service's configs name under secrets/ (the client configs name "ca.pem" beside them).
+OWN_SECRETS = {
+    "zenohd": {"router.pem", "router-key.pem", "users.txt"},
+    "sim": {"sim.json5", "ca.pem", "asv1.key", "asv2.key", "asv3.key"},
+    "planner": {"planner.json5", "ca.pem", "asv1.key", "asv2.key", "asv3.key"},
+}
+
+
+@pytest.mark.parametrize("service", sorted(OWN_SECRETS))
+def test_each_secure_service_mounts_its_own_secrets_and_no_other(service):
+    # The whole of configs/secure was mounted everywhere: the sim could read the planner's and
+    # the operator's passwords (and act as them on the bus) and the CA's private key.
+    secrets = SECURE_DIR / "secrets"
+    mounted = secure_mounts(service).items()
+    assert all(source.parent == secrets or source.is_file() for _, source in mounted), mounted
+    own = {source.name for _, source in mounted if source.parent == secrets}
+    assert own == OWN_SECRETS[service]
+    for target, source in mounted:  # each where its config names it, relative to /config/secure
+        assert target == "/config/secure/" + str(source.relative_to(SECURE_DIR))
+    assert SECURE["services"][service]["restart"] == "unless-stopped"
+
+
+def test_the_secure_configs_name_the_secrets_their_services_mount():
+    scenario = parse_scenario(read_toml(SECURE_DIR / "scenario.toml"))
+    config = parse_config(read_toml(SECURE_DIR / "planner.toml"))
+    for service, named in (
+        ("sim", [scenario.zenoh.config_file, *(v.signing_key for v in scenario.vessels)]),
+        ("planner", [config.zenoh.config_file, *(v.signing_key for v in config.vessels)]),
+    ):
+        assert {Path(path).name for path in named} | {"ca.pem"} == OWN_SECRETS[service]
+    script = (SECURE_DIR / "make-secrets.sh").read_text()
+    assert 'root_ca_certificate: "ca.pem"' in script  # beside the client config, in secrets/
 
 
 def router_config(tmp_path):
@@ -118,7 +165,7 @@ def test_the_secure_router_is_zenohd_on_tls_with_its_files_under_its_working_dir
     assert router["command"][0] == "-c"
     config_path = in_container("zenohd", router["command"][1])
     assert config_path == SECURE_DIR / "router.json5"
-    assert in_container("zenohd", router["working_dir"] + "/x").parent == SECURE_DIR
+    assert in_container("zenohd", router["working_dir"] + "/router.json5") == config_path
     conf = router_config(tmp_path)
     assert session_endpoints(conf) == ("router", ["tls/0.0.0.0:7447"], [])
     assert router["ports"] == ["7447:7447"]
