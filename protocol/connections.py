@@ -17,9 +17,11 @@ README.md, "`mission-planner upload`".
 
 from __future__ import annotations
 
+import errno
 import re
+import socket
 
-__all__ = ["ConnectionStringError", "check_connection"]
+__all__ = ["ConnectionStringError", "check_connection", "refuse_shared_udp_port"]
 
 _NETWORK = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
 _LISTENING = ("udpin", "udp", "tcpin")
@@ -66,3 +68,23 @@ def check_connection(connection: str) -> str:
             f"{connection!r}: baud rate {match.group(2)[1:]} is not in 50..4000000"
         )
     return connection
+
+
+def refuse_shared_udp_port(connection: str) -> None:
+    """Raise OSError when ``connection`` listens on UDP (``udpin:``, ``udp:``) at an
+    address another socket holds. pymavlink binds its UDP sockets with SO_REUSEADDR, which on
+    Linux lets a second process bind the same port without a word; the kernel then hands each
+    datagram to one of them (a second simulator took over a running daemon's links)."""
+    scheme, _, rest = connection.partition(":")
+    if scheme not in ("udpin", "udp"):
+        return
+    host, _, port_text = rest.rpartition(":")
+    if int(port_text) == 0:
+        return
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # no SO_REUSEADDR
+        try:
+            probe.bind((host, int(port_text)))
+        except OSError as exc:
+            if exc.errno != errno.EADDRINUSE:
+                raise
+            raise OSError(f"{host}:{port_text} is in use by another process") from None

@@ -30,6 +30,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol import keys
+from protocol.connections import refuse_shared_udp_port
 from protocol.vocabulary import enable_signing
 
 __all__ = ["MavlinkLink", "PymavlinkLink", "ZenohMavlinkLink", "subscribed"]
@@ -81,6 +82,7 @@ class PymavlinkLink:
         self, connection: str, sysid: int, compid: int, *, signing_key: bytes | None = None
     ) -> None:
         self.name = connection
+        refuse_shared_udp_port(connection)
         self.connection = mavutil.mavlink_connection(
             connection, source_system=sysid, source_component=compid
         )

@@ -53,7 +53,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mission_planner.mavlink.link import LinkClosedError, Message
 from mission_planner.mavlink.signing import Signing, apply_signing
 from protocol import keys
-from protocol.connections import check_connection
+from protocol.connections import check_connection, refuse_shared_udp_port
 from protocol.zenoh_config import (
     DEFAULT_ENDPOINT,
     reached_nobody,
@@ -445,6 +445,7 @@ class ConnectionTransport(Transport):
             heartbeat_period_s=heartbeat_period_s,
         )
         self.connection = self.name = check_connection(connection)
+        refuse_shared_udp_port(connection)
         device, comma, baud_text = connection.partition(",")
         # pymavlink prints each retry of a TCP connect on stdout, which is the commands' output
         # (`--json`): its reason comes back in the error raised all the same

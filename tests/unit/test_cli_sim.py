@@ -86,6 +86,25 @@ def test_a_connect_endpoint_nobody_listens_on_is_said_and_the_run_goes_on(tmp_pa
     assert joined.stderr == ""
 
 
+def test_a_udp_endpoint_another_process_holds_is_refused_not_shared(tmp_path):
+    # pymavlink binds with SO_REUSEADDR: a second simulator on the same udpin ports started
+    # without a word and took over a running daemon's links.
+    path = write_scenario(tmp_path)
+    first = tomllib.loads(path.read_text())["vessels"][0]["mavlink"]
+    host, port = first.removeprefix("udpin:").rsplit(":", 1)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as pymavlink's are
+        holder.bind((host, int(port)))
+        result = mission_sim(
+            "run", str(path), "--speed", "max", "--duration", "5",
+            "--listen", f"tcp/{LOOPBACK}:{free_port()}",
+        )  # fmt: skip
+    assert result.returncode == 1
+    assert result.stderr.strip().endswith(
+        f"vessels[0].mavlink: cannot open '{first}': {host}:{port} is in use by another process"
+    )
+
+
 def on_a_terminal(command: list[str], env: dict[str, str], timeout_s: float = 120.0) -> str:
     """What ``command`` writes to its stderr when that is a terminal (a pseudo-terminal)."""
     controller, terminal = pty.openpty()

@@ -337,3 +337,16 @@ def test_a_closed_transport_gives_a_link_error():
 def test_a_zenoh_connection_string_needs_a_prefix():
     with pytest.raises(ValueError, match="no key prefix after 'zenoh:'"):
         open_transport("zenoh:")
+
+
+@pytest.mark.io
+def test_a_udpin_port_another_process_holds_is_refused_not_shared():
+    # pymavlink's SO_REUSEADDR would let the kernel hand each datagram to one of the two.
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        holder.bind(("127.0.0.1", 0))
+        port = holder.getsockname()[1]
+        with pytest.raises(OSError, match=f"127.0.0.1:{port} is in use by another process"):
+            open_transport(f"udpin:127.0.0.1:{port}")
+    transport = open_transport(f"udpin:127.0.0.1:{port}")  # let go of: it opens
+    transport.close()
