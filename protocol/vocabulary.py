@@ -14,6 +14,8 @@ MAVLink message signing, https://mavlink.io/en/guide/message_signing.html (the t
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import time
 from enum import IntEnum, StrEnum
 from typing import Any, Literal, get_args
@@ -89,9 +91,32 @@ def enable_signing(
 ) -> None:
     """Sign every frame the pymavlink MAVLink object ``mav`` sends from now on with ``key`` and
     ``link_id``; with ``accept_unsigned`` it still takes unsigned frames in (a wrong signature is
-    refused either way)."""
+    refused either way).
+
+    Two mends of pymavlink's signing, as the MAVLink 2 signing spec has it: an incoming frame's
+    signature is checked before its timestamp is taken as its stream's newest (pymavlink took it
+    first, so one forged frame with any key and a timestamp ahead made every later genuine frame
+    of that stream an "old timestamp": a boat deaf to its planner, Hold all included), and each
+    frame sent is stamped at least with the wall clock (pymavlink added 10 us a frame to the
+    time of its start, so a long-running sender fell behind and a boat that rebooted refused its
+    stream as more than a minute old)."""
     mav.signing.secret_key = key
     mav.signing.sign_outgoing = True
     mav.signing.link_id = link_id
     mav.signing.allow_unsigned_callback = _accept_any if accept_unsigned else None
     mav.signing.timestamp = signing_timestamp(time.time())
+    check_timestamp = mav.check_signature
+    send = mav.send
+
+    def check_signature(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        expected = hashlib.sha256(mav.signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(expected, bytes(msgbuf[-6:])):
+            return False  # not ours: it leaves the stream's timestamp alone
+        return bool(check_timestamp(msgbuf, src_system, src_component))
+
+    def send_stamped(msg: Any, force_mavlink1: bool = False) -> None:
+        mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp(time.time()))
+        send(msg, force_mavlink1=force_mavlink1)
+
+    mav.check_signature = check_signature
+    mav.send = send_stamped

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import time
+
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink import Signing
 from mission_planner.mavlink.signing import apply_signing
+from protocol.vocabulary import signing_timestamp
 
 KEY = bytes(range(32))
 
@@ -52,3 +55,50 @@ def test_every_outgoing_frame_is_signed():
 
     assert signed[2] & mavlink.MAVLINK_IFLAG_SIGNED
     assert len(signed) == len(frame(None)) + mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+
+
+class Wire:
+    """A file for MAVLink.send: what was written, frame by frame."""
+
+    def __init__(self) -> None:
+        self.frames: list[bytes] = []
+
+    def write(self, buf: bytes) -> None:
+        self.frames.append(bytes(buf))
+
+
+def test_a_frame_forged_with_another_key_does_not_lock_out_the_genuine_sender():
+    # One frame "from the planner" (255/190, link 0) signed with any key and stamped a day
+    # ahead: pymavlink took its timestamp as the stream's before it compared the signature, and
+    # refused every genuine frame after as an old timestamp (the boat deaf to Hold all).
+    boat = mavlink.MAVLink(None)
+    boat.robust_parsing = True
+    apply_signing(boat, Signing(KEY, accept_unsigned=False))  # as the simulated boats take it
+    planner = mavlink.MAVLink(Wire(), 255, 190)
+    apply_signing(planner, Signing(KEY))
+    forger = mavlink.MAVLink(None, 255, 190)
+    apply_signing(forger, Signing(bytes(32)))
+    forger.signing.timestamp = planner.signing.timestamp + 86_400 * 100_000
+    forged = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(forger)
+
+    assert [m.get_type() for m in boat.parse_buffer(forged)] == ["BAD_DATA"]
+    planner.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+    (genuine,) = boat.parse_buffer(planner.file.frames[-1])
+    assert genuine.get_type() == "HEARTBEAT" and genuine.get_signed()
+
+
+def test_each_frame_sent_is_stamped_at_least_with_the_wall_clock(monkeypatch):
+    # pymavlink added 10 us a frame to the time of its start: a day later a sender was far
+    # behind, and a receiver that had rebooted refused its stream as more than a minute old.
+    sender = mavlink.MAVLink(Wire(), 255, 190)
+    apply_signing(sender, Signing(KEY))
+    a_day_later = time.time() + 86_400.0
+    monkeypatch.setattr(time, "time", lambda: a_day_later)
+    sender.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+    frame_timestamp = int.from_bytes(sender.file.frames[-1][-12:-6], "little")
+    assert frame_timestamp >= signing_timestamp(a_day_later)
+    rebooted = mavlink.MAVLink(None)
+    rebooted.robust_parsing = True
+    apply_signing(rebooted, Signing(KEY, accept_unsigned=False))  # its clock: a day later too
+    (msg,) = rebooted.parse_buffer(sender.file.frames[-1])
+    assert msg.get_type() == "HEARTBEAT"
