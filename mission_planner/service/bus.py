@@ -74,6 +74,13 @@ def open_session(
         yield session
 
 
+_ZENOH_TIMEOUT = b"Timeout"  # the error zenoh itself replies with when a route gave no answer
+
+
+def _route_timed_out(reply: zenoh.Reply) -> bool:
+    return reply.err is not None and reply.err.payload.to_bytes() == _ZENOH_TIMEOUT
+
+
 def _replies(session: zenoh.Session, key: str, payload: bytes | None, timeout_s: float) -> list:
     started = time.monotonic()
     replies = list(
@@ -84,7 +91,10 @@ def _replies(session: zenoh.Session, key: str, payload: bytes | None, timeout_s:
             timeout=timeout_s,
         )
     )
-    if not replies:
+    # Over two routes (the daemon's own endpoint and a router that went down) one reply may be
+    # zenoh's "Timeout" for the dead route: the daemon's answer is what counts.
+    answers = [reply for reply in replies if not _route_timed_out(reply)]
+    if not answers:
         # zenoh ends a query at once when no queryable on the bus matches it
         waited = time.monotonic() - started >= 0.5 * timeout_s
         raise BusError(
@@ -92,19 +102,14 @@ def _replies(session: zenoh.Session, key: str, payload: bytes | None, timeout_s:
             + (f"within {timeout_s:g} s " if waited else "(none is on the bus) ")
             + "(is `mission-planner serve` running, and reachable through --connect?)"
         )
-    return replies
+    return sorted(answers, key=lambda reply: reply.ok is None)  # answers before refusals
 
 
 def ask_status(session: zenoh.Session, namespace: str, *, timeout_s: float = 3.0) -> PlannerStatus:
     """The daemon's PlannerStatus; BusError when none answers within ``timeout_s``."""
     key = keys.planner_status(namespace)
     reply = _replies(session, key, None, timeout_s)[0]
-    if reply.ok is None:
-        raise BusError(f"the planner refused the status query: {reply.err.payload.to_bytes()!r}")
-    try:
-        return decode(PlannerStatus, reply.ok.payload.to_bytes())
-    except DecodeError as exc:
-        raise BusError(f"the planner's status does not decode: {exc}") from None
+    return _answer(reply, PlannerStatus, "answer the status query", "status")
 
 
 def _answer(reply: zenoh.Reply, model: type[Answer], asked: str, answer: str) -> Answer:

@@ -8,6 +8,7 @@ import zenoh
 from typer.testing import CliRunner
 
 from mission_planner.cli import app
+from mission_planner.service.bus import ask_status
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.node import PlannerNode
 from mission_planner.service.planlog import PlanLog
@@ -215,3 +216,27 @@ def test_a_flood_of_status_queries_is_answered_overloaded_not_queued_without_bou
     assert errors and all(b"the planner is overloaded: ask again" in error for error in errors)
     assert len(replies) - len(errors) >= 256
     assert daemon.rejected.counts().by_cause["overload"] == len(errors)
+
+
+def test_status_through_the_daemons_own_endpoint_answers_after_a_router_it_knew_went_down(
+    tmp_path,
+):
+    # zenoh replied "Timeout" for the dead route beside the daemon's answer, and the operator
+    # read "the planner refused the status query: b'Timeout'".
+    own, via_router = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    router = zenoh.open(zenoh_config(mode="router", listen=[via_router]))
+    log = PlanLog(tmp_path / "plans.sqlite")
+    try:
+        with zenoh.open(zenoh_config(mode="peer", listen=[own], connect=[via_router])) as session:
+            daemon = PlannerDaemon(make_config(), fleet(), log)
+            with (
+                PlannerNode(session, daemon, namespace="auvloc", status_period_s=0.2),
+                zenoh.open(zenoh_config(mode="client", connect=[own])) as operator,
+            ):
+                assert wait_for(lambda: cli("status", "--connect", own).exit_code == 0)
+                router.close()
+                time.sleep(1.0)
+                status = ask_status(operator, "auvloc", timeout_s=3.0)
+    finally:
+        log.close()
+    assert status.state == "waiting"
