@@ -671,36 +671,53 @@ def watch_command(
     ] = 1.0,
     zenoh_config_file: ZenohConfigOption = None,
 ) -> None:
-    """A live view of the planner's status (Ctrl-C to leave)."""
+    """A live view of the planner's status (Ctrl-C to leave); in a pipe or a log, each status
+    as it comes, under the time it was asked."""
     import time
 
+    from rich.console import RenderableType
     from rich.live import Live
     from rich.text import Text
 
     from mission_planner.service.bus import BusError, ask_status
     from mission_planner.views import status_view
 
+    console = output_console()
     deadline = None if duration is None else time.monotonic() + duration
     answered = False
     problem: str | None = None
+    # rich's Live draws in place on a terminal; elsewhere it prints only its last frame at exit
+    live = (
+        Live(Text("waiting for the planner..."), console=console, refresh_per_second=4)
+        if console.is_terminal
+        else None
+    )
+
+    def show(view: RenderableType) -> None:
+        if live is not None:
+            live.update(view)
+            return
+        console.print(time.strftime("%H:%M:%S"))
+        console.print(view)
+        console.file.flush()
+
     with (
         _operator_session(connect, listen, zenoh_config_file) as session,
-        Live(Text("waiting for the planner..."), refresh_per_second=4, transient=False) as live,
+        live or contextlib.nullcontext(),
     ):
         try:
             while deadline is None or time.monotonic() < deadline:
                 try:
-                    live.update(
-                        status_view(ask_status(session, namespace, timeout_s=max(interval, 1.0)))
-                    )
+                    show(status_view(ask_status(session, namespace, timeout_s=max(interval, 1.0))))
                     answered = True
                 except BusError as exc:
                     problem = str(exc)
-                    live.update(Text(problem))
+                    if live is not None:
+                        live.update(Text(problem))
                 time.sleep(interval)
         except KeyboardInterrupt:
             pass
-        if not answered:  # the reason goes to stderr, as the other operator commands put it
+        if not answered and live is not None:  # the reason goes to stderr, as elsewhere
             live.update(Text(""))
     if not answered and problem is not None:
         raise fail(problem, FAILED)

@@ -1,6 +1,9 @@
 """The planner daemon on zenoh (loopback, multicast off) and the operator commands against it."""
 
 import json
+import re
+import subprocess
+import sys
 import time
 
 import pytest
@@ -143,6 +146,26 @@ def test_watch_shows_the_live_status_and_stops_after_its_duration(planner_on_bus
     assert result.exit_code == 0, result.stderr
     for text in ("asv1", "asv3", "auv2", daemon.status().plan.plan_id):
         assert text in result.stdout
+
+
+def test_watch_into_a_pipe_prints_each_status_as_it_comes(planner_on_bus):
+    # rich's Live printed only its last frame, at exit: a log of `watch` held nothing until then.
+    endpoint, _, _ = planner_on_bus
+    command = [sys.executable, "-m", "mission_planner", "watch", "--connect", endpoint]
+    watch = subprocess.Popen(
+        [*command, "--duration", "60", "--interval", "0.5"], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        lines = []
+        while not any(line.startswith("Vessels (planner") for line in lines):
+            line = watch.stdout.readline()
+            assert line, "watch ended before it printed a status"
+            lines.append(line)
+        assert watch.poll() is None  # printed while it runs on
+        assert re.fullmatch(r"\d\d:\d\d:\d\d\n", lines[0])
+    finally:
+        watch.terminate()
+        watch.communicate(timeout=20)
 
 
 def test_a_rivals_status_heard_on_the_bus_stops_the_later_daemon(tmp_path):
