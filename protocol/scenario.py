@@ -460,7 +460,10 @@ def validation_problems(exc: ValidationError) -> list[tuple[str, str]]:
         loc = tuple(part for part in error["loc"] if part not in ("function-after",))
         context = error.get("ctx", {}).get("error")
         if isinstance(context, KeyedError):
-            problems.append((context.key, context.message))
+            # a bare field name from a table's own check: say which table (vessels[1], ...)
+            bare = loc and not any(mark in context.key for mark in ".[")
+            key = f"{_loc_to_key(loc)}.{context.key}" if bare else context.key
+            problems.append((key, context.message))
             continue
         message = error["msg"].removeprefix("Value error, ")
         if error["type"] == "extra_forbidden":

@@ -205,6 +205,7 @@ class PlannerDaemon:
         self._paused = False
         self._held = False
         self._dry_run: tuple[FormationPlan, float] | None = None  # the latest, and when
+        self._committed: tuple[str, str] | None = None  # the last dry run committed, its plan
         self._now: tuple[float | None, dict[str, float | None]] = (None, {})
         self._now_at = -np.inf
         self._horizon = config.planner.mode == "horizon"
@@ -746,6 +747,10 @@ class PlannerDaemon:
                 self._dry_run = (answer, self._clock())
             return answer
         shown = self._dry_run
+        if self._committed is not None and self._committed[0] == request.commit:
+            return ReplanError(
+                error=f"{request.commit} was committed already, as plan {self._committed[1]}"
+            )
         if shown is None or shown[0].plan_id != request.commit:
             return ReplanError(error=f"{request.commit} is not the latest dry run: preview again")
         dry, shown_at = shown
@@ -764,6 +769,7 @@ class PlannerDaemon:
         self._planlog.record_plan(plan, {"committed_dry_run": dry.plan_id}, executed=True)
         log.info("plan %s: dry run %s committed by the operator", plan.plan_id, dry.plan_id)
         self._dry_run = None
+        self._committed = (dry.plan_id, plan.plan_id)
         self._make_current(plan)
         return plan
 

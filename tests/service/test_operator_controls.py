@@ -130,7 +130,10 @@ def test_a_dry_run_is_committed_as_it_was_shown(placed):
     assert log.last_plan().plan_id == committed.plan_id
     assert wait_for(lambda: all(len(v.uploads) == 2 for v in vessels.values()))
     again = daemon.request_replan(ReplanRequest(reason="console", commit=dry.plan_id))
-    assert isinstance(again, ReplanError) and "not the latest dry run" in again.error
+    # a second commit (a double click): refused, saying what became of it
+    assert again == ReplanError(
+        error=f"{dry.plan_id} was committed already, as plan {committed.plan_id}"
+    )
 
 
 def test_a_dry_run_of_a_vessel_now_lost_is_not_committed(placed):

@@ -7,11 +7,12 @@ from importlib.resources import files
 import numpy as np
 import pytest
 
-from mission_planner.service.config import parse_config
+from mission_planner.service.config import ConfigError, parse_config
 from protocol.scenario import ScenarioError, load_scenario, parse_scenario, read_toml, write_toml
 from protocol.scenarios import scenario_dir
 from sim import targets
 from sim.world import World
+from tests.service.fakes import config_data
 
 SCENARIOS = scenario_dir()
 BASE = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
@@ -260,3 +261,12 @@ def test_the_writer_gives_back_the_planner_config_it_was_given(tmp_path):
     path = files("mission_planner.configs") / "paper-multi-planner.toml"
     config = parse_config(read_toml(path))
     assert parse_config(read_toml(write_toml(config, tmp_path / "copy.toml"))) == config
+
+
+def test_a_vessels_own_cross_check_names_the_vessel():
+    # "require_signed: needs a signing_key" left an operator with ten vessels to search
+    data = config_data()
+    data["vessels"][1]["require_signed"] = True
+    with pytest.raises(ConfigError) as caught:
+        parse_config(data, source="planner.toml")
+    assert caught.value.problems == [("vessels[1].require_signed", "needs a signing_key")]
