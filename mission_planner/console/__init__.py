@@ -9,13 +9,16 @@ to it over a WebSocket.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import signal
 import socket
 import stat
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import FrameType
 
 import uvicorn
 
@@ -159,18 +162,47 @@ def serve_console(
             config = uvicorn.Config(
                 app, log_config=None, access_log=False, ws_ping_interval=10.0, lifespan="off"
             )
-            server = uvicorn.Server(config)
-            if stop is not None:
-                threading.Thread(
-                    target=_exit_when_set,
-                    args=(stop, server),
-                    name="console-stop",
-                    daemon=True,
-                ).start()
-            on_ready(bound.url)
-            server.run(sockets=[sock])
+            server = _ConsoleServer(config)
+            stopping = stop or threading.Event()
+            threading.Thread(
+                target=_exit_when_set, args=(stopping, server), name="console-stop", daemon=True
+            ).start()
+            with _stopped_by_signals(stopping, server):
+                on_ready(bound.url)
+                server.run(sockets=[sock])
     finally:
         sock.close()
+
+
+class _ConsoleServer(uvicorn.Server):
+    """uvicorn's server without its own signal handling (:func:`_stopped_by_signals` has it):
+    uvicorn raises a signal again once it has shut down, and the console exited 130 or 143, a
+    failure to a supervisor or a script, where the other long-running commands exit 0."""
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+
+@contextlib.contextmanager
+def _stopped_by_signals(stop: threading.Event, server: uvicorn.Server) -> Iterator[None]:
+    """SIGINT and SIGTERM set ``stop`` while the console serves (a second Ctrl-C does not wait
+    for the open connections); signals are the main thread's only."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_signal(sig: int, _frame: FrameType | None) -> None:
+        if stop.is_set() and sig == signal.SIGINT:
+            server.force_exit = True
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _exit_when_set(stop: threading.Event, server: uvicorn.Server) -> None:

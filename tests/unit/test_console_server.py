@@ -6,6 +6,7 @@ daemon; these pin down the rules, one case each.
 
 import logging
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -292,3 +293,22 @@ def test_an_unknown_action_is_refused():
     client, operator, _ = make_client()
     assert client.post("/api/launch", json={}).status_code == 400
     assert operator.requests == []
+
+
+@pytest.mark.io
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_the_console_stops_on_ctrl_c_and_sigterm_with_exit_0(signum):
+    # uvicorn raises the signal again after its shutdown: the console exited 130 or 143.
+    command = [sys.executable, "-m", "mission_planner", "console", "--http", "127.0.0.1:0"]
+    console = subprocess.Popen(
+        [*command, "--connect", "tcp/127.0.0.1:9"], stderr=subprocess.PIPE, text=True
+    )
+    try:
+        while "console at http://127.0.0.1:" not in (line := console.stderr.readline()):
+            assert line, "the console ended before it served"
+        console.send_signal(signum)
+        _, err = console.communicate(timeout=30)
+    finally:
+        console.kill()
+    assert console.returncode == 0, err
+    assert "Traceback" not in err
