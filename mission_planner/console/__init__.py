@@ -67,6 +67,8 @@ class HttpAddress:
 
 def parse_http(text: str) -> HttpAddress:
     """``HOST:PORT`` (``[V6]:PORT`` for IPv6) as an HttpAddress; ConsoleError if it is not."""
+    if "://" in text:  # a URL pasted from the browser was read as host "http://127.0.0.1"
+        raise ConsoleError(f"--http: {text!r} is a URL: give HOST:PORT (e.g. 127.0.0.1:8080)")
     host, sep, port = text.rpartition(":")
     host = host.strip("[]") if host.startswith("[") else host
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:

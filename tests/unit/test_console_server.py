@@ -6,6 +6,7 @@ daemon; these pin down the rules, one case each.
 
 import logging
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -147,6 +148,12 @@ def test_http_addresses(text, host, port):
 def test_bad_http_addresses_are_one_clear_error(text):
     with pytest.raises(ConsoleError, match="is not HOST:PORT"):
         parse_http(text)
+
+
+def test_a_pasted_url_is_named_as_one():
+    message = "'http://127.0.0.1:8080/' is a URL: give HOST:PORT"
+    with pytest.raises(ConsoleError, match=re.escape(message)):
+        parse_http("http://127.0.0.1:8080/")
 
 
 def test_token_files(tmp_path: Path):
