@@ -40,6 +40,7 @@ import logging
 import math
 import os
 import queue
+import re
 import socket
 import threading
 import time
@@ -197,6 +198,7 @@ class PlannerDaemon:
         self._policy_state = PolicyState()
         self._policy_word: str | None = None  # the policy's last decision, as status shows it
         self._link_problems: set[str] = set()  # the vessels whose link problem was logged
+        self._logged_wait: str | None = None  # what the policy waits for, as last logged
         self._last_gap: float | None = None
         self._last_check = -np.inf
         self._dirty = True
@@ -621,6 +623,14 @@ class PlannerDaemon:
         east, north = geodetic2enu(snapshot.lat, snapshot.lon, self._datum)
         return float(east), float(north)
 
+    def _log_wait(self, word: str) -> None:
+        """Log what the policy waits for when that changes (the simulator stopped: every vessel
+        lost, and nothing in the log until a plan after they came back)."""
+        kind = re.split(r" of |:", word)[0] if word.startswith("waiting") else None
+        if kind is not None and kind != self._logged_wait:
+            log.info("not replanning: %s", word)
+        self._logged_wait = kind
+
     def _warn_of_link_problem(self, vessel: VesselSnapshot) -> None:
         """Log a vessel's link problem once, when it is first seen (a wrong signing key leaves a
         vessel that is never heard: no operation fails to say why)."""
@@ -726,6 +736,7 @@ class PlannerDaemon:
                 word = f"holding; the next path in {next_path_s:.0f} s"
         with self._lock:
             self._policy_word = word
+        self._log_wait(word)
         if reason is not None:
             self._replan_now(
                 reason, view, dry_run=False, from_plan=plan if decision.drift else None

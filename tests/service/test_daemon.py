@@ -1,6 +1,7 @@
 """The planner daemon's core against scripted vessels and published estimates (no sockets)."""
 
 import json
+import logging
 import threading
 import time
 from dataclasses import replace
@@ -444,3 +445,21 @@ def test_status_stamps_its_time_and_start_with_the_daemons_wall_clock(tmp_path):
     status = daemon.status()
     log.close()
     assert (status.time, status.started_at) == (1_750_000_000.0, 1_750_000_000.0)
+
+
+def test_the_log_says_when_the_planner_starts_waiting_for_its_vessels(running, caplog):
+    # The simulator stopped: every vessel lost, and nothing in the log until they came back.
+    daemon, vessels, _ = running()
+    publish_all(daemon)
+    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
+    with caplog.at_level(logging.INFO, logger="auvloc.planner"):
+        for vessel in vessels.values():
+            vessel.link = LinkState.LOST
+        assert wait_for(
+            lambda: any(
+                "not replanning: waiting for vessels" in r.getMessage() for r in caplog.records
+            )
+        )
+        time.sleep(0.5)  # the loop goes round many times: said once
+    waits = [r.getMessage() for r in caplog.records if "not replanning" in r.getMessage()]
+    assert waits == ["not replanning: waiting for vessels: 0 online, 2 needed"]
