@@ -281,7 +281,6 @@ class _Upload:
 
     peer: Peer
     mission_type: int
-    first_seq: int
     last_seq: int
     staged: list[MissionItem | None]
     next_seq: int
@@ -477,7 +476,7 @@ class MissionServer:
         staged: list[MissionItem | None] = (
             list(store.items) + [None] * (size - len(store.items)) if partial else [None] * size
         )
-        store.upload = _Upload(peer, mission_type, first_seq, last_seq, staged, first_seq, now_s)
+        store.upload = _Upload(peer, mission_type, last_seq, staged, first_seq, now_s)
         return [self._request(store.upload, now_s)]
 
     def _receive_item(

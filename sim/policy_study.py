@@ -653,7 +653,6 @@ def run_policy(
             on_ping()
     return _stats(
         policy,
-        study,
         error_sum,
         error_count,
         (times, error_t, rmse_t, pcrlb_t),
@@ -675,7 +674,6 @@ _NO_FILTER = "no filter started: the ranges never gave one unambiguous fix"
 
 def _stats(
     policy: PolicyName,
-    study: PolicyStudy,
     error_sum: np.ndarray,
     error_count: np.ndarray,
     curves: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
