@@ -106,6 +106,7 @@ class PlannerView(_View):
     plan_id: str | None
     plan_reason: str | None
     received: float
+    policy: str | None = None  # why it holds or what it waits for (PlannerStatus.policy)
 
 
 class PlanEntry(_View):
@@ -442,6 +443,7 @@ class ConsoleModel:
                 plan_id=None if plan is None else plan.plan_id,
                 plan_reason=None if plan is None else plan.reason,
                 received=round(self._status_received, 3),
+                policy=status.policy,
             )
         tracks = {}
         for name, track in self._tracks.items():

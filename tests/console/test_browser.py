@@ -176,6 +176,9 @@ def test_the_page_shows_every_vessel_and_one_ellipse_per_target_within_10_s(loop
     assert page.locator("#plans tbody tr[data-kind='first']").count() == 1
     assert page.get_attribute("#planner-state", "data-state") == "planning"
     assert page.inner_text("#f-now") != "–" and page.inner_text("#f-plan") != "–"
+    page.wait_for_function(
+        "() => /; now holding$/.test(document.getElementById('plan-line').textContent)"
+    )
     # The cursor's position in WGS84 near the datum (47 N, 8 E).
     box = page.locator("#map").bounding_box()
     page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)

@@ -166,6 +166,13 @@ def test_a_first_frame_holds_everything_and_later_frames_only_what_is_new():
     assert nothing_new.vessels == later.vessels  # the state is always whole
 
 
+def test_the_planner_view_says_what_the_policy_waits_for():
+    model = ConsoleModel(clock=lambda: 1000.0)
+    waiting = status(plan=plan()).model_copy(update={"policy": "waiting for estimates of auv1"})
+    model.fold_status(waiting)
+    assert model.frame(0).planner.policy == "waiting for estimates of auv1"
+
+
 def test_a_plan_heard_twice_is_one_entry_of_the_history():
     model = ConsoleModel()
     model.fold_plan(plan("p1"))

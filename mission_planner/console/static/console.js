@@ -649,7 +649,10 @@
     setText($("f-share"), share === null ? "" : `${(100 * share).toFixed(1)} % of planned`);
     setText($("replans"), planner ? String(planner.replans) : "–");
     setText($("uploads"), planner ? String(planner.uploads) : "–");
-    setText($("plan-line"), planner && planner.plan_id ? `plan ${planner.plan_id}: ${planner.plan_reason}` : "no plan yet");
+    const planLine = planner && planner.plan_id ? `plan ${planner.plan_id}: ${planner.plan_reason}` : "no plan yet";
+    // what the policy waits for (estimates gone stale, vessels lost) is why nothing is re-placed
+    const policy = planner && planner.policy && !planner.paused ? `; now ${planner.policy}` : "";
+    setText($("plan-line"), planLine + policy);
     const ready = state.connected && fresh && !state.busy;
     $("act-replan").disabled = !ready || Boolean(state.preview) || planner.paused;
     $("act-pause").disabled = !ready;
