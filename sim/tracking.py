@@ -164,8 +164,14 @@ class TargetTracker:
             np.where(heard, batch.range_m[entry], np.nan),
             *transition_packed(np.where(heard, time_s - previous_s, 0.0), self.process_noise),
         )
-        took = np.zeros_like(heard)  # the ranges the filters took (the starts' are not theirs)
         started = np.zeros(n, dtype=bool)
+        if self.initialised.all():  # every filter tracks (after the first pings): take them all
+            took = heard
+            for k in range(len(heard)):
+                self._update(rounds, took, k, rounds.range_m[k])
+            self._remember(rounds, took)
+            return np.flatnonzero(took.any(axis=0))
+        took = np.zeros_like(heard)  # the ranges the filters took (the starts' are not theirs)
         for k, in_round in enumerate(heard):
             took[k] = in_round & self.initialised
             if not self.initialised.all():
@@ -176,7 +182,7 @@ class TargetTracker:
                         rounds.transition[k, target] = np.eye(STATE_ROWS)
                         rounds.offset[k, target] = 0.0
             if took[k].any():
-                self._update(rounds, took, k)
+                self._update(rounds, took, k, np.where(took[k], rounds.range_m[k], np.nan))
         self._remember(rounds, took)
         return np.flatnonzero(took.any(axis=0) | started)
 
@@ -192,19 +198,20 @@ class TargetTracker:
             self.initialised[target] = True
             self._starters[target] = None
 
-    def _update(self, rounds: _Rounds, took: np.ndarray, k: int) -> None:
-        """Round k's ranges of the targets that take them (``took[k]``); the others predict by
-        0 s and take none (NaN)."""
+    def _update(self, rounds: _Rounds, took: np.ndarray, k: int, range_m: np.ndarray) -> None:
+        """Round k's ranges ``range_m`` (m) of the targets that take them (``took[k]``); the
+        others predict by 0 s and take none (NaN in ``range_m``)."""
         vectorised = took[k]
-        # M s + c for every target's state s at once (sim.ekf.transition_packed)
-        predicted = (
-            np.matmul(rounds.transition[k], self.state.T[..., None])[..., 0] + rounds.offset[k]
+        # M s + c for every target's state s at once (sim.ekf.transition_packed), made (14, n)
+        # contiguous: the update's twenty-odd row operations run faster on it than on a view
+        predicted = np.ascontiguousarray(
+            (np.matmul(rounds.transition[k], self.state.T[..., None])[..., 0] + rounds.offset[k]).T
         )
         self.state, _nis, accepted = range_update_packed(
-            predicted.T,
+            predicted,
             rounds.vessel_en[k],
             self.depth_m,
-            np.where(vectorised, rounds.range_m[k], np.nan),
+            range_m,
             self.noise,
             gate_probability=self.gate_probability,
         )
