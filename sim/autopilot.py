@@ -77,7 +77,7 @@ import math
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -207,11 +207,11 @@ class AutopilotConfig:
     mission_capacity: int = 500
 
 
-@dataclass(frozen=True)
-class Fix:
+class Fix(NamedTuple):
     """What the autopilot knows of its boat: GPS position (ENU m, and WGS84 degrees when the
     caller has converted it: None otherwise), velocity over ground (m/s), heading (degrees
-    clockwise from north)."""
+    clockwise from north). A named tuple: the world makes one per vessel per tick, at a third of
+    a frozen dataclass's cost."""
 
     east: float
     north: float
@@ -222,10 +222,10 @@ class Fix:
     heading_deg: float
 
 
-@dataclass(frozen=True)
-class Guidance:
+class Guidance(NamedTuple):
     """What the autopilot asks of the hull: a GuidanceKind, a point (ENU m), a radius (m), the
-    speed to drive at (m/s) and whether to drive astern."""
+    speed to drive at (m/s) and whether to drive astern. A named tuple, asked of every vessel
+    every tick: the world reads the fleet's as the rows of one array."""
 
     kind: GuidanceKind
     east: float = 0.0
@@ -327,6 +327,7 @@ class RoverAutopilot:
         self._guided_notify = False  # one MISSION_ITEM_REACHED(0) due on reaching the target
         self._intervals_s = dict(DEFAULT_INTERVALS_S)
         self._next_due_s = dict.fromkeys(self._intervals_s, 0.0)
+        self._telemetry_due_s = 0.0  # the earliest of the streams' next times
         self._events: list[Outgoing] = []
         self._builders: dict[int, Callable[[float], Any]] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
@@ -444,6 +445,8 @@ class RoverAutopilot:
             self.mission.update()
         self._report_progress()
         out = self.server.poll(link_time_s)
+        if sim_time_s < self._telemetry_due_s:  # most ticks (4 Hz, streams at 1 and 2 Hz)
+            return self._drain_events() + out
         for msg_id, interval in self._intervals_s.items():
             if interval is None or sim_time_s < self._next_due_s[msg_id]:
                 continue
@@ -454,7 +457,19 @@ class RoverAutopilot:
             message = self._build(msg_id, sim_time_s)
             if message is not None:
                 out.append(Outgoing(None, message))
+        self._telemetry_due_s = self._earliest_due_s()
         return self._drain_events() + out
+
+    def _earliest_due_s(self) -> float:
+        """The sim time of the next streamed message (inf: none streams)."""
+        return min(
+            (
+                self._next_due_s[msg_id]
+                for msg_id, interval in self._intervals_s.items()
+                if interval is not None
+            ),
+            default=math.inf,
+        )
 
     # -- messages -------------------------------------------------------------------------------
 
@@ -668,6 +683,7 @@ class RoverAutopilot:
         else:
             self._intervals_s[msg_id] = interval_us / 1e6
         self._next_due_s[msg_id] = sim_time_s
+        self._telemetry_due_s = self._earliest_due_s()
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _set_mode_flags(self, base_mode: int, custom_mode: int) -> int:

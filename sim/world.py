@@ -304,34 +304,30 @@ class World:
             return vessel.gps_fix(self.states, 0.0, np.zeros((len(self.vessel_ids), 2)))
         return vessel.gps_fix(self.states, self.gps_std_m, self._gps_draws.next())
 
-    def _fix_geodetic(self) -> list[Any]:
-        """The GPS fixes as WGS84 (lat, lon) pairs, without pymap3d's per-call overhead (it was a
-        tenth of a run)."""
+    def _fix_geodetic(self) -> tuple[list[float], list[float]]:
+        """The GPS fixes' WGS84 latitudes and longitudes (degrees), without pymap3d's per-call
+        overhead (it was a tenth of a run)."""
         lat, lon = surface_enu2geodetic(self.fix_en[:, 0], self.fix_en[:, 1], self.datum)
-        return np.stack((lat, lon), axis=-1).tolist()
+        return lat.tolist(), lon.tolist()
 
-    def _fixes(self, geodetic: list[Any] | None) -> list[Fix]:
-        """Each autopilot's view of its boat, with WGS84 (lat, lon) pairs if given."""
-        velocity = vessel.ground_velocity(self.states, self.current_en).tolist()
-        position = self.fix_en.tolist()
-        heading = self.states.heading_deg.tolist()
-        if geodetic is not None:
-            lat, lon = zip(*geodetic, strict=True)
-        else:
-            lat = lon = (None,) * len(position)
-        return [
-            Fix(east, north, lat[i], lon[i], ve, vn, heading[i])
-            for i, ((east, north), (ve, vn)) in enumerate(zip(position, velocity, strict=True))
-        ]
+    def _fixes(self, geodetic: tuple[list[float], list[float]] | None) -> list[Fix]:
+        """Each autopilot's view of its boat, with WGS84 latitudes and longitudes if given."""
+        # One array of the fields, one list per field (a Fix is a tuple of them): every tick.
+        east, north, ve, vn, heading = np.column_stack(
+            (
+                self.fix_en,
+                vessel.ground_velocity(self.states, self.current_en),
+                self.states.heading_deg,
+            )
+        ).T.tolist()
+        lat, lon = ((None,) * len(east),) * 2 if geodetic is None else geodetic
+        return list(map(Fix, east, north, lat, lon, ve, vn, heading))
 
     def _steer(self) -> tuple[np.ndarray, np.ndarray]:
-        # One array of every vessel's guidance rather than one per field: this runs every tick.
+        # One array of every vessel's guidance (kind, east, north, radius_m, speed, reverse: a
+        # Guidance is a tuple of them) rather than one per field: this runs every tick.
         kind, east, north, radius_m, speed, reverse = np.array(
-            [
-                (g.kind, g.east, g.north, g.radius_m, g.speed, g.reverse)
-                for g in (autopilot.guidance for autopilot in self.autopilots)
-            ],
-            dtype=float,
+            [autopilot.guidance for autopilot in self.autopilots], dtype=float
         ).T
         return vessel.steer(
             self.fix_en[:, 0],
