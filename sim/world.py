@@ -64,6 +64,7 @@ _GPS = 1
 _ACOUSTICS = 2
 _LAUNCH = 3
 _RANGE_LIST = TypeAdapter(list[RangeMeasurement])
+_ESTIMATE_LIST = TypeAdapter(list[TargetEstimate])
 _SQRT_HALF = math.sqrt(0.5)
 
 
@@ -385,28 +386,39 @@ class World:
                 range_m=arrived.range_m,
             )
         )
-        truth = targets.positions(self.tracks, self.tracker.time_s)  # each at its estimate's time
-        x, P = self.tracker.x, self.tracker.P
-        return ArrivedRanges(arrived, self.vessel_ids, self.tracks.ids), [
-            self._estimate(int(j), truth[j], x[j], P[j]) for j in changed
-        ]
+        return ArrivedRanges(arrived, self.vessel_ids, self.tracks.ids), self._estimates(changed)
 
-    def _estimate(self, j: int, truth: np.ndarray, x: np.ndarray, P: np.ndarray) -> TargetEstimate:
-        time_s = float(self.tracker.time_s[j])
-        target_id = self.tracks.ids[j]
-        self._errors_m[target_id] = float(np.hypot(*(x[:2] - truth)))
-        east, north, ve, vn = x.tolist()
-        P = P.tolist()
-        return TargetEstimate(
-            target=target_id,
-            time=time_s,
-            east=east,
-            north=north,
-            depth=float(self.tracks.depth_m[j]),
-            covariance=((P[0][0], P[0][1]), (P[1][0], P[1][1])),
-            ve=ve,
-            vn=vn,
-            velocity_covariance=((P[2][2], P[2][3]), (P[3][2], P[3][3])),
+    def _estimates(self, changed: np.ndarray) -> list[TargetEstimate]:
+        """The estimates of the ``changed`` targets, each at its own time, as messages (one
+        validation of the list, as for ranges); their errors against the truth noted."""
+        time_s = self.tracker.time_s[changed]
+        x, P = self.tracker.x[changed], self.tracker.P[changed]
+        truth = targets.positions(self.tracks, self.tracker.time_s)[changed]
+        errors = np.hypot(x[:, 0] - truth[:, 0], x[:, 1] - truth[:, 1])
+        ids = [self.tracks.ids[j] for j in changed.tolist()]
+        self._errors_m.update(zip(ids, errors.tolist(), strict=True))
+        return _ESTIMATE_LIST.validate_python(
+            [
+                {
+                    "target": target_id,
+                    "time": time,
+                    "east": east,
+                    "north": north,
+                    "depth": depth,
+                    "covariance": ((P[0][0], P[0][1]), (P[1][0], P[1][1])),
+                    "ve": ve,
+                    "vn": vn,
+                    "velocity_covariance": ((P[2][2], P[2][3]), (P[3][2], P[3][3])),
+                }
+                for target_id, time, (east, north, ve, vn), P, depth in zip(
+                    ids,
+                    time_s.tolist(),
+                    x.tolist(),
+                    P.tolist(),
+                    self.tracks.depth_m[changed].tolist(),
+                    strict=True,
+                )
+            ]
         )
 
     def _truth(self, t_s: float) -> Truth:
