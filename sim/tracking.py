@@ -136,6 +136,11 @@ class TargetTracker:
         """The targets' covariances (n, 4, 4) at :attr:`time_s`."""
         return unpack(self.state)[1]
 
+    def estimate(self, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x (k, 4), P (k, 4, 4)) of the targets of index ``targets`` (k,), at their
+        :attr:`time_s`: one unpack of their columns (new arrays)."""
+        return unpack(self.state[:, targets])
+
     def apply(self, batch: RangeBatch) -> np.ndarray:
         """Apply a batch of ranges; returns the indices of the targets whose estimate changed.
 

@@ -392,7 +392,7 @@ class World:
         """The estimates of the ``changed`` targets, each at its own time, as messages (one
         validation of the list, as for ranges); their errors against the truth noted."""
         time_s = self.tracker.time_s[changed]
-        x, P = self.tracker.x[changed], self.tracker.P[changed]
+        x, P = self.tracker.estimate(changed)
         truth = targets.positions(self.tracks, self.tracker.time_s)[changed]
         errors = np.hypot(x[:, 0] - truth[:, 0], x[:, 1] - truth[:, 1])
         ids = [self.tracks.ids[j] for j in changed.tolist()]
