@@ -346,10 +346,11 @@ class World:
     def _ping(self, t_s: float) -> None:
         # Four standard normal draws per pair; two become U[0, 1) through the normal CDF,
         # Phi(z) = erfc(-z / sqrt 2) / 2 (the standard library's: scipy.special's ndtr would cost
-        # a tenth of a second of start-up).
+        # a tenth of a second of start-up), mapped over the cycle's draws rather than looped in
+        # Python (z times -1 / sqrt 2 is the same double as -z times 1 / sqrt 2).
         draws = self._ping_draws.next()
-        uniform = np.array(
-            [0.5 * math.erfc(-z * _SQRT_HALF) for z in draws[..., 2:].ravel().tolist()]
+        uniform = 0.5 * np.array(
+            list(map(math.erfc, (draws[..., 2:] * -_SQRT_HALF).ravel().tolist()))
         ).reshape(draws[..., 2:].shape)
         normal = draws[..., :2]
         pings = acoustics.ping(
