@@ -423,17 +423,12 @@ class World:
         )
 
     def _truth(self, t_s: float) -> Truth:
-        velocity = vessel.ground_velocity(self.states, self.current_en)
         return Truth(
             time_s=t_s,
-            target_ids=self.tracks.ids,
-            target_en=targets.positions(self.tracks, t_s),
-            target_velocity=targets.velocities(self.tracks, t_s),
-            depth_m=self.tracks.depth_m,
+            tracks=self.tracks,
             vessel_ids=self.vessel_ids,
-            vessel_en=np.stack((self.states.east, self.states.north), axis=-1),
-            speed=np.hypot(velocity[:, 0], velocity[:, 1]),
-            heading_deg=self.states.heading_deg,
+            states=self.states,
+            current_en=self.current_en,
             modes=[autopilot.mode.name for autopilot in self.autopilots],
             armed=[autopilot.armed for autopilot in self.autopilots],
             mission_current=[autopilot.mission_seq for autopilot in self.autopilots],
@@ -443,21 +438,17 @@ class World:
 
 @dataclass(frozen=True)
 class Truth:
-    """The ground truth at one ping time, as arrays: made into messages only when asked for."""
+    """The ground truth at one ping time: the targets' tracks and the hulls' states (immutable)
+    with the autopilots' modes then, made into positions and messages only when asked for (most
+    runs have nobody to hear them)."""
 
     time_s: float
-    target_ids: Sequence[str]
-    target_en: np.ndarray
-    """(n, 2) east, north m."""
-    target_velocity: np.ndarray
-    """(n, 2) m/s."""
-    depth_m: np.ndarray
+    tracks: targets.TargetTracks
     vessel_ids: Sequence[str]
-    vessel_en: np.ndarray
-    """(m, 2) the hulls' true east, north m."""
-    speed: np.ndarray
-    """(m,) over ground, m/s."""
-    heading_deg: np.ndarray
+    states: vessel.VesselStates
+    """The hulls' true states at ``time_s``."""
+    current_en: tuple[float, float]
+    """The water current (east, north), m/s."""
     modes: list[str]
     armed: list[bool]
     mission_current: list[int]
@@ -470,24 +461,27 @@ class Truth:
                 target=target_id, time=self.time_s, east=e, north=n, depth=depth, ve=ve, vn=vn
             )
             for target_id, (e, n), depth, (ve, vn) in zip(
-                self.target_ids,
-                self.target_en.tolist(),
-                self.depth_m.tolist(),
-                self.target_velocity.tolist(),
+                self.tracks.ids,
+                targets.positions(self.tracks, self.time_s).tolist(),
+                self.tracks.depth_m.tolist(),
+                targets.velocities(self.tracks, self.time_s).tolist(),
                 strict=True,
             )
         ]
 
     def vessel_messages(self) -> list[VesselState]:
         """One VesselState per vessel, with its WGS84 position."""
-        lat, lon = surface_enu2geodetic(self.vessel_en[:, 0], self.vessel_en[:, 1], self.datum)
+        states = self.states
+        velocity = vessel.ground_velocity(states, self.current_en)
+        lat, lon = surface_enu2geodetic(states.east, states.north, self.datum)
         rows = zip(
             self.vessel_ids,
-            self.vessel_en.tolist(),
+            states.east.tolist(),
+            states.north.tolist(),
             lat.tolist(),
             lon.tolist(),
-            self.speed.tolist(),
-            self.heading_deg.tolist(),
+            np.hypot(velocity[:, 0], velocity[:, 1]).tolist(),
+            states.heading_deg.tolist(),
             self.modes,
             self.armed,
             self.mission_current,
@@ -497,8 +491,8 @@ class Truth:
             VesselState(
                 vessel=vessel_id,
                 time=self.time_s,
-                east=east_north[0],
-                north=east_north[1],
+                east=east,
+                north=north,
                 lat=lat_deg,
                 lon=lon_deg,
                 speed=speed,
@@ -507,7 +501,7 @@ class Truth:
                 armed=armed,
                 mission_current=seq,
             )
-            for vessel_id, east_north, lat_deg, lon_deg, speed, heading, mode, armed, seq in rows
+            for vessel_id, east, north, lat_deg, lon_deg, speed, heading, mode, armed, seq in rows
         ]
 
 
