@@ -447,17 +447,22 @@ class RoverAutopilot:
         out = self.server.poll(link_time_s)
         if sim_time_s < self._telemetry_due_s:  # most ticks (4 Hz, streams at 1 and 2 Hz)
             return self._drain_events() + out
+        earliest_s = math.inf
         for msg_id, interval in self._intervals_s.items():
-            if interval is None or sim_time_s < self._next_due_s[msg_id]:
+            if interval is None:
                 continue
-            due = self._next_due_s[msg_id] + interval
-            self._next_due_s[msg_id] = due if due > sim_time_s else sim_time_s + interval
-            if not heard:
-                continue
-            message = self._build(msg_id, sim_time_s)
-            if message is not None:
-                out.append(Outgoing(None, message))
-        self._telemetry_due_s = self._earliest_due_s()
+            due = self._next_due_s[msg_id]
+            if sim_time_s >= due:
+                due += interval
+                if due <= sim_time_s:
+                    due = sim_time_s + interval
+                self._next_due_s[msg_id] = due
+                if heard:
+                    message = self._build(msg_id, sim_time_s)
+                    if message is not None:
+                        out.append(Outgoing(None, message))
+            earliest_s = min(earliest_s, due)
+        self._telemetry_due_s = earliest_s
         return self._drain_events() + out
 
     def _earliest_due_s(self) -> float:
