@@ -406,12 +406,12 @@ class World:
                     "east": east,
                     "north": north,
                     "depth": depth,
-                    "covariance": ((P[0][0], P[0][1]), (P[1][0], P[1][1])),
+                    "covariance": ((cov[0][0], cov[0][1]), (cov[1][0], cov[1][1])),
                     "ve": ve,
                     "vn": vn,
-                    "velocity_covariance": ((P[2][2], P[2][3]), (P[3][2], P[3][3])),
+                    "velocity_covariance": ((cov[2][2], cov[2][3]), (cov[3][2], cov[3][3])),
                 }
-                for target_id, time, (east, north, ve, vn), P, depth in zip(
+                for target_id, time, (east, north, ve, vn), cov, depth in zip(
                     ids,
                     time_s.tolist(),
                     x.tolist(),

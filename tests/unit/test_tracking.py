@@ -42,6 +42,18 @@ def stream(seed, n_targets=4, n_vessels=3, pings=40):
     return depth, batches
 
 
+def test_the_estimate_of_some_targets_is_their_rows_of_every_targets_state():
+    depth, batches = stream(seed=3)
+    tracker = TargetTracker(depth, NOISE, **SETTINGS)
+    for batch in batches:
+        tracker.apply(batch)
+    some = np.array([3, 1])
+    x, P = tracker.estimate(some)
+    np.testing.assert_array_equal(x, tracker.x[some])
+    np.testing.assert_array_equal(P, tracker.P[some])
+    assert x.shape == (2, 4) and P.shape == (2, 4, 4)
+
+
 def test_rounds_across_targets_equal_one_range_ekf_per_target():
     depth, batches = stream(seed=7)
     tracker = TargetTracker(depth, NOISE, **SETTINGS)
