@@ -151,23 +151,31 @@ def steer(
     """
     distance = np.hypot(target_east - fix_east, target_north - fix_north)
     bearing = bearing_deg(fix_east, fix_north, target_east, target_north)
-    # against the kinds' int values: an array compared with an IntEnum member costs 4 us more
+    # Against the kinds' int values: an array compared with an IntEnum member costs 4 us more.
+    # A kind (or astern) that no vessel has is skipped: this runs every tick, and a fleet's
+    # vessels are mostly of one or two kinds (the same numbers: np.where of a mask with no True
+    # is its other argument).
     speed = np.where(kind == GuidanceKind.GOTO.value, cruise_speed, 0.0)
-    speed = np.where(
-        kind == GuidanceKind.GOTO_STOP.value,
-        np.minimum(cruise_speed, np.sqrt(2.0 * max_accel * distance)),
-        speed,
-    )
-    speed = np.where(
-        kind == GuidanceKind.LOITER.value,
-        np.minimum(LOITER_SPEED_GAIN * np.maximum(distance - radius_m, 0.0), cruise_speed),
-        speed,
-    )
+    stopping = kind == GuidanceKind.GOTO_STOP.value
+    if stopping.any():
+        speed = np.where(
+            stopping, np.minimum(cruise_speed, np.sqrt(2.0 * max_accel * distance)), speed
+        )
+    loitering = kind == GuidanceKind.LOITER.value
+    if loitering.any():
+        speed = np.where(
+            loitering,
+            np.minimum(LOITER_SPEED_GAIN * np.maximum(distance - radius_m, 0.0), cruise_speed),
+            speed,
+        )
     astern = np.zeros(np.shape(kind), dtype=bool) if reverse is None else np.asarray(reverse)
-    facing = np.where(astern, np.mod(bearing + 180.0, 360.0), bearing)
+    any_astern = bool(astern.any())
+    facing = np.where(astern, np.mod(bearing + 180.0, 360.0), bearing) if any_astern else bearing
     heading = np.where(speed > 0.0, facing, heading_deg)
     alignment = np.maximum(np.cos(np.radians(heading - heading_deg)), 0.0)
-    return heading, np.where(astern, -1.0, 1.0) * speed * alignment
+    if any_astern:
+        return heading, np.where(astern, -1.0, 1.0) * speed * alignment
+    return heading, speed * alignment  # 1.0 * speed is speed
 
 
 def gps_fix(states: VesselStates, gps_std_m: float, normal_draws: np.ndarray) -> np.ndarray:
