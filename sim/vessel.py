@@ -72,6 +72,15 @@ class VesselStates:
     speed: np.ndarray
 
 
+def _pairs(east: np.ndarray, north: np.ndarray) -> np.ndarray:
+    """(n, 2) rows (east, north): np.stack's result, without its Python-level checks (a few us,
+    several times a tick)."""
+    pairs = np.empty((*np.shape(east), 2))
+    pairs[..., 0] = east
+    pairs[..., 1] = north
+    return pairs
+
+
 def _wrap_deg(angle_deg: np.ndarray) -> np.ndarray:
     """Angle in (-180, 180] degrees."""
     return 180.0 - np.mod(180.0 - angle_deg, 360.0)
@@ -87,12 +96,9 @@ def bearing_deg(
 def ground_velocity(states: VesselStates, current_en: tuple[float, float]) -> np.ndarray:
     """Velocity over ground (east, north) in m/s, shape (n, 2): own velocity plus current."""
     heading = np.radians(states.heading_deg)
-    return np.stack(
-        (
-            states.speed * np.sin(heading) + current_en[0],
-            states.speed * np.cos(heading) + current_en[1],
-        ),
-        axis=-1,
+    return _pairs(
+        states.speed * np.sin(heading) + current_en[0],
+        states.speed * np.cos(heading) + current_en[1],
     )
 
 
@@ -180,4 +186,4 @@ def steer(
 
 def gps_fix(states: VesselStates, gps_std_m: float, normal_draws: np.ndarray) -> np.ndarray:
     """What the GPS reports: true (east, north) plus gps_std times standard normal draws (n, 2)."""
-    return np.stack((states.east, states.north), axis=-1) + gps_std_m * normal_draws
+    return _pairs(states.east, states.north) + gps_std_m * normal_draws
