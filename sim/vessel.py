@@ -72,6 +72,15 @@ class VesselStates:
     speed: np.ndarray
 
 
+def _pairs(east: np.ndarray, north: np.ndarray) -> np.ndarray:
+    """(n, 2) rows (east, north): np.stack's result, without its Python-level checks (a few us,
+    several times a tick)."""
+    pairs = np.empty((*np.shape(east), 2))
+    pairs[..., 0] = east
+    pairs[..., 1] = north
+    return pairs
+
+
 def _wrap_deg(angle_deg: np.ndarray) -> np.ndarray:
     """Angle in (-180, 180] degrees."""
     return 180.0 - np.mod(180.0 - angle_deg, 360.0)
@@ -87,12 +96,9 @@ def bearing_deg(
 def ground_velocity(states: VesselStates, current_en: tuple[float, float]) -> np.ndarray:
     """Velocity over ground (east, north) in m/s, shape (n, 2): own velocity plus current."""
     heading = np.radians(states.heading_deg)
-    return np.stack(
-        (
-            states.speed * np.sin(heading) + current_en[0],
-            states.speed * np.cos(heading) + current_en[1],
-        ),
-        axis=-1,
+    return _pairs(
+        states.speed * np.sin(heading) + current_en[0],
+        states.speed * np.cos(heading) + current_en[1],
     )
 
 
@@ -151,25 +157,33 @@ def steer(
     """
     distance = np.hypot(target_east - fix_east, target_north - fix_north)
     bearing = bearing_deg(fix_east, fix_north, target_east, target_north)
-    # against the kinds' int values: an array compared with an IntEnum member costs 4 us more
+    # Against the kinds' int values: an array compared with an IntEnum member costs 4 us more.
+    # A kind (or astern) that no vessel has is skipped: this runs every tick, and a fleet's
+    # vessels are mostly of one or two kinds (the same numbers: np.where of a mask with no True
+    # is its other argument).
     speed = np.where(kind == GuidanceKind.GOTO.value, cruise_speed, 0.0)
-    speed = np.where(
-        kind == GuidanceKind.GOTO_STOP.value,
-        np.minimum(cruise_speed, np.sqrt(2.0 * max_accel * distance)),
-        speed,
-    )
-    speed = np.where(
-        kind == GuidanceKind.LOITER.value,
-        np.minimum(LOITER_SPEED_GAIN * np.maximum(distance - radius_m, 0.0), cruise_speed),
-        speed,
-    )
+    stopping = kind == GuidanceKind.GOTO_STOP.value
+    if stopping.any():
+        speed = np.where(
+            stopping, np.minimum(cruise_speed, np.sqrt(2.0 * max_accel * distance)), speed
+        )
+    loitering = kind == GuidanceKind.LOITER.value
+    if loitering.any():
+        speed = np.where(
+            loitering,
+            np.minimum(LOITER_SPEED_GAIN * np.maximum(distance - radius_m, 0.0), cruise_speed),
+            speed,
+        )
     astern = np.zeros(np.shape(kind), dtype=bool) if reverse is None else np.asarray(reverse)
-    facing = np.where(astern, np.mod(bearing + 180.0, 360.0), bearing)
+    any_astern = bool(astern.any())
+    facing = np.where(astern, np.mod(bearing + 180.0, 360.0), bearing) if any_astern else bearing
     heading = np.where(speed > 0.0, facing, heading_deg)
     alignment = np.maximum(np.cos(np.radians(heading - heading_deg)), 0.0)
-    return heading, np.where(astern, -1.0, 1.0) * speed * alignment
+    if any_astern:
+        return heading, np.where(astern, -1.0, 1.0) * speed * alignment
+    return heading, speed * alignment  # 1.0 * speed is speed
 
 
 def gps_fix(states: VesselStates, gps_std_m: float, normal_draws: np.ndarray) -> np.ndarray:
     """What the GPS reports: true (east, north) plus gps_std times standard normal draws (n, 2)."""
-    return np.stack((states.east, states.north), axis=-1) + gps_std_m * normal_draws
+    return _pairs(states.east, states.north) + gps_std_m * normal_draws

@@ -64,6 +64,7 @@ _GPS = 1
 _ACOUSTICS = 2
 _LAUNCH = 3
 _RANGE_LIST = TypeAdapter(list[RangeMeasurement])
+_ESTIMATE_LIST = TypeAdapter(list[TargetEstimate])
 _SQRT_HALF = math.sqrt(0.5)
 
 
@@ -304,34 +305,30 @@ class World:
             return vessel.gps_fix(self.states, 0.0, np.zeros((len(self.vessel_ids), 2)))
         return vessel.gps_fix(self.states, self.gps_std_m, self._gps_draws.next())
 
-    def _fix_geodetic(self) -> list[Any]:
-        """The GPS fixes as WGS84 (lat, lon) pairs, without pymap3d's per-call overhead (it was a
-        tenth of a run)."""
+    def _fix_geodetic(self) -> tuple[list[float], list[float]]:
+        """The GPS fixes' WGS84 latitudes and longitudes (degrees), without pymap3d's per-call
+        overhead (it was a tenth of a run)."""
         lat, lon = surface_enu2geodetic(self.fix_en[:, 0], self.fix_en[:, 1], self.datum)
-        return np.stack((lat, lon), axis=-1).tolist()
+        return lat.tolist(), lon.tolist()
 
-    def _fixes(self, geodetic: list[Any] | None) -> list[Fix]:
-        """Each autopilot's view of its boat, with WGS84 (lat, lon) pairs if given."""
-        velocity = vessel.ground_velocity(self.states, self.current_en).tolist()
-        position = self.fix_en.tolist()
-        heading = self.states.heading_deg.tolist()
-        if geodetic is not None:
-            lat, lon = zip(*geodetic, strict=True)
-        else:
-            lat = lon = (None,) * len(position)
-        return [
-            Fix(east, north, lat[i], lon[i], ve, vn, heading[i])
-            for i, ((east, north), (ve, vn)) in enumerate(zip(position, velocity, strict=True))
-        ]
+    def _fixes(self, geodetic: tuple[list[float], list[float]] | None) -> list[Fix]:
+        """Each autopilot's view of its boat, with WGS84 latitudes and longitudes if given."""
+        # One array of the fields, one list per field (a Fix is a tuple of them): every tick.
+        east, north, ve, vn, heading = np.column_stack(
+            (
+                self.fix_en,
+                vessel.ground_velocity(self.states, self.current_en),
+                self.states.heading_deg,
+            )
+        ).T.tolist()
+        lat, lon = ((None,) * len(east),) * 2 if geodetic is None else geodetic
+        return list(map(Fix, east, north, lat, lon, ve, vn, heading))
 
     def _steer(self) -> tuple[np.ndarray, np.ndarray]:
-        # One array of every vessel's guidance rather than one per field: this runs every tick.
+        # One array of every vessel's guidance (kind, east, north, radius_m, speed, reverse: a
+        # Guidance is a tuple of them) rather than one per field: this runs every tick.
         kind, east, north, radius_m, speed, reverse = np.array(
-            [
-                (g.kind, g.east, g.north, g.radius_m, g.speed, g.reverse)
-                for g in (autopilot.guidance for autopilot in self.autopilots)
-            ],
-            dtype=float,
+            [autopilot.guidance for autopilot in self.autopilots], dtype=float
         ).T
         return vessel.steer(
             self.fix_en[:, 0],
@@ -349,10 +346,11 @@ class World:
     def _ping(self, t_s: float) -> None:
         # Four standard normal draws per pair; two become U[0, 1) through the normal CDF,
         # Phi(z) = erfc(-z / sqrt 2) / 2 (the standard library's: scipy.special's ndtr would cost
-        # a tenth of a second of start-up).
+        # a tenth of a second of start-up), mapped over the cycle's draws rather than looped in
+        # Python (z times -1 / sqrt 2 is the same double as -z times 1 / sqrt 2).
         draws = self._ping_draws.next()
-        uniform = np.array(
-            [0.5 * math.erfc(-z * _SQRT_HALF) for z in draws[..., 2:].ravel().tolist()]
+        uniform = 0.5 * np.array(
+            list(map(math.erfc, (draws[..., 2:] * -_SQRT_HALF).ravel().tolist()))
         ).reshape(draws[..., 2:].shape)
         normal = draws[..., :2]
         pings = acoustics.ping(
@@ -389,42 +387,48 @@ class World:
                 range_m=arrived.range_m,
             )
         )
-        truth = targets.positions(self.tracks, self.tracker.time_s)  # each at its estimate's time
-        x, P = self.tracker.x, self.tracker.P
-        return ArrivedRanges(arrived, self.vessel_ids, self.tracks.ids), [
-            self._estimate(int(j), truth[j], x[j], P[j]) for j in changed
-        ]
+        return ArrivedRanges(arrived, self.vessel_ids, self.tracks.ids), self._estimates(changed)
 
-    def _estimate(self, j: int, truth: np.ndarray, x: np.ndarray, P: np.ndarray) -> TargetEstimate:
-        time_s = float(self.tracker.time_s[j])
-        target_id = self.tracks.ids[j]
-        self._errors_m[target_id] = float(np.hypot(*(x[:2] - truth)))
-        east, north, ve, vn = x.tolist()
-        P = P.tolist()
-        return TargetEstimate(
-            target=target_id,
-            time=time_s,
-            east=east,
-            north=north,
-            depth=float(self.tracks.depth_m[j]),
-            covariance=((P[0][0], P[0][1]), (P[1][0], P[1][1])),
-            ve=ve,
-            vn=vn,
-            velocity_covariance=((P[2][2], P[2][3]), (P[3][2], P[3][3])),
+    def _estimates(self, changed: np.ndarray) -> list[TargetEstimate]:
+        """The estimates of the ``changed`` targets, each at its own time, as messages (one
+        validation of the list, as for ranges); their errors against the truth noted."""
+        time_s = self.tracker.time_s[changed]
+        x, P = self.tracker.estimate(changed)
+        truth = targets.positions(self.tracks, self.tracker.time_s)[changed]
+        errors = np.hypot(x[:, 0] - truth[:, 0], x[:, 1] - truth[:, 1])
+        ids = [self.tracks.ids[j] for j in changed.tolist()]
+        self._errors_m.update(zip(ids, errors.tolist(), strict=True))
+        return _ESTIMATE_LIST.validate_python(
+            [
+                {
+                    "target": target_id,
+                    "time": time,
+                    "east": east,
+                    "north": north,
+                    "depth": depth,
+                    "covariance": ((cov[0][0], cov[0][1]), (cov[1][0], cov[1][1])),
+                    "ve": ve,
+                    "vn": vn,
+                    "velocity_covariance": ((cov[2][2], cov[2][3]), (cov[3][2], cov[3][3])),
+                }
+                for target_id, time, (east, north, ve, vn), cov, depth in zip(
+                    ids,
+                    time_s.tolist(),
+                    x.tolist(),
+                    P.tolist(),
+                    self.tracks.depth_m[changed].tolist(),
+                    strict=True,
+                )
+            ]
         )
 
     def _truth(self, t_s: float) -> Truth:
-        velocity = vessel.ground_velocity(self.states, self.current_en)
         return Truth(
             time_s=t_s,
-            target_ids=self.tracks.ids,
-            target_en=targets.positions(self.tracks, t_s),
-            target_velocity=targets.velocities(self.tracks, t_s),
-            depth_m=self.tracks.depth_m,
+            tracks=self.tracks,
             vessel_ids=self.vessel_ids,
-            vessel_en=np.stack((self.states.east, self.states.north), axis=-1),
-            speed=np.hypot(velocity[:, 0], velocity[:, 1]),
-            heading_deg=self.states.heading_deg,
+            states=self.states,
+            current_en=self.current_en,
             modes=[autopilot.mode.name for autopilot in self.autopilots],
             armed=[autopilot.armed for autopilot in self.autopilots],
             mission_current=[autopilot.mission_seq for autopilot in self.autopilots],
@@ -434,21 +438,17 @@ class World:
 
 @dataclass(frozen=True)
 class Truth:
-    """The ground truth at one ping time, as arrays: made into messages only when asked for."""
+    """The ground truth at one ping time: the targets' tracks and the hulls' states (immutable)
+    with the autopilots' modes then, made into positions and messages only when asked for (most
+    runs have nobody to hear them)."""
 
     time_s: float
-    target_ids: Sequence[str]
-    target_en: np.ndarray
-    """(n, 2) east, north m."""
-    target_velocity: np.ndarray
-    """(n, 2) m/s."""
-    depth_m: np.ndarray
+    tracks: targets.TargetTracks
     vessel_ids: Sequence[str]
-    vessel_en: np.ndarray
-    """(m, 2) the hulls' true east, north m."""
-    speed: np.ndarray
-    """(m,) over ground, m/s."""
-    heading_deg: np.ndarray
+    states: vessel.VesselStates
+    """The hulls' true states at ``time_s``."""
+    current_en: tuple[float, float]
+    """The water current (east, north), m/s."""
     modes: list[str]
     armed: list[bool]
     mission_current: list[int]
@@ -461,24 +461,27 @@ class Truth:
                 target=target_id, time=self.time_s, east=e, north=n, depth=depth, ve=ve, vn=vn
             )
             for target_id, (e, n), depth, (ve, vn) in zip(
-                self.target_ids,
-                self.target_en.tolist(),
-                self.depth_m.tolist(),
-                self.target_velocity.tolist(),
+                self.tracks.ids,
+                targets.positions(self.tracks, self.time_s).tolist(),
+                self.tracks.depth_m.tolist(),
+                targets.velocities(self.tracks, self.time_s).tolist(),
                 strict=True,
             )
         ]
 
     def vessel_messages(self) -> list[VesselState]:
         """One VesselState per vessel, with its WGS84 position."""
-        lat, lon = surface_enu2geodetic(self.vessel_en[:, 0], self.vessel_en[:, 1], self.datum)
+        states = self.states
+        velocity = vessel.ground_velocity(states, self.current_en)
+        lat, lon = surface_enu2geodetic(states.east, states.north, self.datum)
         rows = zip(
             self.vessel_ids,
-            self.vessel_en.tolist(),
+            states.east.tolist(),
+            states.north.tolist(),
             lat.tolist(),
             lon.tolist(),
-            self.speed.tolist(),
-            self.heading_deg.tolist(),
+            np.hypot(velocity[:, 0], velocity[:, 1]).tolist(),
+            states.heading_deg.tolist(),
             self.modes,
             self.armed,
             self.mission_current,
@@ -488,8 +491,8 @@ class Truth:
             VesselState(
                 vessel=vessel_id,
                 time=self.time_s,
-                east=east_north[0],
-                north=east_north[1],
+                east=east,
+                north=north,
                 lat=lat_deg,
                 lon=lon_deg,
                 speed=speed,
@@ -498,7 +501,7 @@ class Truth:
                 armed=armed,
                 mission_current=seq,
             )
-            for vessel_id, east_north, lat_deg, lon_deg, speed, heading, mode, armed, seq in rows
+            for vessel_id, east, north, lat_deg, lon_deg, speed, heading, mode, armed, seq in rows
         ]
 
 
