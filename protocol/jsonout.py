@@ -13,7 +13,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["json_document"]
+__all__ = ["json_document", "without_reasons"]
 
 
 def _clean(value: Any, key: str, reasons: Mapping[str, str]) -> tuple[Any, str | None]:
@@ -43,3 +43,17 @@ def json_document(document: Mapping[str, Any], reasons: Mapping[str, str] | None
     """``document`` as one line of JSON, each non-finite number null with its reason beside it;
     ``reasons`` maps a key to why its value can be undefined."""
     return json.dumps(_clean_mapping(document, reasons or {}), allow_nan=False)
+
+
+def without_reasons(document: Mapping[str, Any]) -> dict[str, Any]:
+    """``document`` (one JSON object, as read) without the ``{key}_reason`` strings beside its
+    null ``key`` values: what a model of the output without them validates."""
+    return {
+        key: value
+        for key, value in document.items()
+        if not (
+            key.endswith("_reason")
+            and key.removesuffix("_reason") in document
+            and document[key.removesuffix("_reason")] is None
+        )
+    }

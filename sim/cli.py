@@ -21,6 +21,7 @@ from protocol.console import (
     directory_option,
     fail,
     figure_option,
+    note,
     output_console,
     print_written,
     progress_console,
@@ -473,7 +474,7 @@ def _formations(
 ) -> list[Formation]:
     """The planner's optimal and paper-method formations (or the file's), then the random ones."""
     from sim.montecarlo import Formation, random_formations
-    from sim.planner_call import planner_formation
+    from sim.planner_call import PlannerInputError, planner_formation
 
     if formations_file is None:
         if len(scenario.vessels) < 3:  # before the planner is asked for a formation of them
@@ -482,10 +483,11 @@ def _formations(
                 f"vessels, got {len(scenario.vessels)}: the ranges of fewer, held still, leave "
                 "every target a mirror image (--policies studies vessels that move)"
             )
-        named = [
-            (name, planner_formation(scenario_path, method))
-            for name, method in (("optimal", "global"), ("paper", "paper"))
-        ]
+        named = [("optimal", planner_formation(scenario_path, "global"))]
+        try:
+            named.append(("paper", planner_formation(scenario_path, "paper")))
+        except PlannerInputError as exc:  # the paper's ascent cannot start or keep the area
+            note(f"montecarlo: no paper-method formation, studied without it: {exc}")
     else:
         named = _file_formations(formations_file)
     formations = []
@@ -637,7 +639,8 @@ def montecarlo(
 def _with_reasons(comparison: dict[str, Any]) -> dict[str, Any]:
     """The comparison with a reason beside each null (protocol.jsonout's rule for numbers)."""
     reasons = {
-        key: "no formation named paper among those studied (a --formations file without one)"
+        key: "no formation named paper among those studied (a --formations file without one, "
+        "or a paper method that could not plan: said on stderr)"
         for key in ("paper_mean_error", "paper_sum_error")
         if comparison.get(key) is None
     }

@@ -7,13 +7,14 @@ Monte Carlo study and the sweep run the planner as a process and read what it pr
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
-from pydantic import ValidationError
 
+from protocol.jsonout import without_reasons
 from protocol.messages import PlanReport
 
 __all__ = ["PLANNER_TIMEOUT_S", "PlannerInputError", "planner_formation"]
@@ -54,7 +55,11 @@ def planner_formation(scenario_path: Path, method: str | None = None) -> np.ndar
             f"{name} failed (exit {done.returncode}): {done.stderr.strip() or done.stdout.strip()}"
         )
     try:
-        report = PlanReport.model_validate_json(done.stdout)
-    except ValidationError as exc:
+        document = json.loads(done.stdout)
+        if not isinstance(document, dict):
+            raise ValueError("not a JSON object")
+        # a null objective_before comes with its reason (protocol.jsonout): not the plan's
+        report = PlanReport.model_validate(without_reasons(document))
+    except ValueError as exc:  # pydantic's ValidationError is one
         raise RuntimeError(f"{name} printed no formation: {exc}") from None
     return np.array([[slot.east, slot.north] for slot in report.slots])

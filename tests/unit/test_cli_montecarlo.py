@@ -491,3 +491,18 @@ def test_a_comparison_without_a_paper_formation_gives_its_nulls_a_reason(tmp_pat
     for key in ("paper_mean_error", "paper_sum_error"):
         assert comparison[key] is None
         assert comparison[f"{key}_reason"].startswith("no formation named paper")
+
+
+@pytest.mark.io
+def test_a_fleet_that_starts_out_of_modem_range_is_studied_in_the_planners_formation(
+    tmp_path: Path,
+) -> None:
+    # The planner places it (F 7.07 under a 90 m range); its --json then gives the F at the
+    # start as null with a reason beside it, which the study refused as an unknown key.
+    scenario = with_modem_range(tmp_path, 90.0, [[-20.0, -170.0], [0.0, -180.0], [20.0, -170.0]])
+    result = invoke(scenario, "--runs", 4, "--duration", 5, "--random-formations", 0, "--json")
+    assert result.exit_code == 0, result.stderr
+    (optimal,) = strict_json(result.stdout)["formations"]  # no paper: its ascent cannot start
+    assert optimal["name"] == "optimal"
+    assert optimal["objective"] == pytest.approx(7.0719, abs=1e-4)
+    assert "montecarlo: no paper-method formation, studied without it: " in result.stderr
