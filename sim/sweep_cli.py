@@ -6,7 +6,11 @@ heavy imports (Dask, pyarrow, matplotlib) happen only when a sweep runs.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
+import threading
+from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -27,7 +31,7 @@ EXIT_CELLS_FAILED = 1
 """Some cells failed (each recorded with its error), or some are still missing."""
 
 EXIT_INTERRUPTED = 130
-"""Stopped by Ctrl-C: what was done is kept, --resume runs the rest (128 + SIGINT)."""
+"""Stopped by Ctrl-C or SIGTERM: what was done is kept, --resume runs the rest (128 + SIGINT)."""
 
 FAILURES_SHOWN = 10
 """Failed cells listed in the text summary (--json lists them all)."""
@@ -39,6 +43,20 @@ class SweepError(Exception):
     def __init__(self, message: str, *, bad_input: bool) -> None:
         super().__init__(message)
         self.bad_input = bad_input
+
+
+@contextlib.contextmanager
+def _sigterm_as_ctrl_c() -> Iterator[None]:
+    """SIGTERM (a batch system's wall-time limit, `timeout`) stops the sweep as Ctrl-C does: the
+    cells done kept and said, the summary printed (it ended with exit 143 and not a word)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def run_sweep(
@@ -77,7 +95,7 @@ def run_sweep(
     done_before = len(store.done & {cell.key for cell in sweep.cells})
     if done_before < len(sweep.cells):
         try:
-            with dask_client(scheduler, workers) as client:
+            with dask_client(scheduler, workers) as client, _sigterm_as_ctrl_c():
                 run = run_cells(client, sweep, store, console=progress_console())
         except ClusterError as exc:
             raise SweepError(str(exc), bad_input=False) from None

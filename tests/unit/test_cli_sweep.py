@@ -162,6 +162,34 @@ def test_ctrl_c_keeps_what_is_done_and_resume_runs_the_rest(
     assert numbers(out) == numbers(full_run["out"])  # same seed, same numbers, in any order
 
 
+@pytest.mark.io
+def test_sigterm_stops_the_sweep_as_ctrl_c_does_and_says_what_is_kept(
+    tmp_path: Path, full_run: dict[str, Any]
+) -> None:
+    """What a batch system sends at its wall-time limit, to the sweep alone: it ended with exit
+    143, no word and no --json."""
+    out = tmp_path / "terminated.parquet"
+    process = subprocess.Popen(
+        mission_sim("sweep", full_run["sweep"], "--workers", 2, "--out", out, "--json"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert wait_for(out.exists, timeout_s=RUN_TIMEOUT_S, poll_s=0.05), "no cell finished"
+        process.send_signal(signal.SIGTERM)
+        stdout, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(10)
+    assert process.returncode == 130, stderr
+    assert "--resume runs the rest" in stderr and "Traceback" not in stderr
+    summary = json.loads(stdout)
+    assert summary["interrupted"] is True
+    assert 1 <= summary["done"] == len(numbers(out)) < 8
+
+
 def invoke(*arguments: object):
     return CliRunner().invoke(app, ["sweep", *map(str, arguments)])
 
