@@ -451,8 +451,8 @@ class PlannerStatus(Message):
     hold: no replans, no uploads). ``objective_now`` is F at the online vessels' present positions
     for the latest estimates (None: not measurable now). ``policy`` is the replan policy's last
     decision: why it replanned, or why it holds or waits (``holding``, ``waiting for estimates of
-    auv2``, ``drift 0.300, next replan in 40 s``; None before its first). ``datum`` (lat, lon degrees) and ``area``
-    (east, north m) say where the planner works.
+    auv2``, ``drift 0.300, next replan in 40 s``; None before its first). ``datum`` (lat, lon
+    degrees) and ``area`` (east, north m) say where the planner works.
 
     ``pid``, ``host`` and ``plan_log`` say which process it is, and ``started_at`` (UNIX time,
     s) when it started: of two daemons that command the same vessels, the later one stops,
