@@ -263,8 +263,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
     def _set_state(
         self, state: WorkerState, error: str | None = None, *, retry_in_s: float | None = None
     ) -> None:
-        retry_at_s = None if retry_in_s is None else time.monotonic() + retry_in_s
-        status = WorkerStatus(state, error, retry_at_s)
+        status = WorkerStatus.now(state, error, retry_in_s)
         if status != self.status:
             self.status = status
             self._on_change()

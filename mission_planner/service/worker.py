@@ -69,6 +69,13 @@ class WorkerStatus:
     last_error: str | None = None
     retry_at_s: float | None = None
 
+    @classmethod
+    def now(
+        cls, state: WorkerState, error: str | None = None, retry_in_s: float | None = None
+    ) -> WorkerStatus:
+        """The status set now: a retry ``retry_in_s`` from now is due at that monotonic time."""
+        return cls(state, error, None if retry_in_s is None else time.monotonic() + retry_in_s)
+
 
 @dataclass
 class _Assignment:
@@ -232,8 +239,7 @@ class VesselWorker(VesselExecutor[VesselPort]):
     def _set_state(
         self, state: WorkerState, error: str | None = None, *, retry_in_s: float | None = None
     ) -> None:
-        retry_at_s = None if retry_in_s is None else time.monotonic() + retry_in_s
-        self.status = WorkerStatus(state, error, retry_at_s)
+        self.status = WorkerStatus.now(state, error, retry_in_s)
         self._on_change()
 
     def _next(self) -> _Assignment | None:
