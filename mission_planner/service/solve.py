@@ -188,10 +188,19 @@ def answer_case(request: SolveRequest, case: SolveCase) -> SolveOutcome:
     return _horizon_step(request, case, noise)
 
 
-def answer(request: SolveRequest) -> SolveReply:
-    """Every case of ``request``, in order, in this process."""
+class SolverStoppedError(RuntimeError):
+    """The solver was asked to stop while it answered a request (its answer is not sent)."""
+
+
+def answer(request: SolveRequest, stop: threading.Event | None = None) -> SolveReply:
+    """Every case of ``request``, in order, in this process; SolverStoppedError before the next
+    case once ``stop`` is set."""
     started = time.perf_counter()
-    outcomes = [answer_case(request, case) for case in request.cases]
+    outcomes = []
+    for case in request.cases:
+        if stop is not None and stop.is_set():
+            raise SolverStoppedError
+        outcomes.append(answer_case(request, case))
     return SolveReply(outcomes=outcomes, elapsed_s=time.perf_counter() - started)
 
 
@@ -206,10 +215,6 @@ def _ready() -> int:
 def _leave_interrupts_to_the_parent() -> None:
     # A terminal's Ctrl-C goes to the whole process group: the parent stops the pool.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-class SolverStoppedError(RuntimeError):
-    """The solver was asked to stop while it answered a request (its answer is not sent)."""
 
 
 _CHUNKS_PER_WORKER = 8  # a stop waits for at most the chunks running, an eighth of a share each
@@ -244,19 +249,11 @@ class Solver:
     def answer(self, request: SolveRequest, stop: threading.Event | None = None) -> SolveReply:
         """Every case of ``request``, in order; SolverStoppedError as soon as ``stop`` is set (the
         cases being solved then are finished, no other is begun)."""
-        started = time.perf_counter()
         cases = request.cases
-
-        def stopping() -> bool:
-            return stop is not None and stop.is_set()
-
-        outcomes: list[SolveOutcome] = []
         if self._pool is None or len(cases) == 1:
-            for case in cases:
-                if stopping():
-                    raise SolverStoppedError
-                outcomes.append(answer_case(request, case))
-            return SolveReply(outcomes=outcomes, elapsed_s=time.perf_counter() - started)
+            return answer(request, stop)
+        started = time.perf_counter()
+        outcomes: list[SolveOutcome] = []
         size = math.ceil(len(cases) / (_CHUNKS_PER_WORKER * self.workers))
         chunks: list[Future[list[SolveOutcome]]] = [
             self._pool.submit(
@@ -271,7 +268,7 @@ class Solver:
                         outcomes += chunk.result(timeout=_POLL_S)
                         break
                     except FutureTimeout:
-                        if stopping():
+                        if stop is not None and stop.is_set():
                             raise SolverStoppedError from None
         finally:
             for chunk in chunks:
