@@ -165,11 +165,11 @@ def serve_console(
                 app, log_config=None, access_log=False, ws_ping_interval=10.0, lifespan="off"
             )
             server = _ConsoleServer(config)
-            stopping = stop or threading.Event()
-            threading.Thread(
-                target=_exit_when_set, args=(stopping, server), name="console-stop", daemon=True
-            ).start()
-            with _stopped_by_signals(stopping, server):
+            if stop is not None:
+                threading.Thread(
+                    target=_exit_when_set, args=(stop, server), name="console-stop", daemon=True
+                ).start()
+            with _stopped_by_signals(server):
                 on_ready(bound.url)
                 server.run(sockets=[sock])
     finally:
@@ -187,17 +187,17 @@ class _ConsoleServer(uvicorn.Server):
 
 
 @contextlib.contextmanager
-def _stopped_by_signals(stop: threading.Event, server: uvicorn.Server) -> Iterator[None]:
-    """SIGINT and SIGTERM set ``stop`` while the console serves (a second Ctrl-C does not wait
+def _stopped_by_signals(server: uvicorn.Server) -> Iterator[None]:
+    """SIGINT and SIGTERM end ``server`` while the console serves (a second Ctrl-C does not wait
     for the open connections); signals are the main thread's only."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def on_signal(sig: int, _frame: FrameType | None) -> None:
-        if stop.is_set() and sig == signal.SIGINT:
+        if server.should_exit and sig == signal.SIGINT:
             server.force_exit = True
-        stop.set()
+        server.should_exit = True
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
