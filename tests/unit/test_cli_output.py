@@ -25,6 +25,18 @@ def printed(renderable) -> str:
     return capture.get()
 
 
+def one_vessel_plan(plan_id: str, **fields) -> FormationPlan:
+    """A plan of asv1 alone, as the views are given it (``fields``: objective, mode, reason)."""
+    return FormationPlan(
+        plan_id=plan_id,
+        time=1.0,
+        method="global",
+        slots=[SlotAssignment(vessel="asv1", east=1.0, north=2.0, lat=47.0, lon=8.0, travel=3.0)],
+        targets=[],
+        **fields,
+    )
+
+
 def test_the_written_files_are_named_as_they_are_on_disk(tmp_path):
     qgc_dir = tmp_path / "run [old]" / "[/x]"
     result = CliRunner().invoke(
@@ -39,15 +51,7 @@ def test_the_written_files_are_named_as_they_are_on_disk(tmp_path):
 def test_text_from_the_bus_is_printed_as_it_came():
     # a line as the hold command prints a vessel's result from the daemon's reply
     assert printed(f"asv1: {OUTSIDE_TEXT}").strip() == f"asv1: {OUTSIDE_TEXT}"
-    plan = FormationPlan(
-        plan_id="p1",
-        time=1.0,
-        objective=7.3,
-        method="global",
-        reason=f"operator: {OUTSIDE_TEXT}",
-        slots=[SlotAssignment(vessel="asv1", east=1.0, north=2.0, lat=47.0, lon=8.0, travel=3.0)],
-        targets=[],
-    )
+    plan = one_vessel_plan("p1", objective=7.3, reason=f"operator: {OUTSIDE_TEXT}")
     assert OUTSIDE_TEXT in " ".join(printed(plan_view(plan)).split())
     status = PlannerStatus(time=2.0, state="planning", plan=plan)
     assert OUTSIDE_TEXT in " ".join(printed(status_view(status)).split())
@@ -55,16 +59,7 @@ def test_text_from_the_bus_is_printed_as_it_came():
 
 def test_a_horizon_plans_phi_is_not_shown_as_f():
     # the paths' Phi (481) beside the static F of the present positions (7.3) read as "F"
-    plan = FormationPlan(
-        plan_id="p2",
-        time=1.0,
-        objective=481.2,
-        method="global",
-        mode="horizon",
-        reason="period",
-        slots=[SlotAssignment(vessel="asv1", east=1.0, north=2.0, lat=47.0, lon=8.0, travel=3.0)],
-        targets=[],
-    )
+    plan = one_vessel_plan("p2", objective=481.2, mode="horizon", reason="period")
     status = PlannerStatus(
         time=2.0, state="planning", mode="horizon", plan=plan, objective_now=7.29
     )
@@ -86,17 +81,7 @@ def test_status_under_a_horizon_plan_shows_each_vessels_place_on_its_path_and_ho
         off_path_m=5.0,
         mission="following",
     )
-    plan = FormationPlan(
-        plan_id="p3",
-        time=1.0,
-        objective=481.2,
-        method="global",
-        mode="horizon",
-        slots=[
-            SlotAssignment(vessel="asv1", east=400.0, north=500.0, lat=47.0, lon=8.0, travel=3.0)
-        ],
-        targets=[],
-    )
+    plan = one_vessel_plan("p3", objective=481.2, mode="horizon")
     horizon = printed(
         status_view(PlannerStatus(time=2.0, state="planning", vessels=[vessel], plan=plan))
     )
