@@ -114,9 +114,10 @@ class LoopSnapshot:
     """What one turn of the loop knows, taken at once: it decides and plans from this alone.
 
     ``online``: the vessels online with a position, in configuration order; ``positions``: their
-    ENU positions (m); ``headings``: the headings they report (degrees from north); ``fresh``: each target's latest estimate not older than the policy's
-    ``estimate_timeout_s``; ``missing``: the configured targets without one; ``now``: the newest
-    fresh estimate's time (the estimates' time base; 0 without any).
+    ENU positions (m); ``headings``: the headings they report (degrees from north); ``fresh``:
+    each target's latest estimate not older than the policy's ``estimate_timeout_s``;
+    ``missing``: the configured targets without one; ``now``: the newest fresh estimate's time
+    (the estimates' time base; 0 without any); ``unheard``: the vessels without a HEARTBEAT yet.
     """
 
     online: tuple[str, ...]
@@ -125,6 +126,7 @@ class LoopSnapshot:
     missing: tuple[str, ...]
     now: float
     headings: Mapping[str, float] = field(default_factory=dict)
+    unheard: tuple[str, ...] = ()
 
     def estimates(self, target_ids: list[str]) -> list[TargetEstimate]:
         """The fresh estimates of ``target_ids``, in that order (every one must be fresh)."""
@@ -645,9 +647,12 @@ class PlannerDaemon:
         positions: dict[str, Position] = {}
         headings: dict[str, float] = {}
         online = []
+        unheard = []
         for vessel_id, port in self._ports.items():
             vessel = port.snapshot()
             self._warn_of_link_problem(vessel)
+            if vessel.link == LinkState.UNKNOWN:
+                unheard.append(vessel_id)
             east, north = self._enu(vessel)
             if east is None or north is None:
                 continue
@@ -670,6 +675,7 @@ class PlannerDaemon:
             missing=tuple(target for target in self._target_ids if target not in fresh),
             now=max((e.time for e in fresh.values()), default=0.0),
             headings=headings,
+            unheard=tuple(unheard),
         )
 
     def step(self) -> None:
@@ -722,6 +728,7 @@ class PlannerDaemon:
             plan_id=None if plan is None else plan.plan_id,
             configured=len(self._ports),
             waited_s=wall - self._started_at,
+            unheard=list(view.unheard),
         )
         self._policy_state = decision.state
         reason = decision.reason if decision.replan else None

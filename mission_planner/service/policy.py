@@ -389,6 +389,7 @@ def decide(
     plan_id: str | None = None,
     configured: int | None = None,
     waited_s: float = float("inf"),
+    unheard: Sequence[str] = (),
 ) -> Decision:
     """The replan decision (see the module docstring).
 
@@ -406,8 +407,11 @@ def decide(
         The current plan's id: a new one starts a new floor.
     configured, waited_s : int, float
         How many vessels the daemon commands, and how long it has been up (s): the first plan
-        waits up to ``policy.first_plan_grace_s`` for all of them to come online, and a plan
-        resumed from the plan log as long for its vessels (none of them is lost before).
+        waits up to ``policy.first_plan_grace_s`` for all of them to come online.
+    unheard : list of str
+        The vessels not heard since the daemon started: within the same grace, a plan resumed
+        from the plan log waits for its vessels among them (those are not lost yet). A vessel
+        heard and then silent is lost at once, in the grace too.
     """
     if state.plan_id != plan_id:
         state = replace(state, plan_id=plan_id, floor=None)
@@ -431,8 +435,7 @@ def decide(
         return Decision(True, "first plan", state)
     lost = sorted(set(planned) - set(online))
     back = sorted(set(online) - set(planned))
-    if lost and configured is not None and waited_s < policy.first_plan_grace_s:
-        # a resumed plan's vessel not heard yet since the daemon started is not lost
+    if lost and waited_s < policy.first_plan_grace_s and set(lost) <= set(unheard):
         return Decision(
             False, f"waiting for vessels: {len(online)} of {len(planned)} planned online", state
         )

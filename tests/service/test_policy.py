@@ -214,7 +214,7 @@ def test_a_resumed_plans_vessel_not_heard_yet_is_not_lost_within_the_grace():
     # second: it replanned for two ("fleet changed: lost asv3"), then for three a second later.
     policy = Policy()
 
-    def after(waited_s: float):
+    def after(waited_s: float, unheard: list[str]):
         return decide(
             now=100.0,
             policy=policy,
@@ -226,10 +226,31 @@ def test_a_resumed_plans_vessel_not_heard_yet_is_not_lost_within_the_grace():
             plan_id="resumed",
             configured=3,
             waited_s=waited_s,
+            unheard=unheard,
         )
 
-    early = after(1.0)
+    early = after(1.0, ["asv3"])
     assert not early.replan
     assert early.reason == "waiting for vessels: 2 of 3 planned online"
-    late = after(policy.first_plan_grace_s + 0.1)
+    late = after(policy.first_plan_grace_s + 0.1, ["asv3"])
     assert late.replan and late.reason == "fleet changed: lost asv3"
+
+
+def test_a_vessel_heard_and_then_silent_is_lost_within_the_grace_too():
+    # A daemon slow to start planned with all three vessels in its fifth second, and one of
+    # them went silent a second later: it waited out the grace ("2 of 3 planned online"), and
+    # a link down for 4 s was never planned around.
+    decision = decide(
+        now=100.0,
+        policy=Policy(),
+        state=PolicyState(),
+        missing_targets=[],
+        online=["asv1", "asv2"],
+        planned=VESSELS,
+        gap=0.0,
+        plan_id="first",
+        configured=3,
+        waited_s=1.0,
+        unheard=[],
+    )
+    assert decision.replan and decision.reason == "fleet changed: lost asv3"

@@ -126,10 +126,15 @@ def test_a_vessel_lost_mid_run_is_planned_around_and_used_again_when_back(tmp_pa
         events = {}
 
         def cut_and_restore(recorder):
-            if recorder.time_s > 150.0 and "cut" not in events:
+            # after the first plan, which a loaded machine makes late
+            if recorder.time_s > 150.0 and recorder.plans and "cut" not in events:
                 events["cut"] = recorder.time_s
                 proxy.drop = 1.0
-            if recorder.time_s > 230.0 and "restored" not in events:
+            if (
+                "cut" in events
+                and recorder.time_s > events["cut"] + 80.0
+                and "restored" not in events
+            ):
                 events["restored"] = recorder.time_s
                 proxy.drop = 0.0
 
