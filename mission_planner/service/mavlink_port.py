@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink import (
     MissionClient,
+    MissionResult,
     Outcome,
     Signing,
     Transport,
@@ -30,7 +31,7 @@ from mission_planner.mavlink import (
 )
 from mission_planner.mavlink.items import without_home_placeholder
 from mission_planner.service.config import PlannerConfig, VesselEntry
-from mission_planner.service.vessels import VesselError, VesselSnapshot
+from mission_planner.service.vessels import UPLOAD_CANCELLED, VesselError, VesselSnapshot
 from protocol.missions import MissionItem, deg_to_e7, e7_to_deg
 from protocol.scenario import read_signing_key
 from protocol.vocabulary import RoverMode
@@ -64,6 +65,7 @@ class MavlinkVesselPort:
         self._turn = threading.Condition()
         self._waiting = 0
         self._operating = False
+        self._uploading = False
         self._closed = threading.Event()
         self._pump = threading.Thread(
             target=self._run_pump, name=f"mavlink-{vessel_id}", daemon=True
@@ -103,7 +105,21 @@ class MavlinkVesselPort:
 
     def upload_mission(self, items: list[MissionItem], *, timeout_s: float) -> None:
         with self._operation():
-            self._check(self._client.upload(items, timeout_s=timeout_s))
+            with self._turn:
+                self._uploading = True
+            try:
+                outcome = self._client.upload(items, timeout_s=timeout_s)
+            finally:
+                with self._turn:
+                    self._uploading = False
+            if outcome.result is MissionResult.CANCELLED:
+                raise VesselError(UPLOAD_CANCELLED, outcome.detail)
+            self._check(outcome)
+
+    def cancel_upload(self) -> None:
+        with self._turn:
+            if self._uploading:
+                self._client.cancel()
 
     def download_mission(self, *, timeout_s: float) -> list[MissionItem]:
         with self._operation():

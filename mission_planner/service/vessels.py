@@ -13,7 +13,7 @@ from typing import Protocol
 from protocol.missions import MissionItem
 from protocol.vocabulary import LinkState
 
-__all__ = ["VesselError", "VesselPort", "VesselSnapshot"]
+__all__ = ["UPLOAD_CANCELLED", "VesselError", "VesselPort", "VesselSnapshot"]
 
 
 @dataclass(frozen=True)
@@ -48,6 +48,10 @@ class VesselSnapshot:
     link_problem: str | None = None
 
 
+UPLOAD_CANCELLED = "cancelled"
+"""The VesselError cause of an upload stopped by :meth:`VesselPort.cancel_upload`."""
+
+
 class VesselError(RuntimeError):
     """A vessel did not do what was asked; ``cause`` names why (e.g. ``MAV_MISSION_DENIED``)."""
 
@@ -69,6 +73,12 @@ class VesselPort(Protocol):
     def upload_mission(self, items: list[MissionItem], *, timeout_s: float) -> None:
         """Replace the vessel's mission with ``items`` (slot items, without any home
         placeholder); raise VesselError naming the cause."""
+        ...
+
+    def cancel_upload(self) -> None:
+        """Stop the mission upload in flight, if one is: it raises VesselError
+        UPLOAD_CANCELLED soon, and the vessel is told (MISSION_ACK OPERATION_CANCELLED). Never
+        blocks."""
         ...
 
     def download_mission(self, *, timeout_s: float) -> list[MissionItem]:

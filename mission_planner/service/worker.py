@@ -20,7 +20,12 @@ from typing import Generic, TypeVar
 
 from mission_planner.service.health import ThreadHealth
 from mission_planner.service.planlog import PlanLog
-from mission_planner.service.vessels import VesselError, VesselPort, VesselSnapshot
+from mission_planner.service.vessels import (
+    UPLOAD_CANCELLED,
+    VesselError,
+    VesselPort,
+    VesselSnapshot,
+)
 from protocol.missions import MissionItem
 from protocol.vocabulary import LinkState
 
@@ -171,8 +176,10 @@ class VesselWorker(VesselExecutor[VesselPort]):
     """One vessel's executor: uploads the latest assigned mission, starts it, retries with backoff,
     and keeps watching that the vessel still holds it.
 
-    A new assignment supersedes an old one between transfers; a transfer in flight is always
-    finished (or timed out) and logged, also at shutdown. After ``retries`` failed retries the
+    A new assignment supersedes an old one: the upload in flight of the old one is cancelled
+    (logged as ``superseded``; a link that came back after a cut would leave it waiting out its
+    timeout for a vessel that gave it up), any other transfer finished first. At shutdown the
+    transfer in flight is finished (or timed out) and logged. After ``retries`` failed retries the
     vessel shows as failed until it is given another mission. Once a mission is held, the worker
     looks at the vessel every second: when its MISSION_CURRENT counts other items than the
     mission's (a reboot or restart that lost it, someone else's upload) or, every
@@ -204,6 +211,7 @@ class VesselWorker(VesselExecutor[VesselPort]):
         self._desired: _Assignment | None = None
         self._held: _Assignment | None = None
         self._given_up: _Assignment | None = None
+        self._uploading: _Assignment | None = None
         self._settled_at = 0.0
         self._verified_at = 0.0
         self._uploads_again = 0
@@ -214,6 +222,8 @@ class VesselWorker(VesselExecutor[VesselPort]):
         upload if the vessel already holds them (after a restart)."""
         with self._wake:
             self._desired = _Assignment(plan_id, list(items), check_held)
+            if self._uploading is not None:
+                self.port.cancel_upload()  # under the lock: never the next assignment's upload
             self._wake.notify_all()
 
     def restart(self) -> None:
@@ -305,9 +315,17 @@ class VesselWorker(VesselExecutor[VesselPort]):
                     self._planlog.end_upload(upload_id, "stopped", "the daemon was stopping")
                     return
                 self._set_state(WorkerState.UPLOADING, self.last_error)
-                self.port.upload_mission(assignment.items, timeout_s=self._upload_timeout_s)
+                self._upload(assignment)
                 started = not self._stopping and self._start(assignment)
             except VesselError as exc:
+                if exc.cause == UPLOAD_CANCELLED and self._desired is not assignment:
+                    self._planlog.end_upload(upload_id, "superseded", "a newer plan came")
+                    log.info(
+                        "%s: upload of plan %s cancelled for a newer plan",
+                        self.port.vessel_id,
+                        assignment.plan_id,
+                    )
+                    return
                 self._planlog.end_upload(upload_id, exc.cause, exc.detail)
                 log.warning("%s: attempt %d failed: %s", self.port.vessel_id, attempt, exc)
                 self._set_state(WorkerState.RETRYING, str(exc), retry_in_s=backoff)
@@ -322,6 +340,18 @@ class VesselWorker(VesselExecutor[VesselPort]):
             return
         self._given_up = assignment  # until the next assignment
         self._set_state(WorkerState.FAILED, self.last_error)
+
+    def _upload(self, assignment: _Assignment) -> None:
+        """Upload ``assignment``'s items; while it runs, :meth:`assign` cancels it."""
+        with self._wake:
+            if self._desired is not assignment:
+                raise VesselError(UPLOAD_CANCELLED, "superseded before it began")
+            self._uploading = assignment
+        try:
+            self.port.upload_mission(assignment.items, timeout_s=self._upload_timeout_s)
+        finally:
+            with self._wake:
+                self._uploading = None
 
     def _start(self, assignment: _Assignment) -> bool:
         """Start the mission (with ``auto_start``) unless paused; True if started. Paused (a

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 
 from mission_planner.service.config import parse_config
-from mission_planner.service.vessels import VesselError, VesselSnapshot
+from mission_planner.service.vessels import UPLOAD_CANCELLED, VesselError, VesselSnapshot
 from protocol import keys
 from protocol.geo import Datum, enu2geodetic
 from protocol.messages import SimClock, TargetEstimate, encode
@@ -70,6 +69,9 @@ class FakeVessel:
         self.cause = "MAV_MISSION_DENIED"
         self.upload_delay_s = 0.0
         self.upload_begun = threading.Event()
+        self.cancels = 0
+        self._uploading = False
+        self._cancel = threading.Event()
         self.mode = "HOLD"
         self.current: int | None = None
         self.holds = 0
@@ -88,9 +90,15 @@ class FakeVessel:
         )
 
     def upload_mission(self, items, *, timeout_s):
-        self.upload_begun.set()
-        time.sleep(self.upload_delay_s)
         with self._lock:
+            self._uploading = True
+        self.upload_begun.set()
+        cancelled = self._cancel.wait(self.upload_delay_s)
+        with self._lock:
+            self._uploading = False
+            self._cancel.clear()
+            if cancelled:
+                raise VesselError(UPLOAD_CANCELLED, "the upload was cancelled")
             if self.link != LinkState.ONLINE:
                 raise VesselError("TIMEOUT", "no answer")
             if self.failures > 0:
@@ -98,6 +106,12 @@ class FakeVessel:
                 raise VesselError(self.cause, "scripted refusal")
             self.mission = list(items)
             self.uploads.append(list(items))
+
+    def cancel_upload(self):
+        with self._lock:
+            if self._uploading:
+                self.cancels += 1
+                self._cancel.set()
 
     def download_mission(self, *, timeout_s):
         with self._lock:

@@ -348,6 +348,27 @@ def test_shutdown_finishes_the_transfer_in_flight_and_logs_it(running):
     assert all(len(v.uploads) == 1 for v in vessels.values())
 
 
+def test_a_newer_plan_cancels_the_upload_in_flight_of_the_older_one(running):
+    # A link cut mid-upload leaves the vessel's transfer given up and ours waiting out its
+    # timeout: the plan made when the vessel is heard again must not wait behind it.
+    vessels = fleet()
+    vessels["asv2"].upload_delay_s = 30.0  # a transfer the vessel no longer answers
+    daemon, _, log = running(vessels=vessels)
+    publish_all(daemon)
+    assert wait_for(lambda: vessels["asv2"].upload_begun.is_set())
+    first = current_plan(daemon)
+    vessels["asv2"].upload_delay_s = 0.0
+    answer = daemon.request_replan(ReplanRequest(reason="check"))
+    assert isinstance(answer, FormationPlan)
+    assert wait_for(lambda: len(vessels["asv2"].uploads) == 1, timeout_s=5.0)
+    assert vessels["asv2"].cancels == 1
+    assert [(u.plan_id, u.result) for u in log.uploads() if u.vessel == "asv2"] == [
+        (first.plan_id, "superseded"),
+        (answer.plan_id, "ok"),
+    ]
+    assert wait_for(lambda: vessel_status(daemon, "asv2").last_error is None)
+
+
 def vessel_status(daemon, vessel_id):
     return next(v for v in daemon.status().vessels if v.vessel == vessel_id)
 
