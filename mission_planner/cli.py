@@ -130,8 +130,9 @@ def plan_command(
         sys.stdout.write(json_document(_undefined_start(document)) + "\n")
     else:
         _print_plan(run)
-    if run.crowded is not None:
-        note(run.crowded)
+    for warning in (run.crowded, run.mirror):
+        if warning is not None:
+            note(warning)
 
 
 def _undefined_start(document: dict) -> dict:

@@ -56,6 +56,7 @@ __all__ = [
     "estimate_states",
     "formation_plan",
     "horizon_formation_plan",
+    "mirror_ambiguous_targets",
     "mission_items",
     "objective_options",
     "plan_command_run",
@@ -89,6 +90,23 @@ def crowded_slots(plan: FormationPlan, min_separation_m: float) -> str | None:
     return (
         f"slots closer than {CROWDED_M:g} m: {named}: two boats on one point collide, and "
         "[planner] min_separation keeps them apart"
+    )
+
+
+def mirror_ambiguous_targets(plan: FormationPlan, result: FormationResult) -> str | None:
+    """What to say of the targets a static plan's slots leave mirror ambiguous
+    (FormationResult.mirror_ambiguous; None: none)."""
+    if plan.paths is not None or not result.mirror_ambiguous.any():
+        return None
+    flagged = [
+        bound.id
+        for bound, ambiguous in zip(plan.targets, result.mirror_ambiguous, strict=True)
+        if ambiguous
+    ]
+    return (
+        f"slots nearly on one line: a round of ranges hardly tells {', '.join(flagged)} from "
+        "the mirror image across it, and a filter may settle there; no local solve found a "
+        "formation without it (more vessels, or more starts, may)"
     )
 
 
@@ -557,13 +575,15 @@ def write_mission_files(
 class PlanRun:
     """What `mission-planner plan` made: the plan message, the engine's result, the vessels'
     start positions (ENU m, in the plan's order), the files written, and what to say of slots
-    too close together (:func:`crowded_slots`)."""
+    too close together (:func:`crowded_slots`) and of targets they leave mirror ambiguous
+    (:func:`mirror_ambiguous_targets`)."""
 
     plan: FormationPlan
     result: FormationResult
     starts: np.ndarray
     written: tuple[Path, ...]
     crowded: str | None = None
+    mirror: str | None = None
 
     def report(self) -> PlanReport:
         """The protocol message of `mission-planner plan --json`."""
@@ -686,7 +706,12 @@ def plan_command_run(
     except OSError as exc:
         raise PlanInputError(_cannot_write(exc, written)) from None
     return PlanRun(
-        plan, result, starts, tuple(written), crowded_slots(plan, scenario.planner.min_separation)
+        plan,
+        result,
+        starts,
+        tuple(written),
+        crowded_slots(plan, scenario.planner.min_separation),
+        mirror_ambiguous_targets(plan, result),
     )
 
 

@@ -9,6 +9,12 @@ constraints, assignment) are public too.
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from mission_planner.formation.ambiguity import (
+    MIRROR_MARGIN,
+    mirror_ambiguous,
+    mirror_images,
+    mirror_margin,
+)
 from mission_planner.formation.assignment import assign_slots
 from mission_planner.formation.constraints import CROWDED_M, Constraints, crowded_pairs
 from mission_planner.formation.fim import crlb, crlb_rmse, fim
@@ -82,6 +88,7 @@ __all__ = [
     "FOLLOW_SPEED_FRACTION",
     "FOLLOW_TURN_PER_STEP_DEG",
     "GRADIENTS",
+    "MIRROR_MARGIN",
     "Constraints",
     "FormationError",
     "FormationResult",
@@ -99,6 +106,9 @@ __all__ = [
     "followable_limits",
     "horizon_objective_and_gradient",
     "information_weight",
+    "mirror_ambiguous",
+    "mirror_images",
+    "mirror_margin",
     "objective_and_gradient",
     "optimal_radius",
     "optimize_formation",

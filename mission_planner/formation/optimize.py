@@ -7,7 +7,9 @@ Methods:
 - ``"global"`` (default): multi-start (the present positions and random formations around the
   targets or in the area), then basin hopping (one vessel of the best formation moved at random),
   a quasi-Newton local solver on the analytic gradient from each start (L-BFGS-B; SLSQP where
-  the constraints bind), the best feasible formation kept.
+  the constraints bind), the best feasible formation kept; one that leaves a target mirror
+  ambiguous (vessels nearly on one line, :mod:`~mission_planner.formation.ambiguity`) only if
+  every local solve does.
 - ``"paper"``: the recursive algorithm of the paper's Section 3, exactly: x[t+1] = x[t] +
   mu^lambda[t] dF/dx, lambda[0] = 1, lambda[t+1] = lambda[t] + 1, stop at the first step that does
   not increase F. It ignores constraints; the result reports any violation.
@@ -27,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import OptimizeResult, minimize, minimize_scalar
 
+from mission_planner.formation.ambiguity import mirror_ambiguous
 from mission_planner.formation.assignment import assign_slots
 from mission_planner.formation.constraints import (
     Constraints,
@@ -80,6 +83,11 @@ class FormationResult:
         Wall time of the call, seconds.
     start_objectives : (n_starts,) array
         The F each local solve reached (global method), for diagnostics.
+    mirror_ambiguous : (m,) array of bool
+        The targets that ``slots`` leave mirror ambiguous (docs/math.md, "Mirror ambiguity"):
+        the vessels nearly on one line, one round of ranges hardly tells the target from its
+        reflection across it. The global method returns such slots only when every local solve
+        ended so.
     """
 
     slots: np.ndarray
@@ -97,6 +105,7 @@ class FormationResult:
     n_iterations: int
     elapsed_s: float
     start_objectives: np.ndarray = field(default_factory=lambda: np.empty(0))
+    mirror_ambiguous: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=bool))
 
 
 @dataclass
@@ -143,6 +152,17 @@ class _Problem:
     def value(self, formation: np.ndarray) -> float:
         """F of ``formation`` (:meth:`value_and_grad` without the gradient)."""
         return self.value_and_grad(formation, gradient=False)[0]
+
+    def mirror_ambiguous(self, formation: np.ndarray) -> np.ndarray:
+        """The targets ``formation`` leaves mirror ambiguous (ambiguity.mirror_ambiguous)."""
+        return mirror_ambiguous(
+            formation,
+            self.targets,
+            self.depth,
+            self.noise,
+            full_gaussian=self.full_gaussian,
+            max_range=self.max_range,
+        )
 
     def negative(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         value, grad = self.value_and_grad(x.reshape(-1, 2))
@@ -364,6 +384,7 @@ def optimize_formation(
         n_iterations=iterations,
         elapsed_s=time.perf_counter() - started,
         start_objectives=reached,
+        mirror_ambiguous=problem.mirror_ambiguous(slots),
     )
 
 
@@ -464,12 +485,14 @@ def _optimize_global(
     max_iter: int,
 ) -> tuple[np.ndarray, int, str, np.ndarray, int]:
     """Multi-start, then basin hopping: ``starts`` local solves from the present positions and
-    random formations, then ``hops`` solves from the best so far with one vessel moved at random."""
+    random formations, then ``hops`` solves from the best so far with one vessel moved at random.
+    The best is the feasible one, then the one that leaves no target mirror ambiguous, then the
+    one of highest F."""
     rng = np.random.default_rng(seed)
     n = current.shape[0]
     centre, scale = _spread(problem)
     scipy_constraints = problem.constraints.scipy_constraints(n)
-    best: tuple[tuple[float, float], np.ndarray, str] | None = None
+    best: tuple[tuple[float, bool, float], np.ndarray, str] | None = None
     reached = []
     iterations = 0
     for index in range(starts + hops):
@@ -487,7 +510,8 @@ def _optimize_global(
         value = problem.value(formation)
         reached.append(value)
         excess = max(violation(formation, problem.constraints) - _FEASIBILITY_TOL_M, 0.0)
-        key = (excess, -value if np.isfinite(value) else np.inf)
+        ambiguous = bool(problem.mirror_ambiguous(formation).any())
+        key = (excess, ambiguous, -value if np.isfinite(value) else np.inf)
         if best is None or key < best[0]:
             best = (key, formation, str(found.message))
     assert best is not None

@@ -58,6 +58,7 @@ from mission_planner.plan import (
     crowded_slots,
     formation_plan,
     horizon_formation_plan,
+    mirror_ambiguous_targets,
     mission_items,
     objective_options,
     solve_horizon,
@@ -898,9 +899,12 @@ class PlannerDaemon:
             len(online),
             " (dry run, nothing uploaded)" if dry_run else "",
         )
-        crowded = crowded_slots(plan, self.config.planner.min_separation)
-        if crowded is not None:
-            log.warning("plan %s: %s", plan.plan_id, crowded)
+        for warning in (
+            crowded_slots(plan, self.config.planner.min_separation),
+            mirror_ambiguous_targets(plan, result),
+        ):
+            if warning is not None:
+                log.warning("plan %s: %s", plan.plan_id, warning)
         return self._adopt(plan, view, estimates, dry_run=dry_run)
 
     def _replan_horizon(

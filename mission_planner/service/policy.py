@@ -94,7 +94,8 @@ def _local_optimum(
     average since ``planned_targets`` (F is translation invariant: targets that moved together
     leave the moved formation optimal, however far), and from ``slots`` as they are. The first
     is the plan's formation carried along; the second, a new shape, is taken only if it gains
-    more than ``reshape_threshold`` over it. A solve from lagging slots can fall into another
+    more than ``reshape_threshold`` over it, and leaves no target mirror ambiguous that the
+    first does not. A solve from lagging slots can fall into another
     basin, which sends one vessel across the formation for a few hundredths of a nat while F
     sags until it is there (1.8 nats for 50 s, seen with AUVs at 1 m/s)."""
 
@@ -115,7 +116,11 @@ def _local_optimum(
     if planned_targets is None:
         return here
     moved = from_(slots + np.mean(targets - planned_targets, axis=0))
-    reshaped = not moved.success or here.objective > moved.objective + reshape_threshold
+    # a new shape that leaves a target mirror ambiguous gains nothing (formation.ambiguity)
+    lined_up = bool(here.mirror_ambiguous.any()) and not moved.mirror_ambiguous.any()
+    reshaped = not moved.success or (
+        here.objective > moved.objective + reshape_threshold and not lined_up
+    )
     better = here if reshaped else moved
     return replace(better, travel=np.linalg.norm(better.slots - slots, axis=1))
 
