@@ -98,9 +98,11 @@ class PlanLog:
         self.path = Path(path)
         if self.path.exists() and not self.path.is_file():
             raise PlanLogError(f"plan log {self.path} is not a regular file", BAD_INPUT)
+        lock_path = Path(f"{self.path}.lock")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._holder = _hold(Path(f"{self.path}.lock"))
+            lock_was_there = lock_path.exists()
+            self._holder = _hold(lock_path)
         except OSError as exc:
             raise PlanLogError(
                 f"cannot open plan log {self.path}: {exc.strerror}", CANNOT_USE
@@ -114,14 +116,21 @@ class PlanLog:
                 db.close()  # else its file stays open until the garbage collector finds it
                 raise
         except sqlite3.OperationalError as exc:
-            self._holder.close()
+            self._let_go(lock_path, remove=not lock_was_there)
             raise PlanLogError(f"cannot open plan log {self.path}: {exc}", CANNOT_USE) from None
         except sqlite3.DatabaseError as exc:
-            self._holder.close()
+            self._let_go(lock_path, remove=not lock_was_there)
             raise PlanLogError(
                 f"plan log {self.path} is not a usable SQLite plan log: {exc}", BAD_INPUT
             ) from None
         self._db = db
+
+    def _let_go(self, lock_path: Path, *, remove: bool) -> None:
+        """Unlock a log that could not be opened; ``remove`` the lock file made for it (a
+        failed start leaves nothing beside a file that is not a plan log)."""
+        if remove:
+            lock_path.unlink(missing_ok=True)
+        self._holder.close()
 
     def close(self) -> None:
         """Close the database and let the log go (idempotent)."""

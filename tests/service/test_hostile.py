@@ -300,6 +300,7 @@ def test_a_plan_log_that_is_not_one_is_refused(tmp_path, content, code, message)
     assert raised.value.code == code
     open_files = [os.readlink(fd) for fd in Path("/proc/self/fd").iterdir() if fd.is_symlink()]
     assert str(path) not in open_files  # refused, and let go of
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plans.sqlite"]  # no lock file left
 
 
 def test_a_clock_stepped_back_does_not_make_a_restart_resume_an_older_plan(tmp_path, monkeypatch):
