@@ -34,6 +34,7 @@ from typing import Annotated, Any
 
 import numpy as np
 from pydantic import (
+    BaseModel,
     Field,
     ValidationError,
     model_validator,
@@ -73,10 +74,12 @@ __all__ = [
     "SweepFile",
     "apply_axes",
     "base_scenario_path",
+    "cell_key",
     "cell_seed",
     "load_sweep",
     "marginals",
     "run_cell",
+    "validated_values",
 ]
 
 AxisValue = bool | int | float | str
@@ -236,8 +239,35 @@ def base_scenario_path(base: str, sweep_dir: Path) -> Path:
 
 
 def cell_key(values: tuple[tuple[str, AxisValue], ...]) -> str:
-    """``key=value,...`` in the axes' order, each value as JSON: 0.05, 4, "paper", true."""
+    """``key=value,...`` in the axes' order, each value as JSON: 0.05, 4, "paper", true.
+
+    The values are those the scenario holds (:func:`validated_values`), so that ``1`` and ``1.0``
+    on a float key are one cell, ``noise.gamma=1.0``, with one seed.
+    """
     return ",".join(f"{key}={json.dumps(value)}" for key, value in values)
+
+
+def validated_values(
+    scenario: Scenario, values: tuple[tuple[str, AxisValue], ...]
+) -> tuple[tuple[str, AxisValue], ...]:
+    """A cell's axis values as its validated scenario holds them: an integer on a float key is
+    that float (``noise.gamma = 1`` is 1.0); anything else as written (strict validation changes
+    no other value). ``vessels.count`` is the fleet's size, not a scenario key: as written."""
+    return tuple(
+        (key, float(value))
+        if key != VESSEL_COUNT and type(value) is int and _holds_floats(scenario, key.split("."))
+        else (key, value)
+        for key, value in values
+    )
+
+
+def _holds_floats(node: Any, path: list[str]) -> bool:
+    """Whether the key at ``path`` holds floats (in every entry of an array of tables)."""
+    if isinstance(node, list):
+        return bool(node) and all(_holds_floats(entry, path) for entry in node)
+    if not path:
+        return isinstance(node, float)
+    return isinstance(node, BaseModel) and _holds_floats(getattr(node, path[0], None), path[1:])
 
 
 def cell_seed(sweep_seed: int, key: str) -> int:
@@ -357,12 +387,11 @@ def load_sweep(path: str | Path) -> Sweep:
     problems: dict[tuple[str, str], list[str]] = {}  # the same problem in many cells: one line
     for combination in itertools.product(*(axis.values for axis in axes)):
         values = tuple(zip((axis.key for axis in axes), combination, strict=True))
-        key = cell_key(values)
         try:
-            cells.append(_cell(base_data, values, key, study))
+            cells.append(_cell(base_data, values, study))
         except ScenarioError as exc:
             for problem in exc.problems:
-                problems.setdefault(problem, []).append(key.replace(",", ", "))
+                problems.setdefault(problem, []).append(cell_key(values).replace(",", ", "))
     if problems:
         lines = [(f"{_cells_text(labels)}: {k}", m) for (k, m), labels in problems.items()]
         shown = lines[:MAX_PROBLEMS]
@@ -376,18 +405,37 @@ def load_sweep(path: str | Path) -> Sweep:
             default=str,  # TOML dates
         ).encode()
     ).hexdigest()
-    return Sweep(source, base_path, axes, study, tuple(cells), fingerprint)
+    return Sweep(source, base_path, _validated_axes(axes, cells), study, tuple(cells), fingerprint)
+
+
+def _validated_axes(axes: tuple[Axis, ...], cells: list[Cell]) -> tuple[Axis, ...]:
+    """The axes with their values as the cells hold them (:func:`validated_values`); ``cells``
+    are the whole grid, in the order of the product of the axes' values."""
+    held: list[dict[AxisValue, AxisValue]] = [{} for _ in axes]
+    for cell, combination in zip(
+        cells, itertools.product(*(axis.values for axis in axes)), strict=True
+    ):
+        for index, ((_, value), written) in enumerate(zip(cell.values, combination, strict=True)):
+            held[index].setdefault(written, value)
+    return tuple(
+        Axis(axis.key, tuple(held[index][value] for value in axis.values))
+        for index, axis in enumerate(axes)
+    )
 
 
 def _cell(
-    base: dict[str, Any], values: tuple[tuple[str, AxisValue], ...], key: str, study: StudyTable
+    base: dict[str, Any], values: tuple[tuple[str, AxisValue], ...], study: StudyTable
 ) -> Cell:
-    """The validated cell, or ScenarioError with the cell's problems (source: the cell's key)."""
+    """The validated cell, or ScenarioError with the cell's problems (source: the cell's key as
+    written in the sweep file)."""
+    written = cell_key(values)
     try:
         data = apply_axes(base, values)
     except KeyedError as exc:
-        raise ScenarioError(key, [(exc.key, exc.message)]) from None
-    scenario = parse_scenario(data, source=key)
+        raise ScenarioError(written, [(exc.key, exc.message)]) from None
+    scenario = parse_scenario(data, source=written)
+    values = validated_values(scenario, values)
+    key = cell_key(values)
     if len(scenario.vessels) < MIN_STUDY_VESSELS:
         raise ScenarioError(
             key,

@@ -90,6 +90,13 @@ def run_sweep(
     except SweepFileError as exc:
         raise SweepError(str(exc), bad_input=True) from None
     stderr = Console(stderr=True, highlight=False)
+    outside = store.outside_grid
+    if outside:
+        stderr.print(
+            f"{out}: {len(outside)} rows of cells not in this sweep's grid (the first: "
+            f"{outside[0]}), kept in the file, left out of the summary",
+            markup=False,
+        )
     run = None
     interrupted = False
     done_before = len(store.done & {cell.key for cell in sweep.cells})

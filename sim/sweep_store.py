@@ -121,6 +121,13 @@ class ResultStore:
         """The keys of the cells that ran to the end."""
         return {key for key, row in self._rows.items() if row["status"] == "done"}
 
+    @property
+    def outside_grid(self) -> list[str]:
+        """The keys of the rows of cells not in this sweep's grid, in the file's order: a value
+        taken off an axis, or a key another version wrote (``noise.gamma=1``, now 1.0). They are
+        kept in the file, and left out of the summary."""
+        return [key for key in self._rows if key not in self._order]
+
     def rows(self) -> list[dict[str, Any]]:
         """Every row, in the grid's order (rows of cells not in this grid last)."""
         return sorted(self._rows.values(), key=lambda row: self._order.get(row["cell"], 1 << 62))

@@ -20,7 +20,8 @@ from protocol.scenario import read_toml
 from protocol.scenarios import scenario_dir
 from sim import sweep_engine
 from sim.cli import app
-from sim.sweep import METRICS
+from sim.sweep import METRICS, CellResult, load_sweep
+from sim.sweep_store import ResultStore
 from tests.support.net import LOOPBACK, free_port, wait_for
 
 MULTI = scenario_dir() / "paper-multi.toml"
@@ -192,6 +193,27 @@ def test_sigterm_stops_the_sweep_as_ctrl_c_does_and_says_what_is_kept(
 
 def invoke(*arguments: object):
     return CliRunner().invoke(app, ["sweep", *map(str, arguments)])
+
+
+def test_resume_says_the_rows_of_cells_not_in_the_grid(tmp_path: Path) -> None:
+    """A value taken off an axis: its cells' rows stay in the file, said once, not summarised."""
+    sweep_path = write_sweep(tmp_path)
+    sweep = load_sweep(sweep_path)
+    store = ResultStore(tmp_path / "sweep.parquet", sweep, resume=False)
+    store.add(
+        CellResult(cell.key, cell.seed, dict.fromkeys(METRICS, 1.0), None, 1.0, 0.5)
+        for cell in sweep.cells
+    )
+    write_sweep(tmp_path, {**AXES, "noise.eta": [0.05]})
+    result = invoke(sweep_path, "--resume", "--json")
+    assert result.exit_code == 0, result.stderr
+    assert " ".join(result.stderr.split()) == (
+        f"{tmp_path / 'sweep.parquet'}: 6 rows of cells not in this sweep's grid (the first: "
+        "noise.eta=0.08,noise.gamma=1.0), kept in the file, left out of the summary"
+    )
+    summary = json.loads(result.stdout)
+    assert (summary["cells"], summary["done"], summary["ran"]) == (2, 2, 0)
+    assert pq.read_table(tmp_path / "sweep.parquet").num_rows == 8
 
 
 def test_a_bad_cell_exits_2_naming_the_file_the_cell_and_the_key(tmp_path: Path) -> None:

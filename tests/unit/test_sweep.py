@@ -80,6 +80,41 @@ def test_a_cells_seed_and_scenario_do_not_depend_on_the_rest_of_the_grid(tmp_pat
     assert other.fingerprint != small.fingerprint
 
 
+def test_an_integer_on_a_float_key_is_the_cell_of_that_float(tmp_path: Path) -> None:
+    """The scenario holds noise.gamma = 1 as 1.0: one cell, one key, one seed, one scenario."""
+    (tmp_path / "int").mkdir()
+    written_int = load_sweep(
+        write_sweep(tmp_path / "int", {"noise.gamma": [1, 1.5], "targets.depth": [30]})
+    )
+    written_float = load_sweep(
+        write_sweep(tmp_path, {"noise.gamma": [1.0, 1.5], "targets.depth": [30.0]})
+    )
+    assert [cell.key for cell in written_int.cells] == [
+        "noise.gamma=1.0,targets.depth=30.0",
+        "noise.gamma=1.5,targets.depth=30.0",
+    ]
+    assert written_int.cells == written_float.cells
+    assert written_int.axes == written_float.axes
+    assert [type(value) for axis in written_int.axes for value in axis.values] == [float] * 3
+
+
+def test_keys_of_values_as_the_scenario_holds_them_are_as_written(tmp_path: Path) -> None:
+    """Result files written before keys came from the validated values resume: same keys."""
+    axes = {
+        "noise.eta": [0.05],
+        "planner.starts": [4],
+        "planner.method": ["paper"],
+        "planner.full_gaussian": [True],
+        "vessels.count": [4],
+    }
+    (cell,) = load_sweep(write_sweep(tmp_path, axes)).cells
+    assert cell.key == (
+        'noise.eta=0.05,planner.starts=4,planner.method="paper",'
+        "planner.full_gaussian=true,vessels.count=4"
+    )
+    assert cell.seed == cell_seed(7, cell.key)
+
+
 def test_dotted_toml_keys_and_quoted_keys_are_the_same_axes(tmp_path: Path) -> None:
     quoted = tmp_path / "quoted.toml"
     quoted.write_text(f'base = "{MULTI}"\n[axes]\n"noise.eta" = [0.1]\n"vessels.count" = [4]\n')
