@@ -48,13 +48,24 @@ from rich.progress import (
 from sim.sweep import Cell, CellResult, StudyTable, Sweep, run_cell
 from sim.sweep_store import ResultStore
 
-__all__ = ["STARTED_TOPIC", "ClusterError", "SweepRun", "Work", "dask_client", "run_cells"]
+__all__ = [
+    "STARTED_TOPIC",
+    "ClusterError",
+    "SweepRun",
+    "Work",
+    "dask_client",
+    "run_cells",
+    "says_no_workers",
+]
 
 STARTED_TOPIC = "auvloc-sweep-started"
 """The Dask event topic on which a worker says it has started a cell (for the progress bar)."""
 
 CONNECT_TIMEOUT_S = 10.0
 """How long to try to reach an existing scheduler."""
+
+WORKERS_CHECK_S = 2.0
+"""How often the cluster's worker count is looked at (Dask's own scheduler-info interval)."""
 
 Work = Callable[[Cell, StudyTable], CellResult]
 """What a cell is: :func:`sim.sweep.run_cell`, or (benchmarks, tests) anything shaped like it."""
@@ -143,6 +154,41 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
         yield client
 
 
+def says_no_workers(before: int | None, now: int) -> bool:
+    """Whether a worker count ``now`` (``before`` at the last look, None at the first) is news to
+    say: none at the start, or none since the last worker left. Dask waits for workers without a
+    word, which looked like a hang; said once, not at every look."""
+    return now == 0 and (before is None or before > 0)
+
+
+@contextlib.contextmanager
+def _workers_watched(client: Client, say: Callable[[str], None]) -> Iterator[None]:
+    """Meanwhile, a thread looks at the cluster's worker count every WORKERS_CHECK_S (asleep
+    between) and says when there are none (:func:`says_no_workers`)."""
+    stop = threading.Event()
+    address = client.scheduler.address if client.scheduler is not None else "?"
+
+    def watch() -> None:
+        before: int | None = None
+        while not stop.is_set():
+            try:
+                now = int(client.scheduler_info(n_workers=0)["n_workers"])
+            except Exception:  # a scheduler gone is the sweep's to report (its cells lost)
+                now = -1
+            if now >= 0 and says_no_workers(before, now) and not stop.is_set():
+                say(f"the cluster at {address} has no workers; waiting for one")
+            before = now if now >= 0 else before
+            stop.wait(WORKERS_CHECK_S)
+
+    thread = threading.Thread(target=watch, name="auvloc-sweep-workers", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(timeout=WORKERS_CHECK_S)  # a look at a scheduler gone may hang: not waited
+
+
 def _on_worker(work: Work, cell: Cell, study: StudyTable) -> CellResult:
     """The task each cell is: say it started (the progress bar's "running"), run it, say where."""
     worker = get_worker()
@@ -216,7 +262,10 @@ def run_cells(
             count = len(running)
         progress.update(task, running=count)
 
-    with progress:
+    def say(message: str) -> None:
+        progress.console.print(message, markup=False, highlight=False)
+
+    with progress, _workers_watched(client, say):
         client.subscribe_topic(STARTED_TOPIC, on_started)
         futures = []
         results: list[CellResult] = []

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import io
 import os
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,7 +21,7 @@ from rich.console import Console
 
 from protocol.scenarios import scenario_dir
 from sim.sweep import METRICS, Cell, CellResult, StudyTable, Sweep, load_sweep
-from sim.sweep_engine import run_cells
+from sim.sweep_engine import run_cells, says_no_workers
 from sim.sweep_store import ResultStore, read_results
 
 pytestmark = pytest.mark.io  # a LocalCluster of worker processes
@@ -142,3 +144,44 @@ def test_the_progress_bar_is_drawn_on_the_console_given_only(
     capsys.readouterr()
     run_cells(client, sweep, ResultStore(tmp_path / "b.parquet", sweep, resume=False), work=echo)
     assert capsys.readouterr() == ("", "")
+
+
+def test_a_cluster_without_workers_is_said_and_the_sweep_waits_for_one(
+    tmp_path: Path, sweep: Sweep
+) -> None:
+    """The line comes while nothing runs; a worker that comes then runs every cell."""
+    screen = io.StringIO()
+    console = Console(file=screen, force_terminal=False, width=200)
+    seen = threading.Event()
+
+    def add_a_worker_once_said(cluster: LocalCluster) -> None:
+        deadline = time.monotonic() + 60.0  # bounded: a worker comes in any case
+        while "has no workers" not in screen.getvalue() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        seen.set()
+        cluster.scale(1)
+
+    with (
+        LocalCluster(
+            n_workers=0, threads_per_worker=1, processes=False, dashboard_address="127.0.0.1:0"
+        ) as cluster,
+        Client(cluster) as empty,
+    ):
+        helper = threading.Thread(target=add_a_worker_once_said, args=(cluster,))
+        helper.start()
+        store = ResultStore(tmp_path / "out.parquet", sweep, resume=False)
+        run = run_cells(empty, sweep, store, work=echo, console=console)
+        helper.join()
+    lines = [line for line in screen.getvalue().splitlines() if "no workers" in line]
+    assert lines == [f"the cluster at {cluster.scheduler_address} has no workers; waiting for one"]
+    assert seen.is_set()
+    assert (run.ran, run.failed) == (6, 1)
+
+
+def test_no_workers_is_said_at_the_start_and_when_the_last_one_leaves_only() -> None:
+    assert says_no_workers(None, 0)
+    assert says_no_workers(2, 0)
+    assert not says_no_workers(0, 0)  # said already
+    assert not says_no_workers(None, 2)
+    assert not says_no_workers(0, 1)
+    assert not says_no_workers(3, 1)
