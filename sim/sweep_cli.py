@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import signal
 import threading
 from collections.abc import Iterator
@@ -110,7 +111,10 @@ def run_sweep(
             interrupted = True
         interrupted = interrupted or (run is not None and run.interrupted)
     summary = _summary(sweep, store.rows(), out, run, done_before, interrupted)
-    if plot_dir is not None:
+    if plot_dir is not None and summary["done"] == 0:
+        summary["figures"] = []
+        stderr.print("--plot: no cell done, so no figure written (each would be empty)")
+    elif plot_dir is not None:
         from sim.sweep_plot import plot_sweep  # matplotlib is slow to import: only when asked
 
         summary["figures"] = [str(path) for path in plot_sweep(sweep, store.rows(), plot_dir)]
@@ -146,7 +150,7 @@ def _summary(
     for marginal in marginals(sweep, rows):
         entry = asdict(marginal)
         del entry["axis"]
-        by_axis[marginal.axis].append(entry)
+        by_axis[marginal.axis].append(_with_reasons(entry, sweep.study.random_formations))
     return {
         "sweep": sweep.source,
         "base": str(sweep.base),
@@ -166,6 +170,38 @@ def _summary(
     }
 
 
+NO_CELL_DONE = "no cell done at this value"
+NO_RANDOM_FORMATIONS = "no random formations (study.random_formations = 0)"
+_MEAN_ERRORS = ("planned_mean_error", "random_mean_error", "error_ratio")
+
+
+def _with_reasons(entry: dict[str, Any], random_formations: int) -> dict[str, Any]:
+    """A ``by_axis`` entry with each mean that has no value None and a ``{name}_reason`` beside
+    it saying why (``--json`` said "not a finite number (nan)", the table "nan")."""
+    for name in _MEAN_ERRORS:
+        if math.isfinite(entry[name]):
+            continue
+        if entry["cells"] == 0:
+            reason = NO_CELL_DONE
+        elif random_formations == 0 and name != "planned_mean_error":
+            reason = NO_RANDOM_FORMATIONS
+        else:
+            continue  # not known why: jsonout says which value it is
+        entry[name] = None
+        entry[f"{name}_reason"] = reason
+    return entry
+
+
+def _mean_text(entry: dict[str, Any], name: str, digits: int) -> str:
+    """The table's cell of one mean: its value, or why it has none (said once in the row)."""
+    value = entry[name]
+    if value is not None:
+        return f"{value:.{digits}f}"
+    if entry[f"{name}_reason"] == NO_CELL_DONE:
+        return "no cell done" if name == "planned_mean_error" else ""
+    return "no random formations" if name == "random_mean_error" else ""
+
+
 def print_summary(console: Console, summary: dict[str, Any]) -> None:
     """The summary for people: the mean errors by axis value, the failures, the counts."""
     table = Table(title="Mean error by axis (m), averaged over the other axes' cells done")
@@ -177,9 +213,9 @@ def print_summary(console: Console, summary: dict[str, Any]) -> None:
                 axis,
                 json.dumps(entry["value"]),
                 str(entry["cells"]),
-                f"{entry['planned_mean_error']:.4f}",
-                f"{entry['random_mean_error']:.4f}",
-                f"{entry['error_ratio']:.3f}",
+                _mean_text(entry, "planned_mean_error", 4),
+                _mean_text(entry, "random_mean_error", 4),
+                _mean_text(entry, "error_ratio", 3),
             )
     console.print(table)
     print_written(console, summary.get("figures", []))

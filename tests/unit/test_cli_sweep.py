@@ -3,11 +3,14 @@ plots, --resume, Ctrl-C, and bad input."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import os
 import signal
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +23,8 @@ from protocol.scenario import read_toml
 from protocol.scenarios import scenario_dir
 from sim import sweep_engine
 from sim.cli import app
-from sim.sweep import METRICS, CellResult, load_sweep
+from sim.sweep import METRICS, Cell, CellResult, Sweep, load_sweep
+from sim.sweep_engine import SweepRun
 from sim.sweep_store import ResultStore
 from tests.support.net import LOOPBACK, free_port, wait_for
 
@@ -214,6 +218,92 @@ def test_resume_says_the_rows_of_cells_not_in_the_grid(tmp_path: Path) -> None:
     summary = json.loads(result.stdout)
     assert (summary["cells"], summary["done"], summary["ran"]) == (2, 2, 0)
     assert pq.read_table(tmp_path / "sweep.parquet").num_rows == 8
+
+
+@pytest.fixture
+def cells_failing_at(monkeypatch: pytest.MonkeyPatch) -> list[float]:
+    """The cluster replaced by one that fails every cell at the noise.eta values listed (the
+    others done, with numbers from their seeds): the summary without a cluster or a study."""
+    failing: list[float] = []
+
+    def numbers(sweep: Sweep, cell: Cell) -> dict[str, float]:
+        metrics = dict.fromkeys(METRICS, cell.seed % 100 + 1.0)
+        if sweep.study.random_formations == 0:  # as run_cell gives them
+            metrics.update({name: math.nan for name in METRICS if name.startswith("random_")})
+            metrics.update(random_count=0, planned_beats=0)
+        return metrics
+
+    @contextlib.contextmanager
+    def no_cluster(scheduler: str | None, workers: int | None) -> Iterator[None]:
+        yield None
+
+    def run_cells(client: None, sweep: Sweep, store: ResultStore, **_: Any) -> SweepRun:
+        results = [
+            CellResult(cell.key, cell.seed, {}, "planner failed", 1.0, 0.5)
+            if dict(cell.values)["noise.eta"] in failing
+            else CellResult(cell.key, cell.seed, numbers(sweep, cell), None, 1.0, 0.5)
+            for cell in sweep.cells
+        ]
+        store.add(results)
+        failed = sum(not result.ok for result in results)
+        return SweepRun(len(results), 0, len(results), failed, 0, False, 1.0)
+
+    monkeypatch.setattr(sweep_engine, "dask_client", no_cluster)
+    monkeypatch.setattr(sweep_engine, "run_cells", run_cells)
+    return failing
+
+
+def test_a_value_with_no_cell_done_says_so_in_the_table_and_the_json(
+    tmp_path: Path, cells_failing_at: list[float]
+) -> None:
+    cells_failing_at.append(0.05)
+    sweep_path = write_sweep(tmp_path)
+    table = invoke(sweep_path, "--out", tmp_path / "a.parquet")
+    assert table.exit_code == 1, table.stderr
+    (row,) = [line for line in table.stdout.splitlines() if "│ 0.05 " in line]
+    assert [text.strip() for text in row.split("│")[3:7]] == ["0", "no cell done", "", ""]
+    assert "nan" not in table.stdout
+    result = invoke(sweep_path, "--out", tmp_path / "b.parquet", "--json")
+    entry = json.loads(result.stdout)["by_axis"]["noise.eta"][0]
+    assert entry == {
+        "value": 0.05,
+        "cells": 0,
+        **dict.fromkeys(("planned_mean_error", "random_mean_error", "error_ratio")),
+        "planned_mean_error_reason": "no cell done at this value",
+        "random_mean_error_reason": "no cell done at this value",
+        "error_ratio_reason": "no cell done at this value",
+    }
+
+
+def test_a_study_without_random_formations_says_so_in_the_table_and_the_json(
+    tmp_path: Path, cells_failing_at: list[float]
+) -> None:
+    sweep_path = write_sweep(tmp_path)
+    document = read_toml(sweep_path)
+    document["study"]["random_formations"] = 0
+    sweep_path.write_text(tomli_w.dumps(document))
+    table = invoke(sweep_path, "--out", tmp_path / "a.parquet")
+    assert table.exit_code == 0, table.stderr
+    (row,) = [line for line in table.stdout.splitlines() if "│ 0.05 " in line]
+    assert [text.strip() for text in row.split("│")[5:7]] == ["no random formations", ""]
+    result = invoke(sweep_path, "--out", tmp_path / "b.parquet", "--json")
+    entry = json.loads(result.stdout)["by_axis"]["noise.eta"][0]
+    assert (entry["cells"], entry["random_mean_error"], entry["error_ratio"]) == (2, None, None)
+    assert entry["planned_mean_error"] > 0.0
+    reason = "no random formations (study.random_formations = 0)"
+    assert entry["random_mean_error_reason"] == entry["error_ratio_reason"] == reason
+
+
+def test_a_sweep_with_no_cell_done_writes_no_empty_figures(
+    tmp_path: Path, cells_failing_at: list[float]
+) -> None:
+    cells_failing_at.extend(AXES["noise.eta"])
+    plots = tmp_path / "plots"
+    result = invoke(write_sweep(tmp_path), "--plot", plots, "--json")
+    assert result.exit_code == 1
+    assert json.loads(result.stdout)["figures"] == []
+    assert list(plots.iterdir()) == []
+    assert result.stderr == "--plot: no cell done, so no figure written (each would be empty)\n"
 
 
 def test_a_bad_cell_exits_2_naming_the_file_the_cell_and_the_key(tmp_path: Path) -> None:
