@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 from rich.console import Console
 from rich.table import Table
 
-from protocol.console import print_written, progress_console
+from protocol.console import note, print_written, progress_console
 from protocol.scenario import ScenarioError
 from sim.sweep import Sweep, load_sweep, marginals
 
@@ -90,13 +90,11 @@ def run_sweep(
         store = ResultStore(out, sweep, resume=resume)
     except SweepFileError as exc:
         raise SweepError(str(exc), bad_input=True) from None
-    stderr = Console(stderr=True, highlight=False)
     outside = store.outside_grid
     if outside:
-        stderr.print(
+        note(
             f"{out}: {len(outside)} rows of cells not in this sweep's grid (the first: "
-            f"{outside[0]}), kept in the file, left out of the summary",
-            markup=False,
+            f"{outside[0]}), kept in the file, left out of the summary"
         )
     run = None
     interrupted = False
@@ -113,22 +111,20 @@ def run_sweep(
     summary = _summary(sweep, store.rows(), out, run, done_before, interrupted)
     if plot_dir is not None and summary["done"] == 0:
         summary["figures"] = []
-        stderr.print("--plot: no cell done, so no figure written (each would be empty)")
+        note("--plot: no cell done, so no figure written (each would be empty)")
     elif plot_dir is not None:
         from sim.sweep_plot import plot_sweep  # matplotlib is slow to import: only when asked
 
         summary["figures"] = [str(path) for path in plot_sweep(sweep, store.rows(), plot_dir)]
     if run is not None and run.lost:
-        stderr.print(
+        note(
             f"the cluster lost {run.lost} cells before they finished (did its scheduler stop?); "
-            "--resume runs them",
-            markup=False,
+            "--resume runs them"
         )
     if interrupted:
-        stderr.print(
+        note(
             f"interrupted: {summary['done']} of {summary['cells']} cells done, kept in {out}; "
-            "--resume runs the rest",
-            markup=False,
+            "--resume runs the rest"
         )
         return summary, EXIT_INTERRUPTED
     return summary, 0 if summary["done"] == summary["cells"] else EXIT_CELLS_FAILED

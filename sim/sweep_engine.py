@@ -216,7 +216,8 @@ def _progress(console: Console | None) -> Progress:
         TimeElapsedColumn(),
         TextColumn("left"),
         TimeRemainingColumn(),
-        console=console or Console(stderr=True),  # messages go to stderr all the same
+        # Messages go to stderr all the same, each on one line off a terminal (not cut at 80).
+        console=console or Console(stderr=True, soft_wrap=True),
         transient=True,
         disable=console is None,
         speed_estimate_period=3600.0,  # cells may take minutes each

@@ -211,9 +211,9 @@ def test_resume_says_the_rows_of_cells_not_in_the_grid(tmp_path: Path) -> None:
     write_sweep(tmp_path, {**AXES, "noise.eta": [0.05]})
     result = invoke(sweep_path, "--resume", "--json")
     assert result.exit_code == 0, result.stderr
-    assert " ".join(result.stderr.split()) == (
+    assert result.stderr == (  # one line, not wrapped at 80 columns off a terminal
         f"{tmp_path / 'sweep.parquet'}: 6 rows of cells not in this sweep's grid (the first: "
-        "noise.eta=0.08,noise.gamma=1.0), kept in the file, left out of the summary"
+        "noise.eta=0.08,noise.gamma=1.0), kept in the file, left out of the summary\n"
     )
     summary = json.loads(result.stdout)
     assert (summary["cells"], summary["done"], summary["ran"]) == (2, 2, 0)
