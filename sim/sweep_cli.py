@@ -90,6 +90,12 @@ def run_sweep(
         store = ResultStore(out, sweep, resume=resume)
     except SweepFileError as exc:
         raise SweepError(str(exc), bad_input=True) from None
+    done_before = len(store.done & {cell.key for cell in sweep.cells})
+    if resume:  # a resumed sweep off a terminal said nothing until its end, maybe hours later
+        note(
+            f"{out}: {done_before} of {len(sweep.cells)} cells done before; "
+            f"{len(sweep.cells) - done_before} to run now"
+        )
     outside = store.outside_grid
     if outside:
         note(
@@ -98,7 +104,6 @@ def run_sweep(
         )
     run = None
     interrupted = False
-    done_before = len(store.done & {cell.key for cell in sweep.cells})
     if done_before < len(sweep.cells):
         try:
             with dask_client(scheduler, workers) as client, _sigterm_as_ctrl_c():

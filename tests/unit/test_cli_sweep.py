@@ -162,6 +162,9 @@ def test_ctrl_c_keeps_what_is_done_and_resume_runs_the_rest(
         check=False,
     )
     assert resumed.returncode == 0, resumed.stderr
+    assert (
+        resumed.stderr == f"{out}: {len(kept)} of 8 cells done before; {8 - len(kept)} to run now\n"
+    )
     assert json.loads(resumed.stdout)["ran"] == 8 - len(kept)
     assert pq.read_table(out).num_rows == 8
     assert numbers(out) == numbers(full_run["out"])  # same seed, same numbers, in any order
@@ -211,10 +214,12 @@ def test_resume_says_the_rows_of_cells_not_in_the_grid(tmp_path: Path) -> None:
     write_sweep(tmp_path, {**AXES, "noise.eta": [0.05]})
     result = invoke(sweep_path, "--resume", "--json")
     assert result.exit_code == 0, result.stderr
-    assert result.stderr == (  # one line, not wrapped at 80 columns off a terminal
-        f"{tmp_path / 'sweep.parquet'}: 6 rows of cells not in this sweep's grid (the first: "
-        "noise.eta=0.08,noise.gamma=1.0), kept in the file, left out of the summary\n"
-    )
+    out = tmp_path / "sweep.parquet"
+    assert result.stderr.splitlines() == [  # each one line, not cut at 80 columns
+        f"{out}: 2 of 2 cells done before; 0 to run now",
+        f"{out}: 6 rows of cells not in this sweep's grid (the first: "
+        "noise.eta=0.08,noise.gamma=1.0), kept in the file, left out of the summary",
+    ]
     summary = json.loads(result.stdout)
     assert (summary["cells"], summary["done"], summary["ran"]) == (2, 2, 0)
     assert pq.read_table(tmp_path / "sweep.parquet").num_rows == 8
@@ -222,8 +227,9 @@ def test_resume_says_the_rows_of_cells_not_in_the_grid(tmp_path: Path) -> None:
 
 @pytest.fixture
 def cells_failing_at(monkeypatch: pytest.MonkeyPatch) -> list[float]:
-    """The cluster replaced by one that fails every cell at the noise.eta values listed (the
-    others done, with numbers from their seeds): the summary without a cluster or a study."""
+    """The cluster replaced by one that runs the cells not done, failing every one at the
+    noise.eta values listed (the others done, with numbers from their seeds): the summary
+    without a cluster or a study."""
     failing: list[float] = []
 
     def numbers(sweep: Sweep, cell: Cell) -> dict[str, float]:
@@ -243,10 +249,12 @@ def cells_failing_at(monkeypatch: pytest.MonkeyPatch) -> list[float]:
             if dict(cell.values)["noise.eta"] in failing
             else CellResult(cell.key, cell.seed, numbers(sweep, cell), None, 1.0, 0.5)
             for cell in sweep.cells
+            if cell.key not in store.done
         ]
         store.add(results)
         failed = sum(not result.ok for result in results)
-        return SweepRun(len(results), 0, len(results), failed, 0, False, 1.0)
+        skipped = len(sweep.cells) - len(results)
+        return SweepRun(len(sweep.cells), skipped, len(results), failed, 0, False, 1.0)
 
     monkeypatch.setattr(sweep_engine, "dask_client", no_cluster)
     monkeypatch.setattr(sweep_engine, "run_cells", run_cells)
@@ -292,6 +300,25 @@ def test_a_study_without_random_formations_says_so_in_the_table_and_the_json(
     assert entry["planned_mean_error"] > 0.0
     reason = "no random formations (study.random_formations = 0)"
     assert entry["random_mean_error_reason"] == entry["error_ratio_reason"] == reason
+
+
+def test_resume_says_at_its_start_what_is_done_and_what_runs_now(
+    tmp_path: Path, cells_failing_at: list[float]
+) -> None:
+    sweep_path = write_sweep(tmp_path)
+    sweep = load_sweep(sweep_path)
+    out = tmp_path / "sweep.parquet"
+    before = [  # 3 done, 1 failed (run again), 4 not run
+        CellResult(cell.key, cell.seed, dict.fromkeys(METRICS, 1.0), None, 1.0, 0.5)
+        for cell in sweep.cells[:3]
+    ]
+    before.append(CellResult(sweep.cells[3].key, sweep.cells[3].seed, {}, "boom", 1.0, 0.5))
+    ResultStore(out, sweep, resume=False).add(before)
+    result = invoke(sweep_path, "--resume", "--json")
+    assert result.exit_code == 0, result.stderr
+    assert result.stderr == f"{out}: 3 of 8 cells done before; 5 to run now\n"
+    summary = json.loads(result.stdout)
+    assert (summary["done_before"], summary["ran"], summary["done"]) == (3, 5, 8)
 
 
 def test_a_sweep_with_no_cell_done_writes_no_empty_figures(
