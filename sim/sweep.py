@@ -527,8 +527,10 @@ def run_cell(cell: Cell, study: StudyTable) -> CellResult:
             scenario_path = Path(directory) / "cell.toml"
             write_toml(cell.scenario, scenario_path)
             planner_started = time.perf_counter()
-            slots = planner_formation(scenario_path)
-            planner_s = time.perf_counter() - planner_started
+            try:
+                slots = planner_formation(scenario_path)
+            finally:  # a planner that failed ran too: its time is the cell's planner_s
+                planner_s = time.perf_counter() - planner_started
         random = random_formations(
             study.random_formations,
             len(cell.scenario.vessels),

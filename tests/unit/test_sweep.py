@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -358,6 +359,7 @@ def test_a_failing_cell_is_returned_with_its_error(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     def planner_fails(_path: Path) -> np.ndarray:
+        time.sleep(0.05)  # the planner ran a while before it failed
         raise RuntimeError("`mission-planner plan` failed (exit 1): no feasible formation\nat all")
 
     monkeypatch.setattr(sweep_module, "planner_formation", planner_fails)
@@ -366,6 +368,7 @@ def test_a_failing_cell_is_returned_with_its_error(
     assert not result.ok
     assert result.error == "`mission-planner plan` failed (exit 1): no feasible formation; at all"
     assert result.metrics == {}
+    assert 0.05 <= result.planner_s <= result.elapsed_s
 
 
 def test_marginals_average_each_value_over_the_other_axes(tmp_path: Path) -> None:
