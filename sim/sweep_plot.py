@@ -56,7 +56,7 @@ def plot_sweep(sweep: Sweep, rows: Sequence[dict[str, Any]], directory: Path) ->
         written.append(path)
     for first, second in itertools.combinations(sweep.axes, 2):
         path = directory / f"{first.key}--{second.key}.png"
-        _heat_map_figure(first, second, done).savefig(path, dpi=110)
+        _heat_map_figure(sweep.source, first, second, done).savefig(path, dpi=110)
         written.append(path)
     return written
 
@@ -195,11 +195,13 @@ def _axis_figure(sweep: Sweep, axis: Axis, rows: list[dict[str, Any]]) -> Figure
     if any(slices):
         handles = [Line2D([], [], color=c, lw=2) for c in colours]
         figure.legend(handles, slices, loc="outside lower center", ncols=min(len(slices), 4))
-    figure.suptitle(f"{sweep.source}: {len(rows)} cells done, against {axis.key}")
+    figure.suptitle(
+        f"{sweep.source}: {len(rows)} cells done, against {axis.key}", fontweight="bold"
+    )
     return figure
 
 
-def _heat_map_figure(first: Axis, second: Axis, rows: list[dict[str, Any]]) -> Figure:
+def _heat_map_figure(source: str, first: Axis, second: Axis, rows: list[dict[str, Any]]) -> Figure:
     figure = Figure(figsize=(15.0, 4.8), layout="constrained")
     panels = figure.subplots(1, 3)
     grids = [
@@ -239,5 +241,10 @@ def _heat_map_figure(first: Axis, second: Axis, rows: list[dict[str, Any]]) -> F
         ax.set_xlabel(first.key)
         ax.set_ylabel(second.key)
         ax.set_title(title)
-    figure.suptitle(f"{len(rows)} cells done; any other axes averaged")
+    # Bold, and naming the sweep: in the panels' own size it read as the middle title's first line.
+    figure.suptitle(
+        f"{source}: {len(rows)} cells done, {second.key} against {first.key}; any other axes "
+        "averaged",
+        fontweight="bold",
+    )
     return figure
