@@ -146,26 +146,42 @@ def _axis_figure(sweep: Sweep, axis: Axis, rows: list[dict[str, Any]]) -> Figure
     slices = [label for label, *_ in curves["planned_mean_error"]]
     colours = [f"C{index % 10}" for index in range(len(slices))]
 
-    def draw(ax: Axes, metric: str, style: str, **options: Any) -> None:
+    def draw(ax: Axes, metric: str, style: str, band: str = "C0", **options: Any) -> None:
         for colour, (label, mean, low, high) in zip(colours, curves[metric], strict=True):
-            ax.plot(x, mean, style, color=colour, **options)
-            if label == _MEAN_LABEL:
+            if label == _MEAN_LABEL:  # one curve per metric: each band in its own colour
+                colour = band
                 ax.fill_between(x, low, high, color=colour, alpha=0.12)
+            ax.plot(x, mean, style, color=colour, **options)
 
-    def styles(ax: Axes, entries: Sequence[tuple[str, str, str]]) -> None:
-        handles = [Line2D([], [], color="k", ls=ls, marker=m, mfc="none") for ls, m, _ in entries]
+    def spread(metrics_drawn: Sequence[str]) -> np.ndarray:
+        """Every value drawn for ``metrics_drawn``: the means, and the bands' edges."""
+        return np.concatenate(
+            [np.concatenate(curve[1:]) for metric in metrics_drawn for curve in curves[metric]]
+        )
+
+    averaged = slices == [_MEAN_LABEL]
+
+    def styles(ax: Axes, entries: Sequence[tuple[str, str, str, str]]) -> None:
+        """A legend of line styles (and, averaged, of the bands' colours too)."""
+        handles = [
+            Line2D([], [], color=band if averaged else "k", ls=ls, marker=m, mfc="none")
+            for ls, m, band, _ in entries
+        ]
         ax.legend(handles, [label for *_, label in entries], fontsize="small")
 
-    draw(errors, "planned_mean_error", "-o")
-    draw(errors, "random_mean_error", "--s", mfc="none")
-    draw(errors, "random_median_error", ":")
-    shown = [curve[1] for metric in metrics[:3] for curve in curves[metric]]
-    _log_if_wide(errors, np.concatenate(shown))
+    draw(errors, "planned_mean_error", "-o", band="C0")
+    draw(errors, "random_mean_error", "--s", band="C1", mfc="none")
+    draw(errors, "random_median_error", ":", band="C2")
+    _log_if_wide(errors, spread(metrics[:3]))
     errors.set_ylabel("mean EKF error (m)")
     errors.set_title("Mean error of the planned formation and of random ones")
     styles(
         errors,
-        [("-", "o", "planned"), ("--", "s", "random, average"), (":", "", "random, median")],
+        [
+            ("-", "o", "C0", "planned"),
+            ("--", "s", "C1", "random, average"),
+            (":", "", "C2", "random, median"),
+        ],
     )
 
     draw(ratio, "_ratio", "-o")
@@ -173,13 +189,12 @@ def _axis_figure(sweep: Sweep, axis: Axis, rows: list[dict[str, Any]]) -> Figure
     ratio.set_ylabel("planned / random average")
     ratio.set_title("Planned over random, mean error (below 1: planned better)")
 
-    draw(efficiency, "planned_rmse", "-o")
-    draw(efficiency, "planned_crlb_rmse", ":")
-    shown = [curve[1] for metric in metrics[4:6] for curve in curves[metric]]
-    _log_if_wide(efficiency, np.concatenate(shown))
+    draw(efficiency, "planned_rmse", "-o", band="C0")
+    draw(efficiency, "planned_crlb_rmse", ":", band="C1")
+    _log_if_wide(efficiency, spread(metrics[4:6]))
     efficiency.set_ylabel("m")
     efficiency.set_title("Planned formation: final RMSE and the posterior CRLB")
-    styles(efficiency, [("-", "o", "final RMSE"), (":", "", "posterior CRLB")])
+    styles(efficiency, [("-", "o", "C0", "final RMSE"), (":", "", "C1", "posterior CRLB")])
 
     draw(nees, "planned_nees", "-o")
     if rows:

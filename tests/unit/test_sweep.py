@@ -14,6 +14,7 @@ import tomli_w
 from protocol.scenario import ScenarioError, read_toml
 from protocol.scenarios import scenario_dir
 from sim import sweep as sweep_module
+from sim import sweep_plot
 from sim.montecarlo import Formation, random_formations, run_formation, study_from_scenario
 from sim.planner_call import planner_formation
 from sim.sweep import (
@@ -393,3 +394,46 @@ def test_marginals_average_each_value_over_the_other_axes(tmp_path: Path) -> Non
     assert (gamma.cells, gamma.planned_mean_error) == (1, pytest.approx(2.0))
     assert by_value[("noise.eta", 0.1)].random_mean_error == 2.0
     assert not math.isnan(by_value[("noise.gamma", 1.0)].planned_mean_error)
+
+
+def test_an_axis_averaged_over_many_slices_has_a_band_per_metric_and_a_log_scale_for_them(
+    tmp_path: Path,
+) -> None:
+    # 8 combinations of the other axes (over MAX_SLICES): one mean curve and band per metric.
+    # The means span less than a decade, the bands far more (one cell far off, as at 30 m
+    # depth): on a linear scale the lower band was a line at 0.
+    sweep = load_sweep(
+        write_sweep(
+            tmp_path,
+            {
+                "noise.eta": [0.02, 0.1],
+                "noise.gamma": [0.5, 1.5],
+                "planner.full_gaussian": [True, False],
+                "targets.depth": [30.0, 80.0],
+            },
+        )
+    )
+    rows = []
+    for index, cell in enumerate(sweep.cells):
+        far = index % 8 == 0
+        rows.append(
+            {
+                "cell": cell.key,
+                "status": "done",
+                **dict(cell.values),
+                "planned_mean_error": 3.0 if far else 0.05,
+                "random_mean_error": 14.0 if far else 0.2,
+                "random_median_error": 10.0 if far else 0.15,
+                "planned_rmse": 0.1,
+                "planned_crlb_rmse": 0.1,
+                "planned_nees": 2.0,
+                "planned_nees_low": 1.5,
+                "planned_nees_high": 2.5,
+                "_ratio": (3.0 / 14.0) if far else 0.25,
+            }
+        )
+    figure = sweep_plot._axis_figure(sweep, sweep.axes[0], rows)
+    errors = figure.axes[0]
+    assert errors.get_yscale() == "log"
+    bands = [band.get_facecolor()[0][:3] for band in errors.collections]
+    assert len(bands) == 3 and len({tuple(colour) for colour in bands}) == 3
