@@ -105,8 +105,8 @@ def mirror_ambiguous_targets(plan: FormationPlan, result: FormationResult) -> st
     ]
     return (
         f"slots nearly on one line: a round of ranges hardly tells {', '.join(flagged)} from "
-        "the mirror image across it, and a filter may settle there; no local solve found a "
-        "formation without it (more vessels, or more starts, may)"
+        "its mirror image across that line, and a filter may settle there (more vessels, or "
+        "the global method with more starts, may find a formation without it)"
     )
 
 

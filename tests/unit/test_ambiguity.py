@@ -108,7 +108,7 @@ def test_a_lined_up_formation_kept_because_no_solve_found_another_is_said():
         reason="test",
     )
     note = mirror_ambiguous_targets(plan, lined_up)
-    assert note is not None and "auv1, auv2, auv3 from the mirror image" in note
+    assert note is not None and "tells auv1, auv2, auv3 from its mirror image" in note
 
 
 def test_the_filters_on_the_planned_formation_for_shallow_targets_stay_efficient():
