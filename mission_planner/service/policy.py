@@ -95,9 +95,9 @@ def _local_optimum(
     leave the moved formation optimal, however far), and from ``slots`` as they are. The first
     is the plan's formation carried along; the second, a new shape, is taken only if it gains
     more than ``reshape_threshold`` over it, and leaves no target mirror ambiguous that the
-    first does not. A solve from lagging slots can fall into another
-    basin, which sends one vessel across the formation for a few hundredths of a nat while F
-    sags until it is there (1.8 nats for 50 s, seen with AUVs at 1 m/s)."""
+    first does not. A solve from lagging slots can fall into another basin, which sends one
+    vessel across the formation for a few hundredths of a nat while F sags until it is there
+    (1.8 nats for 50 s, seen with AUVs at 1 m/s)."""
 
     def from_(start: np.ndarray) -> FormationResult:
         return optimize_formation(
