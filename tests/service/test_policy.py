@@ -209,6 +209,48 @@ def test_a_re_placement_carries_the_formation_along_unless_a_new_shape_gains_the
     assert reshaped - carried < 0.1
 
 
+def test_a_re_placement_takes_no_new_shape_that_lines_the_vessels_up():
+    """Shallow targets (30 m, eta 0.02, gamma 1.5) 30 m south-west of the triangle planned for
+    them: a solve from the lagging slots as they are ends with the vessels nearly on one line
+    (F +0.04, every target mirror ambiguous); the triangle carried along is kept, even with no
+    threshold."""
+    shallow = NoiseModel(sigma=0.1, eta=0.02, gamma=1.5)
+    depth = np.full(3, 30.0)
+    triangle = optimize_formation(
+        np.array([[-20.0, -70.0], [0.0, -80.0], [20.0, -70.0]]), START, depth, shallow
+    )
+    assert not triangle.mirror_ambiguous.any()
+    moved_m = 30.0 * np.array([np.cos(np.radians(240.0)), np.sin(np.radians(240.0))])
+    lined_up = optimize_formation(triangle.slots, START + moved_m, depth, shallow, starts=1, hops=0)
+    assert lined_up.mirror_ambiguous.all()
+    estimates = [
+        TargetEstimate(
+            target=f"auv{j + 1}",
+            time=100.0,
+            east=float(east),
+            north=float(north),
+            depth=30.0,
+            covariance=((0.25, 0.0), (0.0, 0.25)),
+        )
+        for j, (east, north) in enumerate(START + moved_m)
+    ]
+    result, _ = re_place(
+        triangle.slots,
+        triangle.slots,
+        SPEEDS,
+        estimates,
+        100.0,
+        depth,
+        shallow,
+        PLANNER,
+        planned_targets=START,
+        reshape_threshold=0.0,
+    )
+    assert not result.mirror_ambiguous.any()
+    assert result.objective == pytest.approx(lined_up.objective - 0.04, abs=0.01)
+    np.testing.assert_allclose(result.slots, triangle.slots + moved_m, atol=1.0)
+
+
 def test_a_resumed_plans_vessel_not_heard_yet_is_not_lost_within_the_grace():
     # A restarted daemon resumed its plan and heard two of its three vessels in its first
     # second: it replanned for two ("fleet changed: lost asv3"), then for three a second later.
