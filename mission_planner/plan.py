@@ -56,6 +56,7 @@ __all__ = [
     "estimate_states",
     "formation_plan",
     "horizon_formation_plan",
+    "mirror_ambiguous_ids",
     "mirror_ambiguous_targets",
     "mission_items",
     "objective_options",
@@ -93,16 +94,23 @@ def crowded_slots(plan: FormationPlan, min_separation_m: float) -> str | None:
     )
 
 
-def mirror_ambiguous_targets(plan: FormationPlan, result: FormationResult) -> str | None:
-    """What to say of the targets a static plan's slots leave mirror ambiguous
-    (FormationResult.mirror_ambiguous; None: none)."""
+def mirror_ambiguous_ids(plan: FormationPlan, result: FormationResult) -> list[str]:
+    """The ids of the targets a static plan's slots leave mirror ambiguous
+    (FormationResult.mirror_ambiguous)."""
     if plan.paths is not None or not result.mirror_ambiguous.any():
-        return None
-    flagged = [
+        return []
+    return [
         bound.id
         for bound, ambiguous in zip(plan.targets, result.mirror_ambiguous, strict=True)
         if ambiguous
     ]
+
+
+def mirror_ambiguous_targets(plan: FormationPlan, result: FormationResult) -> str | None:
+    """What to say of the targets a static plan's slots leave mirror ambiguous (None: none)."""
+    flagged = mirror_ambiguous_ids(plan, result)
+    if not flagged:
+        return None
     return (
         f"slots nearly on one line: a round of ranges hardly tells {', '.join(flagged)} from "
         "its mirror image across that line, and a filter may settle there (more vessels, or "
@@ -593,6 +601,7 @@ class PlanRun:
             success=self.result.success,
             max_violation=self.result.max_violation,
             message=self.result.message,
+            mirror_ambiguous=mirror_ambiguous_ids(self.plan, self.result),
         )
 
 

@@ -254,14 +254,16 @@ class PlanReport(FormationPlan):
 
     ``elapsed_s`` the search took; ``success`` whether the solver says it converged;
     ``max_violation`` (m) how far the formation breaks its constraints (0: not at all);
-    ``message`` the solver's own words. The Monte Carlo study and the sweep read their formations
-    from it (sim/planner_call.py).
+    ``message`` the solver's own words; ``mirror_ambiguous`` the targets the slots leave mirror
+    ambiguous (the vessels nearly on one line; docs/math.md, "Mirror ambiguity"). The Monte Carlo
+    study and the sweep read their formations from it (sim/planner_call.py).
     """
 
     elapsed_s: float = Field(ge=0.0)
     success: bool
     max_violation: float = Field(ge=0.0)
     message: Text = ""
+    mirror_ambiguous: list[Id] = Field(default_factory=list)
 
 
 class ReplanRequest(Message):

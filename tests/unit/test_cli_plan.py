@@ -208,6 +208,34 @@ def test_slots_on_one_point_are_said_unless_a_separation_keeps_them_apart(tmp_pa
         assert result.stderr == ""
 
 
+@pytest.mark.parametrize("starts", [16, 1])
+def test_slots_nearly_on_one_line_are_said_and_named_in_the_json(tmp_path, starts):
+    # paper-multi's targets at 30 m under noise that grows fast with range: the best local
+    # optimum lines the vessels up (docs/math.md, "Mirror ambiguity"). With 16 starts the global
+    # method finds a triangle; one solve from the lined-up slots keeps them, and says so.
+    data = tomllib.loads(MULTI)
+    data["noise"].update(eta=0.02, gamma=1.5)
+    for target in data["targets"]:
+        target["depth"] = 30.0
+    for vessel, (east, north) in zip(
+        data["vessels"], [(-32.6, 1.2), (-5.0, 2.7), (24.4, 5.0)], strict=True
+    ):
+        vessel.update(east=east, north=north)
+    data["planner"].update(starts=starts, hops=0)
+    scenario = tmp_path / "shallow.toml"
+    scenario.write_text(tomli_w.dumps(data))
+    result = invoke(scenario, "--json")
+    assert result.exit_code == 0, result.stderr
+    report = json.loads(result.stdout)
+    if starts == 1:
+        assert report["mirror_ambiguous"] == ["auv1", "auv2", "auv3"]
+        assert result.stderr.startswith("slots nearly on one line: a round of ranges hardly ")
+        assert result.stderr.count("\n") == 1
+    else:
+        assert report["mirror_ambiguous"] == []
+        assert result.stderr == ""
+
+
 def test_plan_writes_mission_files_that_read_back(tmp_path):
     result = invoke(
         SCENARIOS / "paper-multi.toml",
