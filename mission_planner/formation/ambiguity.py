@@ -54,17 +54,8 @@ def mirror_margin(
     noise and tau the modem-range taper (docs/math.md, "Mirror ambiguity")."""
     vessels = np.asarray(vessels, dtype=float)
     targets = np.asarray(targets, dtype=float)
-    depth = np.broadcast_to(np.asarray(depth_m, dtype=float), (targets.shape[0],))
     images = mirror_images(vessels, targets)
-
-    def slant(points: np.ndarray) -> np.ndarray:
-        horizontal = np.linalg.norm(vessels[:, None, :] - points[None, :, :], axis=-1)
-        return np.hypot(horizontal, depth[None, :])
-
-    ranges = slant(targets)
-    weight, _ = range_taper(ranges, max_range)
-    residual = (ranges - slant(images)) / range_std(ranges, noise)
-    return np.sqrt(np.sum(weight * residual * residual, axis=0))
+    return _margin(vessels, targets, images, _depths(depth_m, targets), noise, max_range)
 
 
 def mirror_ambiguous(
@@ -84,15 +75,36 @@ def mirror_ambiguous(
     targets = np.asarray(targets, dtype=float)
     if vessels.shape[0] < 3:
         return np.zeros(targets.shape[0], dtype=bool)
-    margin = mirror_margin(vessels, targets, depth_m, noise, max_range=max_range)
-    apart_m = np.linalg.norm(mirror_images(vessels, targets) - targets, axis=1)
+    depth = _depths(depth_m, targets)
+    images = mirror_images(vessels, targets)
+    margin = _margin(vessels, targets, images, depth, noise, max_range)
+    apart_m = np.linalg.norm(images - targets, axis=1)
     bound_m = crlb_rmse(
-        vessels,
-        targets,
-        np.broadcast_to(np.asarray(depth_m, dtype=float), (targets.shape[0],)),
-        noise,
-        full_gaussian=full_gaussian,
-        max_range=max_range,
+        vessels, targets, depth, noise, full_gaussian=full_gaussian, max_range=max_range
     )
     with np.errstate(invalid="ignore"):
         return (margin < MIRROR_MARGIN) & (apart_m > MIRROR_MARGIN * bound_m)
+
+
+def _depths(depth_m: np.ndarray | float, targets: np.ndarray) -> np.ndarray:
+    return np.broadcast_to(np.asarray(depth_m, dtype=float), (targets.shape[0],))
+
+
+def _margin(
+    vessels: np.ndarray,
+    targets: np.ndarray,
+    images: np.ndarray,
+    depth: np.ndarray,
+    noise: NoiseModel,
+    max_range: float | None,
+) -> np.ndarray:
+    """:func:`mirror_margin` for the ``images`` already reflected."""
+
+    def slant(points: np.ndarray) -> np.ndarray:
+        horizontal = np.linalg.norm(vessels[:, None, :] - points[None, :, :], axis=-1)
+        return np.hypot(horizontal, depth[None, :])
+
+    ranges = slant(targets)
+    weight, _ = range_taper(ranges, max_range)
+    residual = (ranges - slant(images)) / range_std(ranges, noise)
+    return np.sqrt(np.sum(weight * residual * residual, axis=0))
