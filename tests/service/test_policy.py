@@ -34,6 +34,21 @@ def optimal_slots():
     ).slots
 
 
+def still_estimates(targets, *, depth_m):
+    """Estimates at 100 s of targets (m, 2) holding still, 0.5 m std each way."""
+    return [
+        TargetEstimate(
+            target=f"auv{j + 1}",
+            time=100.0,
+            east=float(east),
+            north=float(north),
+            depth=depth_m,
+            covariance=((0.25, 0.0), (0.0, 0.25)),
+        )
+        for j, (east, north) in enumerate(targets)
+    ]
+
+
 def run(
     *,
     speed_m_s=0.0,
@@ -174,17 +189,7 @@ def test_a_re_placement_carries_the_formation_along_unless_a_new_shape_gains_the
         hops=0,
     )
     moved_m = np.array([0.0, 30.0])
-    estimates = [
-        TargetEstimate(
-            target=f"auv{j + 1}",
-            time=100.0,
-            east=float(east),
-            north=float(north),
-            depth=50.0,
-            covariance=((0.25, 0.0), (0.0, 0.25)),
-        )
-        for j, (east, north) in enumerate(START + moved_m)
-    ]
+    estimates = still_estimates(START + moved_m, depth_m=50.0)
 
     def re_placed(reshape_threshold):
         result, _ = re_place(
@@ -223,17 +228,7 @@ def test_a_re_placement_takes_no_new_shape_that_lines_the_vessels_up():
     moved_m = 30.0 * np.array([np.cos(np.radians(240.0)), np.sin(np.radians(240.0))])
     lined_up = optimize_formation(triangle.slots, START + moved_m, depth, shallow, starts=1, hops=0)
     assert lined_up.mirror_ambiguous.all()
-    estimates = [
-        TargetEstimate(
-            target=f"auv{j + 1}",
-            time=100.0,
-            east=float(east),
-            north=float(north),
-            depth=30.0,
-            covariance=((0.25, 0.0), (0.0, 0.25)),
-        )
-        for j, (east, north) in enumerate(START + moved_m)
-    ]
+    estimates = still_estimates(START + moved_m, depth_m=30.0)
     result, _ = re_place(
         triangle.slots,
         triangle.slots,

@@ -28,6 +28,18 @@ MULTI_TARGETS = np.array([[-20.0, -20.0], [10.0, -15.0], [5.0, 25.0]])
 MULTI_STARTS = np.array([[-20.0, -70.0], [0.0, -80.0], [20.0, -70.0]])
 
 
+def lined_up_solve():
+    """One local solve of the shallow case from slots nearly on one line: it keeps them so."""
+    return optimize_formation(
+        np.array([[-32.6, 1.2], [-5.0, 2.7], [24.4, 5.0]]),
+        MULTI_TARGETS,
+        SHALLOW_DEPTH_M,
+        SHALLOW,
+        starts=1,
+        hops=0,
+    )
+
+
 def minor_axis_ratio(formation: np.ndarray) -> float:
     singular = np.linalg.svd(formation - formation.mean(axis=0), compute_uv=False)
     return float(singular[1] / singular[0])
@@ -72,14 +84,7 @@ def test_the_global_method_skips_the_lined_up_optimum_of_shallow_targets():
     result = optimize_formation(MULTI_STARTS, MULTI_TARGETS, SHALLOW_DEPTH_M, SHALLOW)
     assert not result.mirror_ambiguous.any()
     assert minor_axis_ratio(result.slots) > 0.5
-    lined_up = optimize_formation(
-        np.array([[-32.6, 1.2], [-5.0, 2.7], [24.4, 5.0]]),
-        MULTI_TARGETS,
-        SHALLOW_DEPTH_M,
-        SHALLOW,
-        starts=1,
-        hops=0,
-    )
+    lined_up = lined_up_solve()
     assert lined_up.mirror_ambiguous.all() and minor_axis_ratio(lined_up.slots) < 0.05
     assert result.objective == pytest.approx(lined_up.objective - 0.04, abs=0.01)
     assert evaluate(result.slots, MULTI_TARGETS, SHALLOW_DEPTH_M, SHALLOW) == pytest.approx(
@@ -88,14 +93,7 @@ def test_the_global_method_skips_the_lined_up_optimum_of_shallow_targets():
 
 
 def test_a_lined_up_formation_kept_because_no_solve_found_another_is_said():
-    lined_up = optimize_formation(
-        np.array([[-32.6, 1.2], [-5.0, 2.7], [24.4, 5.0]]),
-        MULTI_TARGETS,
-        SHALLOW_DEPTH_M,
-        SHALLOW,
-        starts=1,
-        hops=0,
-    )
+    lined_up = lined_up_solve()
     plan = formation_plan(
         lined_up,
         datum=Datum(47.0, 8.0),
