@@ -110,10 +110,16 @@ class PlannerView(_View):
 
 
 class PlanEntry(_View):
-    """One plan of the history: when the console heard it (wall time), why, F before and after."""
+    """One plan of the history: when the console heard it (``received``, its wall time), why, F
+    before and after. ``with_status``: heard only in the planner's status, not published on its
+    own while the console listened (the plan of the status the console joined with): it was made
+    some time before ``received``, which the console cannot know on its clock. ``time``: the
+    plan's own time, in the estimates' time base (the simulator's seconds in a simulation)."""
 
     plan_id: str
     received: float
+    with_status: bool
+    time: float
     kind: str
     reason: str
     objective_before: float | None
@@ -293,7 +299,7 @@ class ConsoleModel:
                         self.version, vessel.east, vessel.north
                     )
             if status.plan is not None:
-                self._add_plan(status.plan, received)
+                self._add_plan(status.plan, received, with_status=True)
             bounds = [t.crlb_rmse_now for t in status.targets if t.crlb_rmse_now is not None]
             self._metrics.append(
                 self.version,
@@ -311,7 +317,7 @@ class ConsoleModel:
         received = self._clock() if received is None else received
         with self._lock:
             self.version += 1
-            self._add_plan(plan, received)
+            self._add_plan(plan, received, with_status=False)
 
     def fold_estimate(self, estimate: TargetEstimate) -> None:
         """Take a target's estimate (older than the one held: ignored)."""
@@ -356,7 +362,7 @@ class ConsoleModel:
             track = self._tracks[name] = _Track(self._track_points, self._track_spacing_m)
         return track
 
-    def _add_plan(self, plan: FormationPlan, received: float) -> None:
+    def _add_plan(self, plan: FormationPlan, received: float, *, with_status: bool) -> None:
         if plan.plan_id in self._plan_ids:
             return
         self._plan_ids.add(plan.plan_id)
@@ -365,6 +371,8 @@ class ConsoleModel:
             PlanEntry(
                 plan_id=plan.plan_id,
                 received=round(received, 3),
+                with_status=with_status,
+                time=plan.time,
                 kind=plan_kind(plan.reason),
                 reason=plan.reason,
                 objective_before=_rounded(plan.objective_before),

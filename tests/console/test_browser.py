@@ -4,13 +4,15 @@
 link the test can cut), `mission-planner serve` and `mission-planner console` as processes, as
 `mission-planner demo --console` runs them; the page driven by Playwright. The tests run in
 order on one loop: what the page shows, a re-placement previewed and committed, a pause that
-holds back the uploads until resume while a vessel cut off turns lost, hold all, and the token of
-a console bound off the loopback.
+holds back the uploads until resume while a vessel cut off turns lost, hold all, the token of
+a console bound off the loopback, and a console started late marking the plan it found in the
+status as made before it joined.
 """
 
 from __future__ import annotations
 
 import contextlib
+import re
 import socket
 import sqlite3
 import subprocess
@@ -19,6 +21,7 @@ import time
 import tomllib
 import urllib.error
 import urllib.request
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -174,6 +177,10 @@ def test_the_page_shows_every_vessel_and_one_ellipse_per_target_within_10_s(loop
     )
     assert sorted(rows) == [[vessel, "online"] for vessel in VESSELS]
     assert page.locator("#plans tbody tr[data-kind='first']").count() == 1
+    # This console was up before the daemon: it heard the first plan published, at a known time.
+    assert page.inner_text("#plans thead th:first-child") == "heard"
+    heard = page.inner_text("#plans tbody tr[data-kind='first'] td:first-child")
+    assert re.fullmatch(r"\d\d:\d\d:\d\d", heard), heard
     assert page.get_attribute("#planner-state", "data-state") == "planning"
     assert page.inner_text("#f-now") != "–" and page.inner_text("#f-plan") != "–"
     page.wait_for_function(
@@ -292,12 +299,11 @@ def post(url: str, token: str) -> int:
         return exc.code
 
 
-def test_off_the_loopback_a_wrong_token_is_refused(loop, page, tmp_path):
-    token_file = tmp_path / "console.token"
-    token_file.write_text(TOKEN + "\n")
-    token_file.chmod(0o600)
+@contextlib.contextmanager
+def another_console(loop: Loop, log_path: Path, host: str, *options: str) -> Iterator[str]:
+    """A second `mission-planner console` on ``host`` (and a free port), started now; the URL
+    of its page on 127.0.0.1 once it serves."""
     port = free_port()
-    log_path = tmp_path / "console.log"
     with log_path.open("wb") as log:
         console = subprocess.Popen(
             [
@@ -308,16 +314,27 @@ def test_off_the_loopback_a_wrong_token_is_refused(loop, page, tmp_path):
                 "--connect",
                 loop.files.sim_endpoint,
                 "--http",
-                f"0.0.0.0:{port}",  # any address: the test talks to 127.0.0.1 only
-                "--token-file",
-                str(token_file),
+                f"{host}:{port}",
+                *options,
             ],
             stdout=log,
             stderr=subprocess.STDOUT,
         )
     try:
-        url = f"http://127.0.0.1:{port}/"
         assert wait_for(lambda: "console at" in log_path.read_text(), timeout_s=20.0)
+        yield f"http://127.0.0.1:{port}/"
+    finally:
+        console.terminate()
+        console.wait(20)
+
+
+def test_off_the_loopback_a_wrong_token_is_refused(loop, page, tmp_path):
+    token_file = tmp_path / "console.token"
+    token_file.write_text(TOKEN + "\n")
+    token_file.chmod(0o600)
+    log_path = tmp_path / "console.log"
+    # Any address: the test talks to 127.0.0.1 only.
+    with another_console(loop, log_path, "0.0.0.0", "--token-file", str(token_file)) as url:
         page.goto(url)
         page.wait_for_selector("#token-dialog[open]")
         page.fill("#token-input", "not-the-fleet-token")
@@ -337,6 +354,14 @@ def test_off_the_loopback_a_wrong_token_is_refused(loop, page, tmp_path):
             "() => document.querySelectorAll('#layer-vessels g.vessel').length === 3",
             timeout=10_000,
         )
-    finally:
-        console.terminate()
-        console.wait(20)
+
+
+def test_a_console_started_late_marks_the_plan_it_found_as_made_before(loop, page, tmp_path):
+    plan_id = loop.status().plan.plan_id
+    with another_console(loop, tmp_path / "console.log", "127.0.0.1") as url:
+        page.goto(url)
+        row = f"#plans tbody tr[data-plan='{plan_id}']"
+        page.wait_for_selector(row, timeout=10_000)
+        heard = page.inner_text(f"{row} td:first-child")
+        assert re.fullmatch(r"before \d\d:\d\d:\d\d", heard), heard
+        assert "the estimates' time base" in page.get_attribute(f"{row} td:first-child", "title")

@@ -110,7 +110,7 @@ def status(*, east=0.0, plan=None, objective_now=2.0, crlb_now=0.5, online="onli
     )
 
 
-def plan(plan_id="p1", reason="first plan", path=None):
+def plan(plan_id="p1", reason="first plan", path=None, time_s=0.0):
     paths = None
     if path is not None:
         points = [
@@ -119,7 +119,7 @@ def plan(plan_id="p1", reason="first plan", path=None):
         paths = [VesselPath(vessel="asv1", points=points)]
     return FormationPlan(
         plan_id=plan_id,
-        time=0.0,
+        time=time_s,
         objective=7.0,
         objective_before=2.0,
         method="global",
@@ -180,6 +180,23 @@ def test_a_plan_heard_twice_is_one_entry_of_the_history():
     model.fold_plan(plan("p2", "fleet changed: lost asv2"))
     entries = model.frame(0).plans
     assert [(p.plan_id, p.kind) for p in entries] == [("p1", "first"), ("p2", "vessel lost")]
+
+
+def test_a_plan_heard_only_in_the_status_is_marked_made_before_it():
+    # The report's third console (L2): it joined at 02:39:12 with the status whose plan was the
+    # daemon's of 02:37:02, then heard a drift replan published on its own.
+    joined = 1_700_015_952.0  # 02:39:12 UTC
+    model = ConsoleModel(clock=lambda: joined)
+    model.fold_status(
+        status(plan=plan("b0ea", "fleet changed: back asv1", time_s=2970.0)), received=joined
+    )
+    drift = plan("c1d2", "drift: F can gain 0.412", time_s=3610.0)
+    model.fold_plan(drift, received=joined + 130.0)
+    model.fold_status(status(plan=drift), received=joined + 131.0)
+    assert [(p.plan_id, p.received, p.with_status, p.time) for p in model.frame(0).plans] == [
+        ("b0ea", joined, True, 2970.0),
+        ("c1d2", joined + 130.0, False, 3610.0),
+    ]
 
 
 def test_tracks_keep_points_apart_and_at_most_their_capacity():

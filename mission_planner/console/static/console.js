@@ -603,7 +603,13 @@
       const row = body.insertRow();
       row.dataset.plan = plan.plan_id;
       row.dataset.kind = plan.kind;
-      row.insertCell().textContent = new Date(plan.received * 1000).toLocaleTimeString([], { hour12: false });
+      // When this console heard it; a plan that came only with the planner's status (the one it
+      // joined with) was made earlier, when on this clock no one here can say.
+      const heard = row.insertCell();
+      const at = new Date(plan.received * 1000).toLocaleTimeString([], { hour12: false });
+      heard.textContent = plan.with_status ? `before ${at}` : at;
+      heard.title = (plan.with_status ? `made before the console heard the planner's status at ${at}` : `heard at ${at}`)
+        + `; the plan's time ${plan.time.toFixed(1)} s (the estimates' time base)`;
       const why = row.insertCell();
       why.className = "reason";
       const badge = document.createElement("span");
