@@ -9,11 +9,14 @@ that after a crash an attempt without an end is visible as such. Dry runs are ke
 One daemon per plan log: the log is locked (``fcntl.flock`` on ``PATH.lock``, released by the
 kernel however the process ends) and the lock file names the process that holds it, so that a
 second daemon says who has it. A path that is not a regular file, or a file that is not an SQLite
-database (corrupt, or something else), is refused with PlanLogError.
+database (corrupt, or something else), is refused with PlanLogError. A log refused, or discarded
+by a daemon that stopped before it started, leaves nothing of what opening it made (directories,
+the database, the lock file).
 """
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -98,15 +101,22 @@ class PlanLog:
         self.path = Path(path)
         if self.path.exists() and not self.path.is_file():
             raise PlanLogError(f"plan log {self.path} is not a regular file", BAD_INPUT)
-        lock_path = Path(f"{self.path}.lock")
+        self._lock_path = Path(f"{self.path}.lock")
+        # What opening the log makes (the directories, outermost first, the lock file, the
+        # database), for _let_go: a failed start leaves nothing behind.
+        self._made_dirs = [d for d in reversed(self.path.parent.parents) if not d.exists()]
+        self._made_dirs += [] if self.path.parent.exists() else [self.path.parent]
+        self._made_lock = not self._lock_path.exists()
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            lock_was_there = lock_path.exists()
-            self._holder = _hold(lock_path)
+            self._holder = _hold(self._lock_path)
         except OSError as exc:
+            self._remove_made_dirs()
             raise PlanLogError(
                 f"cannot open plan log {self.path}: {exc.strerror}", CANNOT_USE
             ) from None
+        # Only the lock's holder makes the database: whether it is there is known from now on.
+        self._made_db = not self.path.exists()
         self._lock = threading.Lock()
         try:
             db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
@@ -116,27 +126,52 @@ class PlanLog:
                 db.close()  # else its file stays open until the garbage collector finds it
                 raise
         except sqlite3.OperationalError as exc:
-            self._let_go(lock_path, remove=not lock_was_there)
+            self._let_go()
             raise PlanLogError(f"cannot open plan log {self.path}: {exc}", CANNOT_USE) from None
         except sqlite3.DatabaseError as exc:
-            self._let_go(lock_path, remove=not lock_was_there)
+            self._let_go()
             raise PlanLogError(
                 f"plan log {self.path} is not a usable SQLite plan log: {exc}", BAD_INPUT
             ) from None
         self._db = db
 
-    def _let_go(self, lock_path: Path, *, remove: bool) -> None:
-        """Unlock a log that could not be opened; ``remove`` the lock file made for it (a
-        failed start leaves nothing beside a file that is not a plan log)."""
-        if remove:
-            lock_path.unlink(missing_ok=True)
+    def _let_go(self) -> None:
+        """Remove what opening the log made (the database and its WAL files, the lock file, the
+        directories made for them), then unlock: the lock is held until the files are gone, so
+        that no other daemon opens them meanwhile."""
+        if self._made_db:
+            for suffix in ("", "-wal", "-shm"):
+                Path(f"{self.path}{suffix}").unlink(missing_ok=True)
+        if self._made_lock:
+            self._lock_path.unlink(missing_ok=True)
+        self._remove_made_dirs()
         self._holder.close()
+
+    def _remove_made_dirs(self) -> None:
+        for directory in reversed(self._made_dirs):
+            with contextlib.suppress(OSError):  # not empty: something else is there now
+                directory.rmdir()
 
     def close(self) -> None:
         """Close the database and let the log go (idempotent)."""
         with self._lock:
             self._db.close()
             self._holder.close()
+
+    def discard(self) -> None:
+        """Close the log and remove what opening it made, as if it had never been opened: for a
+        daemon that stops before it started (a rival daemon, a port in use). A database that
+        was made but has had plans or uploads written since is kept, and its lock file with it."""
+        with self._lock:
+            if self._made_db:
+                (written,) = self._db.execute(
+                    "SELECT (SELECT count(*) FROM plans) + (SELECT count(*) FROM uploads)"
+                ).fetchone()
+                if written:
+                    self._made_db = self._made_lock = False
+                    self._made_dirs = []
+            self._db.close()
+            self._let_go()
 
     def record_plan(
         self,

@@ -112,6 +112,14 @@ def _another_daemon(session: zenoh.Session, config: PlannerConfig) -> str | None
     return None
 
 
+def _start(daemon: PlannerDaemon) -> None:
+    """Start ``daemon`` (DaemonError: its plan log's last plan is unreadable)."""
+    try:
+        daemon.start()
+    except PlanLogError as exc:
+        raise DaemonError(str(exc), exc.code) from None
+
+
 def _run(
     daemon: PlannerDaemon,
     config: PlannerConfig,
@@ -119,11 +127,7 @@ def _run(
     health: ThreadHealth,
     on_death: Callable[[str, str], None],
 ) -> None:
-    """Start ``daemon``, watch its threads until ``stop``, then stop it."""
-    try:
-        daemon.start()
-    except PlanLogError as exc:
-        raise DaemonError(str(exc), exc.code) from None
+    """Watch the started ``daemon``'s threads until ``stop``, then stop it."""
     log.info(
         "planner up: %d vessels, %d targets, namespace %s, plan log %s",
         len(config.vessels),
@@ -179,10 +183,20 @@ def serve(
         planlog = PlanLog(config.log.plan_log)
     except PlanLogError as exc:
         raise DaemonError(str(exc), exc.code) from None
+    started = False
+
+    def let_go_of_the_log() -> None:
+        # A daemon that never started (a rival, a port in use, stopped in the watch) leaves
+        # nothing of the plan log it made: directories, database, lock.
+        if started:
+            planlog.close()
+        else:
+            planlog.discard()
+
     threading.excepthook = unhandled
     with contextlib.ExitStack() as stack:
         stack.callback(setattr, threading, "excepthook", previous_hook)
-        stack.callback(planlog.close)
+        stack.callback(let_go_of_the_log)
         session = stack.enter_context(zenoh.open(conf))
         endpoints = session_endpoints(conf)[2]
         if endpoints and reached_nobody(session):
@@ -231,6 +245,8 @@ def serve(
             # The start-up query can miss a daemon that zenoh's discovery had not reached yet;
             # its statuses, once a second, cannot be missed for this long: no plan before then.
             if not stop.wait(RIVAL_WATCH_S):
+                _start(daemon)
+                started = True
                 _run(daemon, config, stop, health, on_death)
             else:  # stopped before it began: the node's threads end now by design
                 health.stopping()

@@ -60,10 +60,12 @@ def write_config(
     limits: dict[str, float] | None = None,
     connect: list[str] | None = None,
     targets: dict[str, dict[str, object]] | None = None,
+    plan_log: str = "plans.sqlite",
 ) -> Path:
     """A planner config for the scripted vessels on ``ports``, listening on ``endpoint`` (and
-    connecting to ``connect``), ``targets`` giving some targets more keys: built as the config
-    model and written by the one writer of config files."""
+    connecting to ``connect``), ``targets`` giving some targets more keys, its plan log at
+    ``plan_log`` (beside the config): built as the config model and written by the one writer
+    of config files."""
     planner: dict[str, object] = {"starts": starts}
     if area is not None:
         planner["area"] = area
@@ -75,7 +77,7 @@ def write_config(
             "policy": {**POLICY, **(policy or {})},
             "limits": limits or {},
             "execution": {"upload_timeout_s": 5.0, "backoff_initial_s": 0.2, "backoff_max_s": 1.0},
-            "log": {"plan_log": "plans.sqlite"},
+            "log": {"plan_log": plan_log},
             "targets": [{"id": target, **(targets or {}).get(target, {})} for target in TARGETS],
             "vessels": [
                 {"id": vessel, "sysid": index + 1, "connection": f"udpout:127.0.0.1:{port}"}

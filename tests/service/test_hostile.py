@@ -164,7 +164,11 @@ def test_a_second_daemon_for_the_same_vessels_names_the_first_and_exits_1(tmp_pa
         (tmp_path / "second").mkdir()
         first_config = write_config(tmp_path / "first" / "planner.toml", ports, endpoint)
         second_config = write_config(
-            tmp_path / "second" / "planner.toml", ports, free_endpoint(), connect=[endpoint]
+            tmp_path / "second" / "planner.toml",
+            ports,
+            free_endpoint(),
+            connect=[endpoint],
+            plan_log="nodir/planner.sqlite",
         )
         with (
             serving(first_config, tmp_path / "first.log") as first,
@@ -184,6 +188,9 @@ def test_a_second_daemon_for_the_same_vessels_names_the_first_and_exits_1(tmp_pa
         in second.stderr
     )
     assert "Traceback" not in second.stderr
+    # The plan log it made before it asked for rivals is gone again: its directory, the database
+    # and the lock (the operator's report, L5).
+    assert sorted(p.name for p in (tmp_path / "second").iterdir()) == ["planner.toml"]
 
 
 @pytest.mark.io
@@ -274,6 +281,12 @@ def test_a_later_daemon_that_hears_its_rival_only_by_its_statuses_commands_nothi
     # It stopped for its rival, and says so last; no thread of it died.
     assert "died" not in second.stderr and "CRITICAL" not in second.stderr
     assert second.stderr.rstrip().endswith("which started first; this one stopped")
+    # Of its own plan log (plans.sqlite) nothing is left: it stopped before it started.
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "planner.toml",
+        "rival.sqlite",
+        "rival.sqlite.lock",
+    ]
 
 
 def _answers(session: zenoh.Session) -> bool:
@@ -301,6 +314,26 @@ def test_a_plan_log_that_is_not_one_is_refused(tmp_path, content, code, message)
     open_files = [os.readlink(fd) for fd in Path("/proc/self/fd").iterdir() if fd.is_symlink()]
     assert str(path) not in open_files  # refused, and let go of
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plans.sqlite"]  # no lock file left
+
+
+def test_a_discarded_plan_log_leaves_nothing_that_opening_it_made(tmp_path):
+    PlanLog(tmp_path / "nodir" / "deeper" / "planner.sqlite").discard()
+    assert list(tmp_path.iterdir()) == []
+    # A log that was there keeps its plans, and its lock file that was there too.
+    PlanLog(tmp_path / "plans.sqlite").close()
+    PlanLog(tmp_path / "plans.sqlite").discard()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plans.sqlite", "plans.sqlite.lock"]
+
+
+def test_a_plan_log_written_to_before_it_is_discarded_is_kept(tmp_path):
+    # An operator's replan answered in the seconds a daemon listens for rivals, before it stops.
+    log = PlanLog(tmp_path / "nodir" / "planner.sqlite")
+    plan = FormationPlan(
+        plan_id="dry1", time=0.0, objective=1.0, method="global", slots=[], targets=[]
+    )
+    log.record_plan(plan, {}, executed=False)
+    log.discard()
+    assert [p.plan_id for p in PlanLog(tmp_path / "nodir" / "planner.sqlite").plans()] == ["dry1"]
 
 
 def test_a_clock_stepped_back_does_not_make_a_restart_resume_an_older_plan(tmp_path, monkeypatch):
