@@ -626,12 +626,16 @@ class PlannerDaemon:
         east, north = geodetic2enu(snapshot.lat, snapshot.lon, self._datum)
         return float(east), float(north)
 
-    def _log_wait(self, word: str) -> None:
-        """Log what the policy waits for when that changes (the simulator stopped: every vessel
-        lost, and nothing in the log until a plan after they came back)."""
+    def _log_wait(self, word: str, *, replanning: bool) -> None:
+        """Log what the policy waits for when that changes, and the end of a wait that no plan
+        ends (whose own line says why): the simulator stopped, every vessel lost, and nothing
+        in the log until a plan after they came back; back with the missions they held, nothing
+        at all."""
         kind = re.split(r" of |:", word)[0] if word.startswith("waiting") else None
         if kind is not None and kind != self._logged_wait:
             log.info("not replanning: %s", word)
+        elif kind is None and self._logged_wait is not None and not replanning:
+            log.info("no longer %s: %s", self._logged_wait, word)
         self._logged_wait = kind
 
     def _warn_of_link_problem(self, vessel: VesselSnapshot) -> None:
@@ -744,7 +748,7 @@ class PlannerDaemon:
                 word = f"holding; the next path in {next_path_s:.0f} s"
         with self._lock:
             self._policy_word = word
-        self._log_wait(word)
+        self._log_wait(word, replanning=reason is not None)
         if reason is not None:
             self._replan_now(
                 reason, view, dry_run=False, from_plan=plan if decision.drift else None

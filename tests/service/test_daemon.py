@@ -468,19 +468,27 @@ def test_status_stamps_its_time_and_start_with_the_daemons_wall_clock(tmp_path):
     assert (status.time, status.started_at) == (1_750_000_000.0, 1_750_000_000.0)
 
 
-def test_the_log_says_when_the_planner_starts_waiting_for_its_vessels(running, caplog):
-    # The simulator stopped: every vessel lost, and nothing in the log until they came back.
+def test_the_log_says_when_the_planner_starts_and_stops_waiting_for_its_vessels(running, caplog):
+    # The simulator stopped: every vessel lost, and nothing in the log until they came back;
+    # back with the missions they held, nothing was said at all (no plan, no upload).
     daemon, vessels, _ = running()
     publish_all(daemon)
     assert wait_for(lambda: all(v.uploads for v in vessels.values()))
+
+    def said(text: str) -> bool:
+        return any(text in r.getMessage() for r in caplog.records)
+
     with caplog.at_level(logging.INFO, logger="auvloc.planner"):
         for vessel in vessels.values():
             vessel.link = LinkState.LOST
-        assert wait_for(
-            lambda: any(
-                "not replanning: waiting for vessels" in r.getMessage() for r in caplog.records
-            )
-        )
+        assert wait_for(lambda: said("not replanning: waiting for vessels"))
         time.sleep(0.5)  # the loop goes round many times: said once
-    waits = [r.getMessage() for r in caplog.records if "not replanning" in r.getMessage()]
-    assert waits == ["not replanning: waiting for vessels: 0 online, 2 needed"]
+        for vessel in vessels.values():
+            vessel.link = LinkState.ONLINE
+        assert wait_for(lambda: said("no longer waiting"))
+        time.sleep(0.5)
+    waits = [r.getMessage() for r in caplog.records if "waiting" in r.getMessage()]
+    assert waits == [
+        "not replanning: waiting for vessels: 0 online, 2 needed",
+        "no longer waiting for vessels: holding",
+    ]
