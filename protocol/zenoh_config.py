@@ -33,6 +33,7 @@ __all__ = [
     "ZenohMode",
     "reached_nobody",
     "session_endpoints",
+    "session_identity",
     "zenoh_config",
     "zenoh_reason",
 ]
@@ -159,3 +160,17 @@ def session_endpoints(conf: zenoh.Config) -> tuple[str, list[str], list[str]]:
         # zenoh allows endpoints per mode ({"router": [...], "peer": [...]}).
         endpoints.append(list(value.get(mode, []) if isinstance(value, dict) else value))
     return mode, endpoints[0], endpoints[1]
+
+
+def session_identity(conf: zenoh.Config) -> str | None:
+    """Whom a session made from ``conf`` authenticates as, as a router's access control names
+    its subjects: ``user NAME`` (user and password), ``the certificate FILE`` (mutual TLS), or
+    None (anonymous: no rule names it by identity)."""
+    user = json.loads(conf.get_json("transport/auth/usrpwd/user"))
+    if isinstance(user, str) and user:
+        return f"user {user}"
+    mutual = json.loads(conf.get_json("transport/link/tls/enable_mtls"))
+    certificate = json.loads(conf.get_json("transport/link/tls/connect_certificate"))
+    if mutual is True and isinstance(certificate, str) and certificate:
+        return f"the certificate {Path(certificate).name}"
+    return None

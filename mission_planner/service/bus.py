@@ -2,7 +2,10 @@
 pause, a resume or a hold.
 
 Every call is bounded by a timeout and raises :class:`BusError` with a message that says what to
-check, so that the CLI answers within a few seconds when no daemon is there.
+check, so that the CLI answers within a few seconds when no daemon is there. zenoh answers a
+query that the router's access control denies as one that no daemon serves: for a session that
+:func:`open_session` opened with an identity (user and password, a TLS client certificate), the
+message names both causes.
 """
 
 from __future__ import annotations
@@ -29,7 +32,13 @@ from protocol.messages import (
     decode,
     encode,
 )
-from protocol.zenoh_config import ZenohMode, session_endpoints, zenoh_config, zenoh_reason
+from protocol.zenoh_config import (
+    ZenohMode,
+    session_endpoints,
+    session_identity,
+    zenoh_config,
+    zenoh_reason,
+)
 
 __all__ = ["CONTROLS", "BusError", "ask_control", "ask_replan", "ask_status", "open_session"]
 
@@ -38,6 +47,11 @@ Answer = TypeVar("Answer", bound=Message)
 
 class BusError(RuntimeError):
     """The bus or the daemon did not answer as expected; the message says what to check."""
+
+
+# Whom each session that open_session has open authenticates as, by id(session) (zenoh's Session
+# takes no attribute nor weak reference); an entry lives no longer than its session.
+_IDENTITIES: dict[int, str] = {}
 
 
 @contextmanager
@@ -70,8 +84,14 @@ def open_session(
         raise BusError(
             f"cannot open a zenoh {mode_used} session at {where}: {zenoh_reason(exc)}"
         ) from None
+    identity = session_identity(conf)
     with session:
-        yield session
+        if identity is not None:
+            _IDENTITIES[id(session)] = identity
+        try:
+            yield session
+        finally:
+            _IDENTITIES.pop(id(session), None)
 
 
 _ZENOH_TIMEOUT = b"Timeout"  # the error zenoh itself replies with when a route gave no answer
@@ -95,12 +115,22 @@ def _replies(session: zenoh.Session, key: str, payload: bytes | None, timeout_s:
     # zenoh's "Timeout" for the dead route: the daemon's answer is what counts.
     answers = [reply for reply in replies if not _route_timed_out(reply)]
     if not answers:
-        # zenoh ends a query at once when no queryable on the bus matches it
+        # zenoh ends a query at once when no queryable on the bus matches it, and when the
+        # router's access control lets this identity reach none: it cannot tell them apart.
         waited = time.monotonic() - started >= 0.5 * timeout_s
+        identity = _IDENTITIES.get(id(session))
+        if identity is None:
+            why = f"within {timeout_s:g} s" if waited else "(none is on the bus)"
+        else:
+            denied = f"your identity, {identity}, may not ask it"
+            why = (
+                f"within {timeout_s:g} s (or {denied})"
+                if waited
+                else f"(none is on the bus, or {denied})"
+            )
         raise BusError(
-            f"no planner daemon answered on {key} "
-            + (f"within {timeout_s:g} s " if waited else "(none is on the bus) ")
-            + "(is `mission-planner serve` running, and reachable through --connect?)"
+            f"no planner daemon answered on {key} {why} "
+            "(is `mission-planner serve` running, and reachable through --connect?)"
         )
     return sorted(answers, key=lambda reply: reply.ok is None)  # answers before refusals
 

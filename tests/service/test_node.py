@@ -119,6 +119,28 @@ def test_status_without_a_daemon_fails_within_seconds():
     )
 
 
+def test_status_with_an_identity_says_it_may_not_be_let_ask(tmp_path):
+    # zenoh answers a query the router's access control denies as one nobody serves (L11):
+    # with credentials, the line names both causes.
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    (tmp_path / "users.txt").write_text("tracker:s3cret\n")
+    (tmp_path / "router.json5").write_text(
+        '{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } } }'
+    )
+    identity = tmp_path / "tracker.json5"
+    identity.write_text(
+        '{ transport: { auth: { usrpwd: { user: "tracker", password: "s3cret" } } } }'
+    )
+    bus = zenoh_config(mode="peer", listen=[endpoint], config_file=tmp_path / "router.json5")
+    with zenoh.open(bus):
+        result = cli("status", "--connect", endpoint, "--zenoh-config", str(identity))
+    assert result.exit_code == 1
+    assert (
+        "no planner daemon answered on auvloc/planner/status (none is on the bus, or your "
+        "identity, user tracker, may not ask it)"
+    ) in result.stderr
+
+
 def test_status_with_nothing_listening_fails_at_once():
     result = cli("status", "--connect", f"tcp/127.0.0.1:{free_port()}")
     assert result.exit_code == 1

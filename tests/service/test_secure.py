@@ -144,11 +144,16 @@ def test_only_the_operator_identity_gets_a_replan(deployment):
         str(work / "secrets" / "operator.json5"), "--connect", endpoint,
     )  # fmt: skip
 
-    # Authenticated, but the router routes neither query to the planner.
+    # Authenticated, but the router routes neither query to the planner: zenoh answers as if
+    # no daemon were there, and the line names both causes.
     assert status_as_tracker.exit_code == 1
-    assert "no planner daemon answered on auvloc/planner/status" in status_as_tracker.stderr
+    assert (
+        "no planner daemon answered on auvloc/planner/status (none is on the bus, or your "
+        "identity, user tracker, may not ask it)"
+    ) in status_as_tracker.stderr
     assert as_tracker.exit_code == 1
     assert "no planner daemon answered on auvloc/planner/replan" in as_tracker.stderr
+    assert "your identity, user tracker, may not ask it" in as_tracker.stderr
     assert as_operator.exit_code == 0, as_operator.stderr
     assert '"slots"' in as_operator.stdout
 

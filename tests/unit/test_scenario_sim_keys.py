@@ -10,7 +10,7 @@ import tomli_w
 
 from protocol.scenario import ScenarioError, load_scenario, parse_scenario, read_signing_key
 from protocol.scenarios import scenario_dir
-from protocol.zenoh_config import zenoh_config
+from protocol.zenoh_config import session_identity, zenoh_config
 
 SCENARIOS = scenario_dir()
 BASE = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
@@ -83,3 +83,24 @@ def test_zenoh_config_has_exactly_the_endpoints_and_no_multicast():
 def test_zenoh_config_refuses_bad_input_by_name(kwargs, message):
     with pytest.raises(ValueError, match=message):
         zenoh_config(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("transport", "identity"),
+    [
+        ('auth: { usrpwd: { user: "tracker", password: "x" } }', "user tracker"),
+        (
+            'link: { tls: { enable_mtls: true, connect_certificate: "operator.pem",'
+            ' connect_private_key: "operator-key.pem" } }',
+            "the certificate operator.pem",
+        ),
+        ('link: { tls: { root_ca_certificate: "ca.pem" } }', None),  # TLS, but anonymous
+    ],
+    ids=["user-password", "mutual-tls", "server-tls-only"],
+)
+def test_the_identity_a_session_authenticates_as(tmp_path, transport, identity):
+    for name in ("operator.pem", "operator-key.pem", "ca.pem"):
+        (tmp_path / name).write_text("made by make-secrets.sh\n")
+    (tmp_path / "zenoh.json5").write_text(f'{{ mode: "client", transport: {{ {transport} }} }}')
+    assert session_identity(zenoh_config(config_file=tmp_path / "zenoh.json5")) == identity
+    assert session_identity(zenoh_config(mode="client")) is None
