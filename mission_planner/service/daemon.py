@@ -785,11 +785,12 @@ class PlannerDaemon:
                 "reason": f"{reason} (dry run {dry.plan_id} committed)",
             }
         )
-        self._planlog.record_plan(plan, {"committed_dry_run": dry.plan_id}, executed=True)
+        executed = self._execute(plan, {"committed_dry_run": dry.plan_id})
+        if isinstance(executed, ReplanError):
+            return executed
         log.info("plan %s: dry run %s committed by the operator", plan.plan_id, dry.plan_id)
         self._dry_run = None
         self._committed = (dry.plan_id, plan.plan_id)
-        self._make_current(plan)
         return plan
 
     def _measure_now(self, view: LoopSnapshot) -> None:
@@ -976,7 +977,7 @@ class PlannerDaemon:
             " (dry run, nothing sent)" if dry_run else "",
         )
         adopted = self._adopt(plan, view, estimates, dry_run=dry_run)
-        if not dry_run:
+        if not dry_run and isinstance(adopted, FormationPlan):
             self._planned_from = asked_at
             late = self._reference_time(self._clock()) - asked_at
             self._path_lead_s = min(max(late, 0.0), self.config.planner.horizon.step_s)
@@ -989,33 +990,58 @@ class PlannerDaemon:
         estimates: list[TargetEstimate],
         *,
         dry_run: bool,
-    ) -> FormationPlan:
-        """Log ``plan`` with its inputs and, unless ``dry_run``, make it the plan and dispatch it."""
+    ) -> FormationPlan | ReplanError:
+        """Log ``plan`` with its inputs and, unless ``dry_run``, carry it out (:meth:`_execute`)."""
         vessel_ids = [slot.vessel for slot in plan.slots]
         inputs = {
             "estimates": [e.model_dump(mode="json", by_alias=True) for e in estimates],
             "vessels": {vessel_id: list(view.positions[vessel_id]) for vessel_id in vessel_ids},
             "dry_run": dry_run,
         }
-        self._planlog.record_plan(
-            plan, inputs, executed=not dry_run, dry_runs_kept=self.config.log.dry_runs_kept
-        )
-        if not dry_run:
-            self._make_current(plan)
-        return plan
+        if dry_run:
+            self._planlog.record_plan(
+                plan, inputs, executed=False, dry_runs_kept=self.config.log.dry_runs_kept
+            )
+            return plan
+        return self._execute(plan, inputs)
 
-    def _make_current(self, plan: FormationPlan) -> None:
-        """Make ``plan`` the plan: dispatch it to the vessels and publish it."""
+    def _execute(
+        self, plan: FormationPlan, inputs: dict[str, object]
+    ) -> FormationPlan | ReplanError:
+        """Make ``plan`` the plan, log it as executed, dispatch it to the vessels and publish it;
+        unless planning was paused while it was being made (a horizon solve takes seconds): then
+        it is logged as not carried out, and nothing changes."""
         with self._lock:
-            previous, self._plan = self._plan, plan
-            self._replans += 1
-            # Measure drift against the new plan at once: it sets the new plan's floor, also if
-            # no new estimate comes for a while.
-            self._dirty = True
+            paused = self._paused
+            if not paused:
+                previous, self._plan = self._plan, plan
+                self._replans += 1
+                # Measure drift against the new plan at once: it sets the new plan's floor, also
+                # if no new estimate comes for a while.
+                self._dirty = True
+        if paused:
+            self._planlog.record_plan(
+                plan.model_copy(
+                    update={"reason": f"{plan.reason} (paused meanwhile: not carried out)"}
+                ),
+                inputs,
+                executed=False,
+                dry_runs_kept=self.config.log.dry_runs_kept,
+            )
+            log.warning(
+                "plan %s (%s) not carried out: planning was paused while it was made",
+                plan.plan_id,
+                plan.reason,
+            )
+            return ReplanError(
+                error="planning was paused while the plan was made; nothing was changed"
+            )
+        self._planlog.record_plan(plan, inputs, dry_runs_kept=self.config.log.dry_runs_kept)
         self._last_gap = None
         self._last_check = -np.inf
         self._dispatch(plan, check_held=False, previous=previous)
         self._publish_plan(plan)
+        return plan
 
     def _dispatch(
         self, plan: FormationPlan, *, check_held: bool, previous: FormationPlan | None = None

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mission_planner.plan import plan_scenario_horizon, scenario_estimates
+from mission_planner.service import daemon as daemon_module
 from mission_planner.service.config import ConfigError, parse_config
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog
@@ -473,3 +474,33 @@ def test_the_simulators_pace_is_measured_over_a_second_not_between_two_samples_o
         assert daemon._reference_time(now[0] + 1.0) == pytest.approx(2.0)
     finally:
         log.close()
+
+
+def test_paths_whose_solve_a_hold_overtook_are_not_driven_nor_resumed(running, monkeypatch):
+    # A horizon solve of ten vessels takes seconds: an operator's hold often lands in one.
+    daemon, vessels, log = running()
+    at(daemon, 0.0)
+    assert wait_for(lambda: all(v.speeds for v in vessels.values()), timeout_s=10.0)
+    first = plan_of(daemon)
+    solve = daemon_module.solve_horizon
+
+    def held_during_the_solve(*args, **kwargs):
+        answer = solve(*args, **kwargs)
+        daemon.hold("operator")
+        return answer
+
+    monkeypatch.setattr(daemon_module, "solve_horizon", held_during_the_solve)
+    at(daemon, 10.0)  # the period's plan
+    assert wait_for(lambda: len(log.plans()) == 2, timeout_s=10.0)
+    assert log.plans()[-1].reason == "period (paused meanwhile: not carried out)"
+    assert plan_of(daemon).plan_id == first.plan_id
+    assert log.last_plan().plan_id == first.plan_id
+    assert all(v.mode == "HOLD" for v in vessels.values())
+
+    monkeypatch.setattr(daemon_module, "solve_horizon", solve)
+    daemon.resume("test")  # back on the paths held, then the next period's plan
+    assert wait_for(lambda: all(v.engaged == 2 for v in vessels.values()), timeout_s=10.0)
+    assert {u.plan_id for u in log.uploads() if u.result == "ok"} == {first.plan_id}
+    at(daemon, 12.0)
+    assert wait_for(lambda: plan_of(daemon).plan_id != first.plan_id, timeout_s=10.0)
+    assert plan_of(daemon).reason == "period"

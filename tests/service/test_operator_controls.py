@@ -8,6 +8,7 @@ import zenoh
 from typer.testing import CliRunner
 
 from mission_planner.cli import app
+from mission_planner.service import daemon as daemon_module
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.node import PlannerNode
 from mission_planner.service.planlog import PlanLog
@@ -214,3 +215,30 @@ def test_controls_without_a_daemon_fail_within_seconds():
         result = cli("pause", "--connect", endpoint, "--timeout", "1")
     assert result.exit_code == 1
     assert "no planner daemon answered on auvloc/planner/pause" in result.output
+
+
+def test_a_plan_whose_solve_a_pause_overtook_is_logged_and_not_carried_out(placed, monkeypatch):
+    daemon, vessels, log = placed
+    first = daemon.status().plan
+    before = uploads(vessels)
+    solve = daemon_module.replan
+
+    def paused_during_the_solve(*args, **kwargs):
+        answer = solve(*args, **kwargs)
+        daemon.pause("operator")  # the operator's pause lands while the loop solves
+        return answer
+
+    monkeypatch.setattr(daemon_module, "replan", paused_during_the_solve)
+    vessels["asv3"].link = LinkState.LOST  # a fleet change: the loop re-places at once
+    assert wait_for(lambda: len(log.plans()) == 2)
+    overtaken = log.plans()[-1]
+    assert overtaken.reason == "fleet changed: lost asv3 (paused meanwhile: not carried out)"
+    assert log.last_plan().plan_id == first.plan_id  # a restart resumes the plan paused on
+    status = daemon.status()
+    assert status.state == "paused" and status.plan.plan_id == first.plan_id
+    assert not wait_for(lambda: uploads(vessels) != before, timeout_s=0.5)
+
+    monkeypatch.setattr(daemon_module, "replan", solve)
+    daemon.resume("test")
+    assert wait_for(lambda: daemon.status().plan.reason == "fleet changed: lost asv3")
+    assert wait_for(lambda: len(vessels["asv1"].uploads) == before["asv1"] + 1)
