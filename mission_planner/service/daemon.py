@@ -1013,32 +1013,38 @@ class PlannerDaemon:
         self, plan: FormationPlan, inputs: dict[str, object]
     ) -> FormationPlan | ReplanError:
         """Make ``plan`` the plan, log it as executed, dispatch it to the vessels and publish it;
-        unless planning was paused while it was being made (a horizon solve takes seconds): then
-        it is logged as not carried out, and nothing changes."""
+        unless planning was paused, or the planner began to shut down, while it was being made
+        (a horizon solve takes seconds): then it is logged as not carried out, and nothing
+        changes (a restart resumes the plan before it)."""
         with self._lock:
-            paused = self._paused
-            if not paused:
+            overtaken = (
+                "shutting down" if self._stop.is_set() else "paused" if self._paused else None
+            )
+            if overtaken is None:
                 previous, self._plan = self._plan, plan
                 self._replans += 1
                 # Measure drift against the new plan at once: it sets the new plan's floor, also
                 # if no new estimate comes for a while.
                 self._dirty = True
-        if paused:
+        if overtaken is not None:
             self._planlog.record_plan(
                 plan.model_copy(
-                    update={"reason": f"{plan.reason} (paused meanwhile: not carried out)"}
+                    update={"reason": f"{plan.reason} ({overtaken} meanwhile: not carried out)"}
                 ),
                 inputs,
                 executed=False,
                 dry_runs_kept=self.config.log.dry_runs_kept,
             )
+            why = "the planner" if overtaken == "shutting down" else "planning"
             log.warning(
-                "plan %s (%s) not carried out: planning was paused while it was made",
+                "plan %s (%s) not carried out: %s was %s while it was made",
                 plan.plan_id,
                 plan.reason,
+                why,
+                overtaken,
             )
             return ReplanError(
-                error="planning was paused while the plan was made; nothing was changed"
+                error=f"{why} was {overtaken} while the plan was made; nothing was changed"
             )
         self._planlog.record_plan(plan, inputs, dry_runs_kept=self.config.log.dry_runs_kept)
         self._last_gap = None

@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from mission_planner.service import daemon as daemon_module
 from mission_planner.service.config import parse_config
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog
@@ -165,6 +166,32 @@ def placed_then_stopped(running, log_path):
     daemon.stop(5.0)
     log.close()
     return plan, vessels
+
+
+def test_a_plan_still_being_solved_when_the_planner_stops_is_not_carried_out(
+    running, tmp_path, monkeypatch
+):
+    plan, vessels = placed_then_stopped(running, tmp_path / "a.sqlite")
+    daemon, vessels, log = running(vessels=vessels, log_path=tmp_path / "a.sqlite")
+    publish_all(daemon)
+    solve = daemon_module.replan
+
+    def stopped_during_the_solve(*args, **kwargs):
+        answer = solve(*args, **kwargs)
+        stopper.start()  # SIGTERM while the loop solves
+        assert wait_for(daemon._stop.is_set)
+        return answer
+
+    stopper = threading.Thread(target=daemon.stop, args=(5.0,))
+    monkeypatch.setattr(daemon_module, "replan", stopped_during_the_solve)
+    uploads = {vessel_id: len(vessel.uploads) for vessel_id, vessel in vessels.items()}
+    vessels["asv3"].link = LinkState.LOST  # a fleet change: the loop re-places at once
+    assert wait_for(lambda: stopper.ident is not None)
+    stopper.join(10.0)
+    overtaken = log.plans()[-1]
+    assert overtaken.reason == "fleet changed: lost asv3 (shutting down meanwhile: not carried out)"
+    assert log.last_plan().plan_id == plan.plan_id  # the one a restart resumes: the vessels' own
+    assert {vessel_id: len(vessel.uploads) for vessel_id, vessel in vessels.items()} == uploads
 
 
 def test_restart_resumes_without_uploading_again(running, tmp_path):
