@@ -148,6 +148,18 @@ class _Replan:
     answer: Future = field(default_factory=Future)
 
 
+def _overtaken(*, stopping: bool, paused: bool, restarted: bool) -> tuple[str, str] | None:
+    """What overtook a plan while it was being made, as (the plan log's word, the log's
+    sentence), or None: it may be carried out."""
+    if stopping:
+        return "shutting down", "the planner was shutting down"
+    if paused:
+        return "paused", "planning was paused"
+    if restarted:
+        return "clock restarted", "the simulator's clock restarted"
+    return None
+
+
 class PlannerDaemon:
     """The planner (see the module docstring)."""
 
@@ -192,6 +204,7 @@ class PlannerDaemon:
         self._sim_clock: tuple[float, float] | None = None  # (sim time, our clock when heard)
         self._sim_rate = 1.0  # sim seconds per second of ours, over _SIM_RATE_BASELINE_S
         self._rate_anchor: tuple[float, float] | None = None  # the sample it is measured from
+        self._clock_restarts = 0  # how often the simulator's clock went back: its time bases
         self._operator_limit = RateLimiter(limits.operator_requests_per_minute, clock())
         self._lock = threading.Lock()
         self._wake = threading.Event()
@@ -321,6 +334,8 @@ class PlannerDaemon:
                 self._rate_anchor, self._sim_rate = (clock.time, heard), 1.0
                 # a period counted in the old time base would wait until the new one passed it
                 self._planned_from = -np.inf
+                if anchor is not None:
+                    self._clock_restarts += 1
             elif heard - anchor[1] >= _SIM_RATE_BASELINE_S:
                 # Over a second or more: samples arrive in bursts, and two of one burst would
                 # make the pace of a simulator at 20x look like 1000x.
@@ -864,6 +879,8 @@ class PlannerDaemon:
             return ReplanError(error=f"only {len(online)} vessel(s) online")
         if self._horizon:
             return self._replan_horizon(reason, view, dry_run=dry_run)
+        with self._lock:
+            time_base = self._clock_restarts
         now = view.now
         estimates = view.estimates(self._target_ids)
         depth = np.array([e.depth for e in estimates])
@@ -910,7 +927,7 @@ class PlannerDaemon:
         ):
             if warning is not None:
                 log.warning("plan %s: %s", plan.plan_id, warning)
-        return self._adopt(plan, view, estimates, dry_run=dry_run)
+        return self._adopt(plan, view, estimates, dry_run=dry_run, time_base=time_base)
 
     def _replan_horizon(
         self, reason: str, view: LoopSnapshot, *, dry_run: bool
@@ -918,6 +935,8 @@ class PlannerDaemon:
         """Every online vessel's path over the horizon, warm from the current plan's paths when
         it has the same vessels, made for as much later as the last plan reached the vessels
         late, from where the current plan takes each vessel by then; then as :meth:`_adopt`."""
+        with self._lock:
+            time_base = self._clock_restarts
         asked_at = self._reference_time(self._clock())
         online = list(view.online)
         estimates = view.estimates(self._target_ids)
@@ -980,7 +999,7 @@ class PlannerDaemon:
             1e3 * result.elapsed_s,
             " (dry run, nothing sent)" if dry_run else "",
         )
-        adopted = self._adopt(plan, view, estimates, dry_run=dry_run)
+        adopted = self._adopt(plan, view, estimates, dry_run=dry_run, time_base=time_base)
         if not dry_run and isinstance(adopted, FormationPlan):
             self._planned_from = asked_at
             late = self._reference_time(self._clock()) - asked_at
@@ -994,8 +1013,10 @@ class PlannerDaemon:
         estimates: list[TargetEstimate],
         *,
         dry_run: bool,
+        time_base: int,
     ) -> FormationPlan | ReplanError:
-        """Log ``plan`` with its inputs and, unless ``dry_run``, carry it out (:meth:`_execute`)."""
+        """Log ``plan`` with its inputs and, unless ``dry_run``, carry it out (:meth:`_execute`);
+        ``time_base``: the simulator's clock restarts counted when it was asked for."""
         vessel_ids = [slot.vessel for slot in plan.slots]
         inputs = {
             "estimates": [e.model_dump(mode="json", by_alias=True) for e in estimates],
@@ -1007,18 +1028,22 @@ class PlannerDaemon:
                 plan, inputs, executed=False, dry_runs_kept=self.config.log.dry_runs_kept
             )
             return plan
-        return self._execute(plan, inputs)
+        return self._execute(plan, inputs, time_base=time_base)
 
     def _execute(
-        self, plan: FormationPlan, inputs: dict[str, object]
+        self, plan: FormationPlan, inputs: dict[str, object], *, time_base: int | None = None
     ) -> FormationPlan | ReplanError:
         """Make ``plan`` the plan, log it as executed, dispatch it to the vessels and publish it;
-        unless planning was paused, or the planner began to shut down, while it was being made
-        (a horizon solve takes seconds): then it is logged as not carried out, and nothing
-        changes (a restart resumes the plan before it)."""
+        unless, while it was being made (a horizon solve takes seconds), planning was paused, the
+        planner began to shut down, or the simulator's clock restarted (``time_base``, its
+        restarts when the plan was asked for: a plan of the old time base and its estimates):
+        then it is logged as not carried out, and nothing changes (a restart of the planner
+        resumes the plan before it)."""
         with self._lock:
-            overtaken = (
-                "shutting down" if self._stop.is_set() else "paused" if self._paused else None
+            overtaken = _overtaken(
+                stopping=self._stop.is_set(),
+                paused=self._paused,
+                restarted=time_base is not None and time_base != self._clock_restarts,
             )
             if overtaken is None:
                 previous, self._plan = self._plan, plan
@@ -1027,25 +1052,22 @@ class PlannerDaemon:
                 # if no new estimate comes for a while.
                 self._dirty = True
         if overtaken is not None:
+            meanwhile, sentence = overtaken
             self._planlog.record_plan(
                 plan.model_copy(
-                    update={"reason": f"{plan.reason} ({overtaken} meanwhile: not carried out)"}
+                    update={"reason": f"{plan.reason} ({meanwhile} meanwhile: not carried out)"}
                 ),
                 inputs,
                 executed=False,
                 dry_runs_kept=self.config.log.dry_runs_kept,
             )
-            why = "the planner" if overtaken == "shutting down" else "planning"
             log.warning(
-                "plan %s (%s) not carried out: %s was %s while it was made",
+                "plan %s (%s) not carried out: %s while it was made",
                 plan.plan_id,
                 plan.reason,
-                why,
-                overtaken,
+                sentence,
             )
-            return ReplanError(
-                error=f"{why} was {overtaken} while the plan was made; nothing was changed"
-            )
+            return ReplanError(error=f"{sentence} while the plan was made; nothing was changed")
         self._planlog.record_plan(plan, inputs, dry_runs_kept=self.config.log.dry_runs_kept)
         self._last_gap = None
         self._last_check = -np.inf

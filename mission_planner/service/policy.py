@@ -455,7 +455,10 @@ def decide(
     excess = gap - (state.floor if state.floor is not None else 0.0)
     if excess <= policy.replan_threshold:
         return Decision(False, "holding", state)
-    since = None if state.last_drift_replan is None else now - state.last_drift_replan
+    # A last drift replan later than now was in the time base of a source that restarted since
+    # (the simulator): else no drift replan until the new clock passed the old one.
+    last = state.last_drift_replan
+    since = None if last is None or last > now else now - last
     if since is not None and since < policy.min_interval_s:
         return Decision(
             False,

@@ -504,3 +504,28 @@ def test_paths_whose_solve_a_hold_overtook_are_not_driven_nor_resumed(running, m
     at(daemon, 12.0)
     assert wait_for(lambda: plan_of(daemon).plan_id != first.plan_id, timeout_s=10.0)
     assert plan_of(daemon).reason == "period"
+
+
+def test_paths_solved_across_a_restart_of_the_simulator_are_not_driven(running, monkeypatch):
+    # The soak run's: a 3.5 s solve asked for at the old clock's 755 s ended after the restart;
+    # adopted, its paths began 700 s in the new clock's future and no period plan came for as
+    # long ("holding; the next path in 703 s"), the 120 s paths ran out and the boats stopped.
+    daemon, vessels, log = running()
+    at(daemon, 1000.0)
+    assert wait_for(lambda: all(v.speeds for v in vessels.values()), timeout_s=10.0)
+    first = plan_of(daemon)
+    solve = daemon_module.solve_horizon
+
+    def restarted_during_the_solve(*args, **kwargs):
+        answer = solve(*args, **kwargs)
+        at(daemon, 1.0)  # the simulator restarted meanwhile
+        return answer
+
+    monkeypatch.setattr(daemon_module, "solve_horizon", restarted_during_the_solve)
+    at(daemon, 1010.0)  # the period's plan, asked for in the old time base
+    assert wait_for(lambda: len(log.plans()) == 2, timeout_s=10.0)
+    assert log.plans()[1].reason == "period (clock restarted meanwhile: not carried out)"
+    monkeypatch.setattr(daemon_module, "solve_horizon", solve)
+    at(daemon, 2.0)
+    assert wait_for(lambda: plan_of(daemon).plan_id != first.plan_id, timeout_s=10.0)
+    assert plan_of(daemon).time < 100.0  # in the new clock's time base

@@ -291,3 +291,27 @@ def test_a_vessel_heard_and_then_silent_is_lost_within_the_grace_too():
         unheard=[],
     )
     assert decision.replan and decision.reason == "fleet changed: lost asv3"
+
+
+def test_a_restarted_clock_does_not_hold_back_drift_replans_until_it_passes_the_old_one():
+    # The soak run's: the simulator restarted after 2800 s; the drift then grew to 6-12 nats and
+    # "next replan in 1147 s" held the old formation for as long as the old run had lasted.
+    policy = Policy(replan_threshold=0.1, min_interval_s=30.0)
+    state = PolicyState(plan_id="restarted", floor=0.2, last_drift_replan=2800.0)
+
+    def at(now_s: float):
+        return decide(
+            now=now_s,
+            policy=policy,
+            state=state,
+            missing_targets=[],
+            online=VESSELS,
+            planned=VESSELS,
+            gap=12.2,
+            plan_id="restarted",
+        )
+
+    assert not at(2810.0).replan  # the same clock: within min_interval_s
+    restarted = at(40.0)
+    assert restarted.replan and restarted.drift
+    assert restarted.state.last_drift_replan == 40.0  # the new clock's, from now on
