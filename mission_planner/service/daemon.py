@@ -1046,6 +1046,8 @@ class PlannerDaemon:
                 restarted=time_base is not None and time_base != self._clock_restarts,
             )
             if overtaken is None:
+                # logged before anyone sees it as the plan (status), as no pause can overtake it
+                self._planlog.record_plan(plan, inputs, dry_runs_kept=self.config.log.dry_runs_kept)
                 previous, self._plan = self._plan, plan
                 self._replans += 1
                 # Measure drift against the new plan at once: it sets the new plan's floor, also
@@ -1068,7 +1070,6 @@ class PlannerDaemon:
                 sentence,
             )
             return ReplanError(error=f"{sentence} while the plan was made; nothing was changed")
-        self._planlog.record_plan(plan, inputs, dry_runs_kept=self.config.log.dry_runs_kept)
         self._last_gap = None
         self._last_check = -np.inf
         self._dispatch(plan, check_held=False, previous=previous)

@@ -224,7 +224,10 @@ def test_a_lost_vessel_is_planned_without_and_driven_again_when_back(running):
     at(daemon, 2.0)
     assert wait_for(lambda: len(plan_of(daemon).paths) == 2, timeout_s=10.0)
     assert plan_of(daemon).reason == "fleet changed: lost asv3"
-    assert {v.vessel: v.mission for v in daemon.status().vessels}["asv3"] == "last heard: idle"
+    # The plan is the plan (status) a moment before it is logged and dispatched: asv3 released
+    assert wait_for(
+        lambda: {v.vessel: v.mission for v in daemon.status().vessels}["asv3"] == "last heard: idle"
+    )
     sent = len(vessels["asv3"].targets)
     vessels["asv3"].link = LinkState.ONLINE
     at(daemon, 4.0)
