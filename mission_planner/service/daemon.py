@@ -837,6 +837,7 @@ class PlannerDaemon:
             view.now,
             self._noise,
             self.config.planner,
+            interval_s=self.config.policy.min_interval_s,
             weights=np.array([self._weights[e.target] for e in estimates]),
             predict_arrival=self.config.policy.predict_arrival,
             reshape_threshold=self.config.policy.replan_threshold,

@@ -21,8 +21,11 @@ but one of them: F is -inf there, and flat, so no local solve finds it again) th
 infinite and the drift replan a new plan (:func:`global_plan`).
 
 Every plan for moving targets is made for where they will be half a ``min_interval_s`` after the
-fleet arrives: the formation then lags as much before its next re-placement as it led after this
-one, instead of lagging a whole interval.
+fleet is on station: the formation then lags as much before its next re-placement as it led after
+this one, instead of lagging a whole interval. The fleet is on station when the last of the
+vessels that reach their slots within a ``min_interval_s`` of the first is (:func:`arrival_time`);
+a vessel that would take longer is re-placed on its way, and the vessels already with the targets
+are not sent ahead of them to wait for it.
 
 References
 ----------
@@ -68,11 +71,25 @@ def predict_positions(estimates: list[TargetEstimate], at_time: float) -> np.nda
 
 
 def arrival_time(
-    now: float, vessels: np.ndarray, slots: np.ndarray, max_speed_m_s: np.ndarray
+    now: float,
+    vessels: np.ndarray,
+    slots: np.ndarray,
+    max_speed_m_s: np.ndarray,
+    interval_s: float,
 ) -> float:
-    """When the last vessel reaches its slot, straight-line at its top speed (same time base)."""
+    """When the fleet is on station, the time moving targets are predicted to (same time base;
+    docs/math.md, "Static plans for moving targets").
+
+    Each vessel arrives straight-line at its top speed; the fleet is on station when the last of
+    the vessels that arrive within ``interval_s`` (the drift replans' ``min_interval_s``) of the
+    first is. A vessel that would arrive later has its slot re-placed, carried along with the
+    targets, before it gets there: its arrival is not when this formation is used.
+    """
     travel = np.linalg.norm(np.asarray(slots) - np.asarray(vessels), axis=1)
-    return now + float(np.max(travel / np.asarray(max_speed_m_s), initial=0.0))
+    arrivals = travel / np.asarray(max_speed_m_s)
+    if arrivals.size == 0:
+        return now
+    return now + float(np.max(arrivals[arrivals <= np.min(arrivals) + interval_s]))
 
 
 def targets_move(estimates: list[TargetEstimate]) -> bool:
@@ -156,6 +173,7 @@ def measure_drift(
     noise: NoiseModel,
     planner: Planner,
     *,
+    interval_s: float,
     weights: np.ndarray | None = None,
     predict_arrival: bool = True,
     planned_targets: np.ndarray | None = None,
@@ -166,10 +184,11 @@ def measure_drift(
     ``vessels`` are the vessels' present positions (m, 2), row for row with ``slots``;
     ``planned_targets`` where the plan expected the targets (m, 2). For moving targets (with
     ``predict_arrival``) the local optimum for the targets now says where the fleet would go and,
-    at ``max_speed_m_s``, when it would be there; the drift is measured for the targets at that
-    time. The local solves are a lower bound on the newly optimal F, cheap enough to run on every
-    new estimate; a new shape counts only if it gains more than ``reshape_threshold`` over the
-    plan's formation carried along (as in :func:`re_place`).
+    at ``max_speed_m_s``, when it would be on station (:func:`arrival_time`, with the drift
+    replans' ``interval_s``); the drift is measured for the targets at that time. The local
+    solves are a lower bound on the newly optimal F, cheap enough to run on every new estimate;
+    a new shape counts only if it gains more than ``reshape_threshold`` over the plan's formation
+    carried along (as in :func:`re_place`).
     """
     at = now
     if predict_arrival and targets_move(estimates):
@@ -183,7 +202,7 @@ def measure_drift(
             planned_targets,
             reshape_threshold,
         )
-        at = arrival_time(now, vessels, towards.slots, max_speed_m_s)
+        at = arrival_time(now, vessels, towards.slots, max_speed_m_s, interval_s)
     targets = predict_positions(estimates, at)
     present = evaluate(
         slots, targets, depth_m, noise, weights=weights, **objective_options(planner)
@@ -204,6 +223,7 @@ def re_place(
     noise: NoiseModel,
     planner: Planner,
     *,
+    interval_s: float,
     weights: np.ndarray | None = None,
     predict_arrival: bool = True,
     planned_targets: np.ndarray | None = None,
@@ -211,8 +231,8 @@ def re_place(
     reshape_threshold: float = 0.0,
 ) -> tuple[FormationResult, np.ndarray]:
     """The drift replan: the local optimum from the plan's ``slots`` (see :func:`measure_drift`)
-    for the targets where they will be ``lead_s`` after the vessels (at ``vessels``) arrive
-    there, and those target positions.
+    for the targets where they will be ``lead_s`` after the vessels (at ``vessels``) are on
+    station there (:func:`arrival_time`), and those target positions.
 
     Slot i stays vessel i's; the result's ``travel`` and ``start_objective`` are from the vessels'
     present positions.
@@ -221,7 +241,7 @@ def re_place(
     local = (depth_m, noise, planner, weights, planned_targets, reshape_threshold)
     result = _local_optimum(slots, targets, *local)
     if predict_arrival and targets_move(estimates):
-        arrival = arrival_time(now, vessels, result.slots, max_speed_m_s)
+        arrival = arrival_time(now, vessels, result.slots, max_speed_m_s, interval_s)
         targets = predict_positions(estimates, arrival + lead_s)
         result = _local_optimum(slots, targets, *local)
     start = evaluate(
@@ -240,17 +260,19 @@ def global_plan(
     now: float,
     depth_m: np.ndarray,
     *,
+    interval_s: float,
     weights: np.ndarray | None = None,
     predict_arrival: bool = True,
     lead_s: float = 0.0,
 ) -> tuple[FormationResult, np.ndarray]:
     """A new plan (the ``planner``'s method, not a local re-placement) for the vessels at
     ``vessels``, and the target positions it is for: where the targets will be ``lead_s`` after
-    the vessels arrive (moving targets, with ``predict_arrival``), else where they are now."""
+    the vessels are on station (:func:`arrival_time`, with the drift replans' ``interval_s``;
+    moving targets, with ``predict_arrival``), else where they are now."""
     targets = predict_positions(estimates, now)
     result = solve(planner, noise, vessels, targets, depth_m, weights=weights)
     if predict_arrival and targets_move(estimates):
-        arrival = arrival_time(now, vessels, result.slots, max_speed_m_s)
+        arrival = arrival_time(now, vessels, result.slots, max_speed_m_s, interval_s)
         targets = predict_positions(estimates, arrival + lead_s)
         result = solve(planner, noise, vessels, targets, depth_m, weights=weights)
     return result, targets
@@ -273,6 +295,7 @@ def plan_drift(
     noise: NoiseModel,
     planner: Planner,
     *,
+    interval_s: float,
     weights: np.ndarray | None = None,
     predict_arrival: bool = True,
     reshape_threshold: float = 0.0,
@@ -292,6 +315,7 @@ def plan_drift(
         np.array([e.depth for e in estimates]),
         noise,
         planner,
+        interval_s=interval_s,
         weights=weights,
         predict_arrival=predict_arrival,
         planned_targets=planned_targets(plan, [e.target for e in estimates]),
@@ -317,7 +341,8 @@ def replan(
     """The plan for the vessels at ``positions`` (ENU m, by vessel id, in the plan's order) and the
     target positions it is for: ``from_plan``'s slots re-placed locally (a drift replan,
     :func:`re_place`), or with None a new plan (:func:`global_plan`); for moving targets where
-    they will be half a ``policy.min_interval_s`` after the vessels arrive.
+    they will be half a ``policy.min_interval_s`` after the vessels are on station
+    (:func:`arrival_time`).
 
     Raises FormationError when the planner cannot plan for these inputs.
     """
@@ -337,6 +362,7 @@ def replan(
             depth,
             noise,
             planner,
+            interval_s=policy.min_interval_s,
             weights=weights,
             predict_arrival=policy.predict_arrival,
             planned_targets=planned_targets(from_plan, [e.target for e in estimates]),
@@ -355,6 +381,7 @@ def replan(
         estimates,
         now,
         depth,
+        interval_s=policy.min_interval_s,
         weights=weights,
         predict_arrival=policy.predict_arrival,
         lead_s=lead,

@@ -89,6 +89,7 @@ def _policy_step(request: SolveRequest, case: SolveCase, noise: NoiseModel) -> S
             case.time,
             noise,
             request.planner,
+            interval_s=request.policy.min_interval_s,
             weights=weights,
             predict_arrival=request.policy.predict_arrival,
             reshape_threshold=request.policy.replan_threshold,

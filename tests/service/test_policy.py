@@ -13,7 +13,16 @@ from scipy.optimize import brentq
 
 from mission_planner.formation import NoiseModel, evaluate, optimize_formation
 from mission_planner.service.config import Policy
-from mission_planner.service.policy import PolicyState, decide, measure_drift, re_place
+from mission_planner.service.policy import (
+    PolicyState,
+    arrival_time,
+    decide,
+    global_plan,
+    measure_drift,
+    predict_positions,
+    re_place,
+    replan,
+)
 from protocol.messages import TargetEstimate
 from protocol.scenario import Planner
 
@@ -95,6 +104,7 @@ def run(
             DEPTH,
             NOISE,
             PLANNER,
+            interval_s=min_interval_s,
             planned_targets=planned,
         )
         decision = decide(
@@ -119,6 +129,7 @@ def run(
                 DEPTH,
                 NOISE,
                 PLANNER,
+                interval_s=min_interval_s,
                 planned_targets=planned,
                 lead_s=min_interval_s / 2.0,  # as the daemon does
             )
@@ -201,6 +212,7 @@ def test_a_re_placement_carries_the_formation_along_unless_a_new_shape_gains_the
             DEPTH,
             NOISE,
             PLANNER,
+            interval_s=Policy().min_interval_s,
             planned_targets=START,
             reshape_threshold=reshape_threshold,
         )
@@ -238,6 +250,7 @@ def test_a_re_placement_takes_no_new_shape_that_lines_the_vessels_up():
         depth,
         shallow,
         PLANNER,
+        interval_s=Policy().min_interval_s,
         planned_targets=START,
         reshape_threshold=0.0,
     )
@@ -291,3 +304,122 @@ def test_a_vessel_heard_and_then_silent_is_lost_within_the_grace_too():
         unheard=[],
     )
     assert decision.replan and decision.reason == "fleet changed: lost asv3"
+
+
+# The field's survey (report-field, finding 2; plan 828851c7e0ca's inputs, rounded): two AUVs
+# 50 m apart going north at 1.5-1.7 m/s on 600 m lanes, 50 m deep, estimates at 1205 s.
+SURVEY_NOW_S = 1205.3
+SURVEY_ESTIMATES = [
+    TargetEstimate(
+        target="auv1",
+        time=SURVEY_NOW_S,
+        east=100.0,
+        north=208.4,
+        depth=50.0,
+        covariance=((0.25, 0.0), (0.0, 0.19)),
+        ve=0.13,
+        vn=1.68,
+    ),
+    TargetEstimate(
+        target="auv2",
+        time=SURVEY_NOW_S,
+        east=150.7,
+        north=208.2,
+        depth=50.0,
+        covariance=((0.25, 0.0), (0.0, 0.17)),
+        ve=0.24,
+        vn=1.64,
+    ),
+]
+SURVEY_PLANNER = Planner(method="global", max_range=1000.0, starts=8)
+SURVEY_POLICY = Policy(replan_threshold=0.1, min_interval_s=30.0)
+VESSEL_SPEED_M_S = 2.5
+
+
+def lead_at_arrival(vessels, result, targets):
+    """For each vessel: how far (m, along the AUVs' track) the targets its plan is for are ahead
+    of where the AUVs are when it reaches its slot straight-line at VESSEL_SPEED_M_S."""
+    now = np.array([[e.east, e.north] for e in SURVEY_ESTIMATES])
+    velocity = np.array([[e.ve, e.vn] for e in SURVEY_ESTIMATES])
+    track = velocity.mean(axis=0) / np.linalg.norm(velocity.mean(axis=0))
+    arrival_s = np.linalg.norm(result.slots - vessels, axis=1) / VESSEL_SPEED_M_S
+    auvs = now.mean(axis=0) + velocity.mean(axis=0) * arrival_s[:, None]
+    return (targets.mean(axis=0) - auvs) @ track
+
+
+def test_a_vessel_back_from_far_away_does_not_send_the_vessels_with_the_auvs_ahead_of_them():
+    """asv2 comes back from a link loss 430 m south of the AUVs, held on its old slot while the
+    other three followed them. Predicted to asv2's arrival, the plan sent the three 92-133 m
+    ahead of where the AUVs are when they get there (in the field, past the lane end: F 5.1 ->
+    -1.3). Predicted to when the three are on station, they are sent 2-26 m ahead, within what
+    the AUVs go in one re-placement interval (51 m); asv2 gets its slot in the formation, to be
+    re-placed with it on its way."""
+    positions = {
+        "asv1": (129.4, 152.4),
+        "asv2": (75.8, -220.1),
+        "asv3": (196.0, 224.6),
+        "asv4": (125.8, 258.7),
+    }
+    result, targets = replan(
+        None,
+        positions,
+        dict.fromkeys(positions, VESSEL_SPEED_M_S),
+        SURVEY_ESTIMATES,
+        SURVEY_NOW_S,
+        NOISE,
+        SURVEY_PLANNER,
+        SURVEY_POLICY,
+    )
+    vessels = np.array(list(positions.values()))
+    near = np.array([vessel != "asv2" for vessel in positions])
+    auv_speed_m_s = max(np.hypot(e.ve, e.vn) for e in SURVEY_ESTIMATES)
+    interval_m = auv_speed_m_s * SURVEY_POLICY.min_interval_s
+    assert lead_at_arrival(vessels, result, targets)[near].max() < interval_m
+    assert result.objective > 6.0
+
+
+def test_a_fleet_far_from_the_auvs_is_planned_for_their_arrival_as_before():
+    """All four vessels 1 km east of the AUVs: they arrive together (within 30 s of each other,
+    400 s on), and the targets are predicted to the last one's arrival, as before."""
+    positions = {f"asv{i + 1}": (1100.0, 150.0 + 50.0 * i) for i in range(4)}
+    vessels = np.array(list(positions.values()))
+    speeds = np.full(4, VESSEL_SPEED_M_S)
+    depth = np.full(2, 50.0)
+    now, _ = global_plan(
+        SURVEY_PLANNER,
+        NOISE,
+        vessels,
+        speeds,
+        SURVEY_ESTIMATES,
+        SURVEY_NOW_S,
+        depth,
+        interval_s=SURVEY_POLICY.min_interval_s,
+        predict_arrival=False,
+    )
+    arrival_s = np.linalg.norm(now.slots - vessels, axis=1) / VESSEL_SPEED_M_S
+    assert arrival_s.min() > 350.0 and np.ptp(arrival_s) < SURVEY_POLICY.min_interval_s
+    _, targets = replan(
+        None,
+        positions,
+        dict.fromkeys(positions, VESSEL_SPEED_M_S),
+        SURVEY_ESTIMATES,
+        SURVEY_NOW_S,
+        NOISE,
+        SURVEY_PLANNER,
+        SURVEY_POLICY,
+    )
+    lead_s = SURVEY_POLICY.min_interval_s / 2.0
+    at_s = SURVEY_NOW_S + arrival_s.max() + lead_s
+    np.testing.assert_allclose(targets, predict_positions(SURVEY_ESTIMATES, at_s))
+
+
+def test_the_fleet_is_on_station_when_the_vessels_within_an_interval_of_the_first_are():
+    # Arrivals 4, 10, 20 and 280 s: on station at 20 s; three arriving together 1.4 km off, at
+    # the last of them.
+    vessels = np.zeros((4, 2))
+    slots = np.array([[10.0, 0.0], [25.0, 0.0], [50.0, 0.0], [700.0, 0.0]])  # at 2.5 m/s
+    speeds = np.full(4, 2.5)
+    assert arrival_time(100.0, vessels, slots, speeds, 30.0) == pytest.approx(120.0)
+    assert arrival_time(100.0, vessels[:3], slots[:3] + 1000.0, speeds[:3], 30.0) == pytest.approx(
+        100.0 + np.linalg.norm([1050.0, 1000.0]) / 2.5
+    )

@@ -118,6 +118,7 @@ def test_the_policy_step_takes_the_daemons_own_functions():
         40.0,
         noise,
         planner,
+        interval_s=POLICY.min_interval_s,
         weights=None,
         predict_arrival=POLICY.predict_arrival,
         reshape_threshold=POLICY.replan_threshold,
