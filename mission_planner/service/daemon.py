@@ -439,9 +439,11 @@ class PlannerDaemon:
             return None
         limit = self.config.limits.operator_requests_per_minute
         self.rejected.reject("rate_limited", f"{what} ({reason})")
+        # A token bucket: "at most N a minute" would promise a cap it does not keep (2 N can
+        # come in the first minute of a quiet daemon).
         return ReplanError(
-            error=f"rate limited: at most {limit} operator requests a minute; "
-            f"the next in {math.ceil(wait_s)} s"  # 0.3 s to wait is not "0 s"
+            error=f"rate limited: {limit} operator requests at once, then one every "
+            f"{60.0 / limit:.3g} s; the next in {math.ceil(wait_s)} s"  # 0.3 s is not "0 s"
         )
 
     def pause(self, reason: str) -> ControlReply | ReplanError:

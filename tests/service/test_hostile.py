@@ -396,7 +396,9 @@ def test_operator_requests_over_the_rate_limit_are_answered_and_counted(tmp_path
 
     refused = [a.error for a in answers if a.error.startswith("rate limited")]
     assert len(refused) == 2
-    assert refused[0] == "rate limited: at most 6 operator requests a minute; the next in 10 s"
+    assert refused[0] == (
+        "rate limited: 6 operator requests at once, then one every 10 s; the next in 10 s"
+    )
     assert not later.error.startswith("rate limited")
     assert daemon.status().rejected.by_cause == {"rate_limited": 2}
 
