@@ -221,6 +221,9 @@ class MissionClient:
             if not (transfer.ack_uncertain or (uploaded.ok and verify)):
                 return uploaded
             checked = self._compare_with_vessel(uploaded, mission_type, state.autopilot)
+            if checked.result is MissionResult.CANCELLED:  # by our caller, not the vessel's fault
+                detail = f"{uploaded.detail}, and {checked.detail}"
+                return Outcome(MissionResult.CANCELLED, detail, uploaded.step, uploaded.items)
             if transfer.ack_uncertain:
                 # ArduPilot does not repeat a lost ACK: the vessel's mission decides.
                 if checked.ok:

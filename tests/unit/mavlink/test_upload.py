@@ -412,6 +412,44 @@ def test_a_lost_final_ack_with_nothing_stored_stays_a_timeout():
     )
 
 
+class CancelledInTheCheck:
+    """Its client is cancelled (a newer plan came) as it asks the vessel for the mission back."""
+
+    client = None
+
+    def on_message(self, msg, now):
+        if msg.get_type() == "MISSION_REQUEST_LIST":
+            self.client.cancel()
+        return super().on_message(msg, now)
+
+
+class LosesTheLastAckCancelled(CancelledInTheCheck, LosesTheLastAck):
+    pass
+
+
+class RebootsCancelled(CancelledInTheCheck, Reboots):
+    pass
+
+
+@pytest.mark.parametrize(
+    "vessel",
+    [LosesTheLastAckCancelled(), RebootsCancelled(10, 0.2, mavlink.MAV_MISSION_ACCEPTED)],
+    ids=["last-ack-lost", "accepted-after-the-resend"],
+)
+def test_an_upload_cancelled_while_the_vessel_is_asked_what_it_holds_is_cancelled(vessel):
+    # On lossy links a newer plan often came while an upload with an uncertain end was being
+    # checked: logged as a protocol error or a timeout, "downloading it back failed: cancelled
+    # by the caller", a fault of the vessel's where the planner had cancelled it (soak run).
+    client, link = client_for(vessel)
+    vessel.client = client
+
+    outcome = client.upload(mission())
+
+    assert outcome.result is MissionResult.CANCELLED, outcome
+    assert "downloading it back failed: cancelled by the caller" in outcome.detail
+    assert link.sent_of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+
+
 class RequestsForever(ScriptedVessel):
     """Asks for item 0 again after every item 0."""
 
