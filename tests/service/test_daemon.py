@@ -389,10 +389,13 @@ def test_a_newer_plan_cancels_the_upload_in_flight_of_the_older_one(running):
     assert isinstance(answer, FormationPlan)
     assert wait_for(lambda: len(vessels["asv2"].uploads) == 1, timeout_s=5.0)
     assert vessels["asv2"].cancels == 1
-    assert [(u.plan_id, u.result) for u in log.uploads() if u.vessel == "asv2"] == [
-        (first.plan_id, "superseded"),
-        (answer.plan_id, "ok"),
-    ]
+    # the vessel holds the mission a moment before the worker logs the attempt's end
+    assert wait_for(
+        lambda: (
+            [(u.plan_id, u.result) for u in log.uploads() if u.vessel == "asv2"]
+            == [(first.plan_id, "superseded"), (answer.plan_id, "ok")]
+        )
+    )
     assert wait_for(lambda: vessel_status(daemon, "asv2").last_error is None)
 
 
