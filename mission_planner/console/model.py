@@ -201,6 +201,12 @@ def plan_kind(reason: str) -> str:
     return "other"
 
 
+RESTART_S = 10.0
+"""An estimate older by this much (s) than the one held, twice in a row and in order, is of a
+source that restarted, its clock back at zero (the daemon's rule, with its ``[limits] restart_s``
+default): taken from then on."""
+
+
 class _History(Generic[T]):
     """An append-only sequence of at most ``capacity`` items, each with the model version it was
     added at, so that a page can be sent what it has not seen."""
@@ -274,6 +280,7 @@ class ConsoleModel:
         self._status: PlannerStatus | None = None
         self._status_received = 0.0
         self._estimates: dict[str, TargetEstimate] = {}
+        self._restart_candidates: dict[str, TargetEstimate] = {}  # the first of two, by target
         self._ellipses: dict[str, tuple[float, float, float]] = {}
         self._truth_vessels: dict[str, TruthView] = {}
         self._truth_targets: dict[str, TruthView] = {}
@@ -320,11 +327,18 @@ class ConsoleModel:
             self._add_plan(plan, received, with_status=False)
 
     def fold_estimate(self, estimate: TargetEstimate) -> None:
-        """Take a target's estimate (older than the one held: ignored)."""
+        """Take a target's estimate. One older than the one held is ignored, unless its source
+        restarted (:data:`RESTART_S`): else the map would keep the old run's AUVs for as long as
+        that run had lasted."""
         with self._lock:
             held = self._estimates.get(estimate.target)
+            candidate = self._restart_candidates.pop(estimate.target, None)
             if held is not None and estimate.time < held.time:
-                return
+                if estimate.time >= held.time - RESTART_S:
+                    return  # out of order
+                if candidate is None or estimate.time < candidate.time:
+                    self._restart_candidates[estimate.target] = estimate
+                    return
             self.version += 1
             self._estimates[estimate.target] = estimate
             axes = ellipse_axes(np.array(estimate.covariance))

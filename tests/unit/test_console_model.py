@@ -216,6 +216,22 @@ def test_an_older_estimate_does_not_replace_a_newer_one():
     assert model.frame(0).targets[0].east == 3.0
 
 
+def test_the_estimates_of_a_restarted_source_are_taken_from_the_second_on():
+    # The explorer's run: the simulator restarted after 12362 s, and the map kept the old run's
+    # AUVs for as long as that run had lasted, 215-304 m from the truth, while the daemon
+    # planned around the new ones.
+    model = ConsoleModel()
+    model.fold_estimate(estimate(12362.4, east=99.97))
+    model.fold_estimate(estimate(12358.0, east=-9.0))  # out of order, by less than RESTART_S
+    model.fold_estimate(estimate(22.6, east=0.0))  # one alone could be a stray
+    assert model.frame(0).targets[0].east == 99.97
+    model.fold_estimate(estimate(23.6, east=1.5))
+    assert model.frame(0).targets[0].east == 1.5
+    assert model.frame(0).targets[0].estimate_time == 23.6
+    model.fold_estimate(estimate(24.6, east=3.0))
+    assert model.frame(0).targets[0].east == 3.0
+
+
 def test_f_and_crlb_are_kept_for_the_history_window_only():
     now = [0.0]
     model = ConsoleModel(history_s=60.0, clock=lambda: now[0])
