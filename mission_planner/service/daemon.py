@@ -104,7 +104,7 @@ log = logging.getLogger("auvloc.planner")
 _SIM_CLOCK_FRESH_S = 30.0  # a simulator clock heard this recently is the estimates' time base
 _SIM_RATE_BASELINE_S = 1.0  # the simulator's pace is measured over at least this (our clock)
 _NOW_INTERVAL_S = 1.0  # between measurements of F and the CRLB at the present positions
-_COMMIT_WITHIN_S = 120.0  # a dry run older than this is not committed: the fleet has moved on
+_COMMIT_WITHIN_S = 120.0  # s: a dry run older (wall or estimates' time) is not committed
 _SAME_PLACE_M = 1.0  # a logged slot's WGS84 and ENU this close: the plan is around our datum
 
 Position = tuple[float, float]
@@ -794,7 +794,9 @@ class PlannerDaemon:
         if shown is None or shown[0].plan_id != request.commit:
             return ReplanError(error=f"{request.commit} is not the latest dry run: preview again")
         dry, shown_at = shown
-        age_s = self._clock() - shown_at
+        # In the estimates' time too: at --speed 10, 120 s of wall are 20 minutes of the AUVs'
+        # travel (a restarted source's clock went back: as old as that).
+        age_s = max(self._clock() - shown_at, abs(view.now - dry.time))
         if age_s > _COMMIT_WITHIN_S:
             return ReplanError(error=f"the dry run is {age_s:.0f} s old: preview again")
         gone = [slot.vessel for slot in dry.slots if slot.vessel not in view.online]

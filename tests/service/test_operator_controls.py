@@ -137,6 +137,16 @@ def test_a_dry_run_is_committed_as_it_was_shown(placed):
     )
 
 
+def test_a_dry_run_the_estimates_have_moved_on_from_is_not_committed(placed):
+    # The console's run at --speed 10: a preview committed 90 s of wall after it was made
+    # carried out a formation for where the AUVs had been 900 s of their travel before.
+    daemon, _, _ = placed
+    dry = daemon.request_replan(ReplanRequest(reason="console", dry_run=True))
+    publish(daemon, time_s=dry.time + 121.0)
+    answer = daemon.request_replan(ReplanRequest(reason="console", commit=dry.plan_id))
+    assert answer == ReplanError(error="the dry run is 121 s old: preview again")
+
+
 def test_a_dry_run_of_a_vessel_now_lost_is_not_committed(placed):
     daemon, vessels, _ = placed
     dry = daemon.request_replan(ReplanRequest(reason="console", dry_run=True))
