@@ -383,6 +383,10 @@ class ConsoleModel:
 
     # The page's frame --------------------------------------------------------------------------
 
+    def now(self) -> float:
+        """The console's wall time (s), the clock frames are stamped with."""
+        return self._clock()
+
     def frame(self, since: int = 0) -> Frame:
         """Everything the page shows; histories complete (``since`` 0) or after ``since``."""
         with self._lock:
@@ -461,7 +465,7 @@ class ConsoleModel:
         return Frame(
             version=self.version,
             reset=since == 0,
-            time=round(self._clock(), 3),
+            time=round(self.now(), 3),
             planner=planner,
             datum=None if status is None else status.datum,
             area=None if status is None else status.area,

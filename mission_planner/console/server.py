@@ -4,7 +4,8 @@
   says whether the page must ask for a token. Neither carries any of the fleet's data.
 - ``WS /ws``: the update stream. The page's first message is ``{"token": ...}``; then the console
   sends the model's full frame and, every ``push_interval_s`` while something changed (at least
-  every second), a frame with what the page has not seen yet.
+  every second), a frame with what the page has not seen yet; each stamped with the console's
+  time now, by which the page ages the planner's status.
 - ``POST /api/replan`` (``{"dry_run": true}`` for a preview, ``{"commit": PLAN_ID}`` to carry it
   out), ``POST /api/pause``, ``/api/resume``, ``/api/hold``: the daemon's answer as JSON, or
   ``{"error": ...}`` with status 503 when it refused or did not answer.
@@ -120,16 +121,19 @@ def console_app(
     encoded: dict[int, tuple[int, str]] = {}
 
     def frame_text(since: int) -> tuple[int, str]:
-        """The frame after ``since`` as JSON, built once per model version for every page."""
+        """The frame after ``since`` as JSON: all but its ``time`` built once per model version
+        for every page, ``time`` the console's clock now. A keep-alive of a model nothing has
+        changed must still carry the time: the page ages the planner's status on it, and with
+        the daemon gone (a console on the daemon's endpoint hears nothing else) the status
+        would stay as fresh as when it came."""
         version = model.version
         cached = encoded.get(since)
-        if cached is not None and cached[0] == version:
-            return cached
-        frame = model.frame(since)
-        if len(encoded) > 64:
-            encoded.clear()
-        encoded[since] = (frame.version, frame.model_dump_json())
-        return encoded[since]
+        if cached is None or cached[0] != version:
+            frame = model.frame(since)
+            if len(encoded) > 64:
+                encoded.clear()
+            cached = encoded[since] = (frame.version, frame.model_dump_json(exclude={"time"}))
+        return cached[0], f'{{"time":{json.dumps(round(model.now(), 3))},{cached[1][1:]}'
 
     def refuse(connection: HTTPConnection, cause: str) -> None:
         client = connection.client

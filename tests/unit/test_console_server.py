@@ -260,6 +260,27 @@ def test_the_stream_sends_what_is_new_after_the_first_frame():
 
 
 @IN_PROCESS_SERVER
+def test_keep_alives_carry_the_time_now_so_a_silent_daemons_status_ages():
+    # A console on the daemon's endpoint with the daemon gone: nothing changes its model, and
+    # only the keep-alives' time tells the page (5 s: stale) how old the status is.
+    now = [1000.0]
+    model = ConsoleModel(clock=lambda: now[0])
+    model.fold_status(PlannerStatus(time=0.0, state="planning"))
+    client = TestClient(console_app(model, FakeOperator(), push_interval_s=0.05))
+    with client.websocket_connect(WS) as ws:
+        ws.send_json({})
+        first = ws.receive_json()
+        now[0] = 1003.0
+        second = ws.receive_json()
+        now[0] = 1007.0
+        third = ws.receive_json()  # built from the second's cached text before the fix
+    assert first["version"] == second["version"] == third["version"]
+    assert first["planner"]["received"] == 1000.0
+    assert [first["time"], second["time"], third["time"]] == [1000.0, 1003.0, 1007.0]
+    assert third["planner"]["received"] == 1000.0 and third["planner"]["state"] == "planning"
+
+
+@IN_PROCESS_SERVER
 def test_replan_previews_then_commits_what_was_shown():
     client, operator, _ = make_client()
     preview = client.post("/api/replan", json={"dry_run": True}).json()
