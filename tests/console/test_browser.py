@@ -4,15 +4,16 @@
 link the test can cut), `mission-planner serve` and `mission-planner console` as processes, as
 `mission-planner demo --console` runs them; the page driven by Playwright. The tests run in
 order on one loop: what the page shows, a re-placement previewed and committed, a pause that
-holds back the uploads until resume while a vessel cut off turns lost, hold all, the token of
-a console bound off the loopback, and a console started late marking the plan it found in the
-status as made before it joined.
+holds back the uploads until resume while a vessel cut off turns lost, hold all, hold all sent
+while a re-placement waits for a stalled daemon, the token of a console bound off the loopback,
+and a console started late marking the plan it found in the status as made before it joined.
 """
 
 from __future__ import annotations
 
 import contextlib
 import re
+import signal
 import socket
 import sqlite3
 import subprocess
@@ -59,6 +60,7 @@ class Loop:
     url: str
     proxies: dict[str, LossyUdpProxy]
     session: zenoh.Session
+    processes: LoopProcesses
 
     def status(self) -> PlannerStatus:
         return ask_status(self.session, "auvloc", timeout_s=3.0)
@@ -116,7 +118,7 @@ def loop(tmp_path_factory):
         url = processes.start_console(free_port())
         processes.start_planner()
         session = stack.enter_context(client_session(files.sim_endpoint))
-        result = Loop(files, work / "run", url, proxies, session)
+        result = Loop(files, work / "run", url, proxies, session, processes)
 
         def placed() -> bool:
             processes.check()
@@ -279,6 +281,35 @@ def test_hold_all_stops_every_vessel_until_resume(loop, page):
         "() => [...document.querySelectorAll('#vessels tbody tr')]"
         ".every(r => r.cells[2].textContent === 'HOLD')"
     )
+    confirm(page, "#act-resume")
+    assert wait_for(lambda: all(v.mode == "AUTO" for v in loop.status().vessels), timeout_s=20.0), (
+        loop.status().vessels
+    )
+
+
+def test_hold_all_is_sent_while_a_re_place_waits_for_a_stalled_daemon(loop, page):
+    planner = loop.processes.planner
+    assert planner is not None
+    page.wait_for_selector("#act-replan:enabled", timeout=10_000)  # a fresh status, not paused
+    planner.send_signal(signal.SIGSTOP)  # the daemon stalls: the dry run waits for its answer
+    try:
+        with page.expect_request(lambda request: "/api/replan" in request.url):
+            page.click("#act-replan")
+        page.wait_for_selector("#act-replan:disabled", state="attached")
+        assert page.is_enabled("#act-hold")
+        with page.expect_request(lambda request: "/api/hold" in request.url):
+            confirm(page, "#act-hold")
+        assert page.is_disabled("#act-hold")  # one hold at a time
+        assert page.is_disabled("#act-pause")  # the other actions wait for both
+    finally:
+        planner.send_signal(signal.SIGCONT)
+    assert wait_for(lambda: all(v.mode == "HOLD" for v in loop.status().vessels), timeout_s=15.0), (
+        loop.status().vessels
+    )
+    # Both answered (the dry run's preview forgotten): resume, as the hold test does.
+    page.wait_for_selector("#act-resume:enabled", timeout=20_000)
+    if page.is_visible("#preview-panel"):
+        page.click("#preview-cancel")
     confirm(page, "#act-resume")
     assert wait_for(lambda: all(v.mode == "AUTO" for v in loop.status().vessels), timeout_s=20.0), (
         loop.status().vessels

@@ -25,7 +25,8 @@
     token: sessionStorage.getItem(TOKEN_KEY),
     tokenRequired: false,
     connected: false,
-    busy: false,
+    busy: false, // a replan, commit, pause or resume is waiting for the daemon
+    holding: false, // a hold is: it has its own, one at a time, and waits for nothing else
   };
   // follow: fit everything on every frame, until the operator pans or zooms (Fit all: again).
   const view = { e0: 0, n0: 0, s: 1, follow: true, width: 1, height: 1 };
@@ -659,11 +660,12 @@
     // what the policy waits for (estimates gone stale, vessels lost) is why nothing is re-placed
     const policy = planner && planner.policy && !planner.paused ? `; now ${planner.policy}` : "";
     setText($("plan-line"), planLine + policy);
-    const ready = state.connected && fresh && !state.busy;
+    const ready = state.connected && fresh && !state.busy && !state.holding;
     $("act-replan").disabled = !ready || Boolean(state.preview) || planner.paused;
     $("act-pause").disabled = !ready;
     $("act-resume").disabled = !ready;
-    $("act-hold").disabled = !ready;
+    // A hold only ever stops the fleet: never held back by another request or an old status.
+    $("act-hold").disabled = !state.connected || state.holding;
     $("act-pause").hidden = Boolean(planner && planner.paused);
     $("act-resume").hidden = !(planner && planner.paused);
   }
@@ -757,15 +759,16 @@
     return new Promise((resolve) => dialog.addEventListener("close", () => resolve(dialog.returnValue === "yes"), { once: true }));
   }
 
-  async function act(label, run) {
-    state.busy = true;
+  // flag: the state's "busy" or "holding", true while the request waits for the daemon.
+  async function act(label, run, flag = "busy") {
+    state[flag] = true;
     renderHeader();
     try {
       await run();
     } catch (error) {
       toast(`${label}: ${error.message}`, true);
     } finally {
-      state.busy = false;
+      state[flag] = false;
       renderHeader();
     }
   }
@@ -801,7 +804,7 @@
           const reply = await post(name, {});
           const failed = Object.entries(reply.vessels || {}).filter(([, result]) => result !== "ok");
           toast(`${name}: planner ${reply.paused ? "paused" : "planning"}` + (failed.length ? `; not held: ${failed.map(([v, r]) => `${v} (${r})`).join(", ")}` : ""), failed.length > 0);
-        });
+        }, name === "hold" ? "holding" : "busy");
       });
     }
   }
