@@ -10,6 +10,7 @@
 (() => {
   const SVG_NS = "http://www.w3.org/2000/svg";
   const TRACK_POINTS = 600; // as many as the console keeps
+  const PLAN_ROWS = 200; // as many plans as the console keeps
   const HISTORY_S = 1800;
   const STATUS_STALE_S = 5;
   const MEASURES_KEPT = 2000;
@@ -116,6 +117,8 @@
     const since = frame.time - HISTORY_S;
     while (state.metrics.length && state.metrics[0][0] < since) state.metrics.shift();
     for (const plan of frame.plans) state.plans.push(plan);
+    // a shift's plans, kept as the console keeps them: rows beyond would grow without end
+    if (state.plans.length > PLAN_ROWS) state.plans.splice(0, state.plans.length - PLAN_ROWS);
     state.frame = frame;
     if (view.follow) fit();
     renderWorld(frame, frame.reset ? null : frame.tracks);
