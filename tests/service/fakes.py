@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
+from mission_planner.service import daemon as daemon_module
 from mission_planner.service.config import parse_config
 from mission_planner.service.vessels import UPLOAD_CANCELLED, VesselError, VesselSnapshot
 from protocol import keys
@@ -233,3 +235,18 @@ def guided_fleet(**options):
 
 def clock_payload(time_s):
     return encode(SimClock(time=time_s))
+
+
+def during_the_solve(monkeypatch, solver: str, event: Callable[[], object]) -> Callable[[], None]:
+    """Patch the daemon's ``solver`` (``replan``, static mode, or ``solve_horizon``) so that
+    ``event`` happens while the loop solves: after the solve, before its plan is adopted.
+    Returns what undoes the patch."""
+    solve = getattr(daemon_module, solver)
+
+    def solved_then(*args, **kwargs):
+        answer = solve(*args, **kwargs)
+        event()
+        return answer
+
+    monkeypatch.setattr(daemon_module, solver, solved_then)
+    return lambda: monkeypatch.setattr(daemon_module, solver, solve)

@@ -9,7 +9,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mission_planner.service import daemon as daemon_module
 from mission_planner.service.config import parse_config
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog
@@ -18,7 +17,15 @@ from protocol.messages import FormationPlan, ReplanError, ReplanRequest
 from protocol.vocabulary import LinkState
 from tests.support.net import wait_for
 
-from .fakes import DATUM, TARGETS, config_data, estimate_payload, fleet, make_config
+from .fakes import (
+    DATUM,
+    TARGETS,
+    config_data,
+    during_the_solve,
+    estimate_payload,
+    fleet,
+    make_config,
+)
 
 
 @pytest.fixture
@@ -174,16 +181,13 @@ def test_a_plan_still_being_solved_when_the_planner_stops_is_not_carried_out(
     plan, vessels = placed_then_stopped(running, tmp_path / "a.sqlite")
     daemon, vessels, log = running(vessels=vessels, log_path=tmp_path / "a.sqlite")
     publish_all(daemon)
-    solve = daemon_module.replan
-
-    def stopped_during_the_solve(*args, **kwargs):
-        answer = solve(*args, **kwargs)
-        stopper.start()  # SIGTERM while the loop solves
-        assert wait_for(daemon._stop.is_set)
-        return answer
-
     stopper = threading.Thread(target=daemon.stop, args=(5.0,))
-    monkeypatch.setattr(daemon_module, "replan", stopped_during_the_solve)
+
+    def sigterm() -> None:  # while the loop solves
+        stopper.start()
+        assert wait_for(daemon._stop.is_set)
+
+    during_the_solve(monkeypatch, "replan", sigterm)
     uploads = {vessel_id: len(vessel.uploads) for vessel_id, vessel in vessels.items()}
     vessels["asv3"].link = LinkState.LOST  # a fleet change: the loop re-places at once
     assert wait_for(lambda: stopper.ident is not None)

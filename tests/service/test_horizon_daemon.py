@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from mission_planner.plan import plan_scenario_horizon, scenario_estimates
-from mission_planner.service import daemon as daemon_module
 from mission_planner.service.config import ConfigError, parse_config
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog
@@ -38,6 +37,7 @@ from .fakes import (
     FakeVessel,
     clock_payload,
     config_data,
+    during_the_solve,
     estimate_payload,
     fleet,
     guided_fleet,
@@ -485,14 +485,7 @@ def test_paths_whose_solve_a_hold_overtook_are_not_driven_nor_resumed(running, m
     at(daemon, 0.0)
     assert wait_for(lambda: all(v.speeds for v in vessels.values()), timeout_s=10.0)
     first = plan_of(daemon)
-    solve = daemon_module.solve_horizon
-
-    def held_during_the_solve(*args, **kwargs):
-        answer = solve(*args, **kwargs)
-        daemon.hold("operator")
-        return answer
-
-    monkeypatch.setattr(daemon_module, "solve_horizon", held_during_the_solve)
+    undo = during_the_solve(monkeypatch, "solve_horizon", lambda: daemon.hold("operator"))
     at(daemon, 10.0)  # the period's plan
     assert wait_for(lambda: len(log.plans()) == 2, timeout_s=10.0)
     assert log.plans()[-1].reason == "period (paused meanwhile: not carried out)"
@@ -500,7 +493,7 @@ def test_paths_whose_solve_a_hold_overtook_are_not_driven_nor_resumed(running, m
     assert log.last_plan().plan_id == first.plan_id
     assert all(v.mode == "HOLD" for v in vessels.values())
 
-    monkeypatch.setattr(daemon_module, "solve_horizon", solve)
+    undo()
     daemon.resume("test")  # back on the paths held, then the next period's plan
     assert wait_for(lambda: all(v.engaged == 2 for v in vessels.values()), timeout_s=10.0)
     assert {u.plan_id for u in log.uploads() if u.result == "ok"} == {first.plan_id}
@@ -517,18 +510,12 @@ def test_paths_solved_across_a_restart_of_the_simulator_are_not_driven(running, 
     at(daemon, 1000.0)
     assert wait_for(lambda: all(v.speeds for v in vessels.values()), timeout_s=10.0)
     first = plan_of(daemon)
-    solve = daemon_module.solve_horizon
-
-    def restarted_during_the_solve(*args, **kwargs):
-        answer = solve(*args, **kwargs)
-        at(daemon, 1.0)  # the simulator restarted meanwhile
-        return answer
-
-    monkeypatch.setattr(daemon_module, "solve_horizon", restarted_during_the_solve)
+    # the simulator restarts meanwhile
+    undo = during_the_solve(monkeypatch, "solve_horizon", lambda: at(daemon, 1.0))
     at(daemon, 1010.0)  # the period's plan, asked for in the old time base
     assert wait_for(lambda: len(log.plans()) == 2, timeout_s=10.0)
     assert log.plans()[1].reason == "period (clock restarted meanwhile: not carried out)"
-    monkeypatch.setattr(daemon_module, "solve_horizon", solve)
+    undo()
     at(daemon, 2.0)
     assert wait_for(lambda: plan_of(daemon).plan_id != first.plan_id, timeout_s=10.0)
     assert plan_of(daemon).time < 100.0  # in the new clock's time base

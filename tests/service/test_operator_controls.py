@@ -8,7 +8,6 @@ import zenoh
 from typer.testing import CliRunner
 
 from mission_planner.cli import app
-from mission_planner.service import daemon as daemon_module
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.node import PlannerNode
 from mission_planner.service.planlog import PlanLog
@@ -17,7 +16,7 @@ from protocol.messages import FormationPlan, ReplanError, ReplanRequest
 from protocol.zenoh_config import zenoh_config
 from tests.support.net import free_port, wait_for
 
-from .fakes import STARTS, TARGETS, estimate_payload, fleet, make_config
+from .fakes import STARTS, TARGETS, during_the_solve, estimate_payload, fleet, make_config
 
 
 @pytest.fixture
@@ -231,14 +230,8 @@ def test_a_plan_whose_solve_a_pause_overtook_is_logged_and_not_carried_out(place
     daemon, vessels, log = placed
     first = daemon.status().plan
     before = uploads(vessels)
-    solve = daemon_module.replan
-
-    def paused_during_the_solve(*args, **kwargs):
-        answer = solve(*args, **kwargs)
-        daemon.pause("operator")  # the operator's pause lands while the loop solves
-        return answer
-
-    monkeypatch.setattr(daemon_module, "replan", paused_during_the_solve)
+    # the operator's pause lands while the loop solves
+    undo = during_the_solve(monkeypatch, "replan", lambda: daemon.pause("operator"))
     vessels["asv3"].link = LinkState.LOST  # a fleet change: the loop re-places at once
     assert wait_for(lambda: len(log.plans()) == 2)
     overtaken = log.plans()[-1]
@@ -248,7 +241,7 @@ def test_a_plan_whose_solve_a_pause_overtook_is_logged_and_not_carried_out(place
     assert status.state == "paused" and status.plan.plan_id == first.plan_id
     assert not wait_for(lambda: uploads(vessels) != before, timeout_s=0.5)
 
-    monkeypatch.setattr(daemon_module, "replan", solve)
+    undo()
     daemon.resume("test")
     assert wait_for(lambda: daemon.status().plan.reason == "fleet changed: lost asv3")
     assert wait_for(lambda: len(vessels["asv1"].uploads) == before["asv1"] + 1)

@@ -333,31 +333,43 @@ def test_a_restarted_clock_does_not_hold_back_drift_replans_until_it_passes_the_
 # The field's survey (report-field, finding 2; plan 828851c7e0ca's inputs, rounded): two AUVs
 # 50 m apart going north at 1.5-1.7 m/s on 600 m lanes, 50 m deep, estimates at 1205 s.
 SURVEY_NOW_S = 1205.3
+
+
+def survey_estimate(target, east, north, north_variance, ve, vn):
+    """One AUV of the survey at SURVEY_NOW_S, 50 m deep (m, m^2, m/s)."""
+    return TargetEstimate(
+        target=target,
+        time=SURVEY_NOW_S,
+        east=east,
+        north=north,
+        depth=50.0,
+        covariance=((0.25, 0.0), (0.0, north_variance)),
+        ve=ve,
+        vn=vn,
+    )
+
+
 SURVEY_ESTIMATES = [
-    TargetEstimate(
-        target="auv1",
-        time=SURVEY_NOW_S,
-        east=100.0,
-        north=208.4,
-        depth=50.0,
-        covariance=((0.25, 0.0), (0.0, 0.19)),
-        ve=0.13,
-        vn=1.68,
-    ),
-    TargetEstimate(
-        target="auv2",
-        time=SURVEY_NOW_S,
-        east=150.7,
-        north=208.2,
-        depth=50.0,
-        covariance=((0.25, 0.0), (0.0, 0.17)),
-        ve=0.24,
-        vn=1.64,
-    ),
+    survey_estimate("auv1", 100.0, 208.4, 0.19, 0.13, 1.68),
+    survey_estimate("auv2", 150.7, 208.2, 0.17, 0.24, 1.64),
 ]
 SURVEY_PLANNER = Planner(method="global", max_range=1000.0, starts=8)
 SURVEY_POLICY = Policy(replan_threshold=0.1, min_interval_s=30.0)
 VESSEL_SPEED_M_S = 2.5
+
+
+def survey_replan(positions):
+    """A new plan (the daemon's replan) for the survey's vessels at ``positions`` (by id, m)."""
+    return replan(
+        None,
+        positions,
+        dict.fromkeys(positions, VESSEL_SPEED_M_S),
+        SURVEY_ESTIMATES,
+        SURVEY_NOW_S,
+        NOISE,
+        SURVEY_PLANNER,
+        SURVEY_POLICY,
+    )
 
 
 def lead_at_arrival(vessels, result, targets):
@@ -384,16 +396,7 @@ def test_a_vessel_back_from_far_away_does_not_send_the_vessels_with_the_auvs_ahe
         "asv3": (196.0, 224.6),
         "asv4": (125.8, 258.7),
     }
-    result, targets = replan(
-        None,
-        positions,
-        dict.fromkeys(positions, VESSEL_SPEED_M_S),
-        SURVEY_ESTIMATES,
-        SURVEY_NOW_S,
-        NOISE,
-        SURVEY_PLANNER,
-        SURVEY_POLICY,
-    )
+    result, targets = survey_replan(positions)
     vessels = np.array(list(positions.values()))
     near = np.array([vessel != "asv2" for vessel in positions])
     auv_speed_m_s = max(np.hypot(e.ve, e.vn) for e in SURVEY_ESTIMATES)
@@ -422,16 +425,7 @@ def test_a_fleet_far_from_the_auvs_is_planned_for_their_arrival_as_before():
     )
     arrival_s = np.linalg.norm(now.slots - vessels, axis=1) / VESSEL_SPEED_M_S
     assert arrival_s.min() > 350.0 and np.ptp(arrival_s) < SURVEY_POLICY.min_interval_s
-    _, targets = replan(
-        None,
-        positions,
-        dict.fromkeys(positions, VESSEL_SPEED_M_S),
-        SURVEY_ESTIMATES,
-        SURVEY_NOW_S,
-        NOISE,
-        SURVEY_PLANNER,
-        SURVEY_POLICY,
-    )
+    _, targets = survey_replan(positions)
     lead_s = SURVEY_POLICY.min_interval_s / 2.0
     at_s = SURVEY_NOW_S + arrival_s.max() + lead_s
     np.testing.assert_allclose(targets, predict_positions(SURVEY_ESTIMATES, at_s))
