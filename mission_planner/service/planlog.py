@@ -104,8 +104,8 @@ class PlanLog:
         self._lock_path = Path(f"{self.path}.lock")
         # What opening the log makes (the directories, outermost first, the lock file, the
         # database), for _let_go: a failed start leaves nothing behind.
-        self._made_dirs = [d for d in reversed(self.path.parent.parents) if not d.exists()]
-        self._made_dirs += [] if self.path.parent.exists() else [self.path.parent]
+        folders = [*reversed(self.path.parent.parents), self.path.parent]
+        self._made_dirs = [folder for folder in folders if not folder.exists()]
         self._made_lock = not self._lock_path.exists()
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
