@@ -11,6 +11,7 @@ mode: the paths, and the static formation's PCRLB over the same horizon beside t
 from __future__ import annotations
 
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
@@ -205,6 +206,7 @@ def solve_horizon(
     weights: np.ndarray | None = None,
     previous: FormationPlan | None = None,
     vessel_ids: list[str] | None = None,
+    should_stop: Callable[[], bool] | None = None,
 ) -> HorizonResult:
     """Each vessel's path over ``planner.horizon`` from ``vessels`` (n, 2) at ``now``, for the
     targets as ``estimates`` say they move (the tracker's motion model, ``process_noise`` q in
@@ -214,7 +216,7 @@ def solve_horizon(
 
     With ``previous`` (a horizon FormationPlan of the same ``vessel_ids``, in order) the solve
     starts from its paths moved on by its age (a warm start), else cold (docs/math.md, "The
-    horizon solver").
+    horizon solver"). ``should_stop`` as :func:`~mission_planner.formation.optimize_horizon`'s.
     """
     from mission_planner.formation import followable_limits, optimize_horizon
 
@@ -247,6 +249,7 @@ def solve_horizon(
         min_separation=planner.min_separation,
         initial_paths=initial,
         seed=planner.seed,
+        should_stop=should_stop,
         **objective_options(planner),
     )
 

@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from mission_planner.formation.horizon import (
         GRADIENTS,
         HorizonResult,
+        SolveStoppedError,
         optimize_horizon,
         shift_paths,
     )
@@ -54,6 +55,7 @@ _HORIZON_NAMES = {
     "mission_planner.formation.horizon": (
         "GRADIENTS",
         "HorizonResult",
+        "SolveStoppedError",
         "optimize_horizon",
         "shift_paths",
     ),
@@ -96,6 +98,7 @@ __all__ = [
     "HorizonResult",
     "NoiseModel",
     "PathLimits",
+    "SolveStoppedError",
     "assign_slots",
     "constant_velocity_model",
     "crlb",

@@ -53,6 +53,7 @@ __all__ = [
     "DEFAULT_VELOCITY_STD",
     "GRADIENTS",
     "HorizonResult",
+    "SolveStoppedError",
     "optimize_horizon",
     "shift_paths",
 ]
@@ -71,6 +72,10 @@ _SCREEN_MARGIN_STEPS = (
     2.0  # placement rows given to SLSQP: within this many steps' reach of binding
 )
 _SCREEN_ROUNDS = 4
+
+
+class SolveStoppedError(Exception):
+    """A solve ended by its caller's ``should_stop`` before it had a plan."""
 
 
 @dataclass(frozen=True)
@@ -258,6 +263,7 @@ def optimize_horizon(
     tol: float = 1e-8,
     seed: int = 0,
     gradient: Gradient = "adjoint",
+    should_stop: Callable[[], bool] | None = None,
 ) -> HorizonResult:
     """The vessels' paths over the horizon that maximise the targets' information (Phi).
 
@@ -323,6 +329,10 @@ def optimize_horizon(
     gradient : {"adjoint", "finite-difference"}
         The exact gradient (default), or scipy's 2-point differences of Phi (for checks and
         benchmarks: about 2nK + 1 times the work per iteration).
+    should_stop : callable, optional
+        Asked before each evaluation of Phi; once it returns True the solve ends with
+        :class:`SolveStoppedError` (a solve of ten vessels takes seconds: a planner shutting down does
+        not wait for it).
 
     Returns
     -------
@@ -332,6 +342,8 @@ def optimize_horizon(
     ------
     FormationError
         For inputs that do not make a horizon problem, with a message naming the argument.
+    SolveStoppedError
+        When ``should_stop`` returned True.
     """
     started = time.perf_counter()
     if noise is None:
@@ -437,7 +449,13 @@ def optimize_horizon(
                 # Walked at 90 % of top speed, so that the speed rows do not all start active.
                 guess = _within_reach(start, goal, 0.9 * limits.reach_m)
             found_paths, found = _solve(
-                problem, guess, limits, max_iter=max_iter, tol=tol, gradient=gradient
+                problem,
+                guess,
+                limits,
+                max_iter=max_iter,
+                tol=tol,
+                gradient=gradient,
+                should_stop=should_stop,
             )
             iterations += int(found.nit)
             value = problem.value_and_grad(found_paths, gradient=False)[0]
@@ -490,6 +508,7 @@ def _solve(
     max_iter: int,
     tol: float,
     gradient: Gradient,
+    should_stop: Callable[[], bool] | None,
 ) -> tuple[np.ndarray, OptimizeResult]:
     """SLSQP from ``guess`` (K, n, 2) in scaled variables, the placement rows screened.
 
@@ -516,6 +535,8 @@ def _solve(
     jac: Any = True  # with fun: scipy's overloads tie what jac may be to what fun returns
     if gradient == "finite-difference":
         fun, jac = problem.negative_value, "2-point"
+    if should_stop is not None:
+        fun = _stoppable(fun, should_stop)
     for _ in range(_SCREEN_ROUNDS):
         # Any: scipy's stubs type constraints as TypedDicts, ours are built as plain dicts.
         constraints: list[Any] = motion + [
@@ -537,6 +558,20 @@ def _solve(
         chosen = [rows | (c["fun"](y) < margin) for c, rows in zip(placement, chosen, strict=True)]
     found.nit = iterations
     return y.reshape(steps, n, 2) * problem.length_m, found
+
+
+def _stoppable(
+    fun: Callable[[np.ndarray], Any], should_stop: Callable[[], bool]
+) -> Callable[[np.ndarray], Any]:
+    """``fun``, raising :class:`SolveStoppedError` instead once ``should_stop()`` is True (out of
+    SLSQP too: scipy does not catch what the objective raises)."""
+
+    def checked(y: np.ndarray) -> Any:
+        if should_stop():
+            raise SolveStoppedError("the solve was stopped by its caller")
+        return fun(y)
+
+    return checked
 
 
 def _rows(constraint: dict[str, Any], rows: np.ndarray) -> dict[str, Any]:

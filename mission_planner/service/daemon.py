@@ -53,7 +53,7 @@ from typing import cast
 
 import numpy as np
 
-from mission_planner.formation import FormationError, crlb_rmse, evaluate
+from mission_planner.formation import FormationError, SolveStoppedError, crlb_rmse, evaluate
 from mission_planner.plan import (
     crowded_slots,
     formation_plan,
@@ -959,6 +959,14 @@ class PlannerDaemon:
         headings = None
         if all(vessel_id in view.headings for vessel_id in online):
             headings = np.array([view.headings[vessel_id] for vessel_id in online])
+
+        def overtaken() -> tuple[str, str] | None:
+            return _overtaken(
+                stopping=self._stop.is_set(),
+                paused=self._paused,
+                restarted=time_base != self._clock_restarts,
+            )
+
         try:
             result = solve_horizon(
                 self.config.planner,
@@ -976,7 +984,13 @@ class PlannerDaemon:
                 weights=np.array([self._weights[e.target] for e in estimates]),
                 previous=current,
                 vessel_ids=online,
+                # its paths would not be carried out (_execute): no need to wait for them
+                should_stop=lambda: overtaken() is not None,
             )
+        except SolveStoppedError:
+            sentence = (overtaken() or ("", "the solve was stopped"))[1]
+            log.info("replan (%s) given up: %s while the paths were solved", reason, sentence)
+            return ReplanError(error=f"{sentence} while the plan was made; nothing was changed")
         except FormationError as exc:
             log.error("replan (%s) failed: %s", reason, exc)
             return ReplanError(error=str(exc))

@@ -8,7 +8,9 @@ import time
 import numpy as np
 import pytest
 
+from mission_planner.formation import SolveStoppedError
 from mission_planner.plan import plan_scenario_horizon, scenario_estimates
+from mission_planner.service import daemon as daemon_module
 from mission_planner.service.config import ConfigError, parse_config
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog
@@ -500,6 +502,40 @@ def test_paths_whose_solve_a_hold_overtook_are_not_driven_nor_resumed(running, m
     at(daemon, 12.0)
     assert wait_for(lambda: plan_of(daemon).plan_id != first.plan_id, timeout_s=10.0)
     assert plan_of(daemon).reason == "period"
+
+
+def test_a_shutdown_does_not_wait_for_the_solve_in_progress(running, monkeypatch):
+    # The soak's: a SIGTERM at load 10 waited 20 s for a horizon solve (docker's grace is 10 s).
+    daemon, vessels, log = running()
+    at(daemon, 0.0)
+    assert wait_for(lambda: all(v.speeds for v in vessels.values()), timeout_s=10.0)
+    first = plan_of(daemon)
+    solve = daemon_module.solve_horizon
+    stopper = threading.Thread(target=daemon.stop, args=(5.0,))
+    ended = []
+
+    def sigterm_in_the_solve(*args, should_stop=lambda: False, **kwargs):
+        def asked() -> bool:
+            if stopper.ident is None:
+                stopper.start()  # at the solve's first evaluation
+                assert wait_for(daemon._stop.is_set)
+            return should_stop()
+
+        try:
+            answer = solve(*args, should_stop=asked, **kwargs)
+        except SolveStoppedError:
+            ended.append("stopped")
+            raise
+        ended.append("solved")
+        return answer
+
+    monkeypatch.setattr(daemon_module, "solve_horizon", sigterm_in_the_solve)
+    at(daemon, 10.0)  # the period's plan
+    assert wait_for(lambda: stopper.ident is not None)
+    stopper.join(10.0)
+    assert ended == ["stopped"]
+    assert [plan.plan_id for plan in log.plans()] == [first.plan_id]  # none made, none logged
+    assert all(v.engaged == 1 for v in vessels.values())
 
 
 def test_paths_solved_across_a_restart_of_the_simulator_are_not_driven(running, monkeypatch):

@@ -7,6 +7,7 @@ import pytest
 from mission_planner.formation import (
     FormationError,
     NoiseModel,
+    SolveStoppedError,
     constant_velocity_model,
     evaluate,
     fim,
@@ -497,6 +498,55 @@ def test_more_starts_never_plan_worse():
         vessels, targets, covariance, DEPTH_M, PAPER, process_noise=0.015, starts=4
     )
     assert four.objective >= one.objective - 1e-9
+
+
+def test_a_solve_stops_at_the_first_evaluation_after_its_caller_says_so():
+    # Field size, cold: ten vessels 300 m apart, six AUVs at 1.5 m/s (about a second of solving).
+    rng = np.random.default_rng(4)
+    vessels = np.column_stack([np.linspace(-1350.0, 1350.0, 10), np.full(10, -400.0)])
+    heading = rng.uniform(0.0, 2.0 * np.pi, 6)
+    targets = np.column_stack(
+        [rng.uniform(-300.0, 300.0, (6, 2)), 1.5 * np.sin(heading), 1.5 * np.cos(heading)]
+    )
+    covariance = np.array([np.diag([25.0, 25.0, 0.2, 0.2])] * 6)
+    asked = []
+
+    def shutting_down() -> bool:
+        asked.append(len(asked))
+        return len(asked) >= 3
+
+    with pytest.raises(SolveStoppedError):
+        optimize_horizon(
+            vessels,
+            targets,
+            covariance,
+            DEPTH_M,
+            PAPER,
+            process_noise=0.015,
+            max_speed=2.5,
+            should_stop=shutting_down,
+        )
+    assert len(asked) == 3  # the objective was not evaluated once more
+
+
+def test_a_solve_that_is_not_stopped_plans_the_same():
+    targets = np.array([[0.0, 0.0, 1.5, 0.0], [100.0, 50.0, 0.0, 1.5]])
+    covariance = np.array([np.diag([4.0, 4.0, 0.1, 0.1])] * 2)
+    vessels = np.array([[-80.0, -60.0], [50.0, -80.0], [150.0, 120.0]])
+    options = {"process_noise": 0.015, "max_speed": 2.5}
+    plain = optimize_horizon(vessels, targets, covariance, DEPTH_M, PAPER, **options)
+    asked = []
+
+    def running() -> bool:
+        asked.append(len(asked))
+        return False
+
+    watched = optimize_horizon(
+        vessels, targets, covariance, DEPTH_M, PAPER, should_stop=running, **options
+    )
+    np.testing.assert_array_equal(watched.paths, plain.paths)
+    assert watched.objective == plain.objective
+    assert len(asked) >= watched.n_iterations > 0  # asked at every evaluation of the solve
 
 
 def test_finite_difference_gradient_plans_the_same():
