@@ -141,7 +141,8 @@ def test_a_vessel_at_rest_on_its_setpoint_is_engaged_though_it_refuses_the_speed
 
 def test_it_plans_again_every_period_from_where_the_vessels_are(running):
     daemon, vessels, log = running()
-    for time_s in np.arange(0.0, 31.0, 2.5):  # the simulator's clock at 25x
+    # The simulator's clock at 10x: at 25x a solve of 0.16 s under load (6) made it 4 s late.
+    for time_s in np.arange(0.0, 31.0, 1.0):
         at(daemon, float(time_s))
         wait_for(  # the plan of this period made before the clock moves on
             lambda t=time_s: plan_of(daemon) is not None and t - plan_of(daemon).time < 10.0,
@@ -150,7 +151,7 @@ def test_it_plans_again_every_period_from_where_the_vessels_are(running):
         time.sleep(0.1)
     plans = [plan for plan in log.plans() if plan.mode == "horizon"]
     assert [plan.reason for plan in plans] == ["first plan", "period", "period", "period"]
-    # Each made for as much later as the last reached the vessels late (here: its solve, at 25x).
+    # Each made for as much later as the last reached the vessels late (here: its solve, at 10x).
     assert [plan.time for plan in plans] == pytest.approx([0.0, 10.0, 20.0, 30.0], abs=3.0)
     assert all(later.time > plan.time + 9.0 for plan, later in itertools.pairwise(plans))
     for plan in plans[1:]:
