@@ -214,6 +214,8 @@ class PlannerDaemon:
         self._policy_state = PolicyState()
         self._policy_word: str | None = None  # the policy's last decision, as status shows it
         self._link_problems: set[str] = set()  # the vessels whose link problem was logged
+        # each vessel's mission state in the last status made while its link was online
+        self._heard_missions: dict[str, str] = {}
         self._logged_wait: str | None = None  # what the policy waits for, as last logged
         self._last_gap: float | None = None
         self._last_check = -np.inf
@@ -613,7 +615,11 @@ class PlannerDaemon:
         distance_m: float | None,
     ) -> str:
         """The ``mission`` field of a vessel's status, as its mode of execution has it; of a
-        vessel not heard for a while, what it last said, marked so."""
+        vessel whose link is lost, its state in the last status while it was online, marked so
+        (not the worker's since, ``waiting for link``, nor one judged against a plan made
+        without it, ``started``: the boat said neither)."""
+        if snapshot.link == LinkState.LOST:
+            return f"last heard: {self._heard_missions.get(vessel_id, 'unknown')}"
         worker = self._workers[vessel_id]
         if isinstance(worker, GuidedWorker):
             state = guided_state(worker, snapshot, plan_id)
@@ -623,7 +629,9 @@ class PlannerDaemon:
             state = mission_state(
                 worker, snapshot, plan_id, distance_m, self._station_radius_m[vessel_id]
             )
-        return f"last heard: {state}" if snapshot.link == LinkState.LOST else state
+        if snapshot.link == LinkState.ONLINE:
+            self._heard_missions[vessel_id] = state
+        return state
 
     # The loop ----------------------------------------------------------------------------------
 

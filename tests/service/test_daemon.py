@@ -164,6 +164,29 @@ def test_a_vessel_lost_and_back(running):
     assert wait_for(lambda: len(vessels["asv2"].uploads) == 2)
 
 
+def test_a_lost_vessel_says_what_it_last_reported(running):
+    # The explorer's asv3 and asv7, on station, then lost: 'last heard: started' once the fleet
+    # was re-placed without them (the worker's word for the old plan), 'last heard: waiting for
+    # link' while a plan waited for them; neither was said by the boat.
+    daemon, vessels, _ = running()
+    publish_all(daemon)
+    assert wait_for(lambda: all(v.uploads for v in vessels.values()))
+    slot = {s.vessel: s for s in current_plan(daemon).slots}["asv2"]
+    asv2 = vessels["asv2"]
+    asv2.lat, asv2.lon, asv2.current = slot.lat, slot.lon, 1  # on its loiter, at its slot
+
+    def mission() -> str:
+        return {v.vessel: v.mission for v in daemon.status().vessels}["asv2"]
+
+    assert mission() == "on station"
+    asv2.link = LinkState.LOST
+    assert wait_for(lambda: "lost asv2" in current_plan(daemon).reason)
+    assert mission() == "last heard: on station"
+    asv2.link = LinkState.ONLINE
+    assert wait_for(lambda: "back asv2" in current_plan(daemon).reason)
+    assert wait_for(lambda: not mission().startswith("last heard"))
+
+
 def placed_then_stopped(running, log_path):
     """A daemon that planned and uploaded to every vessel, then stopped: (its plan, vessels)."""
     daemon, vessels, log = running(log_path=log_path)

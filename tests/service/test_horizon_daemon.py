@@ -92,6 +92,10 @@ def plan_of(daemon):
     return daemon.status().plan
 
 
+def mission_of(daemon, vessel_id):
+    return {v.vessel: v.mission for v in daemon.status().vessels}[vessel_id]
+
+
 def enu(lat, lon):
     east, north = geodetic2enu(lat, lon, DATUM)
     return float(east), float(north)
@@ -220,14 +224,15 @@ def test_a_lost_vessel_is_planned_without_and_driven_again_when_back(running):
     daemon, vessels, _ = running()
     at(daemon, 0.0)
     assert wait_for(lambda: all(v.speeds for v in vessels.values()), timeout_s=10.0)
+    assert wait_for(lambda: mission_of(daemon, "asv3") == "following")  # a status while online
     vessels["asv3"].link = LinkState.LOST
     at(daemon, 2.0)
     assert wait_for(lambda: len(plan_of(daemon).paths) == 2, timeout_s=10.0)
     assert plan_of(daemon).reason == "fleet changed: lost asv3"
-    # The plan is the plan (status) a moment before it is logged and dispatched: asv3 released
-    assert wait_for(
-        lambda: {v.vessel: v.mission for v in daemon.status().vessels}["asv3"] == "last heard: idle"
-    )
+    # The plan is the plan (status) a moment before it is logged and dispatched: asv3 released;
+    # its status says what the boat last said, not what its worker does since
+    assert wait_for(lambda: daemon._workers["asv3"].doing() == "idle")
+    assert mission_of(daemon, "asv3") == "last heard: following"
     sent = len(vessels["asv3"].targets)
     vessels["asv3"].link = LinkState.ONLINE
     at(daemon, 4.0)
