@@ -3,16 +3,13 @@ the plans folded into its model as the daemon would publish them."""
 
 from __future__ import annotations
 
-import threading
-
 import pytest
-import uvicorn
 
 from mission_planner.console.model import ConsoleModel
-from mission_planner.console.server import console_app
 from protocol.messages import FormationPlan, SlotAssignment, TargetBound
+from tests.console.app import serving
 from tests.support.browser import chromium_missing, chromium_page
-from tests.support.net import free_port, wait_for
+from tests.support.net import wait_for
 
 pytestmark = [
     pytest.mark.io,
@@ -22,14 +19,6 @@ pytestmark = [
 ]
 
 KEPT = 200  # the plans the console keeps (ConsoleModel's plan_entries)
-
-
-class NoDaemon:
-    def replan(self, request, *, timeout_s=30.0):
-        raise AssertionError("not asked in this test")
-
-    def control(self, control, request):
-        raise AssertionError("not asked in this test")
 
 
 def drift_plan(index: int) -> FormationPlan:
@@ -53,26 +42,13 @@ def test_the_plan_history_of_an_open_page_keeps_what_the_console_keeps():
     model = ConsoleModel(plan_entries=KEPT)
     for index in range(KEPT - 20):
         model.fold_plan(drift_plan(index))
-    port = free_port()
-    server = uvicorn.Server(
-        uvicorn.Config(
-            console_app(model, NoDaemon()), host="127.0.0.1", port=port, log_level="error"
-        )
-    )
-    serving = threading.Thread(target=server.run, daemon=True)
-    serving.start()
-    try:
-        assert wait_for(lambda: server.started, timeout_s=10.0)
-        with chromium_page() as page:
-            page.goto(f"http://127.0.0.1:{port}/")
-            rows = "#plans tbody tr"
-            assert wait_for(lambda: page.locator(rows).count() == KEPT - 20, timeout_s=10.0)
-            for index in range(KEPT - 20, KEPT + 100):
-                model.fold_plan(drift_plan(index))
-            newest = f"#plans tbody tr[data-plan='{KEPT + 99:012x}']"
-            page.wait_for_selector(newest, timeout=10_000)
-            assert page.locator(rows).count() == KEPT
-            assert page.locator(f"#plans tbody tr[data-plan='{99:012x}']").count() == 0
-    finally:
-        server.should_exit = True
-        serving.join(10.0)
+    with serving(model) as url, chromium_page() as page:
+        page.goto(url)
+        rows = "#plans tbody tr"
+        assert wait_for(lambda: page.locator(rows).count() == KEPT - 20, timeout_s=10.0)
+        for index in range(KEPT - 20, KEPT + 100):
+            model.fold_plan(drift_plan(index))
+        newest = f"#plans tbody tr[data-plan='{KEPT + 99:012x}']"
+        page.wait_for_selector(newest, timeout=10_000)
+        assert page.locator(rows).count() == KEPT
+        assert page.locator(f"#plans tbody tr[data-plan='{99:012x}']").count() == 0

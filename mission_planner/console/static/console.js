@@ -28,6 +28,7 @@
     connected: false,
     busy: false, // a replan, commit, pause or resume is waiting for the daemon
     holding: false, // a hold is: it has its own, one at a time, and waits for nothing else
+    expanded: new Set(), // the vessels whose row shows its error in full
   };
   // follow: fit everything on every frame, until the operator pans or zooms (Fit all: again).
   const view = { e0: 0, n0: 0, s: 1, follow: true, width: 1, height: 1 };
@@ -477,20 +478,32 @@
     return [Math.min(...es), Math.max(...es), Math.min(...ns), Math.max(...ns)];
   }
 
-  // Fit everything in view; when following, only once something has left the view (a map that
-  // rescales on every frame is hard to read).
+  // The part of the map no overlay covers (screen pixels: left, top, right, bottom): below the
+  // map tools, left of the legend. In a narrow map the legend would hide the vessels to the east.
+  function clearArea() {
+    const map = $("map").getBoundingClientRect();
+    const top = $("map-tools").getBoundingClientRect().bottom - map.top;
+    const legend = $("legend").getBoundingClientRect();
+    const right = legend.width ? legend.left - map.left : view.width;
+    return [0, Math.min(Math.max(top, 0), view.height / 3), Math.max(right, (2 * view.width) / 3), view.height];
+  }
+
+  // Fit everything in the clear part of the view; when following, only once something has left
+  // it (a map that rescales on every frame is hard to read).
   function fit(always) {
     const box = bounds() || [-150, 150, -150, 150];
     const [e1, e2, n1, n2] = box;
+    const [left, top, right, bottom] = clearArea();
     if (!always) {
       const [x1, y1] = toScreen(e1, n2);
       const [x2, y2] = toScreen(e2, n1);
       const margin = 10;
-      if (x1 >= margin && y1 >= margin && x2 <= view.width - margin && y2 <= view.height - margin) return;
+      if (x1 >= left + margin && y1 >= top + margin && x2 <= right - margin && y2 <= bottom - margin) return;
     }
-    view.e0 = (e1 + e2) / 2;
-    view.n0 = (n1 + n2) / 2;
-    view.s = Math.min(view.width / Math.max(e2 - e1, 10) / 1.2, view.height / Math.max(n2 - n1, 10) / 1.2);
+    view.s = Math.min((right - left) / Math.max(e2 - e1, 10) / 1.2, (bottom - top) / Math.max(n2 - n1, 10) / 1.2);
+    // the box's centre at the clear area's centre
+    view.e0 = (e1 + e2) / 2 - ((left + right) / 2 - view.width / 2) / view.s;
+    view.n0 = (n1 + n2) / 2 + ((top + bottom) / 2 - view.height / 2) / view.s;
     redraw();
   }
 
@@ -581,9 +594,11 @@
     for (const vessel of frame.vessels) {
       keep.add(vessel.id);
       const row = keyedRow(vessels, drawn.rows.vessels, vessel.id, ["", "", "", "num", "", "error"]);
-      row.className = `link-${vessel.link}`;
-      const values = [vessel.id, vessel.link === "online" ? "online" : vessel.link.toUpperCase(), vessel.mode || "–", fixed(vessel.distance, 1), vessel.mission, vessel.last_error || ""];
+      const error = vessel.last_error || "";
+      row.className = `link-${vessel.link}${error ? " has-error" : ""}${error && state.expanded.has(vessel.id) ? " expanded" : ""}`;
+      const values = [vessel.id, vessel.link === "online" ? "online" : vessel.link.toUpperCase(), vessel.mode || "–", fixed(vessel.distance, 1), vessel.mission, error];
       values.forEach((value, index) => setText(row.cells[index], value));
+      for (const cell of [row.cells[4], row.cells[5]]) if (cell.title !== cell.textContent) cell.title = cell.textContent;
     }
     prune(drawn.rows.vessels, keep);
 
@@ -681,7 +696,10 @@
     plotDrawnAt = now;
     const plot = $("plot");
     plot.replaceChildren();
-    const [W, H, left, right, top, bottom] = [440, 150, 36, 50, 8, 18];
+    // As wide as drawn (the side panel widens with the window): a stretched plot's text is too.
+    const W = Math.max(Math.round(plot.getBoundingClientRect().width), 200);
+    const [H, left, right, top, bottom] = [150, 36, 50, 8, 18];
+    plot.setAttribute("viewBox", `0 0 ${W} ${H}`);
     // The last 30 minutes, or all there is of them (at least one minute).
     const end = state.frame.time;
     const rows = state.metrics;
@@ -874,6 +892,13 @@
       connect();
     });
     setInterval(renderHeader, 1000);
+    // A click on a vessel's row shows its whole error (the cell has one line of it).
+    $("vessels").tBodies[0].addEventListener("click", (event) => {
+      const row = event.target.closest("tr");
+      if (!row || !row.classList.contains("has-error")) return;
+      if (!state.expanded.delete(row.dataset.id)) state.expanded.add(row.dataset.id);
+      row.classList.toggle("expanded", state.expanded.has(row.dataset.id));
+    });
     try {
       const response = await fetch("/api/access");
       state.tokenRequired = (await response.json()).token_required;
