@@ -1,9 +1,10 @@
 """The console's page against its app in-process (no daemon, no bus), what the daemon and the
 simulator would publish folded into its model: the layout of a field-size fleet with lost
-vessels at a laptop's and a desktop's window size."""
+vessels at a laptop's and a desktop's window size, and the preview's age."""
 
 from __future__ import annotations
 
+import re
 import time
 
 import pytest
@@ -209,4 +210,20 @@ def test_ten_vessels_two_lost_fit_at_a_glance_and_the_preview_covers_nothing(wid
         page.wait_for_function(
             f"() => {{ const td = document.querySelector('{cell}');"
             " return td.scrollWidth <= td.clientWidth && td.clientHeight > 30; }"
+        )
+
+
+def test_the_preview_says_how_old_it_is_and_counts_on():
+    # The explorer looked at a preview for 90 s, and nothing on it said it was not new.
+    model = ConsoleModel()
+    model.fold_status(fleet_status())
+    with serving(model, DryRuns()) as url, chromium_page() as page:
+        page.goto(url)
+        page.wait_for_selector("#act-replan:enabled")
+        page.click("#act-replan")
+        page.wait_for_selector("#preview-panel:not([hidden])")
+        assert re.search(r"made [01] s ago", page.inner_text("#preview-text"))
+        page.wait_for_function(
+            "() => /made [2-9] s ago/.test(document.getElementById('preview-text').textContent)",
+            timeout=10_000,
         )

@@ -311,7 +311,21 @@
     text.append("Proposed formation: F ", fixed(before, 3), " → ");
     const strong = document.createElement("strong");
     strong.textContent = `${fixed(plan.objective, 3)} (${gain === null ? "–" : (gain >= 0 ? "+" : "") + gain.toFixed(3)})`;
-    text.append(strong, `, ${plan.slots.length} vessels, longest run ${longest.toFixed(0)} m. Commit it?`);
+    const age = document.createElement("span");
+    age.id = "preview-age";
+    text.append(strong, `, ${plan.slots.length} vessels, longest run ${longest.toFixed(0)} m, `, age, ". Commit it?");
+    renderPreviewAge();
+  }
+
+  // How long ago the planner answered the dry run (this page's clock): the fleet moves on while
+  // the operator looks.
+  function renderPreviewAge() {
+    const plan = state.preview;
+    const element = $("preview-age");
+    if (!plan || !element) return;
+    const seconds = Math.max(Math.floor((performance.now() - plan.shownAt) / 1000), 0);
+    const minutes = Math.floor(seconds / 60);
+    setText(element, `made ${minutes ? `${minutes} min ${seconds % 60} s` : `${seconds} s`} ago`);
   }
 
   // The map: symbols (pixels) -------------------------------------------------------------------
@@ -797,7 +811,7 @@
   function setUpActions() {
     $("act-replan").addEventListener("click", () => act("Re-place now", async () => {
       const plan = await post("replan", { dry_run: true });
-      state.preview = plan;
+      state.preview = { ...plan, shownAt: performance.now() };
       renderPreview();
     }));
     $("preview-commit").addEventListener("click", () => act("Commit", async () => {
@@ -891,7 +905,10 @@
       $("token-input").value = "";
       connect();
     });
-    setInterval(renderHeader, 1000);
+    setInterval(() => {
+      renderHeader();
+      renderPreviewAge();
+    }, 1000);
     // A click on a vessel's row shows its whole error (the cell has one line of it).
     $("vessels").tBodies[0].addEventListener("click", (event) => {
       const row = event.target.closest("tr");
