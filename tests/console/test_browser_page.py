@@ -1,6 +1,6 @@
 """The console's page against its app in-process (no daemon, no bus), what the daemon and the
 simulator would publish folded into its model: the layout of a field-size fleet with lost
-vessels at a laptop's and a desktop's window size, and the preview's age."""
+vessels at a laptop's and a desktop's window size, the preview's age, and the plot's gaps."""
 
 from __future__ import annotations
 
@@ -227,3 +227,37 @@ def test_the_preview_says_how_old_it_is_and_counts_on():
             "() => /made [2-9] s ago/.test(document.getElementById('preview-text').textContent)",
             timeout=10_000,
         )
+
+
+def plot_pieces(page, cls: str) -> list[tuple[float, float]]:
+    """The x extent (px) of each polyline of ``cls`` in the plot, left to right."""
+    return page.evaluate(
+        f"() => [...document.querySelectorAll('#plot polyline.{cls}')].map((line) => {{"
+        " const xs = line.getAttribute('points').split(' ').map((p) => Number(p.split(',')[0]));"
+        " return [Math.min(...xs), Math.max(...xs)]; })"
+    )
+
+
+def test_the_plot_leaves_a_gap_where_no_status_came():
+    # The explorer's daemon gone for 75 s: F and the CRLB ran straight across the minutes in
+    # which nobody measured them. Statuses every second, then none for 75 s, then every second
+    # again with one in which F now could not be measured (None): F now in three pieces.
+    now = time.time()
+    model = ConsoleModel()
+    before = [now - 300.0 + second for second in range(180)]  # up to 121 s ago
+    after = [now - 45.0 + second for second in range(46)]  # from 45 s ago
+    for received in before + after:
+        unmeasured = abs(received - (now - 20.0)) < 0.5
+        model.fold_status(
+            fleet_status(objective_now=None if unmeasured else 7.158), received=received
+        )
+    with serving(model) as url, chromium_page() as page:
+        page.goto(url)
+        page.wait_for_function("() => document.querySelectorAll('#plot polyline').length > 0")
+        gap = plot_pieces(page, "f-plan")
+        assert len(gap) == 2
+        assert len(plot_pieces(page, "crlb")) == 2
+        assert len(plot_pieces(page, "f-now")) == 3
+        # the 75 s between the pieces: none of the plot's width drawn over it
+        span = gap[1][1] - gap[0][0]  # 300 s of plot
+        assert gap[1][0] - gap[0][1] == pytest.approx(span * 76.0 / 300.0, rel=0.02)

@@ -14,6 +14,7 @@
   const HISTORY_S = 1800;
   const STATUS_STALE_S = 5;
   const MEASURES_KEPT = 2000;
+  const PLOT_GAP_INTERVALS = 4;
   const TOKEN_KEY = "auvloc-console-token";
   const $ = (id) => document.getElementById(id);
 
@@ -726,7 +727,22 @@
       const label = svg("text", { x: x(end - ago), y: H - 5, "text-anchor": ago ? "middle" : "end" }, plot);
       label.textContent = ago ? `-${ago / 60} min` : "now";
     }
-    const series = (index) => rows.filter((r) => r[index] !== null).map((r) => [r[0], r[index]]);
+    // Each series in pieces: a row without the value, or a wait of more than PLOT_GAP_INTERVALS
+    // of the statuses' usual interval (the daemon gone, the console cut off), ends a piece; a
+    // line across the gap would show a change through a time nobody measured.
+    const intervals = rows.slice(1).map((r, i) => r[0] - rows[i][0]).sort((a, b) => a - b);
+    const gapS = intervals.length ? PLOT_GAP_INTERVALS * intervals[Math.floor(intervals.length / 2)] : Infinity;
+    const series = (index) => {
+      const pieces = [];
+      let piece = null;
+      rows.forEach((r, i) => {
+        if (r[index] === null || (i > 0 && r[0] - rows[i - 1][0] > gapS)) piece = null;
+        if (r[index] === null) return;
+        if (!piece) pieces.push((piece = []));
+        piece.push([r[0], r[index]]);
+      });
+      return pieces;
+    };
     const fNow = series(1);
     const fPlan = series(2);
     const crlb = series(3);
@@ -738,13 +754,17 @@
       const pad = (hi - lo) * 0.08;
       return [lo - pad, hi + pad];
     };
-    const draw = (points, range, cls) => {
-      if (!points.length || !range) return;
+    const draw = (pieces, range, cls) => {
+      if (!range) return;
       const y = (v) => top + (1 - (v - range[0]) / (range[1] - range[0])) * (H - top - bottom);
-      svg("polyline", { class: cls, points: points.map((p) => `${x(p[0]).toFixed(1)},${y(p[1]).toFixed(1)}`).join(" ") }, plot);
+      for (const piece of pieces) {
+        // a piece of one sample: a dot (the same point twice, round caps)
+        const points = piece.length === 1 ? [piece[0], piece[0]] : piece;
+        svg("polyline", { class: cls, points: points.map((p) => `${x(p[0]).toFixed(1)},${y(p[1]).toFixed(1)}`).join(" ") }, plot);
+      }
     };
-    const fRange = range([...fNow, ...fPlan].map((p) => p[1]));
-    const cRange = range(crlb.map((p) => p[1]));
+    const fRange = range([...fNow, ...fPlan].flat().map((p) => p[1]));
+    const cRange = range(crlb.flat().map((p) => p[1]));
     draw(fPlan, fRange, "f-plan");
     draw(fNow, fRange, "f-now");
     draw(crlb, cRange, "crlb");
