@@ -129,8 +129,9 @@ class PlanEntry(_View):
 
 class Frame(_View):
     """One message to the page. ``reset``: the histories are complete (a page's first frame);
-    otherwise they hold what came after the page's version. ``metrics``: (wall time, F now,
-    F planned, mean CRLB now) rows."""
+    otherwise they hold what came after the page's version. ``tracks``: points, a None between
+    two a break (the source restarted: no line from where the old run left the target).
+    ``metrics``: (wall time, F now, F planned, mean CRLB now) rows."""
 
     type: str = "frame"
     version: int
@@ -143,7 +144,7 @@ class Frame(_View):
     targets: list[TargetView]
     truth_vessels: list[TruthView]
     truth_targets: list[TruthView]
-    tracks: dict[str, list[Point]]
+    tracks: dict[str, list[Point | None]]
     metrics: list[tuple[float, float | None, float | None, float | None]]
     plans: list[PlanEntry]
 
@@ -235,10 +236,11 @@ class _History(Generic[T]):
 
 
 class _Track:
-    """A recent track: points at least ``spacing_m`` apart, at most ``capacity`` of them."""
+    """A recent track: points at least ``spacing_m`` apart, at most ``capacity`` of them (a
+    break, None, counts as one)."""
 
     def __init__(self, capacity: int, spacing_m: float) -> None:
-        self.points: _History[Point] = _History(capacity)
+        self.points: _History[Point | None] = _History(capacity)
         self._spacing_m = spacing_m
 
     def add(self, version: int, east: float, north: float) -> bool:
@@ -247,6 +249,11 @@ class _Track:
             return False
         self.points.append(version, (round(east, 2), round(north, 2)))
         return True
+
+    def split(self, version: int) -> None:
+        """End the track here: the next point is not joined to the last."""
+        if self.points.last() is not None:
+            self.points.append(version, None)
 
 
 def _rounded(value: float | None, digits: int = 4) -> float | None:
@@ -284,6 +291,7 @@ class ConsoleModel:
         self._ellipses: dict[str, tuple[float, float, float]] = {}
         self._truth_vessels: dict[str, TruthView] = {}
         self._truth_targets: dict[str, TruthView] = {}
+        self._truth_times: dict[str, float] = {}  # the latest truth's time, by track
         self._tracks: dict[str, _Track] = {}
         self._metrics: _History[tuple[float, float | None, float | None, float | None]] = _History(
             capacity=100_000
@@ -329,17 +337,23 @@ class ConsoleModel:
     def fold_estimate(self, estimate: TargetEstimate) -> None:
         """Take a target's estimate. One older than the one held is ignored, unless its source
         restarted (:data:`RESTART_S`): else the map would keep the old run's AUVs for as long as
-        that run had lasted."""
+        that run had lasted. A restart breaks the target's track (no line from where the old
+        run left it)."""
         with self._lock:
             held = self._estimates.get(estimate.target)
             candidate = self._restart_candidates.pop(estimate.target, None)
+            restarted = False
             if held is not None and estimate.time < held.time:
                 if estimate.time >= held.time - RESTART_S:
                     return  # out of order
                 if candidate is None or estimate.time < candidate.time:
                     self._restart_candidates[estimate.target] = estimate
                     return
+                restarted = True
             self.version += 1
+            track = self._track(f"target/{estimate.target}")
+            if restarted:
+                track.split(self.version)
             self._estimates[estimate.target] = estimate
             axes = ellipse_axes(np.array(estimate.covariance))
             self._ellipses[estimate.target] = (
@@ -347,28 +361,28 @@ class ConsoleModel:
                 round(float(axes[1]), 4),
                 round(float(axes[2]), 2),
             )
-            self._track(f"target/{estimate.target}").add(
-                self.version, estimate.east, estimate.north
-            )
+            track.add(self.version, estimate.east, estimate.north)
 
     def fold_truth(self, truth: TargetTruth | VesselState) -> None:
-        """Take the simulator's truth of a target or a vessel."""
+        """Take the simulator's truth of a target or a vessel; its time back by more than
+        :data:`RESTART_S` (the simulator restarted) breaks its track."""
         with self._lock:
             self.version += 1
             if isinstance(truth, TargetTruth):
-                view = TruthView(id=truth.target, east=truth.east, north=truth.north)
-                self._truth_targets[truth.target] = view
-                self._track(f"truth-target/{truth.target}").add(
-                    self.version, truth.east, truth.north
+                name = f"truth-target/{truth.target}"
+                self._truth_targets[truth.target] = TruthView(
+                    id=truth.target, east=truth.east, north=truth.north
                 )
             else:
-                view = TruthView(
+                name = f"truth-vessel/{truth.vessel}"
+                self._truth_vessels[truth.vessel] = TruthView(
                     id=truth.vessel, east=truth.east, north=truth.north, heading=truth.heading
                 )
-                self._truth_vessels[truth.vessel] = view
-                self._track(f"truth-vessel/{truth.vessel}").add(
-                    self.version, truth.east, truth.north
-                )
+            track = self._track(name)
+            if truth.time < self._truth_times.get(name, truth.time) - RESTART_S:
+                track.split(self.version)
+            self._truth_times[name] = truth.time
+            track.add(self.version, truth.east, truth.north)
 
     def _track(self, name: str) -> _Track:
         track = self._tracks.get(name)

@@ -1,6 +1,7 @@
 """The console's page against its app in-process (no daemon, no bus), what the daemon and the
 simulator would publish folded into its model: the layout of a field-size fleet with lost
-vessels at a laptop's and a desktop's window size, the preview's age, and the plot's gaps."""
+vessels at a laptop's and a desktop's window size, the preview's age, the plot's gaps, and a
+restarted target's track."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ from protocol.messages import (
 )
 from tests.console.app import serving
 from tests.support.browser import chromium_missing, chromium_page
+from tests.support.net import wait_for
 
 pytestmark = [
     pytest.mark.io,
@@ -261,3 +263,41 @@ def test_the_plot_leaves_a_gap_where_no_status_came():
         # the 75 s between the pieces: none of the plot's width drawn over it
         span = gap[1][1] - gap[0][0]  # 300 s of plot
         assert gap[1][0] - gap[0][1] == pytest.approx(span * 76.0 / 300.0, rel=0.02)
+
+
+def test_a_restarted_targets_track_is_not_joined_across_the_restart():
+    # The explorer's restart: auv1 at (100, 0) after 12362 s, then the simulator started again
+    # and its estimate came from (0, 190) on: a line from one to the other across the map.
+    model = ConsoleModel()
+    area = [(-20.0, -20.0), (120.0, -20.0), (120.0, 220.0), (-20.0, 220.0)]
+    model.fold_status(fleet_status(area=area).model_copy(update={"vessels": [], "targets": []}))
+    for step in range(21):
+        model.fold_estimate(estimate("auv1", 12342.4 + step, 80.0 + step, 0.0))
+    with serving(model) as url, chromium_page() as page:
+        page.goto(url)
+        page.wait_for_function("() => window.auvlocConsole.trackPoints() === 21")
+        for step in range(11):
+            model.fold_estimate(estimate("auv1", 22.6 + step, 0.0, 190.0 + step))
+        page.wait_for_function("() => window.auvlocConsole.trackPoints() === 31")
+
+        def ink(east: float, north: float) -> int:
+            """The tracks' canvas alpha summed over 5 x 5 px around (east, north)."""
+            return page.evaluate(
+                "([e, n]) => { const [x, y] = window.auvlocConsole.screen(e, n);"
+                " const data = document.getElementById('tracks').getContext('2d')"
+                ".getImageData(Math.round(x) - 2, Math.round(y) - 2, 5, 5).data;"
+                " let sum = 0; for (let i = 3; i < data.length; i += 4) sum += data[i];"
+                " return sum; }",
+                [east, north],
+            )
+
+        def drawn() -> tuple[bool, bool, list[int]]:
+            across = [ink(100.0 - 100.0 * f, 190.0 * f) for f in (0.3, 0.4, 0.5, 0.6, 0.7)]
+            return ink(90.0, 0.0) > 0, ink(0.0, 195.0) > 0, across
+
+        # as the frame came (the new points stroked on), then the whole canvas drawn again
+        assert wait_for(lambda: drawn()[:2] == (True, True), timeout_s=5.0)
+        assert drawn()[2] == [0] * 5
+        page.uncheck("#show-tracks")
+        page.check("#show-tracks")
+        assert drawn() == (True, True, [0] * 5)

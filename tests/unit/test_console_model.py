@@ -232,6 +232,39 @@ def test_the_estimates_of_a_restarted_source_are_taken_from_the_second_on():
     assert model.frame(0).targets[0].east == 3.0
 
 
+def test_a_restarted_sources_track_is_broken_where_it_restarted():
+    # The line the map drew from where the old run left auv1 to where the new one began.
+    model = ConsoleModel()
+    model.fold_estimate(estimate(12361.4, east=99.0))
+    model.fold_estimate(estimate(12362.4, east=99.97))
+    seen = model.version
+    model.fold_estimate(estimate(22.6, east=0.0))
+    model.fold_estimate(estimate(23.6, east=1.5))
+    model.fold_estimate(estimate(24.6, east=3.0))
+    assert model.frame(0).tracks["target/auv1"] == [
+        (99.0, 2.0),
+        (99.97, 2.0),
+        None,
+        (1.5, 2.0),
+        (3.0, 2.0),
+    ]
+    assert model.frame(seen).tracks["target/auv1"] == [None, (1.5, 2.0), (3.0, 2.0)]
+
+
+def test_the_truths_track_is_broken_where_the_simulator_restarted():
+    model = ConsoleModel()
+    for time_s, east in ((12361.4, 99.0), (12362.4, 99.97), (12358.0, 98.0), (22.6, 0.0)):
+        model.fold_truth(TargetTruth(target="auv1", time=time_s, east=east, north=2.0, depth=50.0))
+    # 4.4 s back is not a restart (RESTART_S): joined; 12340 s back is
+    assert model.frame(0).tracks["truth-target/auv1"] == [
+        (99.0, 2.0),
+        (99.97, 2.0),
+        (98.0, 2.0),
+        None,
+        (0.0, 2.0),
+    ]
+
+
 def test_f_and_crlb_are_kept_for_the_history_window_only():
     now = [0.0]
     model = ConsoleModel(history_s=60.0, clock=lambda: now[0])

@@ -49,7 +49,8 @@
     version: 0,
     updates: [],
     painted: [],
-    trackPoints: () => [...state.tracks.values()].reduce((n, track) => n + track.length, 0),
+    trackPoints: () => [...state.tracks.values()].reduce((n, track) => n + track.filter((p) => p !== null).length, 0),
+    screen: (east, north) => toScreen(east, north), // where a point of the map is drawn (px)
   };
   window.auvlocConsole = probe;
 
@@ -171,7 +172,8 @@
     return !name.startsWith("truth") || $("show-truth").checked;
   }
 
-  // One path per style; points less than a pixel from the last one drawn are skipped.
+  // One path per style; points less than a pixel from the last one drawn are skipped. A null
+  // in a track is a break (its source restarted, the target back where it began): no line.
   function strokeTracks(context, pieces) {
     const paths = new Map();
     for (const [name, points, from] of pieces) {
@@ -179,13 +181,17 @@
       const style = TRACK_STYLES[name.split("/")[0]] || TRACK_STYLES.vessel;
       if (!paths.has(style)) paths.set(style, new Path2D());
       const path = paths.get(style);
-      let [lastX, lastY] = toScreen(points[from][0], points[from][1]);
-      path.moveTo(lastX, lastY);
-      for (let i = from + 1; i < points.length; i++) {
+      let last = null;
+      for (let i = from; i < points.length; i++) {
+        if (points[i] === null) {
+          last = null;
+          continue;
+        }
         const [x, y] = toScreen(points[i][0], points[i][1]);
-        if (Math.abs(x - lastX) + Math.abs(y - lastY) < 1 && i < points.length - 1) continue;
-        path.lineTo(x, y);
-        [lastX, lastY] = [x, y];
+        if (last === null) path.moveTo(x, y);
+        else if (Math.abs(x - last[0]) + Math.abs(y - last[1]) < 1 && i < points.length - 1) continue;
+        else path.lineTo(x, y);
+        last = [x, y];
       }
     }
     for (const [style, path] of paths) {
@@ -354,7 +360,7 @@
   function headingOf(vessel) {
     if (vessel.heading !== null) return vessel.heading;
     const track = state.tracks.get(`vessel/${vessel.id}`);
-    if (track && track.length >= 2) {
+    if (track && track.length >= 2 && track.at(-2) !== null && track.at(-1) !== null) {
       const [a, b] = track.slice(-2);
       return (Math.atan2(b[0] - a[0], b[1] - a[1]) * 180) / Math.PI;
     }
