@@ -14,6 +14,7 @@
   const HISTORY_S = 1800;
   const STATUS_STALE_S = 5;
   const MEASURES_KEPT = 2000;
+  const PLOT_GAP_INTERVALS = 4;
   const TOKEN_KEY = "auvloc-console-token";
   const $ = (id) => document.getElementById(id);
 
@@ -28,6 +29,7 @@
     connected: false,
     busy: false, // a replan, commit, pause or resume is waiting for the daemon
     holding: false, // a hold is: it has its own, one at a time, and waits for nothing else
+    expanded: new Set(), // the vessels whose row shows its error in full
   };
   // follow: fit everything on every frame, until the operator pans or zooms (Fit all: again).
   const view = { e0: 0, n0: 0, s: 1, follow: true, width: 1, height: 1 };
@@ -47,7 +49,8 @@
     version: 0,
     updates: [],
     painted: [],
-    trackPoints: () => [...state.tracks.values()].reduce((n, track) => n + track.length, 0),
+    trackPoints: () => [...state.tracks.values()].reduce((n, track) => n + track.filter((p) => p !== null).length, 0),
+    screen: (east, north) => toScreen(east, north), // where a point of the map is drawn (px)
   };
   window.auvlocConsole = probe;
 
@@ -169,7 +172,8 @@
     return !name.startsWith("truth") || $("show-truth").checked;
   }
 
-  // One path per style; points less than a pixel from the last one drawn are skipped.
+  // One path per style; points less than a pixel from the last one drawn are skipped. A null
+  // in a track is a break (its source restarted, the target back where it began): no line.
   function strokeTracks(context, pieces) {
     const paths = new Map();
     for (const [name, points, from] of pieces) {
@@ -177,13 +181,17 @@
       const style = TRACK_STYLES[name.split("/")[0]] || TRACK_STYLES.vessel;
       if (!paths.has(style)) paths.set(style, new Path2D());
       const path = paths.get(style);
-      let [lastX, lastY] = toScreen(points[from][0], points[from][1]);
-      path.moveTo(lastX, lastY);
-      for (let i = from + 1; i < points.length; i++) {
+      let last = null;
+      for (let i = from; i < points.length; i++) {
+        if (points[i] === null) {
+          last = null;
+          continue;
+        }
         const [x, y] = toScreen(points[i][0], points[i][1]);
-        if (Math.abs(x - lastX) + Math.abs(y - lastY) < 1 && i < points.length - 1) continue;
-        path.lineTo(x, y);
-        [lastX, lastY] = [x, y];
+        if (last === null) path.moveTo(x, y);
+        else if (Math.abs(x - last[0]) + Math.abs(y - last[1]) < 1 && i < points.length - 1) continue;
+        else path.lineTo(x, y);
+        last = [x, y];
       }
     }
     for (const [style, path] of paths) {
@@ -310,7 +318,21 @@
     text.append("Proposed formation: F ", fixed(before, 3), " → ");
     const strong = document.createElement("strong");
     strong.textContent = `${fixed(plan.objective, 3)} (${gain === null ? "–" : (gain >= 0 ? "+" : "") + gain.toFixed(3)})`;
-    text.append(strong, `, ${plan.slots.length} vessels, longest run ${longest.toFixed(0)} m. Commit it?`);
+    const age = document.createElement("span");
+    age.id = "preview-age";
+    text.append(strong, `, ${plan.slots.length} vessels, longest run ${longest.toFixed(0)} m, `, age, ". Commit it?");
+    renderPreviewAge();
+  }
+
+  // How long ago the planner answered the dry run (this page's clock): the fleet moves on while
+  // the operator looks.
+  function renderPreviewAge() {
+    const plan = state.preview;
+    const element = $("preview-age");
+    if (!plan || !element) return;
+    const seconds = Math.max(Math.floor((performance.now() - plan.shownAt) / 1000), 0);
+    const minutes = Math.floor(seconds / 60);
+    setText(element, `made ${minutes ? `${minutes} min ${seconds % 60} s` : `${seconds} s`} ago`);
   }
 
   // The map: symbols (pixels) -------------------------------------------------------------------
@@ -338,7 +360,7 @@
   function headingOf(vessel) {
     if (vessel.heading !== null) return vessel.heading;
     const track = state.tracks.get(`vessel/${vessel.id}`);
-    if (track && track.length >= 2) {
+    if (track && track.length >= 2 && track.at(-2) !== null && track.at(-1) !== null) {
       const [a, b] = track.slice(-2);
       return (Math.atan2(b[0] - a[0], b[1] - a[1]) * 180) / Math.PI;
     }
@@ -477,20 +499,32 @@
     return [Math.min(...es), Math.max(...es), Math.min(...ns), Math.max(...ns)];
   }
 
-  // Fit everything in view; when following, only once something has left the view (a map that
-  // rescales on every frame is hard to read).
+  // The part of the map no overlay covers (screen pixels: left, top, right, bottom): below the
+  // map tools, left of the legend. In a narrow map the legend would hide the vessels to the east.
+  function clearArea() {
+    const map = $("map").getBoundingClientRect();
+    const top = $("map-tools").getBoundingClientRect().bottom - map.top;
+    const legend = $("legend").getBoundingClientRect();
+    const right = legend.width ? legend.left - map.left : view.width;
+    return [0, Math.min(Math.max(top, 0), view.height / 3), Math.max(right, (2 * view.width) / 3), view.height];
+  }
+
+  // Fit everything in the clear part of the view; when following, only once something has left
+  // it (a map that rescales on every frame is hard to read).
   function fit(always) {
     const box = bounds() || [-150, 150, -150, 150];
     const [e1, e2, n1, n2] = box;
+    const [left, top, right, bottom] = clearArea();
     if (!always) {
       const [x1, y1] = toScreen(e1, n2);
       const [x2, y2] = toScreen(e2, n1);
       const margin = 10;
-      if (x1 >= margin && y1 >= margin && x2 <= view.width - margin && y2 <= view.height - margin) return;
+      if (x1 >= left + margin && y1 >= top + margin && x2 <= right - margin && y2 <= bottom - margin) return;
     }
-    view.e0 = (e1 + e2) / 2;
-    view.n0 = (n1 + n2) / 2;
-    view.s = Math.min(view.width / Math.max(e2 - e1, 10) / 1.2, view.height / Math.max(n2 - n1, 10) / 1.2);
+    view.s = Math.min((right - left) / Math.max(e2 - e1, 10) / 1.2, (bottom - top) / Math.max(n2 - n1, 10) / 1.2);
+    // the box's centre at the clear area's centre
+    view.e0 = (e1 + e2) / 2 - ((left + right) / 2 - view.width / 2) / view.s;
+    view.n0 = (n1 + n2) / 2 + ((top + bottom) / 2 - view.height / 2) / view.s;
     redraw();
   }
 
@@ -581,9 +615,11 @@
     for (const vessel of frame.vessels) {
       keep.add(vessel.id);
       const row = keyedRow(vessels, drawn.rows.vessels, vessel.id, ["", "", "", "num", "", "error"]);
-      row.className = `link-${vessel.link}`;
-      const values = [vessel.id, vessel.link === "online" ? "online" : vessel.link.toUpperCase(), vessel.mode || "–", fixed(vessel.distance, 1), vessel.mission, vessel.last_error || ""];
+      const error = vessel.last_error || "";
+      row.className = `link-${vessel.link}${error ? " has-error" : ""}${error && state.expanded.has(vessel.id) ? " expanded" : ""}`;
+      const values = [vessel.id, vessel.link === "online" ? "online" : vessel.link.toUpperCase(), vessel.mode || "–", fixed(vessel.distance, 1), vessel.mission, error];
       values.forEach((value, index) => setText(row.cells[index], value));
+      for (const cell of [row.cells[4], row.cells[5]]) if (cell.title !== cell.textContent) cell.title = cell.textContent;
     }
     prune(drawn.rows.vessels, keep);
 
@@ -681,7 +717,10 @@
     plotDrawnAt = now;
     const plot = $("plot");
     plot.replaceChildren();
-    const [W, H, left, right, top, bottom] = [440, 150, 36, 50, 8, 18];
+    // As wide as drawn (the side panel widens with the window): a stretched plot's text is too.
+    const W = Math.max(Math.round(plot.getBoundingClientRect().width), 200);
+    const [H, left, right, top, bottom] = [150, 36, 50, 8, 18];
+    plot.setAttribute("viewBox", `0 0 ${W} ${H}`);
     // The last 30 minutes, or all there is of them (at least one minute).
     const end = state.frame.time;
     const rows = state.metrics;
@@ -694,7 +733,22 @@
       const label = svg("text", { x: x(end - ago), y: H - 5, "text-anchor": ago ? "middle" : "end" }, plot);
       label.textContent = ago ? `-${ago / 60} min` : "now";
     }
-    const series = (index) => rows.filter((r) => r[index] !== null).map((r) => [r[0], r[index]]);
+    // Each series in pieces: a row without the value, or a wait of more than PLOT_GAP_INTERVALS
+    // of the statuses' usual interval (the daemon gone, the console cut off), ends a piece; a
+    // line across the gap would show a change through a time nobody measured.
+    const intervals = rows.slice(1).map((r, i) => r[0] - rows[i][0]).sort((a, b) => a - b);
+    const gapS = intervals.length ? PLOT_GAP_INTERVALS * intervals[Math.floor(intervals.length / 2)] : Infinity;
+    const series = (index) => {
+      const pieces = [];
+      let piece = null;
+      rows.forEach((r, i) => {
+        if (r[index] === null || (i > 0 && r[0] - rows[i - 1][0] > gapS)) piece = null;
+        if (r[index] === null) return;
+        if (!piece) pieces.push((piece = []));
+        piece.push([r[0], r[index]]);
+      });
+      return pieces;
+    };
     const fNow = series(1);
     const fPlan = series(2);
     const crlb = series(3);
@@ -706,13 +760,17 @@
       const pad = (hi - lo) * 0.08;
       return [lo - pad, hi + pad];
     };
-    const draw = (points, range, cls) => {
-      if (!points.length || !range) return;
+    const draw = (pieces, range, cls) => {
+      if (!range) return;
       const y = (v) => top + (1 - (v - range[0]) / (range[1] - range[0])) * (H - top - bottom);
-      svg("polyline", { class: cls, points: points.map((p) => `${x(p[0]).toFixed(1)},${y(p[1]).toFixed(1)}`).join(" ") }, plot);
+      for (const piece of pieces) {
+        // a piece of one sample: a dot (the same point twice, round caps)
+        const points = piece.length === 1 ? [piece[0], piece[0]] : piece;
+        svg("polyline", { class: cls, points: points.map((p) => `${x(p[0]).toFixed(1)},${y(p[1]).toFixed(1)}`).join(" ") }, plot);
+      }
     };
-    const fRange = range([...fNow, ...fPlan].map((p) => p[1]));
-    const cRange = range(crlb.map((p) => p[1]));
+    const fRange = range([...fNow, ...fPlan].flat().map((p) => p[1]));
+    const cRange = range(crlb.flat().map((p) => p[1]));
     draw(fPlan, fRange, "f-plan");
     draw(fNow, fRange, "f-now");
     draw(crlb, cRange, "crlb");
@@ -779,7 +837,7 @@
   function setUpActions() {
     $("act-replan").addEventListener("click", () => act("Re-place now", async () => {
       const plan = await post("replan", { dry_run: true });
-      state.preview = plan;
+      state.preview = { ...plan, shownAt: performance.now() };
       renderPreview();
     }));
     $("preview-commit").addEventListener("click", () => act("Commit", async () => {
@@ -873,7 +931,17 @@
       $("token-input").value = "";
       connect();
     });
-    setInterval(renderHeader, 1000);
+    setInterval(() => {
+      renderHeader();
+      renderPreviewAge();
+    }, 1000);
+    // A click on a vessel's row shows its whole error (the cell has one line of it).
+    $("vessels").tBodies[0].addEventListener("click", (event) => {
+      const row = event.target.closest("tr");
+      if (!row || !row.classList.contains("has-error")) return;
+      if (!state.expanded.delete(row.dataset.id)) state.expanded.add(row.dataset.id);
+      row.classList.toggle("expanded", state.expanded.has(row.dataset.id));
+    });
     try {
       const response = await fetch("/api/access");
       state.tokenRequired = (await response.json()).token_required;
