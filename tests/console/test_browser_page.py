@@ -215,6 +215,27 @@ def test_ten_vessels_two_lost_fit_at_a_glance_and_the_preview_covers_nothing(wid
         )
 
 
+def test_the_first_view_is_fitted_to_the_area_though_it_fitted_at_one_pixel_a_metre():
+    # The demo's page opened before the vessels were heard: the 300 m area fitted in the first
+    # view (1 px a metre), which was kept: the area 300 px across a map of 915 x 859.
+    model = ConsoleModel()
+    area = [(-150.0, -150.0), (150.0, -150.0), (150.0, 150.0), (-150.0, 150.0)]
+    model.fold_status(fleet_status(area=area).model_copy(update={"vessels": [], "targets": []}))
+    with serving(model) as url, chromium_page(width=1500, height=900) as page:
+        page.goto(url)
+        page.wait_for_function("() => document.querySelectorAll('#layer-area *').length > 0")
+        span = page.evaluate(
+            "() => { const c = window.auvlocConsole; return [c.screen(150, 150), c.screen(-150, -150)]; }"
+        )
+        width_px, height_px = span[0][0] - span[1][0], span[1][1] - span[0][1]
+        map_box = page.evaluate(
+            "() => { const b = document.getElementById('map').getBoundingClientRect();"
+            " return [b.width, b.height]; }"
+        )
+        # fitted with a fifth to spare, below the map's tools and left of its legend
+        assert min(width_px, height_px) > 0.6 * min(map_box), (width_px, height_px, map_box)
+
+
 def test_the_preview_says_how_old_it_is_and_counts_on():
     # The explorer looked at a preview for 90 s, and nothing on it said it was not new.
     model = ConsoleModel()

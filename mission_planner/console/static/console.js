@@ -32,7 +32,8 @@
     expanded: new Set(), // the vessels whose row shows its error in full
   };
   // follow: fit everything on every frame, until the operator pans or zooms (Fit all: again).
-  const view = { e0: 0, n0: 0, s: 1, follow: true, width: 1, height: 1 };
+  // fitted: once fitted to what there is (until then the view is 1 px a metre, whatever fits)
+  const view = { e0: 0, n0: 0, s: 1, follow: true, fitted: false, width: 1, height: 1 };
   const drawn = {
     vessels: new Map(),
     targets: new Map(),
@@ -512,10 +513,10 @@
   // Fit everything in the clear part of the view; when following, only once something has left
   // it (a map that rescales on every frame is hard to read).
   function fit(always) {
-    const box = bounds() || [-150, 150, -150, 150];
-    const [e1, e2, n1, n2] = box;
+    const known = bounds();
+    const [e1, e2, n1, n2] = known || [-150, 150, -150, 150];
     const [left, top, right, bottom] = clearArea();
-    if (!always) {
+    if (!always && view.fitted) {
       const [x1, y1] = toScreen(e1, n2);
       const [x2, y2] = toScreen(e2, n1);
       const margin = 10;
@@ -525,6 +526,7 @@
     // the box's centre at the clear area's centre
     view.e0 = (e1 + e2) / 2 - ((left + right) / 2 - view.width / 2) / view.s;
     view.n0 = (n1 + n2) / 2 + ((top + bottom) / 2 - view.height / 2) / view.s;
+    view.fitted = known !== null && view.width > 1;
     redraw();
   }
 
