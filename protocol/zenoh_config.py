@@ -5,7 +5,12 @@ zenoh JSON5 config file exactly as zenoh documents it (``[zenoh] config_file`` i
 planner config, ``--zenoh-config FILE`` on every command). Our settings are laid over the file:
 ``mode`` and the ``listen``/``connect`` endpoints replace the file's when they are given, and
 multicast scouting is off unless asked for, so that sessions find each other only through the
-endpoints given (it works in containers and CI, and tests stay on loopback). Relative paths in
+endpoints given (it works in containers and CI, and tests stay on loopback). zenoh's shared
+memory is off, whatever the file says: a process that takes a payload from a local peer's
+shared-memory pool maps that pool (16 MiB) and its metadata (1.25 MiB) and keeps them mapped for
+its whole life, the peer long gone (eclipse-zenoh/zenoh#1700, #2787), so every console grew by
+about 19 MiB at each restart of the daemon; our payloads (a status is 4 kB, a plan less) gain
+nothing from it. Relative paths in
 the file (certificates, keys, the user/password dictionary) are taken from the file's directory,
 as our own files' paths are. The function builds a Config and opens nothing; the caller scopes the
 session with ``with zenoh.open(conf) as session:``.
@@ -115,7 +120,8 @@ def zenoh_config(
 ) -> zenoh.Config:
     """A zenoh Config: ``config_file`` (zenoh JSON5) if given, with our settings laid over it.
 
-    ``mode`` replaces the file's (default: the file's, else ``default_mode``); non-empty ``listen`` and
+    ``mode`` replaces the file's (default: the file's, else ``default_mode``); shared memory is
+    off (module docstring); non-empty ``listen`` and
     ``connect`` replace the file's endpoints; without them the session has the file's endpoints,
     or none (an empty ``listen`` means it listens nowhere, never zenoh's default of every
     interface). With ``default_endpoints``, a peer left with no endpoint at all listens on
@@ -131,6 +137,9 @@ def zenoh_config(
     if mode is not None or json.loads(conf.get_json("mode")) is None:
         conf.insert_json5("mode", json.dumps(mode or default_mode))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    # Above zenoh's 3072-byte threshold a payload goes through the sender's shared-memory pool,
+    # which every receiver on the host maps and never unmaps (module docstring).
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(False))
     for key, endpoints in (("listen/endpoints", listen), ("connect/endpoints", connect)):
         for endpoint in endpoints:
             try:

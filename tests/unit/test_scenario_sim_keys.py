@@ -71,6 +71,12 @@ def test_zenoh_config_has_exactly_the_endpoints_and_no_multicast():
     assert json.loads(conf.get_json("mode")) == "peer"
 
 
+def test_zenoh_config_turns_shared_memory_off_even_when_the_file_turns_it_on(tmp_path):
+    (tmp_path / "zenoh.json5").write_text("{ transport: { shared_memory: { enabled: true } } }")
+    for conf in (zenoh_config(), zenoh_config(config_file=tmp_path / "zenoh.json5")):
+        assert json.loads(conf.get_json("transport/shared_memory/enabled")) is False
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
