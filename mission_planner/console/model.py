@@ -17,7 +17,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Generic, TypeVar
 
 import numpy as np
@@ -221,6 +221,9 @@ class _History(Generic[T]):
     def last(self) -> T | None:
         return self._items[-1][1] if self._items else None
 
+    def __iter__(self) -> Iterator[T]:
+        return (item for _, item in self._items)
+
     def since(self, version: int) -> list[T]:
         newer = []
         for added, item in reversed(self._items):
@@ -297,7 +300,6 @@ class ConsoleModel:
             capacity=100_000
         )
         self._plans: _History[PlanEntry] = _History(plan_entries)
-        self._plan_ids: set[str] = set()
 
     # Folding -----------------------------------------------------------------------------------
 
@@ -391,9 +393,10 @@ class ConsoleModel:
         return track
 
     def _add_plan(self, plan: FormationPlan, received: float, *, with_status: bool) -> None:
-        if plan.plan_id in self._plan_ids:
+        # Heard twice (on its own and in the status) within moments: among the plans kept. A
+        # set of every id heard would grow for as long as the console runs.
+        if any(entry.plan_id == plan.plan_id for entry in self._plans):
             return
-        self._plan_ids.add(plan.plan_id)
         self._plans.append(
             self.version,
             PlanEntry(

@@ -182,6 +182,18 @@ def test_a_plan_heard_twice_is_one_entry_of_the_history():
     assert [(p.plan_id, p.kind) for p in entries] == [("p1", "first"), ("p2", "vessel lost")]
 
 
+def test_a_shifts_plans_are_each_one_entry_and_what_the_console_holds_stays_bounded():
+    # A horizon daemon plans every 10 s: 2 880 plans in an 8-hour shift, each heard twice.
+    model = ConsoleModel(plan_entries=200)
+    for index in range(2880):
+        model.fold_plan(plan(f"p{index}", "period"))
+        model.fold_status(status(plan=plan(f"p{index}", "period")))
+    entries = model.frame(0).plans
+    assert [p.plan_id for p in entries] == [f"p{index}" for index in range(2680, 2880)]
+    # nothing else kept grows with the plans
+    assert sum(len(v) for v in vars(model).values() if isinstance(v, set | dict)) < 100
+
+
 def test_a_plan_heard_only_in_the_status_is_marked_made_before_it():
     # The report's third console (L2): it joined at 02:39:12 with the status whose plan was the
     # daemon's of 02:37:02, then heard a drift replan published on its own.
