@@ -375,8 +375,10 @@ class PlannerDaemon:
 
     def _not_for_us(self, plan: FormationPlan) -> str | None:
         """Why a logged ``plan`` is not one for this config (other vessels, other targets,
-        another datum), or None: a plan log kept across a change of config must not send the
-        fleet to a formation for targets it no longer tracks."""
+        another datum, the other mode), or None: a plan log kept across a change of config must
+        not send the fleet to a formation for targets it no longer tracks."""
+        if plan.mode != "static":  # a horizon plan's slots: where old paths ended, long ago
+            return f"it is a {plan.mode} plan, and this config plans static formations"
         vessels = {vessel.id for vessel in self.config.vessels}
         others = sorted({slot.vessel for slot in plan.slots} - vessels)
         if others:

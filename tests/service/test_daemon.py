@@ -13,7 +13,13 @@ from mission_planner.service.config import parse_config
 from mission_planner.service.daemon import PlannerDaemon
 from mission_planner.service.planlog import PlanLog
 from protocol.geo import enu2geodetic
-from protocol.messages import FormationPlan, ReplanError, ReplanRequest
+from protocol.messages import (
+    FormationPlan,
+    PathPoint,
+    ReplanError,
+    ReplanRequest,
+    VesselPath,
+)
 from protocol.vocabulary import LinkState
 from tests.support.net import wait_for
 
@@ -246,18 +252,39 @@ def other_datum(data):
     data["datum"] = {"lat": 47.01, "lon": 8.0}
 
 
+def horizon_plan_logged(path, plan):
+    """The log's last plan made a horizon plan, as a daemon of the config in horizon mode would
+    have left it (the operator then switched the config to static and kept the log)."""
+    paths = [
+        VesselPath(
+            vessel=slot.vessel,
+            points=[PathPoint(t=0.0, east=slot.east, north=slot.north, lat=slot.lat, lon=slot.lon)],
+        )
+        for slot in plan.slots
+    ]
+    horizon = plan.model_copy(update={"plan_id": "fa0b3c024877", "mode": "horizon", "paths": paths})
+    log = PlanLog(path)
+    log.record_plan(horizon, {})
+    log.close()
+    return horizon
+
+
 @pytest.mark.parametrize(
     ("change", "why"),
     [
         (other_targets, "it was made for targets auv1, auv2, auv3, not the config's"),
         (other_datum, "it was made around another datum"),
+        (None, "it is a horizon plan, and this config plans static formations"),
     ],
-    ids=["other-targets", "other-datum"],
+    ids=["other-targets", "other-datum", "other-mode"],
 )
 def test_a_logged_plan_for_another_config_is_not_resumed(running, tmp_path, caplog, change, why):
     plan, vessels = placed_then_stopped(running, tmp_path / "c.sqlite")
     data = config_data()
-    change(data)
+    if change is None:
+        plan = horizon_plan_logged(tmp_path / "c.sqlite", plan)
+    else:
+        change(data)
     again, same_vessels, _ = running(
         config=parse_config(data), vessels=vessels, log_path=tmp_path / "c.sqlite"
     )
