@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -454,7 +454,11 @@ def _loc_to_key(loc: tuple[int | str, ...]) -> str:
     return key or "(file)"
 
 
-def validation_problems(exc: ValidationError) -> list[tuple[str, str]]:
+def validation_problems(
+    exc: ValidationError, removed: Mapping[str, str] | None = None
+) -> list[tuple[str, str]]:
+    """(key, message) for each of ``exc``'s errors; a key in ``removed`` (a key once valid, and
+    why it went) says so instead of "unknown key", so that an old file reads as old, not mistyped."""
     problems = []
     for error in exc.errors():
         loc = tuple(part for part in error["loc"] if part not in ("function-after",))
@@ -467,7 +471,8 @@ def validation_problems(exc: ValidationError) -> list[tuple[str, str]]:
             continue
         message = error["msg"].removeprefix("Value error, ")
         if error["type"] == "extra_forbidden":
-            message = "unknown key"
+            why = (removed or {}).get(_loc_to_key(loc))
+            message = "unknown key" if why is None else f"no longer used ({why}): delete it"
         elif error["type"] == "missing":
             message = "missing field"
         problems.append((_loc_to_key(loc), message))

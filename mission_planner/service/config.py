@@ -53,6 +53,10 @@ __all__ = [
 ]
 
 _DAY_S = 86_400.0
+REMOVED_KEYS = {
+    "policy.rearm_fraction": "since 2026-12-15 the drift policy re-arms with every plan",
+}
+"""Keys that older configs have and this version does not: what the error says of each."""
 Timeout = Annotated[float, Field(gt=0.0, le=600.0)]
 
 
@@ -242,7 +246,7 @@ def parse_config(
     try:
         config = PlannerConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(source, validation_problems(exc)) from None
+        raise ConfigError(source, validation_problems(exc, REMOVED_KEYS)) from None
     if base is None:
         return config
     key_paths, problems = signing_key_paths([vessel.signing_key for vessel in config.vessels], base)

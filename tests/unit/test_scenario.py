@@ -270,3 +270,20 @@ def test_a_vessels_own_cross_check_names_the_vessel():
     with pytest.raises(ConfigError) as caught:
         parse_config(data, source="planner.toml")
     assert caught.value.problems == [("vessels[1].require_signed", "needs a signing_key")]
+
+
+def test_a_key_of_an_older_config_says_it_is_no_longer_used():
+    # Every planner config shipped before 2026-12-15 (configs/, the docker one, the README's)
+    # has rearm_fraction: "unknown key" read like a typo, and the daemon did not start.
+    data = config_data()
+    data["policy"] = {"replan_threshold": 0.1, "rearm_fraction": 0.5}
+    data["policy_typo"] = {}
+    with pytest.raises(ConfigError) as caught:
+        parse_config(data, source="planner.toml")
+    assert sorted(caught.value.problems) == [
+        (
+            "policy.rearm_fraction",
+            "no longer used (since 2026-12-15 the drift policy re-arms with every plan): delete it",
+        ),
+        ("policy_typo", "unknown key"),
+    ]
