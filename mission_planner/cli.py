@@ -790,7 +790,7 @@ def upload_command(
             help="udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT, udpbcast:HOST:PORT, "
             "tcp:HOST:PORT, tcpin:HOST:PORT, a serial device (/dev/ttyUSB0[,BAUD]), or "
             "zenoh:PREFIX or zenoh:PREFIX@ENDPOINT (MAVLink over zenoh under "
-            "PREFIX/mavlink_raw, e.g. zenoh:auvloc/vessels/asv1).",
+            "PREFIX/mavlink_raw: zenoh:auvloc/vessels/asv1 for the simulator's asv1).",
         ),
     ],
     plan: Annotated[

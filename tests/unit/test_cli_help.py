@@ -68,3 +68,14 @@ def test_the_section_names_in_the_help_are_there():
     result = CliRunner().invoke(sim_app, ["run", "--help"])
     assert "Override the scenario's [sim] seed." in shown(result.output)
     assert "under the scenario's [zenoh]." in shown(result.output)
+
+
+@pytest.mark.parametrize(("app", "path", "command"), CASES)
+def test_no_word_of_the_help_is_cut_at_80_columns(app, path, command, monkeypatch):
+    # A word longer than its column ends in an ellipsis: `upload --help` showed
+    # "zenoh:auvloc/vessels/asv1…" on an 80-column terminal.
+    monkeypatch.setattr(rich_utils, "MAX_WIDTH", 80)
+    result = CliRunner().invoke(app, [*path, "--help"], env={"COLUMNS": "80"})
+    assert result.exit_code == 0, result.output
+    cut = [line for line in result.output.splitlines() if "…" in line]
+    assert cut == [], f"{path}: {cut}"
