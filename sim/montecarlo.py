@@ -12,7 +12,9 @@ numbers), so that differences between formations are differences of geometry, no
 Run r draws its noise from its own stream (:meth:`Study.noise_generator`), so the runs can be cut
 into chunks, one process each (``workers``), and the numbers do not depend on the cut: every sum
 over runs is taken over fixed blocks of BLOCK_RUNS runs, in the same order whatever the chunks.
-The same seed gives bit-identical results on one process or on several.
+The same seed gives bit-identical results on one process or on several. A change to the numbers
+must raise :data:`sim.sweep.STUDY_VERSION`, so that a sweep's file of the old ones is not completed
+with the new.
 
 Statistics per formation and target: the position error averaged over time and runs, the final
 RMSE, the posterior CRLB of the filter's own motion model on the same measurement schedule

@@ -64,6 +64,7 @@ from sim.planner_call import planner_formation
 __all__ = [
     "METRICS",
     "MIN_STUDY_VESSELS",
+    "STUDY_VERSION",
     "Axis",
     "AxisValue",
     "Cell",
@@ -100,6 +101,15 @@ _STUDY_KEYS = ("sim.ping_interval", VESSEL_COUNT, "vessels.east", "vessels.north
 
 # Vessel keys a study never uses: links, and files named relative to the base scenario.
 _LINK_KEYS = ("mavlink", "mavlink_zenoh", "signing_key")
+
+STUDY_VERSION = 2
+"""The version of the cells' keys, seeds and numbers, which a result file records and resumes only
+at (:mod:`sim.sweep_store`). It must go up with every change that alters a cell's key
+(:func:`cell_key`), its seed (:func:`cell_seed`) or its numbers (:func:`run_cell`: the study of
+:mod:`sim.montecarlo`, the formation the planner gives the cell). A file that records none is of
+version 1: every file written before the version was recorded (2026-12-25), its rows of any of
+several studies, none told apart (the key ``noise.gamma=1`` became ``noise.gamma=1.0`` in 911b0ca;
+the study honours ``[planner] max_range`` since 3f46a38)."""
 
 MAX_PROBLEMS = 20
 """Problems listed for a sweep with bad cells; the rest are counted."""

@@ -4,8 +4,9 @@ The file is rewritten whole after every batch of finished cells, into a temporar
 that then replaces it (``os.replace``), so that whatever stops the sweep, a Ctrl-C, a kill, a crash,
 leaves the last complete table: nothing done is lost and no row is ever half written. Rows are kept
 by cell key, so a cell appears once however often it ran. The table's metadata records the sweep it
-belongs to (its fingerprint: base scenario, study and axes' keys); only a file of the same sweep
-is resumed.
+belongs to (its fingerprint: base scenario, study and axes' keys) and the study version its rows
+were made by (:data:`sim.sweep.STUDY_VERSION`); only a file of the same sweep and version is
+resumed.
 
 Columns: ``cell`` (the key), one per axis (named by its dotted key), ``seed``, ``status``
 ("done" or "failed"), ``error``, the metrics (:data:`sim.sweep.METRICS`), ``elapsed_s``,
@@ -27,12 +28,14 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from sim.sweep import METRICS, Axis, CellResult, Sweep
+from sim.sweep import METRICS, STUDY_VERSION, Axis, CellResult, Sweep
 
 __all__ = ["METADATA_KEY", "ResultStore", "SweepFileError", "read_results"]
 
 METADATA_KEY = b"auvloc.sweep"
 _COUNTS = ("random_count", "planned_beats")
+UNRECORDED_VERSION = 1
+"""The study version of a file whose metadata records none: every file written before it was."""
 
 
 class SweepFileError(ValueError):
@@ -65,6 +68,7 @@ def _schema(sweep: Sweep) -> pa.Schema:
     ]
     metadata = {
         "fingerprint": sweep.fingerprint,
+        "study_version": STUDY_VERSION,
         "sweep": sweep.source,
         "base": str(sweep.base),
         "axes": {axis.key: list(axis.values) for axis in sweep.axes},
@@ -91,8 +95,8 @@ class ResultStore:
     """The results of one sweep in the Parquet file ``path``, one row per cell key.
 
     ``resume=False`` refuses an existing file (nothing is overwritten); ``resume=True`` reads it,
-    refuses one written by another sweep, and keeps its rows: :attr:`done` are not run again,
-    failed cells are, and their rows are replaced.
+    refuses one of another study version or written by another sweep, and keeps its rows:
+    :attr:`done` are not run again, failed cells are, and their rows are replaced.
     """
 
     def __init__(self, path: Path, sweep: Sweep, *, resume: bool) -> None:
@@ -107,6 +111,9 @@ class ResultStore:
                     f"{path}: exists; --resume to complete it, or another --out to start afresh"
                 )
             table, metadata = read_results(path)
+            version = metadata.get("study_version", UNRECORDED_VERSION)
+            if version != STUDY_VERSION:  # first: another version may compute the fingerprint
+                raise SweepFileError(_other_version(path, table.num_rows, version))
             if metadata.get("fingerprint") != sweep.fingerprint:
                 raise SweepFileError(
                     f"{path}: holds the results of another sweep (its base scenario, [study] or "
@@ -123,9 +130,8 @@ class ResultStore:
 
     @property
     def outside_grid(self) -> list[str]:
-        """The keys of the rows of cells not in this sweep's grid, in the file's order: a value
-        taken off an axis, or a key another version wrote (``noise.gamma=1``, now 1.0). They are
-        kept in the file, and left out of the summary."""
+        """The keys of the rows of cells not in this sweep's grid (a value taken off an axis), in
+        the file's order. They are kept in the file, and left out of the summary."""
         return [key for key in self._rows if key not in self._order]
 
     def rows(self) -> list[dict[str, Any]]:
@@ -153,6 +159,23 @@ class ResultStore:
             os.replace(temporary, self.path)
         finally:
             temporary.unlink(missing_ok=True)
+
+
+def _other_version(path: Path, rows: int, version: object) -> str:
+    """Why a file of another study version is not resumed, and what to do instead: its rows'
+    keys, seeds or numbers are not those this version gives (one study would hold two)."""
+    made = f"its {rows} rows were" if rows != 1 else "its 1 row was"
+    later = isinstance(version, int) and version > STUDY_VERSION
+    versions = f"study version {version}; this auvloc's is {STUDY_VERSION}"
+    if later:
+        return (
+            f"{path}: {made} made by a later version of the study ({versions}): resume it with "
+            "that auvloc, or give --out another file"
+        )
+    return (
+        f"{path}: {made} made by an earlier version of the study ({versions}, whose cell keys "
+        "or numbers differ): give --out another file, or remove it to start again"
+    )
 
 
 def _row(result: CellResult, values: dict[str, Any]) -> dict[str, Any]:

@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import tomli_w
@@ -25,7 +26,7 @@ from sim import sweep_engine
 from sim.cli import app
 from sim.sweep import METRICS, Cell, CellResult, Sweep, load_sweep
 from sim.sweep_engine import SweepRun
-from sim.sweep_store import ResultStore
+from sim.sweep_store import METADATA_KEY, ResultStore
 from tests.support.net import LOOPBACK, free_port, wait_for
 
 MULTI = scenario_dir() / "paper-multi.toml"
@@ -223,6 +224,38 @@ def test_resume_says_the_rows_of_cells_not_in_the_grid(tmp_path: Path) -> None:
     summary = json.loads(result.stdout)
     assert (summary["cells"], summary["done"], summary["ran"]) == (2, 2, 0)
     assert pq.read_table(tmp_path / "sweep.parquet").num_rows == 8
+
+
+def test_resume_refuses_a_file_written_before_the_study_version_was_recorded(
+    tmp_path: Path,
+) -> None:
+    """An older auvloc's file of the same sweep (its metadata without a study version): its
+    integer axis values keyed as written (noise.gamma=1, now 1.0), its numbers of an older study.
+    One line, exit 2, nothing run, the file as it was."""
+    sweep_path = write_sweep(tmp_path, {"noise.gamma": [1, 2], "noise.eta": [0.02, 0.05]})
+    sweep = load_sweep(sweep_path)
+    out = tmp_path / "sweep.parquet"
+    ResultStore(out, sweep, resume=False).add(
+        CellResult(cell.key, cell.seed, dict.fromkeys(METRICS, 1.0), None, 1.0, 0.5)
+        for cell in sweep.cells
+    )
+    table = pq.read_table(out)
+    old_keys = [key.replace(".0,", ",") for key in table.column("cell").to_pylist()]
+    assert old_keys[0] == "noise.gamma=1,noise.eta=0.02"
+    table = table.set_column(0, table.schema.field(0), pa.array(old_keys))
+    metadata = json.loads(table.schema.metadata[METADATA_KEY])
+    metadata.pop("study_version", None)  # as an older auvloc wrote it
+    pq.write_table(table.replace_schema_metadata({METADATA_KEY: json.dumps(metadata)}), out)
+    before = out.read_bytes()
+    result = invoke(sweep_path, "--resume", "--json")
+    assert result.exit_code == 2
+    assert result.stderr == (
+        f"{out}: its 4 rows were made by an earlier version of the study (study version 1; this "
+        "auvloc's is 2, whose cell keys or numbers differ): give --out another file, or remove "
+        "it to start again\n"
+    )
+    assert result.stdout == ""
+    assert out.read_bytes() == before
 
 
 @pytest.fixture

@@ -12,7 +12,7 @@ import tomli_w
 
 from protocol.scenarios import scenario_dir
 from sim import sweep_store
-from sim.sweep import METRICS, CellResult, Sweep, load_sweep
+from sim.sweep import METRICS, STUDY_VERSION, CellResult, Sweep, load_sweep
 from sim.sweep_store import METADATA_KEY, ResultStore, SweepFileError, read_results
 
 MULTI = scenario_dir() / "paper-multi.toml"
@@ -125,6 +125,51 @@ def test_a_write_cut_short_leaves_the_last_complete_file(
     assert [path.name for path in tmp_path.iterdir() if path.name.endswith(".tmp")] == []
 
 
+def with_study_version(path: Path, version: int | None) -> None:
+    """Rewrite a result file as another version wrote it: its metadata's study version set, or
+    left out (None) as every file written before the version was recorded."""
+    table = pq.read_table(path)
+    metadata = json.loads(table.schema.metadata[METADATA_KEY])
+    if version is None:
+        metadata.pop("study_version", None)
+    else:
+        metadata["study_version"] = version
+    pq.write_table(table.replace_schema_metadata({METADATA_KEY: json.dumps(metadata)}), path)
+
+
+@pytest.mark.parametrize(
+    ("version", "message"),
+    [
+        (
+            None,
+            "its 3 rows were made by an earlier version of the study (study version 1; this "
+            f"auvloc's is {STUDY_VERSION}, whose cell keys or numbers differ): give --out "
+            "another file, or remove it to start again",
+        ),
+        (
+            STUDY_VERSION + 1,
+            f"its 3 rows were made by a later version of the study (study version "
+            f"{STUDY_VERSION + 1}; this auvloc's is {STUDY_VERSION}): resume it with that "
+            "auvloc, or give --out another file",
+        ),
+    ],
+    ids=["written-before-versions", "later-version"],
+)
+def test_resume_refuses_the_rows_of_another_study_version_and_leaves_the_file(
+    tmp_path: Path, version: int | None, message: str
+) -> None:
+    """The same sweep's file, its rows made by another study: not completed with this one's."""
+    sweep = make_sweep(tmp_path)
+    out = tmp_path / "results.parquet"
+    ResultStore(out, sweep, resume=False).add([result(sweep, index) for index in range(3)])
+    with_study_version(out, version)
+    before = out.read_bytes()
+    with pytest.raises(SweepFileError) as refused:
+        ResultStore(out, sweep, resume=True)
+    assert str(refused.value) == f"{out}: {message}"
+    assert out.read_bytes() == before
+
+
 def test_the_metadata_says_which_sweep(tmp_path: Path) -> None:
     sweep = make_sweep(tmp_path)
     out = tmp_path / "results.parquet"
@@ -132,6 +177,7 @@ def test_the_metadata_says_which_sweep(tmp_path: Path) -> None:
     metadata = json.loads(pq.read_schema(out).metadata[METADATA_KEY])
     assert metadata["sweep"] == sweep.source
     assert metadata["study"] == sweep.study.model_dump()
+    assert metadata["study_version"] == STUDY_VERSION == 2
 
 
 def test_a_missing_directory_is_bad_input(tmp_path: Path) -> None:
