@@ -98,10 +98,14 @@ OperatorText = Annotated[str, Field(max_length=200), AfterValidator(_printable)]
 
 
 class Part(BaseModel):
-    """Base of every message and of the records inside one: frozen, no unknown fields, finite."""
+    """Base of every message and of the records inside one: frozen, finite; a field it does not
+    know is left out (a newer peer's addition: docs/design.md, "Messages")."""
 
+    # Ignored, not refused: a console or a CLI a version behind the daemon refused every status
+    # and plan, and reported a replan it had asked for, carried out, as failed. Our own code
+    # cannot misspell one: the pydantic mypy plugin's init_forbid_extra (pyproject.toml).
     model_config = ConfigDict(
-        frozen=True, extra="forbid", allow_inf_nan=False, populate_by_name=True
+        frozen=True, extra="ignore", allow_inf_nan=False, populate_by_name=True
     )
 
 

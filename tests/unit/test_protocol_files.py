@@ -171,21 +171,21 @@ def test_keys_parsers_refuse_other_keys():
 ESTIMATE = TargetEstimate(
     target="auv1", time=12.5, east=-20.0, north=3.0, depth=50.0, covariance=((2.0, 0.1), (0.1, 1.0))
 )
+PLAN = FormationPlan(
+    plan_id="p1",
+    time=1.0,
+    objective=7.3,
+    method="global",
+    slots=[SlotAssignment(vessel="asv1", east=1.0, north=2.0, lat=47.0, lon=8.0, travel=3.0)],
+    targets=[],
+)
 
 
 def test_messages_round_trip_with_schema_version():
     payload = encode(ESTIMATE)
     assert json.loads(payload)["schema"] == 1
     assert decode(TargetEstimate, payload) == ESTIMATE
-    plan = FormationPlan(
-        plan_id="p1",
-        time=1.0,
-        objective=7.3,
-        method="global",
-        slots=[SlotAssignment(vessel="asv1", east=1.0, north=2.0, lat=47.0, lon=8.0, travel=3.0)],
-        targets=[],
-    )
-    assert decode(FormationPlan, encode(plan)) == plan
+    assert decode(FormationPlan, encode(PLAN)) == PLAN
     assert decode(ReplanRequest, b'{"schema": 1}') == ReplanRequest()
 
 
@@ -202,6 +202,27 @@ def test_an_operators_reason_may_be_any_printable_text():
     assert decode(ReplanRequest, json.dumps({"schema": 1, "reason": reason}).encode()).reason == (
         reason
     )
+
+
+def test_a_field_a_newer_peer_added_is_left_out_and_the_rest_read():
+    # The upgrade explorer's operator CLI of the day before, against an upgraded daemon: its
+    # statuses refused ("policy: Extra inputs are not permitted"), `status` and `watch` exit 1; a
+    # replan carried out, then reported failed. Nested records too (a plan's slot, a status's
+    # vessel).
+    newer = json.loads(encode(ESTIMATE))
+    newer["quality"] = {"fix": "usbl", "hdop": 0.8}
+    assert decode(TargetEstimate, json.dumps(newer)) == ESTIMATE
+    plan = json.loads(encode(PLAN))
+    plan["paths_version"] = 2
+    plan["slots"][0]["arrival_s"] = 41.5
+    assert decode(FormationPlan, json.dumps(plan)) == PLAN
+    # what the field carries is still checked: a known one of the wrong type, a NaN anywhere
+    newer["depth"] = "deep"
+    with pytest.raises(DecodeError, match="depth"):
+        decode(TargetEstimate, json.dumps(newer))
+    with pytest.raises(DecodeError) as caught:
+        decode(TargetEstimate, estimate_with(quality=float("nan")))
+    assert caught.value.cause == "non_finite"
 
 
 def estimate_with(**changes):
@@ -222,7 +243,6 @@ def estimate_with(**changes):
         (estimate_with(covariance=[[1.0, 2.0], [2.0, 1.0]]), "not_positive_definite"),
         (estimate_with(covariance=[[-1.0, 0.0], [0.0, 1.0]]), "not_positive_definite"),
         (estimate_with(depth=-1.0), "invalid"),
-        (estimate_with(extra=1), "invalid"),
         (estimate_with(target="a/b"), "invalid"),
         (b" " * 70000, "oversize"),
     ],
@@ -236,7 +256,6 @@ def estimate_with(**changes):
         "indefinite-covariance",
         "negative-variance",
         "negative-depth",
-        "unknown-field",
         "bad-id",
         "oversize",
     ],
