@@ -1030,9 +1030,13 @@ class PlannerDaemon:
         )
         adopted = self._adopt(plan, view, estimates, dry_run=dry_run, time_base=time_base)
         if not dry_run and isinstance(adopted, FormationPlan):
-            self._planned_from = asked_at
             late = self._reference_time(self._clock()) - asked_at
-            self._path_lead_s = min(max(late, 0.0), self.config.planner.horizon.step_s)
+            with self._lock:
+                # A restart since the plan was carried out has begun the period again: asked_at,
+                # of the old time base, would hold the next plan back until the new one passed it.
+                if time_base == self._clock_restarts:
+                    self._planned_from = asked_at
+                    self._path_lead_s = min(max(late, 0.0), self.config.planner.horizon.step_s)
         return adopted
 
     def _adopt(

@@ -181,6 +181,32 @@ def test_a_restarted_simulator_is_planned_for_in_its_own_time_base(running):
     assert plans[1].time == pytest.approx(1.0, abs=3.0)
 
 
+def test_a_restart_just_after_a_plan_was_carried_out_is_planned_for_in_its_own_time_base(
+    running, monkeypatch
+):
+    # The test above failed 2 in 10 under load: the restart came between the plan's adoption
+    # (visible in the status) and the period's bookkeeping, which then set the period's start
+    # back to the old clock's 1000 s, and no plan came until the new clock passed it.
+    daemon, _, log = running()
+    adopt = daemon._adopt
+    restarted = []
+
+    def adopted_then_restarted(*args, **kwargs):
+        answer = adopt(*args, **kwargs)
+        if not restarted:
+            restarted.append(True)
+            at(daemon, 1.0)  # the simulator restarted
+        return answer
+
+    monkeypatch.setattr(daemon, "_adopt", adopted_then_restarted)
+    at(daemon, 1000.0)
+    assert wait_for(lambda: restarted and plan_of(daemon) is not None, timeout_s=10.0)
+    assert wait_for(lambda: plan_of(daemon).time < 100.0, timeout_s=10.0)
+    plans = [plan for plan in log.plans() if plan.mode == "horizon"]
+    assert [plan.reason for plan in plans][:2] == ["first plan", "period"]
+    assert plans[1].time == pytest.approx(1.0, abs=3.0)
+
+
 def test_status_shows_the_mode_each_vessels_place_on_its_path_and_its_target(running):
     daemon, vessels, _ = running()
     at(daemon, 0.0)
