@@ -499,8 +499,10 @@ class RoverAutopilot:
         )
 
     def _sys_status(self, _sim_time_s: float) -> Any:
+        # The 13 fields every pymavlink has; the three *_extended ones (in 2.4.50, not in 2.4.41)
+        # stay at their 0, which MAVLink 2 trims from the wire anyway: the same bytes.
         return mavlink.MAVLink_sys_status_message(
-            SENSORS, SENSORS, SENSORS, 0, 12600, -1, 100, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            SENSORS, SENSORS, SENSORS, 0, 12600, -1, 100, 0, 0, 0, 0, 0, 0
         )
 
     def _fix_geodetic(self) -> tuple[float, float]:
