@@ -310,7 +310,10 @@ def test_a_qgroundcontrol_4_plan_reads_with_null_as_nan(tmp_path):
     assert math.isnan(items[1].param4)
     assert (items[1].x, items[1].y) == (470004500, 80002100)
     assert home == (47.0, 8.0, 420.5)
-    assert read_mission(path) == (items, home)
+    # same_as, not ==: from Python 3.13 a dataclass's == compares field by field, and NaN != NaN.
+    again, again_home = read_mission(path)
+    assert all(a.same_as(b, tol=0.0) for a, b in zip(items, again, strict=True))
+    assert again_home == home
 
 
 def older_forms() -> dict[str, list]:
