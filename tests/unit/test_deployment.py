@@ -3,7 +3,6 @@
 import json
 import shutil
 import tomllib
-from importlib.metadata import version
 from pathlib import Path
 
 import pytest
@@ -20,6 +19,11 @@ ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
 SCRIPTS = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
 APPS = {"mission-planner": planner_app, "mission-sim": sim_app}
+LOCKED = dict(
+    line.split("==")
+    for line in (ROOT / "requirements.lock").read_text().splitlines()
+    if "==" in line
+)
 
 
 def mounts(service):
@@ -33,8 +37,10 @@ def mounts(service):
 
 
 def test_router_image_matches_the_zenoh_python_package():
+    # The image's package, pinned by the lock (the Dockerfile installs with -c requirements.lock),
+    # not the one of the environment the tests run in, which may be any version pyproject allows.
     image = COMPOSE["services"]["zenohd"]["image"]
-    assert image == f"eclipse/zenoh:{version('eclipse-zenoh')}"
+    assert image == f"eclipse/zenoh:{LOCKED['eclipse-zenoh']}"
     assert "--no-multicast-scouting" in COMPOSE["services"]["zenohd"]["command"]
 
 
