@@ -522,18 +522,23 @@ def test_paths_whose_solve_a_hold_overtook_are_not_driven_nor_resumed(running, m
     undo = during_the_solve(monkeypatch, "solve_horizon", lambda: daemon.hold("operator"))
     at(daemon, 10.0)  # the period's plan
     assert wait_for(lambda: len(log.plans()) == 2, timeout_s=10.0)
-    assert log.plans()[-1].reason == "period (paused meanwhile: not carried out)"
+    overtaken = log.plans()[-1]
+    assert overtaken.reason == "period (paused meanwhile: not carried out)"
     assert plan_of(daemon).plan_id == first.plan_id
     assert log.last_plan().plan_id == first.plan_id
     assert all(v.mode == "HOLD" for v in vessels.values())
 
     undo()
-    daemon.resume("test")  # back on the paths held, then the next period's plan
-    assert wait_for(lambda: all(v.engaged == 2 for v in vessels.values()), timeout_s=10.0)
-    assert {u.plan_id for u in log.uploads() if u.result == "ok"} == {first.plan_id}
+    # Back on the paths held, and the period's plan: at once if the period is over by then (its
+    # plan was not carried out), else when the clock moves on (make check: both happen).
+    daemon.resume("test")
     at(daemon, 12.0)
-    assert wait_for(lambda: plan_of(daemon).plan_id != first.plan_id, timeout_s=10.0)
+    assert wait_for(
+        lambda: plan_of(daemon).plan_id not in (first.plan_id, overtaken.plan_id), timeout_s=10.0
+    )
     assert plan_of(daemon).reason == "period"
+    assert wait_for(lambda: all(v.engaged >= 2 for v in vessels.values()), timeout_s=10.0)
+    assert overtaken.plan_id not in {u.plan_id for u in log.uploads()}  # never driven
 
 
 def test_a_shutdown_does_not_wait_for_the_solve_in_progress(running, monkeypatch):
