@@ -39,7 +39,7 @@ from protocol.scenarios import scenario_dir
 from protocol.zenoh_config import zenoh_config
 from tests.support.browser import chromium_missing, chromium_page
 from tests.support.hosts import LossyUdpProxy
-from tests.support.net import free_port, wait_for
+from tests.support.net import free_port, free_ports, wait_for
 
 pytestmark = [
     pytest.mark.sitl,
@@ -93,7 +93,7 @@ def client_session(endpoint: str) -> zenoh.Session:
 @pytest.fixture(scope="module")
 def loop(tmp_path_factory):
     work = tmp_path_factory.mktemp("console-loop")
-    ports = {vessel: free_port(socket.SOCK_DGRAM) for vessel in VESSELS}
+    ports = dict(zip(VESSELS, free_ports(len(VESSELS), socket.SOCK_DGRAM), strict=True))
     document = tomllib.loads((scenario_dir() / "paper-multi.toml").read_text())
     for vessel in document["vessels"]:
         vessel["mavlink"] = f"udpin:127.0.0.1:{ports[vessel['id']]}"

@@ -14,14 +14,21 @@ import numpy as np
 import pytest
 import tomli_w
 
-from mission_planner.loop import free_port, run_demo
+from mission_planner.loop import run_demo
 from protocol.scenario import load_scenario
 from protocol.scenarios import scenario_dir
 from tests.support.hosts import LossyUdpProxy
+from tests.support.net import free_ports
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(300)]
 
 PAPER_MULTI = scenario_dir() / "paper-multi.toml"
+
+
+def vessel_ports() -> dict[str, int]:
+    """A UDP port for each vessel, three different ones (one at a time, the system handed out one
+    port twice: 'vessels[2].mavlink: duplicate mavlink', in CI)."""
+    return dict(zip(("asv1", "asv2", "asv3"), free_ports(3, socket.SOCK_DGRAM), strict=True))
 
 
 def scenario_copy(path: Path, *, ports: dict[str, int] | None = None, **tables) -> Path:
@@ -44,7 +51,7 @@ def uploads_in(work_dir: Path) -> list[tuple[str, str, str]]:
 
 
 def test_demo_loop_places_the_fleet_and_the_estimates_get_better(tmp_path):
-    ports = {vessel: free_port(socket.SOCK_DGRAM) for vessel in ("asv1", "asv2", "asv3")}
+    ports = vessel_ports()
     scenario = scenario_copy(tmp_path / "scenario.toml", ports=ports)
     run = run_demo(load_scenario(scenario), tmp_path / "run", speed="20", duration_s=300.0)
     summary, recorder = run.summary, run.recorder
@@ -120,7 +127,7 @@ def test_auvs_at_1_5_m_s_are_tracked_with_a_bounded_error_through_the_run(tmp_pa
 
 
 def test_a_vessel_lost_mid_run_is_planned_around_and_used_again_when_back(tmp_path):
-    ports = {vessel: free_port(socket.SOCK_DGRAM) for vessel in ("asv1", "asv2", "asv3")}
+    ports = vessel_ports()
     scenario = scenario_copy(tmp_path / "scenario.toml", ports=ports)
     with LossyUdpProxy(ports["asv2"], drop=0.0, duplicate=0.0, seed=1) as proxy:
         events = {}
@@ -164,7 +171,7 @@ def test_a_vessel_lost_mid_run_is_planned_around_and_used_again_when_back(tmp_pa
 
 
 def test_the_loop_converges_over_lossy_mavlink_links(tmp_path):
-    ports = {vessel: free_port(socket.SOCK_DGRAM) for vessel in ("asv1", "asv2", "asv3")}
+    ports = vessel_ports()
     scenario = scenario_copy(tmp_path / "scenario.toml", ports=ports)
     with contextlib.ExitStack() as stack:
         proxies = {

@@ -5,9 +5,9 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from mission_planner.loop.processes import LOOPBACK, free_port
+from mission_planner.loop.processes import LOOPBACK, free_port, free_ports
 
-__all__ = ["LOOPBACK", "free_port", "wait_for"]
+__all__ = ["LOOPBACK", "free_port", "free_ports", "wait_for"]
 
 
 def wait_for(condition: Callable[[], bool], timeout_s: float = 20.0, poll_s: float = 0.01) -> bool:

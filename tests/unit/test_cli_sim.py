@@ -25,7 +25,7 @@ from protocol.messages import SimClock, decode
 from protocol.missions import slot_mission, write_wpl
 from protocol.scenarios import scenario_dir
 from protocol.zenoh_config import zenoh_config
-from tests.support.net import LOOPBACK, free_port, wait_for
+from tests.support.net import LOOPBACK, free_port, free_ports, wait_for
 
 pytestmark = pytest.mark.io
 
@@ -38,8 +38,9 @@ def write_scenario(directory: Path, change=lambda data: None) -> Path:
     """paper-multi on free UDP ports (changed by ``change``) as a TOML file."""
     data = tomllib.loads((SCENARIOS / "paper-multi.toml").read_text())
     data = copy.deepcopy(data)
-    for vessel in data["vessels"]:
-        vessel["mavlink"] = f"udpin:{LOOPBACK}:{free_port(socket.SOCK_DGRAM)}"
+    ports = free_ports(len(data["vessels"]), socket.SOCK_DGRAM)  # all different
+    for vessel, port in zip(data["vessels"], ports, strict=True):
+        vessel["mavlink"] = f"udpin:{LOOPBACK}:{port}"
     change(data)
     path = directory / "scenario.toml"
     path.write_text(
