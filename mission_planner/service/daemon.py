@@ -970,13 +970,6 @@ class PlannerDaemon:
         if all(vessel_id in view.headings for vessel_id in online):
             headings = np.array([view.headings[vessel_id] for vessel_id in online])
 
-        def overtaken() -> tuple[str, str] | None:
-            return _overtaken(
-                stopping=self._stop.is_set(),
-                paused=self._paused,
-                restarted=time_base != self._clock_restarts,
-            )
-
         try:
             result = solve_horizon(
                 self.config.planner,
@@ -995,10 +988,10 @@ class PlannerDaemon:
                 previous=current,
                 vessel_ids=online,
                 # its paths would not be carried out (_execute): no need to wait for them
-                should_stop=lambda: overtaken() is not None,
+                should_stop=lambda: self._overtaken_since(time_base) is not None,
             )
         except SolveStoppedError:
-            sentence = (overtaken() or ("", "the solve was stopped"))[1]
+            sentence = (self._overtaken_since(time_base) or ("", "the solve was stopped"))[1]
             log.info("replan (%s) given up: %s while the paths were solved", reason, sentence)
             return ReplanError(error=f"{sentence} while the plan was made; nothing was changed")
         except FormationError as exc:
@@ -1063,6 +1056,15 @@ class PlannerDaemon:
             return plan
         return self._execute(plan, inputs, time_base=time_base)
 
+    def _overtaken_since(self, time_base: int | None) -> tuple[str, str] | None:
+        """What overtook a plan asked for at ``time_base`` (the clock's restarts then; None: no
+        matter), as :func:`_overtaken` says it, or None."""
+        return _overtaken(
+            stopping=self._stop.is_set(),
+            paused=self._paused,
+            restarted=time_base is not None and time_base != self._clock_restarts,
+        )
+
     def _execute(
         self, plan: FormationPlan, inputs: dict[str, object], *, time_base: int | None = None
     ) -> FormationPlan | ReplanError:
@@ -1073,11 +1075,7 @@ class PlannerDaemon:
         then it is logged as not carried out, and nothing changes (a restart of the planner
         resumes the plan before it)."""
         with self._lock:
-            overtaken = _overtaken(
-                stopping=self._stop.is_set(),
-                paused=self._paused,
-                restarted=time_base is not None and time_base != self._clock_restarts,
-            )
+            overtaken = self._overtaken_since(time_base)
             if overtaken is None:
                 # logged before anyone sees it as the plan (status), as no pause can overtake it
                 self._planlog.record_plan(plan, inputs, dry_runs_kept=self.config.log.dry_runs_kept)
