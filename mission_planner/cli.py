@@ -941,7 +941,6 @@ def demo_command(
         console_port = None
         if console:
             console_port = _console_port(free_port(socket.SOCK_STREAM))
-            note(f"console at http://127.0.0.1:{console_port}/")
         progress = _DemoProgress(stack)
         try:
             run = run_demo(
@@ -951,6 +950,7 @@ def demo_command(
                 duration_s=duration,
                 on_progress=progress,
                 console_port=console_port,
+                on_console=lambda url: progress.note(f"console at {url}"),
             )
         except DemoInputError as exc:
             raise fail(f"mission-planner demo: {exc}") from None
@@ -1032,6 +1032,13 @@ class _DemoProgress:
         self._live.update(
             self._text(f"t {recorder.time_s:6.0f} s  {vessels}  |  {error_text}{plan}")
         )
+
+    def note(self, message: str) -> None:
+        """``message`` on stderr, above the status line if there is one."""
+        if self._live is None:
+            note(message)
+        else:
+            self._live.console.print(message, markup=False, highlight=False, soft_wrap=True)
 
     def stop(self) -> None:
         if self._live is not None:

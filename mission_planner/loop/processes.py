@@ -216,6 +216,7 @@ class LoopProcesses:
         self.sim: subprocess.Popen[bytes] | None = None
         self.planner: subprocess.Popen[bytes] | None = None
         self.console: subprocess.Popen[bytes] | None = None
+        self._console_port: int | None = None
         self._logs: list[IO[bytes]] = []
 
     def _spawn(self, name: str, arguments: list[str]) -> subprocess.Popen[bytes]:
@@ -261,7 +262,19 @@ class LoopProcesses:
                 f"{LOOPBACK}:{port}",
             ],
         )
+        self._console_port = port
         return f"http://{LOOPBACK}:{port}/"
+
+    def console_serves(self) -> bool:
+        """Whether the console started by :meth:`start_console` accepts connections yet (it
+        takes a second or more to start: its URL given earlier is a "connection refused")."""
+        if self._console_port is None:
+            return False
+        try:
+            with socket.create_connection((LOOPBACK, self._console_port), timeout=0.5):
+                return True
+        except OSError:
+            return False
 
     def log(self, name: str) -> str:
         """The last lines a child wrote, for error messages."""

@@ -110,6 +110,7 @@ def run_demo(
     connections: dict[str, str] | None = None,
     policy: dict[str, object] | None = None,
     console_port: int | None = None,
+    on_console: Callable[[str], None] | None = None,
 ) -> DemoRun:
     """Run the closed loop on ``scenario`` (see the module docstring) and summarise it.
 
@@ -123,7 +124,8 @@ def run_demo(
     ``on_progress`` is called with the recorder about ten times a second; ``connections`` and
     ``policy`` go to :func:`~mission_planner.loop.processes.write_loop_files` (a proxy in a
     vessel's link, other replan settings); with ``console_port`` the operator console runs
-    beside the loop on 127.0.0.1:``console_port``.
+    beside the loop on 127.0.0.1:``console_port``, and ``on_console`` is called with its URL once
+    it accepts connections.
     """
     room_s = (duration_s - warmup_s) / 3.0
     window_s = min(window_s, room_s)
@@ -151,11 +153,14 @@ def run_demo(
         listening(files, recorder, namespace) as session,
     ):
         sim = loop.start_sim()
-        if console_port is not None:
-            loop.start_console(console_port)
+        console_url = None if console_port is None else loop.start_console(console_port)
         takeover = _Takeover(session, namespace, taken_over, wanted=speed == "max")
         while sim.poll() is None:
             loop.check()
+            if console_url is not None and loop.console_serves():
+                if on_console is not None:
+                    on_console(console_url)
+                console_url = None
             if loop.planner is None and recorder.time_s >= warmup_s:
                 loop.start_planner()
                 takeover.start()

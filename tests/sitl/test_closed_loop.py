@@ -8,6 +8,7 @@ import contextlib
 import socket
 import sqlite3
 import tomllib
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from mission_planner.loop import run_demo
 from protocol.scenario import load_scenario
 from protocol.scenarios import scenario_dir
 from tests.support.hosts import LossyUdpProxy
-from tests.support.net import free_ports
+from tests.support.net import free_port, free_ports
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(300)]
 
@@ -53,8 +54,19 @@ def uploads_in(work_dir: Path) -> list[tuple[str, str, str]]:
 def test_demo_loop_places_the_fleet_and_the_estimates_get_better(tmp_path):
     ports = vessel_ports()
     scenario = scenario_copy(tmp_path / "scenario.toml", ports=ports)
-    run = run_demo(load_scenario(scenario), tmp_path / "run", speed="20", duration_s=300.0)
+    console_port = free_port(socket.SOCK_STREAM)
+    answered: list[int] = []
+    run = run_demo(
+        load_scenario(scenario),
+        tmp_path / "run",
+        speed="20",
+        duration_s=300.0,
+        console_port=console_port,
+        # The URL given is one the page opens from at once, not "connection refused".
+        on_console=lambda url: answered.append(urllib.request.urlopen(url, timeout=5).status),
+    )
     summary, recorder = run.summary, run.recorder
+    assert answered == [200]
     assert summary.objective_after > summary.objective_before + 3.0
     assert summary.error_after < summary.error_before
     assert summary.settled
