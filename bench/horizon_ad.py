@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
 from collections.abc import Callable
 
@@ -189,20 +188,27 @@ def measure_casadi(solver: str | None) -> None:
 
 
 def main() -> None:
-    argparse.ArgumentParser(
+    parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    ).parse_args()
-    which = sys.argv[1] if len(sys.argv) > 1 else "numpy"
-    if which == "numpy":
-        measure_numpy()
-    elif which == "jax":
-        measure_jax()
-    elif which == "casadi":
-        measure_casadi(None)
-    elif which in ("ipopt", "ipopt-lbfgs"):
-        measure_casadi(which)
-    else:
-        raise SystemExit(f"unknown measurement {which!r}: numpy, jax, casadi, ipopt, ipopt-lbfgs")
+    )
+    parser.add_argument(
+        "measurement",
+        nargs="?",
+        default="numpy",
+        choices=("numpy", "jax", "casadi", "ipopt", "ipopt-lbfgs"),
+    )
+    which = parser.parse_args().measurement
+    try:
+        if which == "numpy":
+            measure_numpy()
+        elif which == "jax":
+            measure_jax()
+        elif which == "casadi":
+            measure_casadi(None)
+        else:
+            measure_casadi(which)
+    except ModuleNotFoundError as exc:
+        raise SystemExit(f'{exc.name} is not installed: pip install "jax[cpu]" casadi') from None
 
 
 if __name__ == "__main__":

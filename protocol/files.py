@@ -15,7 +15,7 @@ refuses the same hostile files the same way, with one line that names the file:
 
 References
 ----------
-README.md, "Security: hostile input".
+README.md, "Security" (its "Input files").
 """
 
 from __future__ import annotations

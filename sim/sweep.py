@@ -389,7 +389,7 @@ def load_sweep(path: str | Path) -> Sweep:
         names = ", ".join(builtin.name for builtin in builtin_files())
         message = f"no such file {str(base_path)!r}, nor a built-in scenario ({names})"
         raise ScenarioError(source, [("base", message)])
-    load_scenario(base_path)  # the base's own problems, named by its file
+    base_scenario = load_scenario(base_path)  # the base's own problems, named by its file
     study = sweep_file.study
     base_data = read_toml(base_path)
     axes = tuple(Axis(key, tuple(values)) for key, values in sweep_file.axes.items())
@@ -401,7 +401,10 @@ def load_sweep(path: str | Path) -> Sweep:
             cells.append(_cell(base_data, values, study))
         except ScenarioError as exc:
             for problem in exc.problems:
-                problems.setdefault(problem, []).append(cell_key(values).replace(",", ", "))
+                # Named as the valid cells are (an integer on a float key is 1.0): the base
+                # holds the same kinds of value at the same keys.
+                label = cell_key(validated_values(base_scenario, values))
+                problems.setdefault(problem, []).append(label.replace(",", ", "))
     if problems:
         lines = [(f"{_cells_text(labels)}: {k}", m) for (k, m), labels in problems.items()]
         shown = lines[:MAX_PROBLEMS]

@@ -8,7 +8,7 @@ directory.
 
 References
 ----------
-docs/design.md, "Scenario and config files" and "zenoh keys"; README.md, "Planner config".
+docs/design.md, "Scenario and config files" and "zenoh keys"; README.md, "The planner daemon" (its config, key by key).
 """
 
 from __future__ import annotations

@@ -224,8 +224,14 @@ def test_added_vessels_validate_as_a_scenario(tmp_path: Path) -> None:
         ),
         (
             {"targets.depth": [50, -5], "noise.gamma": [1.0, 1.5]},
-            "cell (targets.depth=-5, noise.gamma=1.0) and 1 more cells: targets[0].depth: "
+            "cell (targets.depth=-5.0, noise.gamma=1.0) and 1 more cells: targets[0].depth: "
             "Input should be greater than 0",
+        ),
+        (
+            # named as a valid cell of the same values is: noise.gamma = 1 is the cell 1.0
+            {"noise.eta": [-0.1], "noise.gamma": [1]},
+            "cell (noise.eta=-0.1, noise.gamma=1.0): noise.eta: "
+            "Input should be greater than or equal to 0",
         ),
         (
             {"planner.method": ["global", "newton"]},
@@ -245,7 +251,16 @@ def test_added_vessels_validate_as_a_scenario(tmp_path: Path) -> None:
             "cell (noise.eta.deep=1.0): noise.eta.deep: noise.eta.deep goes through a value",
         ),
     ],
-    ids=["unknown-key", "negative", "grouped", "bad-method", "two-vessels", "short", "not-a-table"],
+    ids=[
+        "unknown-key",
+        "negative",
+        "grouped",
+        "integer-on-float",
+        "bad-method",
+        "two-vessels",
+        "short",
+        "not-a-table",
+    ],
 )
 def test_a_bad_cell_is_named_with_the_scenarios_message(
     tmp_path: Path, axes: dict[str, Any], expected: str
