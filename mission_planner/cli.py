@@ -328,18 +328,24 @@ def _operator_session(
 
     # A client reaches the daemon through whatever peer or router it connects to; with --listen
     # it becomes a peer that the daemon can reach directly.
-    try:
-        with open_session(
-            mode="peer" if listen else None,
-            listen=listen or (),
-            connect=connect or (),
-            config_file=zenoh_config_file,
-        ) as session:
+    with contextlib.ExitStack() as stack:
+        try:
+            session = stack.enter_context(
+                open_session(
+                    mode="peer" if listen else None,
+                    listen=listen or (),
+                    connect=connect or (),
+                    config_file=zenoh_config_file,
+                )
+            )
+        except ValueError as exc:  # a bad --zenoh-config file or endpoint, and only that
+            raise fail(f"zenoh: {exc}") from None
+        except BusError as exc:
+            raise fail(str(exc), FAILED) from None
+        try:
             yield session
-    except ValueError as exc:  # a bad --zenoh-config file or endpoint
-        raise fail(f"zenoh: {exc}") from None
-    except BusError as exc:
-        raise fail(str(exc), FAILED) from None
+        except BusError as exc:
+            raise fail(str(exc), FAILED) from None
 
 
 @app.command("serve")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import unicodedata
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -521,6 +522,22 @@ def _has_non_finite(value: Any) -> bool:
     return False
 
 
+def _has_lone_surrogate(value: Any) -> bool:
+    """Whether a string in ``value`` (a key too) holds half of a UTF-16 pair: JSON's escapes
+    can write one, and no UTF-8 text (the message encoded again) can hold it."""
+    if isinstance(value, str):
+        return any("\ud800" <= char <= "\udfff" for char in value)
+    if isinstance(value, dict):
+        return any(_has_lone_surrogate(k) or _has_lone_surrogate(v) for k, v in value.items())
+    if isinstance(value, list):
+        return any(_has_lone_surrogate(item) for item in value)
+    return False
+
+
+_SURROGATE_ESCAPE = re.compile(rb"\\u[dD][89a-fA-F]")
+"""An escape that may write half of a UTF-16 pair: only then are the strings searched."""
+
+
 def _reject_constant(name: str) -> float:
     return float(name)  # NaN, Infinity, -Infinity: kept, then refused as non_finite
 
@@ -541,12 +558,14 @@ def decode(
         raise DecodeError("too_deep", f"nested more than {MAX_NESTING} deep")
     try:
         data = json.loads(raw, parse_constant=_reject_constant)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DecodeError("not_json", str(exc)) from None
     except RecursionError:  # brackets hidden from nests_deeper by a malformed string
         raise DecodeError("too_deep", "nested too deep to parse") from None
+    except ValueError as exc:  # not UTF-8, not JSON, or an integer of more than 4300 digits
+        raise DecodeError("not_json", str(exc)) from None
     if not isinstance(data, dict):
         raise DecodeError("not_json", "payload is not a JSON object")
+    if _SURROGATE_ESCAPE.search(raw) and _has_lone_surrogate(data):
+        raise DecodeError("not_json", "a string holds half of a UTF-16 surrogate pair")
     if data.get("schema") != SCHEMA_VERSION:
         raise DecodeError("schema", f"schema {data.get('schema')!r}, expected {SCHEMA_VERSION}")
     if _has_non_finite(data):

@@ -474,7 +474,10 @@ def _number(value: object, field: str, *, nan_ok: bool, float32: bool = True) ->
         return math.nan
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise _FieldError(field, f"{value!r} is not a number")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # an integer written out beyond any float
+        raise _FieldError(field, "an integer beyond any float is not a number here") from None
     if math.isnan(value):
         if nan_ok:
             return value
@@ -659,6 +662,8 @@ def _parse_qgc_plan(path: Path, text: str) -> tuple[list[MissionItem], tuple[flo
         check_nesting(document, path)
     except json.JSONDecodeError as exc:
         raise MissionFileError(f"{path}: line {exc.lineno}: not valid JSON: {exc.msg}") from None
+    except ValueError as exc:  # an integer longer than Python converts (4300 digits)
+        raise MissionFileError(f"{path}: not a .plan file: {exc}") from None
     except InputFileError as exc:
         raise MissionFileError(str(exc)) from None
     except RecursionError:

@@ -181,6 +181,8 @@ class ConsoleBus:
                 self._fold_one(key, payload)
             except DecodeError as exc:
                 self.rejected.reject(exc.cause, f"{key}: {exc.detail}")
+            except Exception:  # one message must not end what the page is shown
+                log.exception("console: a message on %s could not be shown; it is dropped", key)
 
     def _fold_one(self, key: str, payload: bytes) -> None:
         if key == self._status_key:

@@ -63,9 +63,12 @@ def test_the_solver_answers_as_the_service_does_in_process_then_stops():
         process = solver._process
         assert process is not None
         remote = solver.ask(request())
-        bad = list(
-            solver._session.get(keys.planner_solve(solver.namespace), payload=b"{}", timeout=30)
-        )
+        key = keys.planner_solve(solver.namespace)
+        bad = list(solver._session.get(key, payload=b"{}", timeout=30))
+        # An integer of 5000 digits: json.loads's own ValueError once ended the solver.
+        too_long = b'{"schema": 1, "kind": ' + b"1" * 5000 + b"}"
+        bad_number = list(solver._session.get(key, payload=too_long, timeout=30))
+        again = solver.ask(request())
     assert process.poll() is not None  # stopped with the study
     local = answer(request())
     assert len(remote.outcomes) == 3
@@ -77,6 +80,10 @@ def test_the_solver_answers_as_the_service_does_in_process_then_stops():
         )
     assert len(bad) == 1 and bad[0].ok is None
     assert decode(ReplanError, bad[0].err.payload.to_bytes()).error.startswith("bad solve request")
+    assert len(bad_number) == 1 and bad_number[0].ok is None
+    error = decode(ReplanError, bad_number[0].err.payload.to_bytes()).error
+    assert error.startswith("bad solve request: not_json: Exceeds the limit")
+    assert len(again.outcomes) == 3
 
 
 def test_a_solver_that_dies_is_an_error_naming_its_exit():

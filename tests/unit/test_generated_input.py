@@ -358,3 +358,54 @@ def test_deep_payloads_are_refused_before_parsing(depth):
     with pytest.raises(DecodeError) as raised:
         decode(messages.TargetEstimate, payload[: messages.MAX_PAYLOAD_BYTES])
     assert raised.value.cause == "too_deep"
+
+
+@pytest.mark.parametrize(
+    "kind", sorted(MESSAGES, key=lambda k: k.__name__), ids=lambda k: k.__name__
+)
+def test_an_integer_too_long_for_python_to_read_is_not_json(kind):
+    # 5 KB, under the payload cap; json.loads raised a bare ValueError that no receiver caught
+    # (the console's bus thread died of it, and `mission-planner solver` stopped).
+    payload = b'{"schema": 1, "time": ' + b"1" * 5000 + b"}"
+    with pytest.raises(DecodeError) as raised:
+        decode(kind, payload)
+    assert raised.value.cause == "not_json"
+
+
+def string_leaves(document: Any, path: tuple = ()) -> list[tuple]:
+    if isinstance(document, dict):
+        return [p for key, value in document.items() for p in string_leaves(value, (*path, key))]
+    if isinstance(document, list):
+        return [p for i, value in enumerate(document) for p in string_leaves(value, (*path, i))]
+    return [path] if isinstance(document, str) else []
+
+
+STRING_FIELDS = [
+    (kind, path)
+    for kind in sorted(MESSAGES, key=lambda k: k.__name__)
+    for path in string_leaves(json.loads(MESSAGES[kind]))
+]
+
+
+@pytest.mark.parametrize(
+    ("kind", "path"),
+    STRING_FIELDS,
+    ids=[f"{k.__name__}-{'.'.join(map(str, p))}" for k, p in STRING_FIELDS],
+)
+def test_half_a_surrogate_pair_in_any_string_is_not_json(kind, path):
+    # Decoded, a plan whose reason held one could not be encoded again, and the console, which
+    # keeps the last plans, failed every page's frame from then on.
+    document = json.loads(MESSAGES[kind])
+    with pytest.raises(DecodeError) as raised:
+        decode(kind, json.dumps(replaced(document, path, "lost \udfff half")).encode())
+    assert raised.value.cause == "not_json"
+    # A whole pair, escaped, is the one character it writes.
+    whole = replaced(document, path, "\U0001f600")
+    try:
+        decoded = decode(kind, json.dumps(whole).encode())
+    except DecodeError as exc:
+        cause = exc.cause  # a field that takes no such character
+    else:
+        cause = None
+        assert decode(kind, encode(decoded)) == decoded
+    assert cause != "not_json"

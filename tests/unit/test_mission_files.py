@@ -379,6 +379,14 @@ def plan_with(**changes) -> dict:
         (plan_with(p4=95.0), "mission.items[1].params[4] (latitude): 95 is beyond +-90 degrees"),
         (plan_with(p5=1e300), "mission.items[1].params[5] (longitude): 1e+300 is beyond +-180"),
         (plan_with(p0=math.inf), "mission.items[1].params[0] (param1): inf is not a finite number"),
+        (
+            plan_with(p1=10**400),  # a number written out in 400 digits
+            "mission.items[1].params[1] (param2): an integer beyond any float is not a number",
+        ),
+        (
+            qgc_plan(QGC_ITEMS, home=(10**400, 8.0, 0.0)),
+            "mission.plannedHomePosition[0] (latitude): an integer beyond any float",
+        ),
         (plan_with(p6=math.nan), "mission.items[1].params[6] (altitude): NaN: a MISSION_ITEM_INT"),
         (plan_with(command="16"), "mission.items[1].command: '16' is not an integer"),
         (plan_with(frame=300), "mission.items[1].frame: 300 is out of range 0..255"),
@@ -397,6 +405,8 @@ def plan_with(**changes) -> dict:
         "latitude-95",
         "longitude-huge",
         "infinite-param",
+        "400-digit-param",
+        "400-digit-home",
         "nan-altitude",
         "string-command",
         "frame-300",
@@ -420,6 +430,15 @@ def test_broken_json_names_its_line(tmp_path):
     path = write(tmp_path, text, "broken.plan")
     line = text[: text.index('"command": 16')].count("\n") + 2  # the next key, where it breaks
     with pytest.raises(MissionFileError, match=rf": line {line}: not valid JSON: Expecting ','"):
+        read_qgc_plan(path)
+
+
+def test_a_number_too_long_for_python_to_read_is_not_a_plan(tmp_path):
+    text = json.dumps(qgc_plan(QGC_ITEMS), indent=4).replace(
+        '"command": 16,', '"command": 1' + "6" * 5000 + ","
+    )
+    path = write(tmp_path, text, "long.plan")
+    with pytest.raises(MissionFileError, match=r"long\.plan: not a \.plan file: Exceeds the limit"):
         read_qgc_plan(path)
 
 
