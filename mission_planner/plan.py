@@ -640,8 +640,12 @@ def plan_command_run(
         raise PlanInputError(f"{scenario_path}: {exc}") from None
     if not np.isfinite(result.objective):
         raise PlanInputError(
-            f"{scenario_path}: planner.max_range: no formation found that observes every target "
-            "from two or more directions (F = -inf)"
+            f"{scenario_path}: "
+            + _unobserved(
+                scenario,
+                "no formation found that observes every target from two or more directions "
+                "(F = -inf)",
+            )
         )
     if result.method == "paper" and not result.success:  # F is finite here: the constraints
         kept = [
@@ -727,6 +731,20 @@ def plan_command_run(
     )
 
 
+def _unobserved(scenario: Scenario, found: str) -> str:
+    """``found`` (what no plan does) led by the key to look at: a modem range that leaves targets
+    out, else where the vessels were kept (the area, or the distance from the targets)."""
+    planner = scenario.planner
+    if planner.max_range is not None:
+        return f"planner.max_range: {found}"
+    where = (
+        "inside planner.area"
+        if planner.area is not None
+        else f"within planner.max_distance ({planner.max_distance:g} m) of the targets"
+    )
+    return f"planner: {found} {where}"
+
+
 def _cannot_write(exc: OSError, written: list[Path]) -> str:
     """The error of an output file that could not be written, naming those written before it."""
     before = f"; written before it: {', '.join(map(str, written))}" if written else ""
@@ -776,8 +794,8 @@ def _horizon_run(
         raise PlanInputError(f"{scenario_path}: {exc}") from None
     if not np.isfinite(result.objective):
         raise PlanInputError(
-            f"{scenario_path}: planner.max_range: no paths found that observe every target "
-            "(Phi = -inf)"
+            f"{scenario_path}: "
+            + _unobserved(scenario, "no paths found that observe every target (Phi = -inf)")
         )
     plan = horizon_formation_plan(
         result,

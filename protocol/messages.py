@@ -566,8 +566,9 @@ def decode(
         raise DecodeError("not_json", "payload is not a JSON object")
     if _SURROGATE_ESCAPE.search(raw) and _has_lone_surrogate(data):
         raise DecodeError("not_json", "a string holds half of a UTF-16 surrogate pair")
-    if data.get("schema") != SCHEMA_VERSION:
-        raise DecodeError("schema", f"schema {data.get('schema')!r}, expected {SCHEMA_VERSION}")
+    schema = data.get("schema")
+    if type(schema) is not int or schema != SCHEMA_VERSION:  # true and 1.0 equal 1 in Python
+        raise DecodeError("schema", f"schema {schema!r}, expected {SCHEMA_VERSION}")
     if _has_non_finite(data):
         raise DecodeError("non_finite", "a number is NaN or infinite")
     try:

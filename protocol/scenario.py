@@ -110,10 +110,15 @@ class DatumTable(Table):
         return Datum(self.lat, self.lon, self.alt)
 
 
+MIN_RANGE_STD_M = 1e-6
+"""The smallest ``[noise] sigma``: a micrometre, far below any acoustic modem's; below about
+1e-10 m the filters' covariances and the horizon's information were no longer invertible."""
+
+
 class Noise(Table):
     """[noise]: range noise std s(r) = sigma * (1 + eta * r^gamma), metres (docs/math.md, "Range noise")."""
 
-    sigma: float = Field(default=0.1, gt=0.0, le=100.0)
+    sigma: float = Field(default=0.1, ge=MIN_RANGE_STD_M, le=100.0)
     eta: float = Field(default=0.05, ge=0.0, le=10.0)
     gamma: float = Field(default=1.0, ge=0.0, le=3.0)
 
@@ -503,6 +508,8 @@ def read_toml(path: str | Path, error: type[ScenarioError] = ScenarioError) -> d
         raise error(str(path), [("(file)", exc.reason)]) from None
     except tomllib.TOMLDecodeError as exc:
         raise error(str(path), [("(file)", f"not valid TOML: {exc}")]) from None
+    except ValueError as exc:  # tomllib's int() of an integer of more than 4300 digits
+        raise error(str(path), [("(file)", f"not a TOML a program reads: {exc}")]) from None
     return document
 
 

@@ -174,6 +174,18 @@ _MISSION_MESSAGES = frozenset(
     }
 )
 _MIN_SPEED = 0.05  # m/s: a smaller DO_CHANGE_SPEED is refused (AR_WPNav)
+_COMMANDS_READING_P1_P2 = frozenset(
+    {
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_CMD_DO_CHANGE_SPEED,
+        mavlink.MAV_CMD_MISSION_START,
+        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        mavlink.MAV_CMD_REQUEST_MESSAGE,
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+    }
+)
+"""The commands whose param1 and param2 the vessel reads (as integers, most of them)."""
 _ALWAYS_DONE = frozenset(
     {
         mavlink.MAV_CMD_DO_CHANGE_SPEED,
@@ -636,6 +648,10 @@ class RoverAutopilot:
     def _command(self, msg: Any, peer: Peer, sim_time_s: float) -> list[Outgoing]:
         command = msg.command
         p1, p2 = msg.param1, msg.param2
+        if command in _COMMANDS_READING_P1_P2 and not (math.isfinite(p1) and math.isfinite(p2)):
+            # No mode, message, rate or item is NaN or infinite (and int() of one raised, which
+            # ended the simulation of the whole fleet).
+            return [self._command_ack(peer, command, mavlink.MAV_RESULT_DENIED)]
         replies: list[Any] = []
         if command == mavlink.MAV_CMD_DO_SET_MODE:
             result = self._set_mode_flags(int(p1), int(p2))

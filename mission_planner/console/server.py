@@ -32,8 +32,9 @@ from dataclasses import dataclass
 from importlib import resources
 from typing import Any, Protocol
 
+from pydantic import ValidationError
 from starlette.applications import Starlette
-from starlette.requests import HTTPConnection, Request
+from starlette.requests import ClientDisconnect, HTTPConnection, Request
 from starlette.responses import FileResponse, JSONResponse, Response
 from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
@@ -168,7 +169,9 @@ def console_app(
             return JSONResponse({"error": "actions are JSON"}, status_code=415)
         try:
             body = await request.json()
-        except json.JSONDecodeError:
+        except ClientDisconnect:  # gone before its body came: no one to answer
+            return Response(status_code=400)
+        except (ValueError, RecursionError):  # not JSON, 4300-digit numbers, nested too deep
             return JSONResponse({"error": "the body is not JSON"}, status_code=400)
         if not isinstance(body, dict):
             return JSONResponse({"error": "the body is not a JSON object"}, status_code=400)
@@ -178,6 +181,10 @@ def console_app(
         except BusError as exc:
             log.warning("%s: %s", name, exc)
             return JSONResponse({"error": str(exc)}, status_code=503)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            where = ".".join(str(part) for part in first["loc"])
+            return JSONResponse({"error": f"{where}: {first['msg']}"}, status_code=400)
         except ValueError as exc:
             return JSONResponse({"error": str(exc)}, status_code=400)
         log.info("operator %s from the console: %s", name, _summary(name, answer))
@@ -189,7 +196,7 @@ def console_app(
         if cause is None:
             try:
                 hello = await asyncio.wait_for(websocket.receive_json(), _AUTH_TIMEOUT_S)
-            except (TimeoutError, json.JSONDecodeError, KeyError, WebSocketDisconnect):
+            except (TimeoutError, ValueError, RecursionError, KeyError, WebSocketDisconnect):
                 hello = None
             offered = hello.get("token") if isinstance(hello, dict) else None
             if not access.allows(offered if isinstance(offered, str) else None):
@@ -230,9 +237,10 @@ def _act(operator: Operator, name: str, body: dict[str, Any]) -> FormationPlan |
         commit = body.get("commit")
         if commit is not None and not isinstance(commit, str):
             raise ValueError("commit: a plan id")
-        request = ReplanRequest(
-            reason=_REASON, dry_run=bool(body.get("dry_run", False)), commit=commit
-        )
+        dry_run = body.get("dry_run", False)
+        if not isinstance(dry_run, bool):  # "false" is no false
+            raise ValueError("dry_run: true or false")
+        request = ReplanRequest(reason=_REASON, dry_run=dry_run, commit=commit)
         return operator.replan(request)
     if name in CONTROLS:
         return operator.control(name, ControlRequest(reason=_REASON))

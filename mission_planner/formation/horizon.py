@@ -457,7 +457,7 @@ def optimize_horizon(
                 gradient=gradient,
                 should_stop=should_stop,
             )
-            iterations += int(found.nit)
+            iterations += int(found.get("nit", 0))
             value = problem.value_and_grad(found_paths, gradient=False)[0]
             excess = max(limits.violation(start, found_paths) - _FEASIBILITY_TOL_M, 0.0)
             key = (excess, -value if np.isfinite(value) else np.inf)
@@ -550,7 +550,7 @@ def _solve(
             constraints=constraints,
             options={"maxiter": max_iter, "ftol": tol},
         )
-        iterations += int(found.nit)
+        iterations += int(found.get("nit", 0))
         y = found.x
         violated = [c["fun"](y) < -_FEASIBILITY_TOL_M for c in placement]
         if not any(v.any() for v in violated):

@@ -505,7 +505,7 @@ def _optimize_global(
             start = best[1].copy()
             start[rng.integers(n)] = _draw(problem, rng, 1, centre, scale)[0]
         found = _local_solve(problem, start, scipy_constraints, max_iter)
-        iterations += int(found.nit)
+        iterations += int(found.get("nit", 0))  # none when the bounds fix every variable
         formation = found.x.reshape(-1, 2)
         value = problem.value(formation)
         reached.append(value)
@@ -550,5 +550,5 @@ def _local_solve(
         constraints=scipy_constraints,
         options={"maxiter": max_iter, "ftol": 1e-12},
     )
-    constrained.nit += free.nit
+    constrained.nit = constrained.get("nit", 0) + free.get("nit", 0)
     return constrained

@@ -222,6 +222,33 @@ def test_unknown_commands_are_unsupported_and_other_systems_messages_ignored():
     assert not boat.autopilot.armed
 
 
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+@pytest.mark.parametrize(
+    ("command", "params"),
+    [
+        (mavlink.MAV_CMD_DO_SET_MODE, (1.0, float(RoverMode.HOLD))),
+        (mavlink.MAV_CMD_REQUEST_MESSAGE, (33.0,)),
+        (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (33.0, 500_000.0)),
+        (mavlink.MAV_CMD_DO_CHANGE_SPEED, (1.0, 1.5)),
+        (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)),
+    ],
+    ids=["set-mode", "request-message", "message-interval", "change-speed", "arm"],
+)
+@pytest.mark.parametrize("which", [0, 1], ids=["param1", "param2"])
+def test_a_command_with_a_nan_or_infinite_param_is_denied_and_changes_nothing(
+    command, params, which, bad
+):
+    # A stray frame with one used to end the simulation of every vessel (int() of a NaN).
+    boat = Boat()
+    params = list(params) + [0.0] * (2 - len(params))
+    params[which] = bad
+    before = (boat.autopilot.mode, boat.autopilot.armed)
+    assert boat.command(command, *params) == mavlink.MAV_RESULT_DENIED
+    assert (boat.autopilot.mode, boat.autopilot.armed) == before
+    boat.run(3.0)  # every stream still at its rate (a NaN interval had stopped one)
+    assert len(boat.of_type("GLOBAL_POSITION_INT")) >= 2
+
+
 def test_auto_needs_a_mission():
     boat = Boat()
     assert boat.set_mode(RoverMode.AUTO) == mavlink.MAV_RESULT_FAILED

@@ -135,6 +135,35 @@ def test_an_undefined_start_is_null_with_its_reason_in_the_json(tmp_path):
     assert document["objective"] > 7.0
 
 
+def test_bounds_that_fix_every_vessel_say_where_no_formation_observes(tmp_path):
+    # Two vessels on one point 100 km off, kept within 1e-300 m of it: scipy fixes every variable
+    # and returns no iteration count, which ended the plan in "AttributeError: nit".
+    data = tomllib.loads(MULTI)
+    data["targets"] = data["targets"][:1]
+    data["vessels"] = data["vessels"][:2]
+    for vessel in data["vessels"]:
+        vessel["east"], vessel["north"] = 100_000.0, 0.0
+    data["planner"].pop("area", None)
+    data["planner"]["max_distance"] = 1e-300
+    scenario = tmp_path / "fixed.toml"
+    scenario.write_text(tomli_w.dumps(data))
+    result = invoke(scenario)
+    assert result.exit_code == 2, result.stderr
+    assert result.stderr == (
+        f"{scenario}: planner: no formation found that observes every target from two or more "
+        "directions (F = -inf) within planner.max_distance (1e-300 m) of the targets\n"
+    )
+
+
+def test_a_number_too_long_for_python_to_read_is_a_toml_error(tmp_path):
+    scenario = tmp_path / "long.toml"
+    scenario.write_text(MULTI.replace("sigma = 0.1", "sigma = 1" + "1" * 5000, 1))
+    assert "1" * 5000 in scenario.read_text()
+    result = invoke(scenario)
+    assert result.exit_code == 2
+    assert result.stderr.startswith(f"{scenario}: (file): not a TOML a program reads: Exceeds")
+
+
 def test_too_wide_a_separation_without_an_area_names_the_bound_that_holds(tmp_path):
     data = tomllib.loads(MULTI)
     data["planner"]["min_separation"] = 10_000.0

@@ -307,12 +307,33 @@ def test_the_daemons_refusal_reaches_the_page():
         ("{}", {"headers": {"Content-Type": "text/plain"}}, 415),
         ("not json", {"headers": {"Content-Type": "application/json"}}, 400),
         ("[1]", {"headers": {"Content-Type": "application/json"}}, 400),
+        # json's own ValueError and RecursionError: a 500 and a traceback, once
+        ('{"a": ' + "1" * 5000 + "}", {"headers": {"Content-Type": "application/json"}}, 400),
+        ("[" * 100_000, {"headers": {"Content-Type": "application/json"}}, 400),
     ],
-    ids=["not declared JSON", "not JSON", "not an object"],
+    ids=["not declared JSON", "not JSON", "not an object", "5000 digits", "nested deep"],
 )
 def test_actions_are_json_objects(body, kwargs, status):
     client, operator, _ = make_client()
     assert client.post("/api/hold", content=body, **kwargs).status_code == status
+    assert operator.requests == []
+
+
+@IN_PROCESS_SERVER
+@pytest.mark.parametrize(
+    ("body", "error"),
+    [
+        ({"dry_run": "false"}, "dry_run: true or false"),
+        ({"commit": "not an id!"}, "commit: String should match pattern"),
+    ],
+    ids=["dry-run-string", "bad-commit"],
+)
+def test_a_bad_replan_field_is_one_line_naming_it(body, error):
+    client, operator, _ = make_client()
+    answer = client.post("/api/replan", json=body)
+    assert answer.status_code == 400
+    assert answer.json()["error"].startswith(error)
+    assert "\n" not in answer.json()["error"]
     assert operator.requests == []
 
 

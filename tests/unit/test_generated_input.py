@@ -409,3 +409,12 @@ def test_half_a_surrogate_pair_in_any_string_is_not_json(kind, path):
         cause = None
         assert decode(kind, encode(decoded)) == decoded
     assert cause != "not_json"
+
+
+@pytest.mark.parametrize("schema", [True, 1.0, "1", None, 2])
+def test_only_the_integer_schema_version_is_that_schema(schema):
+    document = json.loads(MESSAGES[messages.TargetEstimate])
+    document["schema"] = schema
+    with pytest.raises(DecodeError) as raised:
+        decode(messages.TargetEstimate, json.dumps(document).encode())
+    assert raised.value.cause == "schema"

@@ -8,7 +8,7 @@ import pytest
 
 from protocol.messages import decode, encode
 from protocol.noise import range_std
-from protocol.scenario import parse_scenario
+from protocol.scenario import MIN_RANGE_STD_M, ScenarioError, parse_scenario
 from protocol.scenarios import scenario_dir
 from sim.world import World, _NormalDraws, concern_rng
 
@@ -105,6 +105,21 @@ def test_estimates_start_from_the_ranges_and_converge_on_the_truth():
         spread = np.sqrt(np.trace(np.array(estimate.covariance)))
         error = np.hypot(estimate.east - truth[target].east, estimate.north - truth[target].north)
         assert error < 5 * spread + 0.05
+
+
+@pytest.mark.parametrize("sigma", [MIN_RANGE_STD_M, 1e-3])
+def test_the_finest_range_noise_accepted_is_tracked_as_any_other(sigma):
+    # At sigma 1e-10 m (then accepted) the filters' covariances were no longer positive definite
+    # and the simulator's own estimates failed their validation, ending the run.
+    data = copy.deepcopy(PAPER)
+    data["noise"]["sigma"] = sigma
+    world = World(parse_scenario(data))
+    ticks = run(world, 60.0)
+    assert sum(len(tick.estimates) for tick in ticks) >= 3 * 59
+    assert max(world.status().estimate_errors_m.values()) < 1.0
+    data["noise"]["sigma"] = MIN_RANGE_STD_M / 10.0
+    with pytest.raises(ScenarioError, match=r"noise\.sigma"):
+        parse_scenario(data)
 
 
 def test_one_vessel_that_waits_gets_estimates_only_from_a_launch_fix():
