@@ -127,7 +127,7 @@ def ours(port: int) -> Iterator[RoundTrip]:
             downloaded = client.download()
             if not downloaded.ok:
                 return f"download: {downloaded}"
-            return first_difference(uploaded.items, downloaded.items, skip_home=True)
+            return first_difference(uploaded.items, downloaded.items, ardupilot=True)
 
         yield round_trip
 
@@ -154,7 +154,7 @@ def mavsdk(port: int) -> Iterator[RoundTrip]:
             except mission_raw.MissionRawError as exc:
                 return f"download: {exc.result.name}"
             return first_difference(
-                wire, [item_from_message(i) for i in downloaded], skip_home=True
+                wire, [item_from_message(i) for i in downloaded], ardupilot=True
             )
 
         yield round_trip

@@ -9,7 +9,9 @@ that what is written, uploaded and read back compares exactly.
 Frame: MAV_FRAME_GLOBAL_RELATIVE_ALT (3), what QGroundControl writes for ArduPilot; the ``_INT``
 frame numbers (5, 6) are deprecated in the MAVLink spec as synonyms of these. A surface vessel's
 altitude is 0. :func:`item_message` and :func:`item_from_message` are the MISSION_ITEM_INT
-encoding of an item, shared by the planner's client and the simulator's mission server.
+encoding of an item, shared by the planner's client and the simulator's mission server;
+:func:`ardupilot_stored` is what ArduPilot Rover gives back of an uploaded item, and
+:func:`item_held` the comparison of a read-back with what was sent.
 
 Files:
 - QGroundControl ``.plan`` (JSON, "fileType": "Plan"): the items without a home item, the home in
@@ -29,8 +31,9 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Sequence
-from dataclasses import dataclass
+import struct
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -39,16 +42,19 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from protocol.files import InputFileError, check_nesting, read_text
 
 __all__ = [
+    "ARDUPILOT_LOCATION_COMMANDS",
     "DEFAULT_ACCEPTANCE_RADIUS_M",
     "DEFAULT_LOITER_RADIUS_M",
     "FRAME",
     "ItemFields",
     "MissionFileError",
     "MissionItem",
+    "ardupilot_stored",
     "deg_to_e7",
     "e7_to_deg",
     "is_nav_command",
     "item_from_message",
+    "item_held",
     "item_message",
     "path_mission",
     "read_mission",
@@ -302,6 +308,187 @@ def path_mission(
         )
     )
     return items
+
+
+# What ArduPilot keeps ----------------------------------------------------------------------------
+# AP_Mission stores a mission item in 15 bytes (AP_Mission::Mission_Command: the command, a uint16
+# p1 and 12 bytes of content) and a download rebuilds the MISSION_ITEM_INT from that, so the round
+# trip drops and rounds fields. ardupilot_stored is that round trip, for a Rover (not Plane) build.
+
+ARDUPILOT_LOCATION_COMMANDS = frozenset(
+    getattr(mavlink, f"MAV_CMD_{name}")
+    for name in (
+        "NAV_WAYPOINT",
+        "NAV_LOITER_UNLIM",
+        "NAV_LOITER_TURNS",
+        "NAV_LOITER_TIME",
+        "NAV_LAND",
+        "NAV_TAKEOFF",
+        "NAV_CONTINUE_AND_CHANGE_ALT",
+        "NAV_LOITER_TO_ALT",
+        "NAV_SPLINE_WAYPOINT",
+        "NAV_GUIDED_ENABLE",
+        "DO_SET_HOME",
+        "DO_LAND_START",
+        "DO_GO_AROUND",
+        "DO_SET_ROI",
+        "NAV_VTOL_TAKEOFF",
+        "NAV_VTOL_LAND",
+        "NAV_PAYLOAD_PLACE",
+    )
+)
+"""Commands ArduPilot stores with a location (AP_Mission::stored_in_location): their frame,
+latitude, longitude and altitude are kept; any other command's frame reads back as 0."""
+
+_RELATIVE_FRAMES = frozenset(
+    {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+)
+_TERRAIN_FRAMES = frozenset(
+    {mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
+)
+_NO_FRAME = 0
+"""The frame of an item without a location, as mission_cmd_to_mavlink_int sets it."""
+_Params = tuple[float, float, float, float]
+
+
+def _float32(value: float) -> float:
+    """``value`` as the float32 a MISSION_ITEM_INT and AP_Mission's float fields carry."""
+    return float(struct.unpack("<f", struct.pack("<f", value))[0])
+
+
+def _whole(low: int, high: int) -> Callable[[float], float]:
+    """C's float-to-integer conversion into a ``low``..``high`` field: truncated toward zero. Out of
+    range, or NaN, C leaves it undefined; here it saturates (NaN: 0), as ARM's VCVT does."""
+
+    def convert(value: float) -> float:
+        if math.isnan(value):
+            return 0.0
+        return float(math.trunc(min(max(value, low), high)))
+
+    return convert
+
+
+_U8, _I8 = _whole(0, 0xFF), _whole(-0x80, 0x7F)
+_U16, _I16 = _whole(0, 0xFFFF), _whole(-0x8000, 0x7FFF)
+_I32 = _whole(-(2**31), 2**31 - 1)
+
+
+def _kept(*fields: Callable[[float], float] | None) -> Callable[[_Params], _Params]:
+    """Params stored one field each (None: not stored, reads back 0)."""
+
+    def convert(params: _Params) -> _Params:
+        a, b, c, d = (0.0 if f is None else f(v) for f, v in zip(fields, params, strict=True))
+        return a, b, c, d
+
+    return convert
+
+
+def _loiter_unlim(params: _Params) -> _Params:
+    # p1 = fabsf(param3) (uint16), loiter_ccw = param3 < 0; back: param3 = p1, negated if ccw.
+    radius_m = _U16(abs(params[2]))
+    return 0.0, 0.0, -radius_m if params[2] < 0 else radius_m, 0.0
+
+
+def _loiter_time(params: _Params) -> _Params:
+    # p1 = param1 (uint16 s); loiter_ccw = param3 < 0, loiter_xtrack = param4 > 0; back: param3
+    # is -1 or 1, param4 0 or 1.
+    return _U16(params[0]), 0.0, -1.0 if params[2] < 0 else 1.0, 1.0 if params[3] > 0 else 0.0
+
+
+def _loiter_turns(params: _Params) -> _Params:
+    # Low byte of p1: MIN(255, param1) turns; high byte: |param3| m up to 255, above that
+    # MIN(255, |param3| * 0.1) with a flag that multiplies it by 10 on the way back.
+    turns = _U16(min(255.0, params[0]))
+    radius_m = abs(params[2])
+    stored = _U8(radius_m) if radius_m <= 255 else _U8(min(255.0, radius_m * 0.1)) * 10
+    return turns, 0.0, -stored if params[2] < 0 else stored, 1.0 if params[3] > 0 else 0.0
+
+
+_STORED_PARAMS: dict[int, Callable[[_Params], _Params]] = {
+    # Rover keeps NAV_WAYPOINT's hold time only (Plane its acceptance and pass radii instead).
+    mavlink.MAV_CMD_NAV_WAYPOINT: _kept(_U16, None, None, None),
+    mavlink.MAV_CMD_NAV_LOITER_UNLIM: _loiter_unlim,
+    mavlink.MAV_CMD_NAV_LOITER_TURNS: _loiter_turns,
+    mavlink.MAV_CMD_NAV_LOITER_TIME: _loiter_time,
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: _kept(None, None, None, None),
+    mavlink.MAV_CMD_NAV_DELAY: _kept(_float32, _I8, _I8, _I8),
+    mavlink.MAV_CMD_CONDITION_DELAY: _kept(_float32, None, None, None),
+    mavlink.MAV_CMD_CONDITION_DISTANCE: _kept(_float32, None, None, None),
+    mavlink.MAV_CMD_DO_JUMP: _kept(_U16, _I16, None, None),
+    mavlink.MAV_CMD_DO_CHANGE_SPEED: _kept(_U8, _float32, _float32, None),
+    mavlink.MAV_CMD_DO_SET_HOME: _kept(_U16, None, None, None),
+    mavlink.MAV_CMD_DO_SET_RELAY: _kept(_U8, _U8, None, None),
+    mavlink.MAV_CMD_DO_SET_SERVO: _kept(_U8, _U16, None, None),
+    mavlink.MAV_CMD_DO_SET_REVERSE: _kept(_U16, None, None, None),
+}
+"""How each command's params are stored (Mission_Command's p1 and content fields), for the
+commands the simulator's autopilot runs, with servo and relay."""
+
+
+def ardupilot_stored(item: MissionItem) -> MissionItem:
+    """The item as ArduPilot Rover stores and returns it: what a download gives back after
+    ``item`` was uploaded (AP_Mission::mavlink_int_to_mission_cmd, then
+    AP_Mission::mission_cmd_to_mavlink_int and MissionItemProtocol_Waypoints::get_item).
+
+    - A command with a location (ARDUPILOT_LOCATION_COMMANDS) keeps latitude and longitude (int32
+      degrees x 1e7) and its altitude in whole centimetres (``z * 100`` truncated, back as
+      ``alt * 0.01``, both in float32); its frame reads back as MAV_FRAME_GLOBAL_RELATIVE_ALT (3)
+      if relative (sent as 3 or 6), MAV_FRAME_GLOBAL_TERRAIN_ALT (10) above terrain (10 or 11),
+      else MAV_FRAME_GLOBAL (0; sent as 0, 2 or 5).
+    - Any other command reads back with frame 0; of the modelled ones, x, y and z read back 0.
+    - Params, per command (_STORED_PARAMS): e.g. NAV_WAYPOINT keeps only param1, the hold time,
+      in whole seconds (param2-4 read back 0); NAV_LOITER_UNLIM only param3 as a whole number of
+      metres with its sign; DO_CHANGE_SPEED param1 as a whole number, param2 and param3 as
+      float32 (param4 0). Commands not modelled keep their params (float32) and x, y, z.
+    - ``autocontinue`` always reads back 1.
+
+    Only for the flight-plan mission (fence and rally points are stored otherwise); the item is
+    one ArduPilot accepts (sim.mission_server.check_item). Item 0, home, ArduPilot overwrites.
+    """
+    stored = _STORED_PARAMS.get(item.command)
+    params = (item.param1, item.param2, item.param3, item.param4)
+    param1, param2, param3, param4 = (
+        stored(params) if stored is not None else tuple(_float32(v) for v in params)
+    )
+    x, y, z, frame = item.x, item.y, _float32(item.z), _NO_FRAME
+    if item.command in ARDUPILOT_LOCATION_COMMANDS:
+        altitude_cm = _I32(_float32(z * 100.0))  # Location::alt, cm
+        z = _float32(altitude_cm * _float32(0.01))
+        if item.frame in _RELATIVE_FRAMES:
+            frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
+        elif item.frame in _TERRAIN_FRAMES:
+            frame = mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT
+        else:
+            frame = mavlink.MAV_FRAME_GLOBAL
+    elif stored is not None:
+        x, y, z = 0, 0, 0.0
+    return replace(
+        item,
+        x=x,
+        y=y,
+        z=z,
+        frame=frame,
+        param1=param1,
+        param2=param2,
+        param3=param3,
+        param4=param4,
+        autocontinue=True,
+    )
+
+
+def item_held(sent: MissionItem, held: MissionItem, *, ardupilot: bool) -> bool:
+    """True if a vessel that reads back ``held`` holds the item ``sent``.
+
+    MissionItem.same_as compares them (positions exactly, params to its tolerance: they travel as
+    float32). An ArduPilot vessel keeps only part of an item (ardupilot_stored: Rover drops
+    NAV_WAYPOINT's acceptance radius, reads DO_CHANGE_SPEED back in frame 0, keeps whole seconds
+    and metres), so for ``ardupilot`` the item is held if it reads back as ArduPilot stores it,
+    or as sent (firmware that keeps every field). Another command, position, hold time, speed or
+    loiter radius still differs.
+    """
+    if held.same_as(sent):
+        return True
+    return ardupilot and held.same_as(ardupilot_stored(sent))
 
 
 def _json_number(value: float) -> float | None:

@@ -24,6 +24,10 @@ Behaviour (the MAVLink mission microservice; where the spec leaves room, ArduPil
 - Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT and the legacy
   MISSION_REQUEST are both answered with MISSION_ITEM_INT; a sequence number out of range gets
   MAV_MISSION_INVALID_SEQUENCE; a download of a type being uploaded gets MAV_MISSION_DENIED.
+- Mission items are kept as ArduPilot Rover keeps them (protocol.missions.ardupilot_stored), so
+  a download gives back what a Rover's does: NAV_WAYPOINT's param2-4 as 0, DO_CHANGE_SPEED in
+  frame 0, whole seconds and metres, altitudes in whole centimetres. Fence and rally items are
+  kept as sent.
 - ArduPilot keeps the home position as mission item 0: once :attr:`home` is set, item 0 of the
   mission reads back as home whatever was uploaded there, and an empty mission holds home alone.
 
@@ -42,7 +46,13 @@ from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from protocol.missions import MissionItem, item_from_message, item_message
+from protocol.missions import (
+    ARDUPILOT_LOCATION_COMMANDS,
+    MissionItem,
+    ardupilot_stored,
+    item_from_message,
+    item_message,
+)
 from protocol.retransmit import RoundTripEstimator
 
 __all__ = [
@@ -83,28 +93,7 @@ LOCATION_FRAMES = GLOBAL_FRAMES | {
     mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
 }
 """The frames ArduPilot takes for an item with a location (anything else: UNSUPPORTED_FRAME)."""
-LOCATION_COMMANDS = frozenset(
-    getattr(mavlink, f"MAV_CMD_{name}")
-    for name in (
-        "NAV_WAYPOINT",
-        "NAV_LOITER_UNLIM",
-        "NAV_LOITER_TURNS",
-        "NAV_LOITER_TIME",
-        "NAV_LAND",
-        "NAV_TAKEOFF",
-        "NAV_CONTINUE_AND_CHANGE_ALT",
-        "NAV_LOITER_TO_ALT",
-        "NAV_SPLINE_WAYPOINT",
-        "NAV_GUIDED_ENABLE",
-        "DO_SET_HOME",
-        "DO_LAND_START",
-        "DO_GO_AROUND",
-        "DO_SET_ROI",
-        "NAV_VTOL_TAKEOFF",
-        "NAV_VTOL_LAND",
-        "NAV_PAYLOAD_PLACE",
-    )
-)
+LOCATION_COMMANDS = ARDUPILOT_LOCATION_COMMANDS
 """Commands ArduPilot stores with a location: their frame, latitude and longitude are checked."""
 MISSION_COMMANDS = LOCATION_COMMANDS | frozenset(
     getattr(mavlink, f"MAV_CMD_{name}")
@@ -498,7 +487,9 @@ class MissionServer:
         if result != mavlink.MAV_MISSION_ACCEPTED:
             store.upload = None
             return [self._ack(peer, result, upload.mission_type)]
-        upload.staged[seq] = item
+        # Stored as AP_Mission stores it: downloads, and the autopilot, see what Rover keeps.
+        mission = upload.mission_type == mavlink.MAV_MISSION_TYPE_MISSION
+        upload.staged[seq] = ardupilot_stored(item) if mission else item
         if upload.asked == 1:  # Karn's rule: only an item asked for once times the round trip
             self._round_trips.setdefault(peer, RoundTripEstimator()).sample(
                 now_s - upload.requested_at_s

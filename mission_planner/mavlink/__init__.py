@@ -20,7 +20,7 @@ The pieces, from the inside out:
   clear, set current; COMMAND_LONG; a GUIDED position target and its report), each with its step
   enum, retries and deadline; no I/O, no clock.
 - items.py: MissionItem <-> MISSION_ITEM_INT, the ArduPilot home placeholder (with_ and
-  without_home_placeholder), comparison (first_difference).
+  without_home_placeholder), comparison with what the vessel keeps (first_difference).
 - state.py: VesselTelemetry and the heartbeat ONLINE / STALE / LOST (/ UNKNOWN) thresholds.
 - link.py: the Link and Clock protocols the client is written against.
 - client.py: MissionClient, the blocking API that drives the state machines over a Link.

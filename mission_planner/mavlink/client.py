@@ -502,7 +502,8 @@ class MissionClient:
         self, uploaded: Outcome, mission_type: int, autopilot: int | None
     ) -> Outcome:
         """Download the mission and compare it with what went out: SUCCESS, MISMATCH naming the
-        first difference (ArduPilot's item 0, its home, left out), or the download's failure."""
+        first difference (ArduPilot: its item 0, its home, left out, and each item compared with
+        what ArduPilot keeps of it, protocol.missions.item_held), or the download's failure."""
         downloaded = self._run(self._download(mission_type))
         if not downloaded.ok:
             detail = f"downloading it back failed: {downloaded.detail}"
@@ -510,7 +511,7 @@ class MissionClient:
         difference = first_difference(
             uploaded.items,
             downloaded.items,
-            skip_home=needs_home_placeholder(autopilot, mission_type),
+            ardupilot=needs_home_placeholder(autopilot, mission_type),
         )
         if difference is not None:
             detail = f"downloaded back, {difference}"

@@ -5,7 +5,8 @@ All pure: no I/O, no state.
 
 References
 ----------
-docs/design.md, "MAVLink behaviour" (ArduPilot treats item 0 as home); protocol/missions.py (MissionItem).
+docs/design.md, "MAVLink behaviour" (ArduPilot treats item 0 as home); protocol/missions.py (MissionItem,
+and ardupilot_stored: what ArduPilot keeps of an item).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from collections.abc import Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from protocol.missions import MissionItem
+from protocol.missions import MissionItem, ardupilot_stored, item_held
 
 __all__ = [
     "first_difference",
@@ -68,17 +69,27 @@ def without_home_placeholder(
 
 
 def first_difference(
-    expected: Sequence[MissionItem], actual: Sequence[MissionItem], *, skip_home: bool
+    expected: Sequence[MissionItem], actual: Sequence[MissionItem], *, ardupilot: bool
 ) -> str | None:
     """None if ``actual`` holds the same mission as ``expected``, else what differs first.
 
-    Items are compared with MissionItem.same_as (positions exactly, params to its tolerance: they
-    travel as float32). ``skip_home`` leaves item 0 out, for vessels that overwrite it (ArduPilot).
+    Items are compared with protocol.missions.item_held. ``ardupilot``: an ArduPilot
+    flight-plan mission (needs_home_placeholder): item 0, which ArduPilot overwrites with its
+    home, is left out, and each item is compared with what ArduPilot keeps of it, which the
+    difference names where it is not what was sent.
     """
     if len(expected) != len(actual):
         return f"vessel holds {len(actual)} items, {len(expected)} were sent"
-    first = 1 if skip_home else 0
+    first = 1 if ardupilot else 0
     for seq in range(first, len(expected)):
-        if not expected[seq].same_as(actual[seq]):
-            return f"item {seq} differs: sent {expected[seq]}, vessel holds {actual[seq]}"
+        sent, held = expected[seq], actual[seq]
+        if item_held(sent, held, ardupilot=ardupilot):
+            continue
+        kept = ardupilot_stored(sent)
+        if ardupilot and kept != sent:
+            return (
+                f"item {seq} differs: sent {sent}, which ArduPilot keeps as {kept}, "
+                f"vessel holds {held}"
+            )
+        return f"item {seq} differs: sent {sent}, vessel holds {held}"
     return None

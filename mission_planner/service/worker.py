@@ -26,7 +26,7 @@ from mission_planner.service.vessels import (
     VesselPort,
     VesselSnapshot,
 )
-from protocol.missions import MissionItem
+from protocol.missions import MissionItem, item_held
 from protocol.vocabulary import LinkState
 
 __all__ = [
@@ -405,15 +405,18 @@ class VesselWorker(VesselExecutor[VesselPort]):
         self._execute(held)
 
     def _holds(self, items: list[MissionItem]) -> bool | None:
-        """Whether the vessel holds ``items`` (None: the download failed). Items compare by what
-        drives the boat (command and position): ArduPilot keeps only some params of an item."""
+        """Whether the vessel holds ``items`` (None: the download failed), each compared with
+        what ArduPilot keeps of it (protocol.missions.item_held): a leg's other speed or hold time
+        is another mission, which command and position alone did not see. The daemon's vessels
+        are ArduPilot Rovers (README, "Real ArduPilot boats"); one that keeps every field
+        matches as sent."""
         try:
             held = self.port.download_mission(timeout_s=self._upload_timeout_s)
         except VesselError as exc:
             log.info("%s: could not download its mission (%s)", self.port.vessel_id, exc)
             return None
         return len(held) == len(items) and all(
-            (a.command, a.x, a.y) == (b.command, b.x, b.y) for a, b in zip(held, items, strict=True)
+            item_held(sent, kept, ardupilot=True) for sent, kept in zip(items, held, strict=True)
         )
 
 

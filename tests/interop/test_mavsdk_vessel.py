@@ -22,7 +22,7 @@ from mavsdk.plugins.mission_raw import MissionItem, MissionRaw
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 from protocol.geo import Datum, enu2geodetic, geodetic2enu
-from protocol.missions import deg_to_e7
+from protocol.missions import ardupilot_stored, deg_to_e7, item_from_message
 from tests.support.net import LOOPBACK, free_port, wait_for
 
 pytestmark = pytest.mark.interop
@@ -159,9 +159,12 @@ def test_mavsdk_flies_a_mission_on_the_simulated_boat(vessel, ground_station):
     assert len(downloaded) == 3
     fields = ("frame", "command", "autocontinue", "param1", "param2", "param3", "param4", "x", "y")
     for sent, got in zip(items[1:], downloaded[1:], strict=True):
+        # as a Rover gives it back: frame 6 as 3, the waypoint's acceptance radius as 0
+        kept = ardupilot_stored(item_from_message(sent))
         assert [getattr(got, f) for f in fields] == pytest.approx(
-            [getattr(sent, f) for f in fields]
+            [float(getattr(kept, f)) for f in fields]
         )
+    assert (downloaded[1].frame, downloaded[1].param2) == (3, 0.0)
     home_lat, home_lon = enu2geodetic(*START_EN, DATUM)
     assert (downloaded[0].x, downloaded[0].y) == (
         deg_to_e7(float(home_lat)),

@@ -20,6 +20,7 @@ import pytest
 import tomli_w
 import zenoh
 
+from mission_planner.plan import plan_command_run
 from protocol import keys
 from protocol.messages import SimClock, decode
 from protocol.missions import slot_mission, write_wpl
@@ -302,6 +303,21 @@ def test_one_vessel_serves_mavlink_and_takes_a_mission(tmp_path):
     assert uploaded.returncode == 0, uploaded.stderr
     assert uploaded.stderr == (
         "system 1 accepted 2 items after the home placeholder, downloaded back and identical\n"
+    )
+    assert process.returncode == 0, (tmp_path / "sim.err").read_text()
+
+
+def test_upload_verify_of_a_planned_path_sees_the_rover_read_back_and_calls_it_identical(tmp_path):
+    # The simulator keeps items as a Rover does (param2 0, DO_CHANGE_SPEED in frame 0): the
+    # comparison of every field called the path of single-beacon's plan a MISMATCH at item 1.
+    port = free_port(socket.SOCK_DGRAM)
+    scenario, _ = one_boat(tmp_path, f"udpin:{LOOPBACK}:{port}", ve=0.5)
+    plan_command_run("single-beacon", wpl_dir=tmp_path / "planned")
+    with simulating(scenario, tmp_path / "sim.err") as process:
+        uploaded = upload(f"udpout:{LOOPBACK}:{port}", tmp_path / "planned" / "asv1.waypoints")
+    assert uploaded.returncode == 0, uploaded.stderr
+    assert uploaded.stderr == (
+        "system 1 accepted 25 items after the home placeholder, downloaded back and identical\n"
     )
     assert process.returncode == 0, (tmp_path / "sim.err").read_text()
 

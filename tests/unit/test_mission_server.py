@@ -8,7 +8,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from protocol.missions import MissionItem, deg_to_e7, item_from_message, slot_mission
+from protocol.missions import (
+    MissionItem,
+    ardupilot_stored,
+    deg_to_e7,
+    item_from_message,
+    slot_mission,
+)
 from sim.mission_server import ITEM_TIMEOUT_S, MAX_RETRIES, MissionServer, Peer
 from tests.unit.mavlink_helpers import item_message, sent_by, types
 
@@ -79,7 +85,9 @@ def test_upload_then_download_gives_the_mission_back_with_home_as_item_0():
     assert out[0].link == "link" and out[0].message.target_system == 255
     items = download(mission_server)
     assert items[0] == HOME
-    assert all(a.same_as(b) for a, b in zip(items[1:], MISSION[1:], strict=True))
+    # As a Rover gives it back: the waypoint without its acceptance radius (param2 2 m).
+    assert items[1:] == [ardupilot_stored(item) for item in MISSION[1:]]
+    assert (MISSION[1].param2, items[1].param2) == (2.0, 0.0)
 
 
 def test_a_fresh_vehicle_holds_home_alone_and_clear_empties_the_mission():
@@ -270,7 +278,9 @@ def test_a_rover_mission_of_commands_ardupilot_knows_is_accepted_whole():
     assert ack_type(upload(mission_server, ROVER_MISSION)) == mavlink.MAV_MISSION_ACCEPTED
     held = download(mission_server)
     assert len(held) == len(ROVER_MISSION)
-    assert all(a.same_as(b) for a, b in zip(held[1:], ROVER_MISSION[1:], strict=True))
+    assert all(
+        a.same_as(ardupilot_stored(b)) for a, b in zip(held[1:], ROVER_MISSION[1:], strict=True)
+    )
 
 
 def test_a_legacy_mission_item_with_a_nan_latitude_is_refused():
@@ -304,7 +314,7 @@ def test_the_legacy_request_is_answered_with_mission_item_int():
     upload(mission_server, MISSION)
     out = handle(mission_server, request(1, legacy=True))
     assert types(out) == ["MISSION_ITEM_INT"]
-    assert item_from_message(out[0].message).same_as(MISSION[1])
+    assert item_from_message(out[0].message) == ardupilot_stored(MISSION[1])
 
 
 def test_the_current_item_is_flagged_in_a_download():
@@ -344,7 +354,7 @@ def test_a_partial_write_replaces_only_its_items():
     assert out[0].message.seq == 1
     assert ack_type(handle(mission_server, item_message(moved, 1))) == mavlink.MAV_MISSION_ACCEPTED
     items = mission_server.items()
-    assert len(items) == 3 and items[1].same_as(moved) and items[2].same_as(MISSION[2])
+    assert items[1:] == [ardupilot_stored(moved), ardupilot_stored(MISSION[2])]
 
 
 @pytest.mark.parametrize(

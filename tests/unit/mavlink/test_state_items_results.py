@@ -219,14 +219,14 @@ def test_first_difference_names_what_differs():
     items = mission(2)
     changed = [*items[:2], replace(items[2], y=items[2].y + 1), items[3]]
 
-    assert first_difference(items, list(items), skip_home=False) is None
+    assert first_difference(items, list(items), ardupilot=False) is None
     assert (
-        first_difference(items, items[:3], skip_home=False) == "vessel holds 3 items, 4 were sent"
+        first_difference(items, items[:3], ardupilot=False) == "vessel holds 3 items, 4 were sent"
     )
-    assert first_difference(items, changed, skip_home=False).startswith("item 2 differs")
+    assert first_difference(items, changed, ardupilot=False).startswith("item 2 differs")
     home_moved = [replace(items[0], x=0), *items[1:]]
-    assert first_difference(items, home_moved, skip_home=True) is None
-    assert first_difference(items, home_moved, skip_home=False).startswith("item 0 differs")
+    assert first_difference(items, home_moved, ardupilot=True) is None
+    assert first_difference(items, home_moved, ardupilot=False).startswith("item 0 differs")
 
 
 def test_params_compare_after_float32_rounding():
@@ -235,7 +235,7 @@ def test_params_compare_after_float32_rounding():
     assert item_from_message(over_the_wire(item_message(item, 0, 1, 1))).param1 != 0.1
     assert (
         first_difference(
-            [item], [item_from_message(over_the_wire(item_message(item, 0, 1, 1)))], skip_home=False
+            [item], [item_from_message(over_the_wire(item_message(item, 0, 1, 1)))], ardupilot=False
         )
         is None
     )
