@@ -21,9 +21,11 @@ Behaviour (the MAVLink mission microservice; where the spec leaves room, ArduPil
   MAV_MISSION_UNSUPPORTED. Items are checked as they arrive, as ArduPilot checks them
   (:func:`check_item`: only a command it does not know is UNSUPPORTED; frame, latitude,
   longitude, altitude, NaN or infinite params, DO_JUMP targets).
-- Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT and the legacy
-  MISSION_REQUEST are both answered with MISSION_ITEM_INT; a sequence number out of range gets
-  MAV_MISSION_INVALID_SEQUENCE; a download of a type being uploaded gets MAV_MISSION_DENIED.
+- Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT -> MISSION_ITEM_INT; the
+  legacy MISSION_REQUEST -> MISSION_ITEM (float32 degrees), with a STATUSTEXT "got
+  MISSION_REQUEST; use MISSION_REQUEST_INT!" the first time; a sequence number out of range gets
+  MISSION_COUNT with the real count, then MAV_MISSION_ERROR; a download of a type being uploaded
+  gets MAV_MISSION_DENIED.
 - Mission items are kept as ArduPilot Rover keeps them (protocol.missions.ardupilot_stored), so
   a download gives back what a Rover's does: NAV_WAYPOINT's param2-4 as 0, DO_CHANGE_SPEED in
   frame 0, whole seconds and metres, altitudes in whole centimetres. Fence and rally items are
@@ -44,6 +46,7 @@ from collections.abc import Hashable
 from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol.missions import (
@@ -66,6 +69,7 @@ __all__ = [
     "Outgoing",
     "Peer",
     "check_item",
+    "legacy_item_message",
 ]
 
 ITEM_TIMEOUT_S = 0.25
@@ -259,6 +263,34 @@ def _item_from_message(msg: Any) -> MissionItem:
     return replace(item_from_message(msg), x=x, y=y)
 
 
+def legacy_item_message(msg: Any) -> Any:
+    """The MISSION_ITEM ArduPilot sends for a MISSION_ITEM_INT
+    (AP_Mission::convert_MISSION_ITEM_INT_to_MISSION_ITEM): latitude and longitude as float32
+    degrees (``x * 1.0e-7f``, the int32 rounded to float32 first), the camera commands' raw x/y
+    as they are; every other field as it is."""
+    if msg.command in _RAW_XY_COMMANDS:
+        x, y = float(msg.x), float(msg.y)
+    else:
+        x, y = (float(np.float32(value) * np.float32(1e-7)) for value in (msg.x, msg.y))
+    return mavlink.MAVLink_mission_item_message(
+        msg.target_system,
+        msg.target_component,
+        msg.seq,
+        msg.frame,
+        msg.command,
+        msg.current,
+        msg.autocontinue,
+        msg.param1,
+        msg.param2,
+        msg.param3,
+        msg.param4,
+        x,
+        y,
+        msg.z,
+        msg.mission_type,
+    )
+
+
 def _e7_or_out_of_range(value: float, scale: float) -> int:
     scaled = value * scale
     return round(scaled) if math.isfinite(scaled) and abs(scaled) < 2**31 else _OUT_OF_RANGE_E7
@@ -310,6 +342,8 @@ class MissionServer:
         """Counts the changes of the mission store (not fence or rally)."""
         self._stores = {kind: _Store() for kind in MISSION_TYPES}
         self._round_trips: dict[Peer, RoundTripEstimator] = {}
+        self._legacy_request_warned = False
+        """ArduPilot asks for MISSION_REQUEST_INT once a boot (mission_request_warning_sent)."""
 
     def items(self, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> list[MissionItem]:
         """The stored items as a download returns them (mission item 0 is home once set)."""
@@ -375,7 +409,9 @@ class MissionServer:
                 )
             ]
         if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            return self._send_item(store, msg.seq, peer, mission_type)
+            return self._send_item(
+                store, msg.seq, peer, mission_type, legacy=kind == "MISSION_REQUEST"
+            )
         if kind == "MISSION_ACK":
             upload = store.upload
             if upload is not None and upload.peer == peer and msg.type != 0:
@@ -503,17 +539,34 @@ class MissionServer:
         self._set_items(upload.mission_type, [item for item in upload.staged if item is not None])
         return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, upload.mission_type)]
 
-    def _send_item(self, store: _Store, seq: int, peer: Peer, mission_type: int) -> list[Outgoing]:
+    def _send_item(
+        self, store: _Store, seq: int, peer: Peer, mission_type: int, *, legacy: bool
+    ) -> list[Outgoing]:
+        """The answer to a request for item ``seq``, as ArduPilot's MissionItemProtocol gives it:
+        MISSION_ITEM_INT; to the legacy MISSION_REQUEST a MISSION_ITEM (degrees as float32) and,
+        the first time, a STATUSTEXT asking for MISSION_REQUEST_INT; out of range, MISSION_COUNT
+        with the real count, then MISSION_ACK ERROR (MissionItemProtocol_Waypoints::get_item)."""
         if store.upload is not None:
             return [self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)]
         items = self.items(mission_type)
         if not 0 <= seq < len(items):
-            return [self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, mission_type)]
+            count = mavlink.MAVLink_mission_count_message(
+                peer.sysid, peer.compid, len(items), mission_type
+            )
+            return [
+                Outgoing(peer.link, count),
+                self._ack(peer, mavlink.MAV_MISSION_ERROR, mission_type),
+            ]
         item = items[seq]
         current = mission_type == mavlink.MAV_MISSION_TYPE_MISSION and seq == self.current_seq
-        return [
-            Outgoing(
-                peer.link,
-                item_message(item, seq, peer.sysid, peer.compid, current=current),
+        message = item_message(item, seq, peer.sysid, peer.compid, current=current)
+        if not legacy:
+            return [Outgoing(peer.link, message)]
+        out = [Outgoing(peer.link, legacy_item_message(message))]
+        if not self._legacy_request_warned:
+            self._legacy_request_warned = True
+            warning = mavlink.MAVLink_statustext_message(
+                mavlink.MAV_SEVERITY_WARNING, b"got MISSION_REQUEST; use MISSION_REQUEST_INT!"
             )
-        ]
+            out.append(Outgoing(None, warning))
+        return out

@@ -303,18 +303,28 @@ def test_the_home_placeholder_is_not_checked():
     )
 
 
-def test_a_request_out_of_range_is_an_invalid_sequence():
+def test_a_request_out_of_range_gets_the_real_count_then_an_error():
+    # MissionItemProtocol_Waypoints::get_item "educates the GCS on the actual size"
     mission_server = server()
     upload(mission_server, MISSION)
-    assert ack_type(handle(mission_server, request(3))) == mavlink.MAV_MISSION_INVALID_SEQUENCE
+    out = handle(mission_server, request(3))
+    assert types(out) == ["MISSION_COUNT", "MISSION_ACK"]
+    assert out[0].message.count == 3
+    assert out[1].message.type == mavlink.MAV_MISSION_ERROR
 
 
-def test_the_legacy_request_is_answered_with_mission_item_int():
+def test_the_legacy_request_is_answered_with_a_float_mission_item_and_a_warning_once():
     mission_server = server()
     upload(mission_server, MISSION)
     out = handle(mission_server, request(1, legacy=True))
-    assert types(out) == ["MISSION_ITEM_INT"]
-    assert item_from_message(out[0].message) == ardupilot_stored(MISSION[1])
+    assert types(out) == ["MISSION_ITEM", "STATUSTEXT"]
+    assert out[1].link is None  # GCS_SEND_TEXT: to every link
+    assert out[1].message.text == "got MISSION_REQUEST; use MISSION_REQUEST_INT!"
+    item, stored = out[0].message, ardupilot_stored(MISSION[1])
+    # float32 degrees: 47.0005 as 47.0004997 (near 47 they step by 3.8e-6, some 0.4 m)
+    assert (stored.x, item.x) == (470005000, 47.0004997253418)
+    assert (item.command, item.frame, item.param2) == (stored.command, stored.frame, 0.0)
+    assert types(handle(mission_server, request(2, legacy=True))) == ["MISSION_ITEM"]
 
 
 def test_the_current_item_is_flagged_in_a_download():

@@ -13,6 +13,7 @@ from mission_planner.mavlink.transfer import (
     SetCurrentTransfer,
 )
 from protocol.missions import item_message
+from tests.support.boat import SimulatedBoat
 from tests.support.fake_link import client_for
 from tests.support.missions import fence, mission
 from tests.support.vessel import ScriptedVessel
@@ -250,3 +251,28 @@ def test_set_current_refuses_a_sequence_out_of_range():
 
     assert transfer.outcome.result is MissionResult.INVALID_INPUT
     assert transfer.start(0.0) == []
+
+
+class ClearedMidDownload(SimulatedBoat):
+    """The simulator's boat, whose mission another ground station clears once ours has item 1:
+    the requests after it are out of range, answered as ArduPilot answers them (MISSION_COUNT with
+    the real count, then MISSION_ACK ERROR)."""
+
+    def on_message(self, msg, now):
+        out = super().on_message(msg, now)
+        if msg.get_type() == "MISSION_REQUEST_INT" and msg.seq == 1:
+            assert self.autopilot.server.clear(mavlink.MAV_MISSION_TYPE_MISSION)
+        return out
+
+
+def test_a_download_the_vessel_shortens_meanwhile_says_both_counts():
+    boat = ClearedMidDownload()
+    client, link = client_for(boat)
+    assert client.upload(mission(2)).ok  # 5 items on the vessel, home included
+
+    outcome = client.download()
+
+    assert outcome.result is MissionResult.PROTOCOL_ERROR
+    assert outcome.detail == "vessel announced 0 items after announcing 5"
+    assert len(outcome.items) == 2  # home and item 1, before the clear
+    assert link.sent_of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_OPERATION_CANCELLED
