@@ -47,6 +47,7 @@ __all__ = [
     "MissionItem",
     "deg_to_e7",
     "e7_to_deg",
+    "is_here",
     "is_nav_command",
     "item_from_message",
     "item_message",
@@ -235,22 +236,40 @@ def is_nav_command(command: int) -> bool:
     return command <= mavlink.MAV_CMD_NAV_LAST or command == mavlink.MAV_CMD_NAV_SET_YAW_SPEED
 
 
-def reported_current(items: Sequence[MissionItem], seq: int) -> int:
-    """The item MISSION_CURRENT names once ArduPilot made item ``seq`` of ``items`` (as on the
-    vessel, home placeholder included) current: the first navigation command at or after it.
+def reported_current(items: Sequence[MissionItem], seq: int) -> tuple[int, ...]:
+    """The items MISSION_CURRENT may name once ArduPilot made item ``seq`` of ``items`` (as on
+    the vessel, home placeholder included) current: the first navigation command at or after it,
+    and after it any that follow straight on from a waypoint :func:`is_here`.
 
     ArduPilot reports the navigation command it runs, and runs the do commands before it on the
-    way (AP_Mission::set_current_cmd): a path mission's item 1 is a DO_CHANGE_SPEED, so its
-    MISSION_CURRENT names item 2. Where a DO_JUMP comes first, or no navigation command follows,
-    ``seq`` itself (the jump's target is ArduPilot's to find).
+    way (AP_Mission::set_current_cmd): a mission whose item 1 is a DO_CHANGE_SPEED names item 2.
+    A waypoint "here" is reached as soon as it starts, so the report may already name the next
+    navigation command (a path mission's item 1 is one: its MISSION_CURRENT names 1, then 3).
+    Where a DO_JUMP comes first, or no navigation command follows, ``seq`` itself (the jump's
+    target is ArduPilot's to find).
     """
+    named: list[int] = []
     for index in range(seq, len(items)):
-        command = items[index].command
-        if is_nav_command(command):
-            return index
-        if command == mavlink.MAV_CMD_DO_JUMP:
+        item = items[index]
+        if item.command == mavlink.MAV_CMD_DO_JUMP:
             break
-    return seq
+        if not is_nav_command(item.command):
+            continue
+        named.append(index)
+        if not is_here(item):
+            return tuple(named)
+    return tuple(named) if named else (seq,)
+
+
+def is_here(item: MissionItem) -> bool:
+    """True for a NAV_WAYPOINT at latitude and longitude 0 without a hold: ArduPilot takes it as
+    where the vehicle is when it starts (Location::sanitize), reached at once."""
+    return (
+        item.command == mavlink.MAV_CMD_NAV_WAYPOINT
+        and item.x == 0
+        and item.y == 0
+        and not item.param1 > 0.0
+    )
 
 
 def path_mission(
@@ -263,18 +282,29 @@ def path_mission(
     """The mission that drives a vessel along a planned path and keeps its time.
 
     ``points_deg`` are the path's (lat, lon) after its start (where the vessel is), one per leg,
-    and ``speeds_m_s`` each leg's speed: for each leg MAV_CMD_DO_CHANGE_SPEED (param1 1: ground
-    speed; param2 the speed, at least MIN_LEG_SPEED_M_S; param3 -1: throttle unchanged), then the
-    NAV_WAYPOINT at its end; then NAV_LOITER_UNLIM at the last point. ArduPilot runs the do
-    command between two waypoints when the first is reached, so each leg is driven at its speed
-    (a waypoint with a successor is passed, not stopped at).
+    and ``speeds_m_s`` each leg's speed. First a NAV_WAYPOINT "here" (latitude and longitude 0:
+    :func:`is_here`), then for each leg MAV_CMD_DO_CHANGE_SPEED (param1 1: ground speed; param2
+    the speed, at least MIN_LEG_SPEED_M_S; param3 -1: throttle unchanged) and the NAV_WAYPOINT at
+    its end; then NAV_LOITER_UNLIM at the last point.
+
+    ArduPilot runs the do commands between two navigation commands when the first is done, just
+    before the second starts (AP_Mission::advance_current_nav_cmd; the ones after a waypoint
+    wait until it is reached), so each DO_CHANGE_SPEED sets the speed of the leg after it, and a
+    waypoint with a successor is passed, not stopped at. A boat's AUTO starts keeping station
+    (ModeAuto::_enter: the Loiter submode), and so does one that holds the end of its last path,
+    and a speed change then goes to the station keeping, not to the leg (Rover's
+    ModeAuto::set_desired_speed); the waypoint "here" is reached at once and leaves the boat
+    driving a leg, so the first leg's speed change comes after it and is taken. A waypoint at the
+    path's start instead would turn the boat back to it when it had moved on since the plan.
     """
     if len(points_deg) != len(speeds_m_s) or not points_deg:
         raise ValueError(
             f"a path mission needs one speed per leg and one leg at least, got "
             f"{len(points_deg)} points and {len(speeds_m_s)} speeds"
         )
-    items: list[MissionItem] = []
+    items: list[MissionItem] = [
+        MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, x=0, y=0, param2=acceptance_radius_m)
+    ]
     for (lat, lon), speed in zip(points_deg, speeds_m_s, strict=True):
         items.append(
             MissionItem(

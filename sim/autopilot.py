@@ -17,14 +17,28 @@ What it does, as ArduPilot Rover 4.5 does for a boat (FRAME_CLASS = boat):
   from the item), DO_CHANGE_SPEED, COMPONENT_ARM_DISARM, REQUEST_MESSAGE (AUTOPILOT_VERSION,
   HOME_POSITION and the streamed messages), REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION,
   SET_MESSAGE_INTERVAL, each answered by COMMAND_ACK; any other command: MAV_RESULT_UNSUPPORTED.
-  SET_MODE; MISSION_SET_CURRENT (no ACK: MISSION_CURRENT echoes it).
+  SET_MODE; MISSION_SET_CURRENT (no ACK: MISSION_CURRENT echoes the seq asked for, as
+  GCS_MAVLINK::handle_mission_set_current does, whatever item then runs).
+- MISSION_CURRENT as GCS_MAVLINK::send_mission_current: seq the navigation command running (0
+  before any), total the items after home (0 with home alone), mission_state NO_MISSION (home
+  alone), NOT_STARTED (stopped: also outside AUTO, never PAUSED), ACTIVE or COMPLETE, and
+  mission_mode 1 in AUTO, else 0.
 - The mission protocol (sim.mission_server); home is mission item 0 and is reset on arming.
   MISSION_CLEAR_ALL is refused (MAV_MISSION_ERROR) while the mission runs.
 - Modes: MANUAL and HOLD do not drive (a boat drifts); LOITER keeps station where the boat stops;
   GUIDED (below); AUTO runs the mission and cannot be entered without one ("No Mission. Can't set
-  AUTO."). Entering AUTO resumes the mission where it was (MIS_RESTART = 0); leaving it stops the
+  AUTO."). Entering AUTO keeps station at the stopping point (ModeAuto::_enter for a boat: the
+  Loiter submode) and resumes the mission where it was (MIS_RESTART = 0); leaving it stops the
   mission; disarming outside AUTO resets it to its start. Every mode change resets the speed to
-  WP_SPEED.
+  WP_SPEED (wp_nav.init() on entering AUTO and GUIDED; the other modes do not drive by it).
+- DO_CHANGE_SPEED (a command, or a mission item) as Rover's set_desired_speed in the mode and
+  submode it comes in: driving to a point (AUTO and GUIDED), stopped or circling in AUTO, it sets
+  the speed driven at from then on (refused below 0.05 m/s, AR_WPNav); keeping station (in AUTO
+  or GUIDED: ModeLoiter's speed, which its controller overwrites) and in MANUAL, HOLD or LOITER
+  it is taken (ACCEPTED, any speed >= 0) with no effect, so the next leg is driven at the speed
+  set before; FAILED on a GUIDED velocity, yaw or rate setpoint (their speed is the message's),
+  for a negative speed, and in GUIDED's stop. A mission item's change also says "speed: X m/s"
+  whenever it was taken, as ModeAuto::do_change_speed does.
 - GUIDED, as Rover's ModeGuided: entered keeping station at the stopping point. It takes
   SET_POSITION_TARGET_GLOBAL_INT (nothing outside GUIDED, and nothing in another frame than
   GLOBAL, GLOBAL_INT, GLOBAL_RELATIVE_ALT(_INT) or GLOBAL_TERRAIN_ALT(_INT)). Its type_mask is
@@ -37,22 +51,23 @@ What it does, as ArduPilot Rover 4.5 does for a boat (FRAME_CLASS = boat):
   (speed up to WP_SPEED, its direction or the yaw given as heading; astern when vx < 0 with a
   yaw or yaw rate), a yaw alone, or a yaw rate (with or without a velocity) is held for 3 s: with
   no new one by then the boat says "target not received last 3secs, stopping" and keeps station.
-  DO_CHANGE_SPEED is taken while driving to a position and refused (MAV_RESULT_FAILED) while
-  keeping station or on a velocity, yaw or rate setpoint (their speed is the message's).
 - POSITION_TARGET_GLOBAL_INT (1 Hz) reports the point the boat drives to or keeps station at
   (frame GLOBAL, only the position not ignored), in GUIDED, LOITER and AUTO; nothing without one.
 - Station keeping, as Rover's Loiter: the boat holds the point where it stopped (its stopping
-  point when the hold began), drifts freely inside LOIT_RADIUS and drives back from outside.
+  point when the hold began), drifts freely inside LOIT_RADIUS and drives back from outside (at
+  most at WP_SPEED, whatever speed was set).
 - AUTO (sim.rover_mission sequences the items, as AP_Mission does; DO_JUMP loops with their
   repeat counts): NAV_WAYPOINT (param1 hold time s; reached within WP_RADIUS, param2 ignored as
   Rover ignores it; with a hold or as the last waypoint the boat stops and keeps station),
-  NAV_LOITER_UNLIM (drives there, says "Reached waypoint", keeps station for ever: never
+  A navigation command at latitude and longitude 0 is at the boat's position when it starts
+  (Location::sanitize): a waypoint there is reached at once. NAV_LOITER_UNLIM (drives there, says "Reached waypoint", keeps station for ever: never
   complete, no MISSION_ITEM_REACHED; param3 ignored, LOIT_RADIUS governs), NAV_LOITER_TIME
   (param1 s of station keeping there), NAV_LOITER_TURNS (param1 turns of a circle of param3 m,
   CIRC_RADIUS when 0, counter-clockwise when negative), NAV_RETURN_TO_LAUNCH (to home),
   NAV_DELAY (param1 s of station keeping where the boat is), CONDITION_DELAY (param1 s) and
   CONDITION_DISTANCE (param1 m to the destination) before the do commands after them,
-  DO_CHANGE_SPEED (param2 m/s, until the next mode change; not while keeping station),
+  DO_CHANGE_SPEED (param2 m/s, until the next mode change; see above: one run while the boat
+  keeps station, as before the first waypoint on entering AUTO, does not set the speed),
   DO_SET_HOME (param1 = 1: here, else the item's position), DO_SET_REVERSE (param1 = 1: astern).
   Servo, relay, camera and gripper commands are accepted without effect; any other command is
   skipped ("Skipping invalid cmd #N" for a do command). MISSION_ITEM_REACHED when a command the
@@ -67,7 +82,8 @@ References
 ----------
 docs/design.md, "MAVLink behaviour" and "Known pitfalls"; ArduPilot Rover documentation (flight
 modes, LOIT_RADIUS, WP_RADIUS, WP_SPEED, CIRC_RADIUS, MIS_DONE_BEHAVE, MIS_RESTART) and
-Rover/mode_auto.cpp, Rover/mode_loiter.cpp, GCS_MAVLink_Rover.cpp (behaviour, not code);
+Rover/mode_auto.cpp, Rover/mode_guided.cpp, Rover/mode_loiter.cpp, Rover/mode.cpp,
+GCS_MAVLink_Rover.cpp, GCS_MAVLink/GCS_Common.cpp (behaviour, not code);
 mavlink.io, "Mission Protocol", "Command Protocol", "Message Interval Protocol".
 """
 
@@ -366,7 +382,7 @@ class RoverAutopilot:
                 drive.east,
                 drive.north,
                 self.config.loiter_radius_m,
-                self._speed,
+                self.config.cruise_speed,  # ModeLoiter drives back at most at WP_SPEED
                 self._reversed,
             )
         if drive.submode == _Submode.CIRCLE:
@@ -414,7 +430,7 @@ class RoverAutopilot:
             out = [self._command_ack(peer, mavlink.MAVLINK_MSG_ID_SET_MODE, result)]
         elif kind == "MISSION_SET_CURRENT":
             if self.mission.set_current(msg.seq):
-                self._mission_current_now()
+                self._mission_current_now(echo_seq=msg.seq)
         elif kind == "SET_POSITION_TARGET_GLOBAL_INT":
             self._guided_target(msg, sim_time_s)
         if self.server.revision != self._mission_revision:
@@ -528,24 +544,23 @@ class RoverAutopilot:
             round(fix.heading_deg * 100.0) % 36000,
         )
 
-    def _mission_current(self, _sim_time_s: float) -> Any:
+    def _mission_current(self, _sim_time_s: float, seq: int | None = None) -> Any:
+        """MISSION_CURRENT naming ``seq`` (default: the navigation command running)."""
         count = len(self.server.items())
         state = self.mission.state
         if count <= 1:
             mission_state = mavlink.MISSION_STATE_NO_MISSION
         elif state == MissionState.COMPLETE:
             mission_state = mavlink.MISSION_STATE_COMPLETE
-        elif self.mode == RoverMode.AUTO and state == MissionState.RUNNING:
+        elif state == MissionState.RUNNING:
             mission_state = mavlink.MISSION_STATE_ACTIVE
-        elif self.mission.nav_index is None:
+        else:  # AP_Mission's MISSION_STOPPED, before the first start and outside AUTO
             mission_state = mavlink.MISSION_STATE_NOT_STARTED
-        else:
-            mission_state = mavlink.MISSION_STATE_PAUSED
         return mavlink.MAVLink_mission_current_message(
-            self.mission_seq,
-            count - 1 if count > 1 else 0xFFFF,
+            self.mission_seq if seq is None else seq,
+            max(count - 1, 0),  # home not counted
             mission_state,
-            1 if self.mode == RoverMode.AUTO else 2,
+            1 if self.mode == RoverMode.AUTO else 0,  # current_mode_requires_mission()
         )
 
     def _position_target(self, sim_time_s: float) -> Any:
@@ -612,9 +627,11 @@ class RoverAutopilot:
             Outgoing(None, mavlink.MAVLink_statustext_message(severity, text.encode()[:50]))
         )
 
-    def _mission_current_now(self) -> None:
-        self._reported_seq = self.mission_seq
-        self._events.append(Outgoing(None, self._mission_current(self._now_s)))
+    def _mission_current_now(self, *, echo_seq: int | None = None) -> None:
+        """Volunteer MISSION_CURRENT now: the item running, or ``echo_seq`` (MISSION_SET_CURRENT's
+        answer; a change of the item running is volunteered after it)."""
+        self._reported_seq = self.mission_seq if echo_seq is None else echo_seq
+        self._events.append(Outgoing(None, self._mission_current(self._now_s, echo_seq)))
 
     def _report_progress(self) -> None:
         """Volunteer MISSION_CURRENT when the current item changed."""
@@ -650,9 +667,7 @@ class RoverAutopilot:
             result = self._do_set_mission_current(p1, p2)
         elif command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
             result = (
-                mavlink.MAV_RESULT_ACCEPTED
-                if self.mode in (RoverMode.AUTO, RoverMode.GUIDED) and self._change_speed(p2)
-                else mavlink.MAV_RESULT_FAILED
+                mavlink.MAV_RESULT_ACCEPTED if self._change_speed(p2) else mavlink.MAV_RESULT_FAILED
             )
         elif command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             self._arm(p1 == 1.0)
@@ -718,11 +733,11 @@ class RoverAutopilot:
         self._nav = None
         self._condition = None
         self._guided_notify = False
-        if mode in (RoverMode.LOITER, RoverMode.GUIDED):
+        if mode in (RoverMode.LOITER, RoverMode.GUIDED, RoverMode.AUTO):
+            # A boat's ModeAuto and ModeGuided enter their Loiter submode: a DO_CHANGE_SPEED
+            # before the mission's first waypoint then sets ModeLoiter's speed, not the leg's.
             self._keep_station()
         else:
-            # AUTO too, as Rover's ModeAuto enters its Stop submode before it resumes the mission:
-            # a DO_CHANGE_SPEED before the first waypoint then sets that leg's speed.
             self._drive = _Drive(_Submode.STOP)
         if mode == RoverMode.AUTO:
             self.mission.resume()
@@ -858,15 +873,19 @@ class RoverAutopilot:
             drive.heading_deg = (drive.heading_deg + drive.turn_rate_deg_s * elapsed_s) % 360.0
 
     def _change_speed(self, speed_m_s: float) -> bool:
-        """DO_CHANGE_SPEED: a new cruise speed while driving; refused while keeping station or
-        on a heading setpoint (whose speed is its own)."""
-        if (
-            self._drive.submode in (_Submode.LOITER, _Submode.HEADING)
-            or not speed_m_s >= _MIN_SPEED
-        ):
+        """DO_CHANGE_SPEED as the mode's and submode's set_desired_speed (Rover's mode.cpp,
+        mode_auto.cpp, mode_guided.cpp): True if taken, whether or not it sets the speed the boat
+        drives at (the module docstring says where it does)."""
+        submode = self._drive.submode
+        if not speed_m_s >= 0.0:  # NaN too
             return False
+        if self.mode == RoverMode.GUIDED and submode in (_Submode.HEADING, _Submode.STOP):
+            return False  # the setpoint's own speed; no speed control when stopped
+        if self.mode not in (RoverMode.AUTO, RoverMode.GUIDED) or submode == _Submode.LOITER:
+            return True  # Mode::set_desired_speed: ModeLoiter's, overwritten as it keeps station
+        if speed_m_s < _MIN_SPEED:
+            return False  # AR_WPNav::set_speed_max
         self._speed = float(speed_m_s)
-        self._statustext(mavlink.MAV_SEVERITY_INFO, f"speed: {self._speed:.1f} m/s")
         return True
 
     # -- driving --------------------------------------------------------------------------------
@@ -956,6 +975,10 @@ class RoverAutopilot:
             )
 
     def _item_en(self, item: MissionItem) -> tuple[float, float]:
+        """The item's position (ENU m); latitude and longitude 0 is where the boat is now, as
+        Rover's commands take it (Location::sanitize)."""
+        if item.x == 0 and item.y == 0:
+            return self._fix.east, self._fix.north
         east, north = geodetic2enu(item.lat, item.lon, self.datum)
         return float(east), float(north)
 
@@ -968,7 +991,8 @@ class RoverAutopilot:
         elif command == mavlink.MAV_CMD_CONDITION_DISTANCE:
             self._condition = _Condition(distance_m=item.param1)
         elif command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
-            self._change_speed(item.param2)
+            if self._change_speed(item.param2):
+                self._statustext(mavlink.MAV_SEVERITY_INFO, f"speed: {item.param2:.1f} m/s")
         elif command == mavlink.MAV_CMD_DO_SET_HOME:
             self._set_home(None if item.param1 == 1.0 else (item.lat, item.lon))
         elif command == mavlink.MAV_CMD_DO_SET_REVERSE:

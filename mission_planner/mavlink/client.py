@@ -12,7 +12,7 @@
 
         client.set_mode(RoverMode.GUIDED)                  # or drive it in GUIDED (guided.py):
         client.set_position_target(lat_e7, lon_e7)         # confirmed by its report of the target
-        client.change_speed(1.5)                           # once a target is active
+        client.change_speed(1.5)                           # while driving to the target
         client.send_position_target(lat_e7, lon_e7)        # streamed: no wait, no answer
 
 Every operation returns an Outcome (results.py) and never raises for what the vessel or the link
@@ -275,7 +275,7 @@ class MissionClient:
         return self._operate(
             MissionResult,
             lambda: self._run(
-                SetCurrentTransfer(seq, reported_seq=self._reported(seq), **self._target())
+                SetCurrentTransfer(seq, reported=self._reported(seq), **self._target())
             ),
             timeout_s,
         )
@@ -317,8 +317,10 @@ class MissionClient:
         )
 
     def change_speed(self, speed_m_s: float, *, timeout_s: float | None = None) -> Outcome:
-        """MAV_CMD_DO_CHANGE_SPEED (ground speed); ArduPilot Rover takes it only while driving
-        to a point, and forgets it at the next mode change."""
+        """MAV_CMD_DO_CHANGE_SPEED (ground speed). ArduPilot Rover sets the speed it drives at
+        only while it drives to a point (a GUIDED target, an AUTO waypoint); keeping station it
+        answers ACCEPTED all the same, without effect on the next leg; entering AUTO or GUIDED
+        resets the speed to WP_SPEED."""
         return self._operate(
             CommandResult,
             lambda: self._run(change_speed(speed_m_s, **self._target())),
@@ -353,13 +355,9 @@ class MissionClient:
                 return self._run(mission_start(first_seq or 0, **self._target()))
             seq = 1 if first_seq is None else first_seq
             reported = self._reported(seq)
-            current = self._run(
-                SetMissionCurrentCommand(seq, reported_seq=reported, **self._target())
-            )
+            current = self._run(SetMissionCurrentCommand(seq, reported=reported, **self._target()))
             if current.result is CommandResult.UNSUPPORTED:
-                current = self._run(
-                    SetCurrentTransfer(seq, reported_seq=reported, **self._target())
-                )
+                current = self._run(SetCurrentTransfer(seq, reported=reported, **self._target()))
             if not current.ok:
                 return current
             auto = self._run(set_mode(RoverMode.AUTO, **self._target()))
@@ -375,11 +373,12 @@ class MissionClient:
             self._mission = tuple(outcome.items)
         return outcome
 
-    def _reported(self, seq: int) -> int:
-        """The item the vessel's MISSION_CURRENT names once ``seq`` is current (protocol.missions.
-        reported_current), as far as this client knows its mission (else ``seq``)."""
+    def _reported(self, seq: int) -> tuple[int, ...]:
+        """The items the vessel's MISSION_CURRENT may name once ``seq`` is current
+        (protocol.missions.reported_current), as far as this client knows its mission (else
+        ``seq``)."""
         if self._mission is None or not self._state.is_ardupilot:
-            return seq
+            return (seq,)
         return reported_current(self._mission, seq)
 
     def _target(self) -> dict:

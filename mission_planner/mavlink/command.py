@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_planner.mavlink.link import Message
 from mission_planner.mavlink.results import CommandResult
-from mission_planner.mavlink.transfer import DEFAULT_TIMEOUTS, Timeouts, Transfer
+from mission_planner.mavlink.transfer import DEFAULT_TIMEOUTS, Timeouts, Transfer, items_named
 from protocol.vocabulary import RoverMode
 
 __all__ = [
@@ -133,18 +133,18 @@ class SetMissionCurrentCommand(CommandTransfer):
     ArduPilot 4.5+ with param2 = 1 makes ``seq`` the current item, resets the DO_JUMP counters and
     resumes a stopped or completed mission; it answers COMMAND_ACK and volunteers MISSION_CURRENT.
     The command is done once both came (in either order): ACCEPTED alone is not enough, since it
-    is MISSION_CURRENT that shows the vessel heading for ``seq``. It names ``reported_seq``
+    is MISSION_CURRENT that shows the vessel heading for ``seq``. It names one of ``reported``
     (default ``seq``): ArduPilot reports the navigation command it runs, the first at or after
-    ``seq`` (protocol.missions.reported_current). After the ACK the vessel's MISSION_CURRENT
-    stream is waited for as long as ``retries + 1`` answer timeouts, without sending the command
-    again.
+    ``seq``, or one after it that a waypoint "here" led straight on to
+    (protocol.missions.reported_current). After the ACK the vessel's MISSION_CURRENT stream is
+    waited for as long as ``retries + 1`` answer timeouts, without sending the command again.
     """
 
     def __init__(
         self,
         seq: int,
         *,
-        reported_seq: int | None = None,
+        reported: Sequence[int] = (),
         target_system: int,
         target_component: int,
         timeouts: Timeouts = DEFAULT_TIMEOUTS,
@@ -157,16 +157,16 @@ class SetMissionCurrentCommand(CommandTransfer):
             timeouts=timeouts,
         )
         self.seq = seq
-        self.reported_seq = seq if reported_seq is None else reported_seq
-        self._echoed = False
+        self.reported = tuple(reported) or (seq,)
+        self._named: int | None = None  # the item the vessel's MISSION_CURRENT named
 
     def handle(self, msg: Message, now: float) -> list[Message]:
         if (
             self.outcome is None
             and msg.get_type() == "MISSION_CURRENT"
-            and msg.seq == self.reported_seq
+            and msg.seq in self.reported
         ):
-            self._echoed = True
+            self._named = msg.seq
             if self.step is CommandStep.AWAIT_EFFECT:
                 self._done()
             return []
@@ -178,20 +178,21 @@ class SetMissionCurrentCommand(CommandTransfer):
                 self._finish(
                     CommandResult.TIMEOUT,
                     f"vessel accepted {self.name} but no MISSION_CURRENT named item "
-                    f"{self.reported_seq}",
+                    f"{items_named(self.reported)}",
                 )
             return []
         return super().poll(now)
 
     def _accepted(self, now: float) -> None:
         self.step = CommandStep.AWAIT_EFFECT
-        if self._echoed:
+        if self._named is not None:
             self._done()
         else:
             self.deadline = now + self.timeouts.timeout_s * (self.timeouts.retries + 1)
 
     def _done(self) -> None:
-        heading = "" if self.reported_seq == self.seq else f", heading for item {self.reported_seq}"
+        named = self._named
+        heading = "" if named is None or named == self.seq else f", heading for item {named}"
         self._finish(
             CommandResult.ACCEPTED, f"vessel runs the mission from item {self.seq}{heading}"
         )

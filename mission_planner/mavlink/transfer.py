@@ -80,6 +80,7 @@ __all__ = [
     "UploadStep",
     "UploadTransfer",
     "check_items",
+    "items_named",
 ]
 
 DEFAULT_TIMEOUT_S = 1.5
@@ -712,8 +713,9 @@ class SetCurrentStep(Enum):
 
 
 class SetCurrentTransfer(Transfer[MissionResult, SetCurrentStep]):
-    """MISSION_SET_CURRENT -> MISSION_CURRENT naming ``reported_seq`` (default ``seq``: ArduPilot
-    names the first navigation command at or after it); other MISSION_CURRENT are ignored."""
+    """MISSION_SET_CURRENT -> MISSION_CURRENT naming ``seq`` (ArduPilot echoes the seq asked for:
+    GCS_MAVLINK::handle_mission_set_current) or one of ``reported`` (the items its stream may
+    name then: protocol.missions.reported_current); other MISSION_CURRENT are ignored."""
 
     results = MissionResult
 
@@ -721,14 +723,14 @@ class SetCurrentTransfer(Transfer[MissionResult, SetCurrentStep]):
         self,
         seq: int,
         *,
-        reported_seq: int | None = None,
+        reported: Sequence[int] = (),
         target_system: int,
         target_component: int,
         timeouts: Timeouts = DEFAULT_TIMEOUTS,
     ) -> None:
         super().__init__(SetCurrentStep.SEND_SET_CURRENT, target_system, target_component, timeouts)
         self.seq = seq
-        self.reported_seq = seq if reported_seq is None else reported_seq
+        self.reported = (seq, *(named for named in reported if named != seq))
         if not 0 <= seq < MAX_ITEMS:
             self._finish(MissionResult.INVALID_INPUT, f"item {seq} is not in 0..{MAX_ITEMS - 1}")
 
@@ -743,15 +745,20 @@ class SetCurrentTransfer(Transfer[MissionResult, SetCurrentStep]):
         if (
             self.outcome is None
             and msg.get_type() == "MISSION_CURRENT"
-            and msg.seq == self.reported_seq
+            and msg.seq in self.reported
         ):
-            self._finish(MissionResult.SUCCESS, f"current item is {self.reported_seq}")
+            self._finish(MissionResult.SUCCESS, f"current item is {msg.seq}")
         return []
 
     def _timed_out(self) -> None:
         attempts = self.timeouts.retries + 1
         self._finish(
             MissionResult.TIMEOUT,
-            f"no MISSION_CURRENT naming item {self.reported_seq} after {attempts} "
+            f"no MISSION_CURRENT naming item {items_named(self.reported)} after {attempts} "
             "MISSION_SET_CURRENT",
         )
+
+
+def items_named(seqs: Sequence[int]) -> str:
+    """``1``, ``1 or 3``: the items a MISSION_CURRENT may name, for a message."""
+    return " or ".join(str(seq) for seq in seqs)

@@ -159,16 +159,23 @@ def slots_of(plan):
 class FakeGuidedVessel(FakeVessel):
     """A FakeVessel that also takes GUIDED as Rover does, without a hull: engaged it is armed in
     GUIDED; a position target (outside GUIDED: none) becomes its reported target and, after
-    ``lag`` of the way, its position; a speed change needs a target first, and is refused
-    altogether by a vessel ``at_rest`` (keeping station on a setpoint it has reached)."""
+    ``lag`` of the way, its position; a speed change is taken (``speeds``), or refused by a
+    vessel that ``refuses_speed`` (FAILED, as some firmware might: ``refused``)."""
 
     def __init__(
-        self, vessel_id: str, east: float, north: float, *, lag: float = 0.0, at_rest: bool = False
+        self,
+        vessel_id: str,
+        east: float,
+        north: float,
+        *,
+        lag: float = 0.0,
+        refuses_speed: bool = False,
     ) -> None:
         super().__init__(vessel_id, east, north)
         self.armed = False
         self.lag = lag
-        self.at_rest = at_rest
+        self.refuses_speed = refuses_speed
+        self.refused: list[float] = []
         self.engaged = 0
         self.boots = 0
         self.targets: list[tuple[float, float]] = []
@@ -221,8 +228,9 @@ class FakeGuidedVessel(FakeVessel):
 
     def change_speed(self, speed_m_s, *, timeout_s):
         with self._lock:
-            if self.target is None or self.at_rest:
-                raise VesselError("MAV_RESULT_FAILED", "keeping station")
+            if self.refuses_speed:
+                self.refused.append(speed_m_s)
+                raise VesselError("MAV_RESULT_FAILED", "vessel answered MAV_RESULT_FAILED")
             self.speeds.append(speed_m_s)
 
 

@@ -127,12 +127,12 @@ def test_the_first_plan_gives_every_vessel_a_path_and_drives_it_in_guided(runnin
     assert {u.vessel for u in log.uploads(plan.plan_id) if u.result == "ok"} == set(vessels)
 
 
-def test_a_vessel_at_rest_on_its_setpoint_is_engaged_though_it_refuses_the_speed(running):
-    # Rover refuses DO_CHANGE_SPEED while it keeps station (a path at rest, after a hold): the
-    # engagement holds, the stream sets the speed once the setpoint moves on
-    daemon, vessels, log = running(vessels=guided_fleet(at_rest=True))
+def test_a_vessel_that_refuses_the_speed_is_engaged_and_asked_again_with_the_next_targets(running):
+    # Rover answers ACCEPTED wherever it can take a speed, even where it does not use it; a
+    # refusal (FAILED) does not undo the engagement, and the speed goes again after each target
+    daemon, vessels, log = running(vessels=guided_fleet(refuses_speed=True))
     at(daemon, 0.0)
-    assert wait_for(lambda: all(v.targets for v in vessels.values()), timeout_s=10.0)
+    assert wait_for(lambda: all(len(v.refused) >= 2 for v in vessels.values()), timeout_s=10.0)
     plan = plan_of(daemon)
     assert wait_for(
         lambda: {u.vessel for u in log.uploads(plan.plan_id) if u.result == "ok"} == set(vessels),
@@ -392,8 +392,10 @@ def test_mission_execution_uploads_each_path_as_waypoints_with_their_speeds(runn
     plan = plan_of(daemon)
     for path in plan.paths:
         items = vessels[path.vessel].uploads[-1]
-        assert [item.command for item in items] == [178, 16] * 6 + [17]
-        waypoints = np.array([(item.lat, item.lon) for item in items[1:-1:2]])
+        # a waypoint "here" (0, 0), then each leg's speed and waypoint, then the loiter
+        assert [item.command for item in items] == [16] + [178, 16] * 6 + [17]
+        assert (items[0].x, items[0].y) == (0, 0)
+        waypoints = np.array([(item.lat, item.lon) for item in items[2:-1:2]])
         planned = np.array([(p.lat, p.lon) for p in path.points[1:]])
         np.testing.assert_allclose(waypoints, planned, atol=1e-7)
     # the worker takes the mission as held just after the start command returns

@@ -407,11 +407,20 @@ def test_arming_moves_home_to_where_the_boat_is():
 
 def test_mission_set_current_answers_by_broadcast_and_set_mode_by_ack():
     boat = Boat()
-    boat.upload(slot(0.0, 40.0))
+    speed = do(mavlink.MAV_CMD_DO_CHANGE_SPEED, param1=1.0, param2=1.0)
+    boat.upload([PLACEHOLDER, speed, item_at(0.0, 40.0), item_at(0.0, 40.0, LOITER)])
     boat.sent.clear()
-    boat.send(mavlink.MAVLink_mission_set_current_message(1, 1, 2))
-    current = boat.of_type("MISSION_CURRENT")[-1]
-    assert current.seq == 2 and current.mission_state == mavlink.MISSION_STATE_PAUSED
+    boat.send(mavlink.MAVLink_mission_set_current_message(1, 1, 1))
+    # GCS_MAVLINK::handle_mission_set_current echoes the seq asked for (item 1, the speed
+    # change), then the stream names the navigation command to run (item 2).
+    currents = boat.of_type("MISSION_CURRENT")
+    assert [current.seq for current in currents] == [1, 2]
+    for current in currents:  # a stopped mission outside AUTO: not started, never paused
+        assert (current.total, current.mission_state, current.mission_mode) == (
+            3,
+            mavlink.MISSION_STATE_NOT_STARTED,
+            0,
+        )
     boat.sent.clear()
     assert boat.send(mavlink.MAVLink_mission_set_current_message(1, 1, 9)) == []
     boat.arm()
@@ -676,3 +685,70 @@ def test_a_path_mission_drives_each_leg_at_its_speed_and_keeps_the_paths_time():
     assert all(abs(behind[k] - behind[k - 1]) < 0.1 for k in (2, 6, 10))
     boat.run(30.0)
     assert distance(boat, *path[-1]) < 2.0 + 0.5  # holds its last point
+
+
+def horizon_path(speeds, step_s=10.0):
+    """A horizon path from (0, 0) north, one leg of ``step_s`` seconds per speed (m/s): its
+    points after the start (ENU m), as path_mission takes them."""
+    return np.column_stack([np.zeros(len(speeds)), np.cumsum(np.asarray(speeds) * step_s)])
+
+
+def ground_speed(boat):
+    return float(np.hypot(*vessel.ground_velocity(boat.states, boat.current)[0]))
+
+
+# A horizon plan's leg speeds (10 s steps) below the boat's WP_SPEED of 2 m/s.
+LEG_SPEEDS = [1.2, 1.5, 1.0]
+
+
+def test_entering_auto_keeps_station_so_a_speed_change_before_the_first_waypoint_is_lost():
+    # ModeAuto::_enter for a boat: the Loiter submode; the DO_CHANGE_SPEED run before the first
+    # waypoint goes to ModeLoiter (Rover says "speed: 1.2 m/s" all the same), and the first leg
+    # is driven at WP_SPEED
+    first = horizon_path(LEG_SPEEDS)[0]
+    boat = running([do(mavlink.MAV_CMD_DO_CHANGE_SPEED, param1=1.0, param2=1.2), item_at(*first)])
+    assert "speed: 1.2 m/s" in texts(boat)
+    boat.run(5.0)
+    assert ground_speed(boat) == pytest.approx(2.0, abs=0.05)
+
+
+def test_a_path_missions_first_leg_is_driven_at_its_speed_on_entering_auto():
+    points = horizon_path(LEG_SPEEDS)
+    boat = running(path_mission([lat_lon(*point) for point in points], LEG_SPEEDS))
+    boat.run(5.0)  # half way along the first leg (12 m)
+    assert ground_speed(boat) == pytest.approx(1.2, abs=0.05)
+    assert boat.autopilot.mission_seq == 3  # the waypoint "here" (item 1) is behind it
+    boat.run(10.0)
+    assert ground_speed(boat) == pytest.approx(1.5, abs=0.05)  # the second leg's
+
+
+def test_a_new_path_started_while_keeping_station_at_the_last_ones_end_drives_its_own_speeds():
+    # In AUTO at the end of a path (its NAV_LOITER_UNLIM): Loiter submode. The speed set last
+    # (1.0 m/s, the last leg's) stays the waypoint controller's; a new path's first leg must not
+    # be driven at it, nor at WP_SPEED.
+    points = horizon_path(LEG_SPEEDS)
+    boat = running(path_mission([lat_lon(*point) for point in points], LEG_SPEEDS))
+    boat.run(60.0)
+    assert boat.autopilot.guidance.kind == vessel.GuidanceKind.LOITER
+    end = points[-1]
+    speeds = [1.4, 1.1]
+    new = [(end[0] + 14.0, end[1]), (end[0] + 25.0, end[1])]
+    boat.upload([PLACEHOLDER, *path_mission([lat_lon(*point) for point in new], speeds)])
+    assert boat.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 1.0, 1.0) == 0
+    boat.run(5.0)
+    assert ground_speed(boat) == pytest.approx(1.4, abs=0.05)
+
+
+def test_mission_current_says_what_ardupilot_says():
+    # GCS_MAVLINK::send_mission_current: total without home (0 with home alone), never PAUSED
+    # (a stopped mission is NOT_STARTED), mission_mode 1 in AUTO and 0 elsewhere
+    def current(boat):
+        message = boat.run(1.0).of_type("MISSION_CURRENT")[-1]
+        return message.seq, message.total, message.mission_state, message.mission_mode
+
+    boat = Boat()
+    assert current(boat) == (0, 0, mavlink.MISSION_STATE_NO_MISSION, 0)
+    boat = running(slot_mission(*lat_lon(0.0, 40.0)))
+    assert current(boat) == (1, 2, mavlink.MISSION_STATE_ACTIVE, 1)
+    boat.set_mode(RoverMode.HOLD)
+    assert current(boat) == (1, 2, mavlink.MISSION_STATE_NOT_STARTED, 0)

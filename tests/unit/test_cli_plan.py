@@ -459,11 +459,12 @@ def test_horizon_plan_writes_a_plot_and_path_missions_that_read_back(tmp_path):
     path = document["paths"][0]["points"]
     items, home = read_wpl(tmp_path / "asv1.waypoints")
     assert home[:2] == pytest.approx((path[0]["lat"], path[0]["lon"]), abs=1e-7)
-    assert [item.command for item in items] == [178, 16] * 12 + [17]  # speed, waypoint, ...
-    waypoints = items[1:-1:2]
+    # here, speed, waypoint, ...
+    assert [item.command for item in items] == [16] + [178, 16] * 12 + [17]
+    waypoints = items[2:-1:2]
     for item, point in zip(waypoints, path[1:], strict=True):
         assert (item.lat, item.lon) == pytest.approx((point["lat"], point["lon"]), abs=1e-7)
-    speeds = [item.param2 for item in items[0:-1:2]]
+    speeds = [item.param2 for item in items[1:-1:2]]
     legs = np.hypot(*np.diff([[p["east"], p["north"]] for p in path], axis=0).T) / 10.0
     np.testing.assert_allclose(speeds, np.maximum(legs, 0.1), rtol=1e-5)
     assert max(speeds) <= 0.8 * 2.5 + 1e-6  # DO_CHANGE_SPEED below the boat's top speed

@@ -223,9 +223,31 @@ def test_a_turn_rate_setpoint_turns_the_boat_at_that_rate():
     assert np.degrees(turned[3:]) == pytest.approx(10.0, abs=0.5)
 
 
-def test_do_change_speed_is_refused_while_loitering_and_taken_with_a_target():
+def test_do_change_speed_while_keeping_station_is_accepted_but_the_target_is_driven_at_wp_speed():
+    # Rover's ModeGuided keeps station in its Loiter submode and hands the speed to ModeLoiter,
+    # which never uses it: ACCEPTED, and the next target is driven at WP_SPEED (2 m/s here)
     boat = guided_boat()
-    assert change_speed(boat, 1.0) == mavlink.MAV_RESULT_FAILED  # keeping station: no target
+    assert change_speed(boat, 1.2) == mavlink.MAV_RESULT_ACCEPTED
+    assert change_speed(boat, -1.0) == mavlink.MAV_RESULT_FAILED
+    boat.send(setpoint(0.0, 200.0))
+    boat.run(20.0)
+    assert ground_speed(boat) == pytest.approx(2.0, abs=0.05)
+    assert change_speed(boat, 0.01) == mavlink.MAV_RESULT_FAILED  # AR_WPNav's least speed
+
+
+@pytest.mark.parametrize("mode", [RoverMode.HOLD, RoverMode.MANUAL, RoverMode.LOITER])
+def test_do_change_speed_outside_auto_and_guided_is_accepted_and_guided_starts_at_wp_speed(mode):
+    boat = guided_boat()
+    assert boat.set_mode(mode) == mavlink.MAV_RESULT_ACCEPTED
+    assert change_speed(boat, 1.2) == mavlink.MAV_RESULT_ACCEPTED  # Mode::set_desired_speed
+    assert boat.set_mode(RoverMode.GUIDED) == mavlink.MAV_RESULT_ACCEPTED
+    boat.send(setpoint(0.0, 200.0))
+    boat.run(20.0)
+    assert ground_speed(boat) == pytest.approx(2.0, abs=0.05)
+
+
+def test_do_change_speed_is_taken_with_a_target():
+    boat = guided_boat()
     boat.send(setpoint(0.0, 400.0))
     assert change_speed(boat, 1.0, speed_type=2.0) == mavlink.MAV_RESULT_DENIED  # climb speed
     assert change_speed(boat, 1.0) == mavlink.MAV_RESULT_ACCEPTED

@@ -8,7 +8,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mission_planner.mavlink import CommandResult
 from mission_planner.mavlink.command import IN_PROGRESS_TIMEOUT_S, CommandStep
 from protocol.geo import enu2geodetic
-from protocol.missions import path_mission, slot_mission
+from protocol.missions import MissionItem, deg_to_e7, path_mission, slot_mission
 from protocol.vocabulary import RoverMode
 from tests.support.boat import DATUM, SimulatedBoat
 from tests.support.fake_link import client_for
@@ -261,17 +261,31 @@ def test_commands_need_a_heartbeat_first():
 
 
 def path_items(points_en: list[tuple[float, float]]) -> list:
-    """A path mission (a DO_CHANGE_SPEED before each leg's waypoint) through ENU points."""
+    """A path mission (a waypoint "here", then a DO_CHANGE_SPEED before each leg's waypoint)
+    through ENU points, each leg at 1.5 m/s."""
     points = [tuple(float(v) for v in enu2geodetic(e, n, DATUM)) for e, n in points_en]
     return path_mission(points, [1.5] * len(points))
 
 
+def item_at(east: float, north: float) -> MissionItem:
+    lat, lon = (float(v) for v in enu2geodetic(east, north, DATUM))
+    return MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, x=deg_to_e7(lat), y=deg_to_e7(lon))
+
+
 def test_start_of_a_mission_that_begins_with_a_do_command_is_confirmed_at_its_first_waypoint():
     # ArduPilot's MISSION_CURRENT names the navigation command it runs: item 2, after item 1's
-    # DO_CHANGE_SPEED (the path missions of horizon mode, and many a ground station's)
+    # DO_CHANGE_SPEED (many a ground station's missions)
     boat = SimulatedBoat()
     client, _ = client_for(boat)
-    assert client.upload(path_items([(0.0, 40.0), (30.0, 60.0)])).ok
+    speed = MissionItem(
+        command=mavlink.MAV_CMD_DO_CHANGE_SPEED,
+        x=0,
+        y=0,
+        frame=mavlink.MAV_FRAME_MISSION,
+        param1=1.0,
+        param2=1.5,
+    )
+    assert client.upload([speed, item_at(0.0, 40.0), item_at(30.0, 60.0)]).ok
     assert client.arm().ok
 
     outcome = client.start()
@@ -280,16 +294,34 @@ def test_start_of_a_mission_that_begins_with_a_do_command_is_confirmed_at_its_fi
     assert outcome.detail == "vessel runs the mission from item 1, heading for item 2, in AUTO"
     client.poll(20.0)
     assert client.state.rover_mode is RoverMode.AUTO and client.state.mission_current_seq == 2
-    # driven at the first leg's speed (Rover's AUTO takes it before its first waypoint)
+    # a boat's AUTO starts keeping station: the speed change before the first waypoint went to
+    # that, and the first leg is driven at WP_SPEED (2 m/s), not 1.5 m/s
+    assert abs(boat.speed - 2.0) < 0.05
+
+
+def test_start_of_a_path_mission_is_confirmed_and_its_first_leg_driven_at_its_speed():
+    boat = SimulatedBoat()
+    client, _ = client_for(boat)
+    assert client.upload(path_items([(0.0, 40.0), (30.0, 60.0)])).ok
+    assert client.arm().ok
+
+    outcome = client.start()
+
+    assert outcome.ok, outcome
+    # item 1, the waypoint "here", reached at once: its MISSION_CURRENT names 1, then 3
+    assert outcome.detail == "vessel runs the mission from item 1, in AUTO"
+    client.poll(20.0)
+    assert client.state.rover_mode is RoverMode.AUTO and client.state.mission_current_seq == 3
     assert abs(boat.speed - 1.5) < 0.05 and 25.0 < boat.position[1] < 32.0
 
 
-def test_set_current_on_a_do_command_is_confirmed_where_the_boat_heads():
+def test_mission_set_current_on_a_do_command_is_confirmed_by_its_echo():
     client, _ = client_for(SimulatedBoat())
     assert client.upload(path_items([(0.0, 40.0), (30.0, 60.0)])).ok
 
-    outcome = client.set_current(3)  # the second leg's DO_CHANGE_SPEED
+    outcome = client.set_current(4)  # the second leg's DO_CHANGE_SPEED
 
+    # ArduPilot echoes the seq asked for, though its stream then names item 5
     assert outcome.ok, outcome
     assert outcome.detail == "current item is 4"
 

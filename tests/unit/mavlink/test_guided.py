@@ -46,13 +46,15 @@ def test_a_position_target_is_confirmed_by_the_boats_report_and_driven_to():
     assert client.state.last_reached_seq == 0
 
 
-def test_do_change_speed_is_refused_until_a_target_is_active_then_taken():
+def test_do_change_speed_is_accepted_keeping_station_without_effect_and_taken_with_a_target():
     boat = SimulatedBoat()
     client, _ = guided(boat)
 
-    assert client.change_speed(1.2).result is CommandResult.FAILED  # keeping station
-
+    assert client.change_speed(1.2).ok  # keeping station: ACCEPTED, for ModeLoiter
     assert client.set_position_target(*point_e7(0.0, 400.0)).ok
+    client.poll(20.0)
+    assert abs(boat.speed - 2.0) < 0.05  # WP_SPEED: the speed before the target was lost
+
     outcome = client.change_speed(1.2)
     assert outcome.ok, outcome
     client.poll(20.0)
