@@ -13,12 +13,19 @@ reaches it and keeps station there, which is also what it does when the planner 
 :class:`GuidedWorker` carries that out over a :class:`GuidedPort`. For the first path it is
 given, or a new one after the vessel left GUIDED, it arms the vessel (if so configured), switches
 it to GUIDED, asks for POSITION_TARGET_GLOBAL_INT once a second, sends the first position target
-and waits until the vessel reports it as its own, then sets the speed (Rover takes DO_CHANGE_SPEED
-only once a target is active, and forgets it at every mode change). From then on it streams the
-moving point every :data:`STREAM_INTERVAL_S` of the estimates' time base (sim seconds in a
-simulation) without waiting, changes the speed when it should change by more than
-:data:`SPEED_STEP_M_S`, and checks the vessel's POSITION_TARGET_GLOBAL_INT against the points it
-sent. A vessel switched out of GUIDED (by its operator, its failsafe) is streamed nothing and
+and waits until the vessel reports it as its own. From then on it streams the moving point every
+:data:`STREAM_INTERVAL_S` of the estimates' time base (sim seconds in a simulation) without
+waiting, and checks the vessel's POSITION_TARGET_GLOBAL_INT against the points it sent.
+
+The speed, DO_CHANGE_SPEED, goes right after a position target that the vessel drives to: one at
+least :data:`ACTIVE_TARGET_M` from where the vessel was. Rover sets the speed it drives at only
+then (ModeGuided's WP submode); keeping station (on entering GUIDED, at a target it reached: a
+path at rest, its end) it answers ACCEPTED and keeps the speed for its station keeping, which
+never uses it, so an ACCEPTED says nothing, and a speed is only counted as set when it went while
+the vessel drove. Every entry into GUIDED resets Rover's speed to WP_SPEED (wp_nav.init()), so
+after one, the worker's or someone else's, the speed is sent again; otherwise when it should
+change by more than :data:`SPEED_STEP_M_S`. A refusal is logged and the speed sent again with the
+next target. A vessel switched out of GUIDED (by its operator, its failsafe) is streamed nothing and
 is not taken back by the plan of every period: only by a plan given with ``take_over`` (the
 operator's replan, or the vessel joining the plan); one that rebooted (it comes back disarmed
 in its initial mode) is engaged again as a new one. Failures are retried with backoff, as mission
@@ -52,6 +59,7 @@ from protocol.missions import deg_to_e7
 from protocol.vocabulary import LinkState
 
 __all__ = [
+    "ACTIVE_TARGET_M",
     "CATCH_UP_GAIN",
     "LEAD_S",
     "MIN_LEAD_M",
@@ -81,6 +89,10 @@ STREAM_INTERVAL_S = 1.0
 """Between two streamed position targets, seconds of the estimates' time base."""
 MIN_SPEED_M_S = 0.2
 """The slowest speed asked for, m/s (Rover refuses a DO_CHANGE_SPEED near 0)."""
+ACTIVE_TARGET_M = 0.5 * MIN_LEAD_M
+"""A position target this far from where the vessel was is one it drives to when the speed that
+follows it comes: beyond a boat's WP_RADIUS (2 m by default), and beyond what it covers in the
+time a command takes to come. Streamed targets are MIN_LEAD_M ahead until the path's end."""
 _POLL_S = 0.02  # how often the worker looks at the clock (wall seconds)
 _FAULT_PAUSE_S = 1.0
 _REPORTS_KEPT = 4  # sent points the vessel's 1 Hz POSITION_TARGET_GLOBAL_INT may still name
@@ -197,6 +209,8 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
     ``clock`` tells the time in the estimates' time base (a plan's ``time`` is in it); ``datum``
     turns the path's points into WGS84. ``status`` says what it is doing, ``taken`` whether the
     vessel's last reported target is one of the points it sent (None: no report yet).
+    ``speed`` is the speed it set while the vessel drove, since the vessel last entered GUIDED
+    (None: none, the vessel drives at its WP_SPEED).
     """
 
     def __init__(
@@ -227,7 +241,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
         self._given_up: _Assignment | None = None
         self._sent: deque[tuple[int, int]] = deque(maxlen=_REPORTS_KEPT)
         self._sent_at = -np.inf
-        self._speed: float | None = None
+        self.speed: float | None = None
         self.taken: bool | None = None
         super().__init__(port, planlog, on_change=on_change, health=health)
 
@@ -312,6 +326,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
             return
         if snapshot.mode is not None and not in_guided:
             self._engaged = assignment
+            self.speed = None  # back in GUIDED, its speed is WP_SPEED again
             return  # nothing streamed to a vessel someone else commands
         if engaged.plan_id != assignment.plan_id and self._clock() < assignment.plan_time:
             assignment = engaged  # the new path starts where this one takes the vessel by then
@@ -335,25 +350,38 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
         lat, lon = enu2geodetic(point.east, point.north, self._datum)
         return deg_to_e7(float(lat)), deg_to_e7(float(lon))
 
-    def _first_speed(self, speed_m_s: float) -> float | None:
-        """Set the path's speed on engaging; None where the vessel refused it, as Rover does
-        while it keeps station at a setpoint it has reached (a path at rest, after a hold): the
-        stream sets it once the setpoint moves on. A vessel that does not answer fails it."""
+    def _drives_to(self, point: Setpoint, snapshot: VesselSnapshot) -> bool:
+        """True if ``point``, sent as a target, is one the vessel drives to: at least
+        ACTIVE_TARGET_M from where it was in ``snapshot``."""
+        if snapshot.lat is None or snapshot.lon is None:
+            return False
+        east, north = geodetic2enu(snapshot.lat, snapshot.lon, self._datum)
+        return float(np.hypot(point.east - east, point.north - north)) >= ACTIVE_TARGET_M
+
+    def _set_speed(self, point: Setpoint, snapshot: VesselSnapshot) -> None:
+        """DO_CHANGE_SPEED to ``point.speed`` after the target ``point`` went, if the vessel
+        drives to it and the speed is not set already (within SPEED_STEP_M_S); a refusal leaves
+        it for the next target. A vessel that does not answer raises VesselError."""
+        if not self._drives_to(point, snapshot):
+            return  # keeping station: Rover would take the speed and not use it
+        if self.speed is not None and abs(point.speed - self.speed) <= SPEED_STEP_M_S:
+            return
         try:
-            self.port.change_speed(speed_m_s, timeout_s=self._timeout_s)
+            self.port.change_speed(point.speed, timeout_s=self._timeout_s)
         except VesselError as exc:
             if not exc.cause.startswith("MAV_RESULT_"):
                 raise
-            log.debug("%s: speed %.1f m/s refused: %s", self.port.vessel_id, speed_m_s, exc)
-            return None
-        return speed_m_s
+            log.info("%s: speed %.1f m/s refused: %s", self.port.vessel_id, point.speed, exc)
+            return
+        self.speed = point.speed
 
     def _engage(self, assignment: _Assignment) -> None:
         """GUIDED, the first target confirmed and the speed set; retried with backoff, then given
         up until the next plan."""
         backoff = self._backoff_initial_s
         for attempt in range(1, self._retries + 2):
-            point = self._setpoint(assignment, self.port.snapshot())
+            snapshot = self.port.snapshot()
+            point = self._setpoint(assignment, snapshot)
             if point is None:
                 self._set_state(WorkerState.WAITING_FOR_LINK, "no position yet")
                 return
@@ -366,11 +394,12 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
                         self._set_state(WorkerState.PAUSED, self.last_error)
                         return
                     self.port.engage_guided(timeout_s=self._timeout_s)
+                self.speed = None  # entering GUIDED reset it to WP_SPEED
                 lat_e7, lon_e7 = self._target(point)
                 self.port.set_position_target(lat_e7 / 1e7, lon_e7 / 1e7, timeout_s=self._timeout_s)
                 self._sent.append((lat_e7, lon_e7))
                 self._sent_at = self._clock()
-                speed = self._first_speed(point.speed)
+                self._set_speed(point, snapshot)
             except VesselError as exc:
                 self._planlog.end_upload(upload_id, exc.cause, exc.detail)
                 log.warning("%s: GUIDED attempt %d failed: %s", self.port.vessel_id, attempt, exc)
@@ -379,11 +408,12 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
                     return
                 backoff = min(2.0 * backoff, self._backoff_max_s)
                 continue
-            self._speed = speed
             self._planlog.end_upload(
                 upload_id,
                 "ok",
-                "guided: target taken, speed set" if speed is not None else "guided: target taken",
+                "guided: target taken, speed set"
+                if self.speed is not None
+                else "guided: target taken",
             )
             self.uploads += 1
             self._engaged = assignment
@@ -413,12 +443,10 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
                 deg_to_e7(snapshot.target_lat),
                 deg_to_e7(snapshot.target_lon),
             ) in self._sent
-        if self._speed is None or abs(point.speed - self._speed) > SPEED_STEP_M_S:
-            try:
-                self.port.change_speed(point.speed, timeout_s=self._timeout_s)
-                self._speed = point.speed
-            except VesselError as exc:  # keeping station (the path's end): it refuses; go on
-                log.debug("%s: speed %.1f m/s: %s", self.port.vessel_id, point.speed, exc)
+        try:
+            self._set_speed(point, snapshot)
+        except VesselError as exc:  # no answer: the next target tries again
+            log.debug("%s: speed %.1f m/s: %s", self.port.vessel_id, point.speed, exc)
         self._set_state(WorkerState.FOLLOWING if self.taken is not False else WorkerState.NOT_TAKEN)
 
 
