@@ -59,8 +59,7 @@ What it does, as ArduPilot Rover 4.5 does for a boat (FRAME_CLASS = boat):
 - AUTO (sim.rover_mission sequences the items, as AP_Mission does; DO_JUMP loops with their
   repeat counts): NAV_WAYPOINT (param1 hold time s; reached within WP_RADIUS, param2 ignored as
   Rover ignores it; with a hold or as the last waypoint the boat stops and keeps station),
-  A navigation command at latitude and longitude 0 is at the boat's position when it starts
-  (Location::sanitize): a waypoint there is reached at once. NAV_LOITER_UNLIM (drives there, says "Reached waypoint", keeps station for ever: never
+  NAV_LOITER_UNLIM (drives there, says "Reached waypoint", keeps station for ever: never
   complete, no MISSION_ITEM_REACHED; param3 ignored, LOIT_RADIUS governs), NAV_LOITER_TIME
   (param1 s of station keeping there), NAV_LOITER_TURNS (param1 turns of a circle of param3 m,
   CIRC_RADIUS when 0, counter-clockwise when negative), NAV_RETURN_TO_LAUNCH (to home),
@@ -69,6 +68,8 @@ What it does, as ArduPilot Rover 4.5 does for a boat (FRAME_CLASS = boat):
   DO_CHANGE_SPEED (param2 m/s, until the next mode change; see above: one run while the boat
   keeps station, as before the first waypoint on entering AUTO, does not set the speed),
   DO_SET_HOME (param1 = 1: here, else the item's position), DO_SET_REVERSE (param1 = 1: astern).
+  A navigation command at latitude and longitude 0 is at the boat's position when it starts
+  (Location::sanitize): a waypoint there is reached at once.
   Servo, relay, camera and gripper commands are accepted without effect; any other command is
   skipped ("Skipping invalid cmd #N" for a do command). MISSION_ITEM_REACHED when a command the
   boat verifies is done. After the last item the boat stops (MIS_DONE_BEHAVE = HOLD).
