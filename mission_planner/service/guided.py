@@ -209,8 +209,6 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
     ``clock`` tells the time in the estimates' time base (a plan's ``time`` is in it); ``datum``
     turns the path's points into WGS84. ``status`` says what it is doing, ``taken`` whether the
     vessel's last reported target is one of the points it sent (None: no report yet).
-    ``speed`` is the speed it set while the vessel drove, since the vessel last entered GUIDED
-    (None: none, the vessel drives at its WP_SPEED).
     """
 
     def __init__(
@@ -241,7 +239,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
         self._given_up: _Assignment | None = None
         self._sent: deque[tuple[int, int]] = deque(maxlen=_REPORTS_KEPT)
         self._sent_at = -np.inf
-        self.speed: float | None = None
+        self._speed: float | None = None  # set while it drove, since it entered GUIDED
         self.taken: bool | None = None
         super().__init__(port, planlog, on_change=on_change, health=health)
 
@@ -326,7 +324,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
             return
         if snapshot.mode is not None and not in_guided:
             self._engaged = assignment
-            self.speed = None  # back in GUIDED, its speed is WP_SPEED again
+            self._speed = None  # back in GUIDED, its speed is WP_SPEED again
             return  # nothing streamed to a vessel someone else commands
         if engaged.plan_id != assignment.plan_id and self._clock() < assignment.plan_time:
             assignment = engaged  # the new path starts where this one takes the vessel by then
@@ -364,16 +362,16 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
         it for the next target. A vessel that does not answer raises VesselError."""
         if not self._drives_to(point, snapshot):
             return  # keeping station: Rover would take the speed and not use it
-        if self.speed is not None and abs(point.speed - self.speed) <= SPEED_STEP_M_S:
+        if self._speed is not None and abs(point.speed - self._speed) <= SPEED_STEP_M_S:
             return
         try:
             self.port.change_speed(point.speed, timeout_s=self._timeout_s)
         except VesselError as exc:
             if not exc.cause.startswith("MAV_RESULT_"):
                 raise
-            log.info("%s: speed %.1f m/s refused: %s", self.port.vessel_id, point.speed, exc)
+            log.debug("%s: speed %.1f m/s refused: %s", self.port.vessel_id, point.speed, exc)
             return
-        self.speed = point.speed
+        self._speed = point.speed
 
     def _engage(self, assignment: _Assignment) -> None:
         """GUIDED, the first target confirmed and the speed set; retried with backoff, then given
@@ -394,7 +392,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
                         self._set_state(WorkerState.PAUSED, self.last_error)
                         return
                     self.port.engage_guided(timeout_s=self._timeout_s)
-                self.speed = None  # entering GUIDED reset it to WP_SPEED
+                self._speed = None  # entering GUIDED reset it to WP_SPEED
                 lat_e7, lon_e7 = self._target(point)
                 self.port.set_position_target(lat_e7 / 1e7, lon_e7 / 1e7, timeout_s=self._timeout_s)
                 self._sent.append((lat_e7, lon_e7))
@@ -412,7 +410,7 @@ class GuidedWorker(VesselExecutor[GuidedPort]):
                 upload_id,
                 "ok",
                 "guided: target taken, speed set"
-                if self.speed is not None
+                if self._speed is not None
                 else "guided: target taken",
             )
             self.uploads += 1
