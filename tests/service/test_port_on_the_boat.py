@@ -31,11 +31,12 @@ LEG_SPEED = 1.2  # m/s, below the boat's WP_SPEED of 2 m/s
 
 class PacedLink(FakeLink):
     """A FakeLink for the port's two threads (its pump, the worker's commands), its fake clock
-    held to PACE sim seconds per wall second."""
+    held to ``pace`` sim seconds per wall second (PACE unless changed)."""
 
     def __init__(self, peer: SimulatedBoat) -> None:
         super().__init__(peer)
         self.lock = threading.RLock()
+        self.pace = PACE
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
         with self.lock:
@@ -46,7 +47,7 @@ class PacedLink(FakeLink):
             before = self.clock.t
             msg = super().recv(timeout_s)
             advanced = self.clock.t - before
-        time.sleep(advanced / PACE)
+        time.sleep(advanced / self.pace)
         return msg
 
 
@@ -111,6 +112,12 @@ def speeds_until(boat: SimulatedBoat, link: PacedLink, until_s: float) -> list[f
     return speeds
 
 
+def operator(boat: SimulatedBoat, link: PacedLink, command: int, *params: float) -> None:
+    """A command to the boat from another ground station (its operator's)."""
+    with link.lock:
+        boat.on_message(sent_by(command_long(command, *params)), link.clock.t)
+
+
 def test_the_path_is_driven_at_its_speed(driven):
     boat, link = driven
     speeds_until(boat, link, 15.0)
@@ -121,23 +128,26 @@ def test_the_path_is_driven_at_its_speed(driven):
 
 def test_after_its_operator_switched_it_out_of_guided_and_back_it_drives_the_paths_speed(driven):
     # Entering GUIDED resets Rover's speed to WP_SPEED (wp_nav.init()): the worker sets the
-    # path's speed again, though it is the one it set before.
+    # path's speed again, though it is the one it set before. Half a second in LOITER, too short
+    # for the boat to fall behind enough that catching up changes the speed anyway; in real time,
+    # with HEARTBEAT at 10 Hz, so that the worker sees it whatever the machine's load.
     boat, link = driven
     speeds_until(boat, link, 30.0)
-    for mode in (RoverMode.LOITER, RoverMode.GUIDED):  # a second in LOITER
-        with link.lock:
-            boat.on_message(
-                sent_by(
-                    command_long(
-                        mavlink.MAV_CMD_DO_SET_MODE,
-                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                        float(mode),
-                    )
-                ),
-                link.clock.t,
-            )
-        speeds_until(boat, link, link.clock.t + 1.0)
+    operator(
+        boat, link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1e5
+    )
+    link.pace = 1.0
+    for mode in (RoverMode.LOITER, RoverMode.GUIDED):
+        operator(
+            boat,
+            link,
+            mavlink.MAV_CMD_DO_SET_MODE,
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            float(mode),
+        )
+        speeds_until(boat, link, link.clock.t + 0.5)
+    link.pace = PACE
     after = speeds_until(boat, link, link.clock.t + 10.0)
-    # Catching up a second's delay, a little above the path's 1.2 m/s; at WP_SPEED, 2 m/s.
+    # Catching up, a little above the path's 1.2 m/s; at WP_SPEED it would be 2 m/s.
     assert max(after) < LEG_SPEED + 0.4
     assert np.mean(after[-20:]) == pytest.approx(LEG_SPEED, abs=0.15)
