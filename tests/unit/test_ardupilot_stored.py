@@ -73,19 +73,25 @@ def test_a_rover_reads_a_path_missions_speeds_back_in_frame_0_and_float32(planne
 
 
 @pytest.mark.parametrize(
-    ("index", "change"),
+    ("role", "change"),
     [
-        (2, {"x": 1}),  # 1e-7 degrees (1 cm) further north
-        (2, {"command": LOITER}),
-        (2, {"param1": 3.0}),  # a hold of 3 s where none was sent
-        (1, {"param2": 2.01}),  # another leg speed
-        (24, {"param3": 6.0}),  # another loiter radius
+        ("leg end", {"x": 1}),  # 1e-7 degrees (1 cm) further north
+        ("leg end", {"command": LOITER}),
+        ("leg end", {"param1": 3.0}),  # a hold of 3 s where none was sent
+        ("leg speed", {"param2": 2.01}),  # another leg speed
+        ("loiter", {"param3": 6.0}),  # another loiter radius
     ],
     ids=["position", "command", "hold time", "speed", "loiter radius"],
 )
-def test_a_real_difference_in_a_rover_read_back_is_still_caught(planned, index, change):
+def test_a_real_difference_in_a_rover_read_back_is_still_caught(planned, role, change):
     items = planned["single-beacon"]
-    assert items[24].command == LOITER
+    first_speed = next(i for i, item in enumerate(items) if item.command == SPEED)
+    index = {
+        "leg speed": first_speed,
+        "leg end": next(i for i in range(first_speed, len(items)) if items[i].command == WAYPOINT),
+        "loiter": len(items) - 1,
+    }[role]
+    assert items[-1].command == LOITER
     held = [ardupilot_stored(item) for item in items]
     changed = {k: held[index].x + v if k == "x" else v for k, v in change.items()}
     held[index] = replace(held[index], **changed)
@@ -180,9 +186,10 @@ def test_the_simulators_rover_read_back_of_a_planned_path_is_identical(planned, 
 
     assert outcome.result is MissionResult.SUCCESS, outcome
     held = vessel.autopilot.server.items()[1:]
-    assert [item.param2 for item in held if item.command == WAYPOINT] == [0.0] * 12
+    waypoints = sum(item.command == WAYPOINT for item in items)
+    assert [item.param2 for item in held if item.command == WAYPOINT] == [0.0] * waypoints
     assert {item.frame for item in held if item.command == SPEED} == {0}
     if boat is LosesTheFinalAck:
         assert outcome.detail.endswith("; downloaded back, the vessel holds them")
-    else:
-        assert outcome.detail == "vessel accepted 26 items and holds them"
+    else:  # and the home placeholder
+        assert outcome.detail == f"vessel accepted {len(items) + 1} items and holds them"
