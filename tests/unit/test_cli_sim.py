@@ -23,7 +23,7 @@ import zenoh
 from mission_planner.plan import plan_command_run
 from protocol import keys
 from protocol.messages import SimClock, decode
-from protocol.missions import slot_mission, write_wpl
+from protocol.missions import read_wpl, slot_mission, write_wpl
 from protocol.scenarios import scenario_dir
 from protocol.zenoh_config import zenoh_config
 from tests.support.net import LOOPBACK, free_port, free_ports, wait_for
@@ -313,11 +313,14 @@ def test_upload_verify_of_a_planned_path_sees_the_rover_read_back_and_calls_it_i
     port = free_port(socket.SOCK_DGRAM)
     scenario, _ = one_boat(tmp_path, f"udpin:{LOOPBACK}:{port}", ve=0.5)
     plan_command_run("single-beacon", wpl_dir=tmp_path / "planned")
+    mission = tmp_path / "planned" / "asv1.waypoints"
+    items, _ = read_wpl(mission)
     with simulating(scenario, tmp_path / "sim.err") as process:
-        uploaded = upload(f"udpout:{LOOPBACK}:{port}", tmp_path / "planned" / "asv1.waypoints")
+        uploaded = upload(f"udpout:{LOOPBACK}:{port}", mission)
     assert uploaded.returncode == 0, uploaded.stderr
     assert uploaded.stderr == (
-        "system 1 accepted 25 items after the home placeholder, downloaded back and identical\n"
+        f"system 1 accepted {len(items)} items after the home placeholder, downloaded back and "
+        "identical\n"
     )
     assert process.returncode == 0, (tmp_path / "sim.err").read_text()
 
