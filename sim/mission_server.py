@@ -4,20 +4,22 @@ Feed :meth:`MissionServer.handle` a mission-protocol message, the peer it came f
 time; it returns the messages to send. :meth:`MissionServer.poll` returns what the passage of time
 asks for (a request sent again, a transfer given up). No sockets, no clock of its own.
 
-Behaviour (the MAVLink mission microservice; where the spec leaves room, ArduPilot's choice):
-- One store per mission type (mission, fence, rally), each changed only by a transfer that
-  completes: an upload that fails or is cancelled leaves the old items in place.
+Behaviour (the MAVLink mission microservice as ArduPilot's MissionItemProtocol carries it out):
+- One store per mission type (mission, fence, rally), written in place as an upload goes:
+  MISSION_COUNT cuts the store to the new count at once, and each item replaces the one at its
+  index (or is appended) as it arrives. An upload that ends early (a bad item, the timeout) leaves
+  what was written: the new items so far, then the old ones up to the new count.
 - Upload: MISSION_COUNT (or MISSION_WRITE_PARTIAL_LIST for a contiguous range of existing items)
-  -> MISSION_REQUEST_INT per item -> MISSION_ACK. A request not answered is sent again, at most
-  MAX_RETRIES times; then the upload is cancelled (MAV_MISSION_OPERATION_CANCELLED). The wait is
-  the retransmission timeout of the round trip measured to that ground station (requests answered
-  at the first asking: :class:`protocol.retransmit.RoundTripEstimator`), doubled on each resend,
-  never longer than the spec's ITEM_TIMEOUT_S, which is also the wait before any is measured. A
-  repeated earlier item is answered by requesting the expected one again; a later one by
-  MAV_MISSION_INVALID_SEQUENCE, and the upload goes on. The last item arriving again after the ACK
-  gets the ACK again (the first one was lost).
+  -> legacy MISSION_REQUEST per item -> MISSION_ACK. A request not answered is sent again every
+  REQUEST_RESEND_S; UPLOAD_TIMEOUT_S after the last item came (or the count) the upload is given
+  up: MAV_MISSION_OPERATION_CANCELLED and the STATUSTEXT "Mission upload timeout". Nothing else
+  ends it: a MISSION_ACK from the ground station is ignored (a "cancel" leaves the vehicle asking
+  for the next item until the timeout). An item other than the one asked for is answered by
+  MAV_MISSION_INVALID_SEQUENCE and the upload goes on; an item outside an upload (a repeat of the
+  last one after its ACK was lost, too) by MAV_MISSION_ERROR.
 - Count 0 clears the store. Too many items: MAV_MISSION_NO_SPACE. Another peer starting or
-  feeding an upload of a type being uploaded: MAV_MISSION_DENIED. An unsupported mission type:
+  feeding an upload of a type being uploaded: MAV_MISSION_DENIED; the peer uploading may start
+  again with a new MISSION_COUNT. An unsupported mission type:
   MAV_MISSION_UNSUPPORTED. Items are checked as they arrive, as ArduPilot checks them
   (:func:`check_item`: only a command it does not know is UNSUPPORTED; frame, latitude,
   longitude, altitude, NaN or infinite params, DO_JUMP targets).
@@ -29,8 +31,10 @@ Behaviour (the MAVLink mission microservice; where the spec leaves room, ArduPil
 
 References
 ----------
-mavlink.io, "Mission Protocol" (operations, timeouts and retries, errors); docs/design.md, "MAVLink
-behaviour"; ArduPilot libraries/GCS_MAVLink/MissionItemProtocol.cpp (behaviour, not code).
+mavlink.io, "Mission Protocol" (operations, errors); docs/design.md, "MAVLink behaviour";
+ArduPilot libraries/GCS_MAVLink/MissionItemProtocol.cpp, MissionItemProtocol.h (upload_timeout_ms,
+the 1000 ms resend), MissionItemProtocol_Waypoints.cpp (truncate, replace_item, append_item),
+GCS_Common.cpp (handle_mission_item: ERROR when not receiving); behaviour, not code.
 """
 
 from __future__ import annotations
@@ -43,25 +47,26 @@ from typing import Any, NamedTuple
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol.missions import MissionItem, item_from_message, item_message
-from protocol.retransmit import RoundTripEstimator
 
 __all__ = [
     "GLOBAL_FRAMES",
-    "ITEM_TIMEOUT_S",
     "LOCATION_COMMANDS",
     "LOCATION_FRAMES",
-    "MAX_RETRIES",
     "MISSION_COMMANDS",
+    "REQUEST_RESEND_S",
+    "UPLOAD_TIMEOUT_S",
     "MissionServer",
     "Outgoing",
     "Peer",
     "check_item",
 ]
 
-ITEM_TIMEOUT_S = 0.25
-"""How long the vehicle waits for a requested item before asking again (spec: mission items)."""
-MAX_RETRIES = 5
-"""How often a request is sent again before the upload is given up (spec)."""
+REQUEST_RESEND_S = 1.0
+"""How long the vehicle waits for a requested item before asking again (ArduPilot: 1000 ms plus
+the link's stream slowdown, 0 on a link that is not saturated)."""
+UPLOAD_TIMEOUT_S = 8.0
+"""How long an upload waits for its next item before it is given up (ArduPilot's
+upload_timeout_ms)."""
 DEFAULT_CAPACITY = 500
 
 MISSION_TYPES = (
@@ -277,25 +282,26 @@ def _e7_or_out_of_range(value: float, scale: float) -> int:
 
 @dataclass
 class _Upload:
-    """One upload in progress: who sends it, which items it replaces, what is asked for next."""
+    """One upload in progress: who sends it, up to which item, what is asked for next, when."""
 
     peer: Peer
     mission_type: int
     last_seq: int
-    staged: list[MissionItem | None]
     next_seq: int
     requested_at_s: float
-    retries: int = 0
-    asked: int = 0
-    """How often next_seq has been asked for (a round trip counts only when it is once)."""
+    received_at_s: float
+    """When the last item came (or the upload began): UPLOAD_TIMEOUT_S from here it is given up."""
+
+
+def _wakeup_s(upload: _Upload) -> float:
+    """When the upload next needs the clock: a request to send again, or its timeout."""
+    return min(upload.requested_at_s + REQUEST_RESEND_S, upload.received_at_s + UPLOAD_TIMEOUT_S)
 
 
 @dataclass
 class _Store:
     items: list[MissionItem] = field(default_factory=list)
     upload: _Upload | None = None
-    last_ack: tuple[Peer, int] | None = None
-    """(peer, last seq) of the upload acknowledged last, to acknowledge a repeat of its end."""
 
 
 class MissionServer:
@@ -320,7 +326,6 @@ class MissionServer:
         self.revision = 0
         """Counts the changes of the mission store (not fence or rally)."""
         self._stores = {kind: _Store() for kind in MISSION_TYPES}
-        self._round_trips: dict[Peer, RoundTripEstimator] = {}
 
     def items(self, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> list[MissionItem]:
         """The stored items as a download returns them (mission item 0 is home once set)."""
@@ -387,11 +392,7 @@ class MissionServer:
             ]
         if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             return self._send_item(store, msg.seq, peer, mission_type)
-        if kind == "MISSION_ACK":
-            upload = store.upload
-            if upload is not None and upload.peer == peer and msg.type != 0:
-                store.upload = None
-        return []
+        return []  # MISSION_ACK too: ArduPilot has no handler that ends an upload on one
 
     def next_wakeup_s(self) -> float:
         """The link time at which :meth:`poll` has something to do (inf: nothing waits)."""
@@ -400,7 +401,7 @@ class MissionServer:
         for store in self._stores.values():
             upload = store.upload
             if upload is not None:
-                wakeup_s = min(wakeup_s, upload.requested_at_s + self._timeout_s(upload))
+                wakeup_s = min(wakeup_s, _wakeup_s(upload))
         return wakeup_s
 
     def poll(self, now_s: float) -> list[Outgoing]:
@@ -408,17 +409,19 @@ class MissionServer:
         out = []
         for store in self._stores.values():
             upload = store.upload
-            if upload is None or now_s < upload.requested_at_s + self._timeout_s(upload):
+            if upload is None or now_s < _wakeup_s(upload):
                 continue
-            if upload.retries >= MAX_RETRIES:
+            if now_s >= upload.received_at_s + UPLOAD_TIMEOUT_S:
                 store.upload = None
+                peer = upload.peer
                 out.append(
-                    self._ack(
-                        upload.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, upload.mission_type
-                    )
+                    self._ack(peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, upload.mission_type)
                 )
+                text = mavlink.MAVLink_statustext_message(
+                    mavlink.MAV_SEVERITY_WARNING, b"Mission upload timeout"
+                )
+                out.append(Outgoing(peer.link, text))
                 continue
-            upload.retries += 1
             out.append(self._request(upload, now_s))
         return out
 
@@ -433,20 +436,13 @@ class MissionServer:
             mavlink.MAVLink_mission_ack_message(peer.sysid, peer.compid, result, mission_type),
         )
 
-    def _timeout_s(self, upload: _Upload) -> float:
-        """How long the request waits for its item: the peer's round trip, backed off."""
-        round_trip = self._round_trips.get(upload.peer)
-        if round_trip is None:
-            return ITEM_TIMEOUT_S
-        return round_trip.timeout_s(ITEM_TIMEOUT_S, upload.retries)
-
     def _request(self, upload: _Upload, now_s: float) -> Outgoing:
+        """Ask for the next item: ArduPilot asks with the legacy MISSION_REQUEST."""
         upload.requested_at_s = now_s
-        upload.asked += 1
         peer = upload.peer
         return Outgoing(
             peer.link,
-            mavlink.MAVLink_mission_request_int_message(
+            mavlink.MAVLink_mission_request_message(
                 peer.sysid, peer.compid, upload.next_seq, upload.mission_type
             ),
         )
@@ -462,21 +458,19 @@ class MissionServer:
         *,
         partial: bool = False,
     ) -> list[Outgoing]:
-        """Start receiving items first_seq..last_seq: a whole new list, or a partial rewrite."""
+        """Start receiving items first_seq..last_seq: a whole new list (the store cut to its
+        count at once, as ArduPilot truncates it), or a partial rewrite."""
         if store.upload is not None and store.upload.peer != peer:
             return [self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)]
         store.upload = None
         size = max(len(store.items), last_seq + 1) if partial else last_seq + 1
         if size > self.capacity:
             return [self._ack(peer, mavlink.MAV_MISSION_NO_SPACE, mission_type)]
+        if not partial and len(store.items) > last_seq + 1:
+            self._set_items(mission_type, store.items[: last_seq + 1])
         if last_seq < first_seq:
-            self._set_items(mission_type, [])
-            store.last_ack = None
             return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mission_type)]
-        staged: list[MissionItem | None] = (
-            list(store.items) + [None] * (size - len(store.items)) if partial else [None] * size
-        )
-        store.upload = _Upload(peer, mission_type, last_seq, staged, first_seq, now_s)
+        store.upload = _Upload(peer, mission_type, last_seq, first_seq, now_s, now_s)
         return [self._request(store.upload, now_s)]
 
     def _receive_item(
@@ -485,31 +479,23 @@ class MissionServer:
         upload = store.upload
         mission_type = item.mission_type
         if upload is None:
-            if store.last_ack == (peer, seq):
-                return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mission_type)]
             return [self._ack(peer, mavlink.MAV_MISSION_ERROR, mission_type)]
+        if seq != upload.next_seq:
+            return [self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, upload.mission_type)]
         if upload.peer != peer:
             return [self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)]
-        if seq < upload.next_seq:
-            return [self._request(upload, now_s)]
-        if seq > upload.next_seq:
-            return [self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, upload.mission_type)]
-        result = check_item(item, seq, upload.mission_type, count=len(upload.staged))
+        count = max(len(store.items), upload.last_seq + 1)
+        result = check_item(item, seq, upload.mission_type, count=count)
         if result != mavlink.MAV_MISSION_ACCEPTED:
             store.upload = None
             return [self._ack(peer, result, upload.mission_type)]
-        upload.staged[seq] = item
-        if upload.asked == 1:  # Karn's rule: only an item asked for once times the round trip
-            self._round_trips.setdefault(peer, RoundTripEstimator()).sample(
-                now_s - upload.requested_at_s
-            )
-        upload.retries = upload.asked = 0
+        # Written in place at once (AP_Mission replace_cmd / add_cmd): the store is the mission.
+        self._set_items(upload.mission_type, [*store.items[:seq], item, *store.items[seq + 1 :]])
+        upload.received_at_s = now_s
         if seq < upload.last_seq:
             upload.next_seq = seq + 1
             return [self._request(upload, now_s)]
         store.upload = None
-        store.last_ack = (peer, seq)
-        self._set_items(upload.mission_type, [item for item in upload.staged if item is not None])
         return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, upload.mission_type)]
 
     def _send_item(self, store: _Store, seq: int, peer: Peer, mission_type: int) -> list[Outgoing]:

@@ -9,7 +9,7 @@ from protocol.missions import MissionItem, deg_to_e7, path_mission, slot_mission
 from protocol.vocabulary import RoverMode
 from sim import vessel
 from sim.autopilot import AutopilotConfig, Fix, RoverAutopilot
-from sim.mission_server import Peer
+from sim.mission_server import UPLOAD_TIMEOUT_S, Peer
 from tests.unit.mavlink_helpers import command_long, item_message, sent_by, types
 
 DATUM = Datum(47.0, 8.0)
@@ -340,6 +340,32 @@ def test_an_upload_while_driving_reruns_the_item_now_at_the_current_index_not_it
     boat.run(120.0)
     assert np.hypot(boat.position[0] + 60.0, boat.position[1] - 60.0) < 4.0
     assert [m.seq for m in boat.of_type("MISSION_ITEM_REACHED")] == [1]
+
+
+def test_an_upload_cut_off_in_auto_has_the_boat_run_the_half_new_mission_it_left():
+    boat = Boat()
+    boat.upload(slot(0.0, 100.0))
+    boat.arm()
+    boat.set_mode(RoverMode.AUTO)
+    boat.run(10.0)
+    assert boat.autopilot.mission_seq == 1
+    new = slot(100.0, 0.0)
+    boat.send(mavlink.MAVLink_mission_count_message(1, 1, len(new), 0))
+    boat.send(item_message(new[0], 0))
+    boat.send(item_message(new[1], 1))  # then the link is cut: item 2 never comes
+    assert "Auto mission changed, restarted command" in texts(boat)
+    assert boat.autopilot.guidance.east == pytest.approx(100.0, abs=0.01)
+    assert boat.autopilot.server.uploading()
+    boat.run(UPLOAD_TIMEOUT_S + 1.0)
+    assert not boat.autopilot.server.uploading()
+    assert "Mission upload timeout" in texts(boat)
+    held = [(item.command, item.x, item.y) for item in boat.autopilot.server.items()[1:]]
+    old_loiter = slot(0.0, 100.0)[2]  # at (0, 100)
+    assert held == [(WAYPOINT, new[1].x, new[1].y), (LOITER, old_loiter.x, old_loiter.y)]
+    # The hybrid mission runs: the new waypoint, then back to keep station at the old slot.
+    boat.run(200.0)
+    assert reached(boat) == [1]
+    assert np.hypot(boat.position[0], boat.position[1] - 100.0) < 4.0
 
 
 def test_a_running_mission_cannot_be_cleared():

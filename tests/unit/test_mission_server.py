@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol.missions import MissionItem, deg_to_e7, item_from_message, slot_mission
-from sim.mission_server import ITEM_TIMEOUT_S, MAX_RETRIES, MissionServer, Peer
+from sim.mission_server import REQUEST_RESEND_S, UPLOAD_TIMEOUT_S, MissionServer, Peer
 from tests.unit.mavlink_helpers import item_message, sent_by, types
 
 GCS = Peer("link", 255, 190)
@@ -49,9 +49,13 @@ def upload(mission_server, items, now=0.0, peer=GCS, mission_type=0):
     """Upload ``items`` as a ground station does; returns the final reply."""
     out = handle(mission_server, count(len(items), mission_type), now, peer)
     for seq, item in enumerate(items):
-        assert types(out) == ["MISSION_REQUEST_INT"] and out[0].message.seq == seq
+        assert types(out) == ["MISSION_REQUEST"] and out[0].message.seq == seq
         out = handle(mission_server, item_message(item, seq), now, peer)
     return out
+
+
+def statustexts(out):
+    return [o.message.text for o in out if o.message.get_type() == "STATUSTEXT"]
 
 
 def download(mission_server, mission_type=0, peer=GCS):
@@ -99,12 +103,14 @@ def test_uploading_an_empty_mission_clears_it():
     assert mission_server.items() == [] and mission_server.revision > revision
 
 
-def test_a_repeated_item_is_answered_by_asking_for_the_expected_one_again():
+def test_a_repeated_item_is_an_invalid_sequence_and_the_upload_goes_on():
     mission_server = server()
     handle(mission_server, count(3))
     handle(mission_server, item_message(MISSION[0], 0))
     out = handle(mission_server, item_message(MISSION[0], 0))
-    assert types(out) == ["MISSION_REQUEST_INT"] and out[0].message.seq == 1
+    assert ack_type(out) == mavlink.MAV_MISSION_INVALID_SEQUENCE  # ArduPilot asks nothing anew
+    out = handle(mission_server, item_message(MISSION[1], 1))
+    assert types(out) == ["MISSION_REQUEST"] and out[0].message.seq == 2
 
 
 def test_an_item_ahead_of_its_turn_is_an_invalid_sequence_and_the_upload_goes_on():
@@ -118,57 +124,45 @@ def test_an_item_ahead_of_its_turn_is_an_invalid_sequence_and_the_upload_goes_on
     assert out[0].message.seq == 1
 
 
-def test_requests_are_sent_again_then_the_upload_is_given_up_and_the_old_mission_kept():
+def test_requests_are_sent_again_each_second_and_the_upload_is_given_up_after_8_s():
     mission_server = server()
-    upload(mission_server, MISSION, peer=OTHER_GCS)  # GCS's round trip is not measured yet
-    before = mission_server.items()
+    upload(mission_server, MISSION)
     handle(mission_server, count(2), now=10.0)
-    assert mission_server.poll(10.0 + ITEM_TIMEOUT_S / 2) == []
+    assert mission_server.poll(10.0 + REQUEST_RESEND_S / 2) == []
     now = 10.0
-    for retry in range(MAX_RETRIES):
-        now += ITEM_TIMEOUT_S
+    while now + REQUEST_RESEND_S < 10.0 + UPLOAD_TIMEOUT_S:
+        now += REQUEST_RESEND_S
         out = mission_server.poll(now)
-        assert types(out) == ["MISSION_REQUEST_INT"], retry
-        assert out[0].message.seq == 0
-    out = mission_server.poll(now + ITEM_TIMEOUT_S)
-    assert ack_type(out) == mavlink.MAV_MISSION_OPERATION_CANCELLED
-    assert not mission_server.uploading() and mission_server.items() == before
-    assert mission_server.poll(now + 10.0) == []
+        assert types(out) == ["MISSION_REQUEST"] and out[0].message.seq == 0, now
+    assert mission_server.next_wakeup_s() == pytest.approx(10.0 + UPLOAD_TIMEOUT_S)
+    out = mission_server.poll(10.0 + UPLOAD_TIMEOUT_S)
+    assert types(out) == ["MISSION_ACK", "STATUSTEXT"]
+    assert out[0].message.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert statustexts(out) == ["Mission upload timeout"]
+    assert not mission_server.uploading() and mission_server.poll(now + 60.0) == []
+    # MISSION_COUNT cut the 3 items to 2 at once: home and the old waypoint are left.
+    assert mission_server.items() == [HOME, MISSION[1]]
 
 
-def test_an_item_resets_the_retry_count():
+def test_an_item_restarts_the_upload_timeout():
     mission_server = server()
     handle(mission_server, count(3), now=0.0)
     now = 0.0
     for seq in range(3):
-        for _ in range(MAX_RETRIES):
-            now += ITEM_TIMEOUT_S
-            assert types(mission_server.poll(now)) == ["MISSION_REQUEST_INT"]
+        now += UPLOAD_TIMEOUT_S - 0.5  # each item just in time, after 7 resent requests
+        assert types(mission_server.poll(now)) == ["MISSION_REQUEST"]
         out = handle(mission_server, item_message(MISSION[seq], seq), now=now)
     assert ack_type(out) == mavlink.MAV_MISSION_ACCEPTED
 
 
-def test_a_measured_round_trip_shortens_the_wait_for_a_lost_item_and_resends_back_off():
+def test_the_resend_is_a_second_however_fast_the_ground_station_answers():
     mission_server = server()
-    handle(mission_server, count(len(MISSION) + 2), now=0.0)
+    handle(mission_server, count(len(MISSION) + 1), now=0.0)
     now = 0.0
-    for seq, item in enumerate(MISSION):  # every item 40 ms after its request: the round trip
+    for seq, item in enumerate(MISSION):  # every item 40 ms after its request
         now += 0.04
         handle(mission_server, item_message(item, seq), now=now)
-    waits, asked_at = [], now
-    for _ in range(3):  # the next item is lost, and again
-        wake = mission_server.next_wakeup_s()
-        assert mission_server.poll(wake - 1e-6) == []
-        assert types(mission_server.poll(wake)) == ["MISSION_REQUEST_INT"]
-        waits.append(wake - asked_at)
-        asked_at = wake
-    assert 0.04 < waits[0] < ITEM_TIMEOUT_S / 2
-    assert waits[1] == pytest.approx(2 * waits[0])
-    assert waits[2] == pytest.approx(min(4 * waits[0], ITEM_TIMEOUT_S))
-    # an item that came after a resend is no round trip: the estimate stays as it was
-    seq = len(MISSION)
-    handle(mission_server, item_message(MISSION[1], seq), now=asked_at + 0.2)
-    assert mission_server.next_wakeup_s() - (asked_at + 0.2) == pytest.approx(waits[0])
+    assert mission_server.next_wakeup_s() == pytest.approx(now + REQUEST_RESEND_S)
 
 
 def test_too_many_items_is_no_space():
@@ -240,7 +234,7 @@ BAD_ITEMS = [
 @pytest.mark.parametrize(
     ("item", "result"), [b[1:] for b in BAD_ITEMS], ids=[b[0] for b in BAD_ITEMS]
 )
-def test_a_bad_item_ends_the_upload_with_its_reason_and_keeps_the_old_mission(item, result):
+def test_a_bad_item_ends_the_upload_with_its_reason_and_leaves_what_was_written(item, result):
     mission_server = server()
     upload(mission_server, MISSION)
     before = mission_server.items()
@@ -248,7 +242,7 @@ def test_a_bad_item_ends_the_upload_with_its_reason_and_keeps_the_old_mission(it
     handle(mission_server, item_message(PLACEHOLDER, 0))
     out = handle(mission_server, item_message(item, 1))
     assert ack_type(out) == result
-    assert mission_server.items() == before and not mission_server.uploading()
+    assert mission_server.items() == before[:2] and not mission_server.uploading()
 
 
 ROVER_MISSION = [
@@ -315,25 +309,52 @@ def test_the_current_item_is_flagged_in_a_download():
     assert flags == [0, 0, 1]
 
 
-def test_the_last_item_sent_again_after_the_ack_gets_the_ack_again():
+def test_an_item_after_the_upload_ended_is_an_error_the_last_one_repeated_too():
     mission_server = server()
     upload(mission_server, MISSION)
-    out = handle(mission_server, item_message(MISSION[2], 2))
-    assert ack_type(out) == mavlink.MAV_MISSION_ACCEPTED
-    assert (
-        ack_type(handle(mission_server, item_message(MISSION[1], 1))) == mavlink.MAV_MISSION_ERROR
-    )
+    out = handle(mission_server, item_message(MISSION[2], 2))  # its ACK was lost, say
+    assert ack_type(out) == mavlink.MAV_MISSION_ERROR
+    assert len(mission_server.items()) == 3
 
 
-def test_a_ground_station_can_cancel_an_upload():
+NEW_WAYPOINT = slot_mission(47.002, 8.002)[0]
+OLD_MISSION = [PLACEHOLDER, *slot_mission(47.0005, 8.0005), *slot_mission(47.001, 8.001)]
+CANCEL = mavlink.MAVLink_mission_ack_message(1, 1, mavlink.MAV_MISSION_OPERATION_CANCELLED, 0)
+
+
+def test_a_cancelled_upload_goes_on_and_leaves_the_new_items_before_the_old_ones():
     mission_server = server()
+    upload(mission_server, OLD_MISSION)
+    old = mission_server.items()
+    assert len(old) == 5
+    handle(mission_server, count(3), now=1.0)  # cut to 3 items at once
+    assert mission_server.items() == old[:3]
+    handle(mission_server, item_message(PLACEHOLDER, 0), now=1.1)
+    out = handle(mission_server, item_message(NEW_WAYPOINT, 1), now=1.2)
+    assert out[0].message.seq == 2
+    assert handle(mission_server, CANCEL, now=1.3) == []  # ArduPilot ignores it
+    assert mission_server.uploading()
+    # home, the new waypoint, the old loiter: the mission ArduPilot holds now and after its timeout
+    hybrid = [HOME, NEW_WAYPOINT, old[2]]
+    assert mission_server.items() == hybrid
+    out = handle(mission_server, mavlink.MAVLink_mission_request_list_message(1, 1, 0), now=1.4)
+    assert ack_type(out) == mavlink.MAV_MISSION_DENIED
+    assert types(mission_server.poll(1.2 + REQUEST_RESEND_S)) == ["MISSION_REQUEST"]
+    out = mission_server.poll(1.2 + UPLOAD_TIMEOUT_S)
+    assert out[0].message.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert download(mission_server) == hybrid
+
+
+def test_after_a_cancel_the_same_ground_station_uploads_anew_and_another_is_denied():
+    mission_server = server()
+    upload(mission_server, OLD_MISSION)
     handle(mission_server, count(3))
-    cancel = mavlink.MAVLink_mission_ack_message(1, 1, mavlink.MAV_MISSION_OPERATION_CANCELLED, 0)
-    assert handle(mission_server, cancel) == []
-    assert not mission_server.uploading()
-    assert (
-        ack_type(handle(mission_server, item_message(MISSION[0], 0))) == mavlink.MAV_MISSION_ERROR
-    )
+    handle(mission_server, item_message(PLACEHOLDER, 0))
+    handle(mission_server, CANCEL)
+    assert ack_type(handle(mission_server, count(2), peer=OTHER_GCS)) == mavlink.MAV_MISSION_DENIED
+    new = [PLACEHOLDER, *slot_mission(47.003, 8.003)]
+    assert ack_type(upload(mission_server, new)) == mavlink.MAV_MISSION_ACCEPTED
+    assert [item.x for item in download(mission_server)[1:]] == [item.x for item in new[1:]]
 
 
 def test_a_partial_write_replaces_only_its_items():
@@ -417,7 +438,7 @@ MESSAGES = st.one_of(
 
 
 @given(st.lists(st.tuples(MESSAGES, st.booleans(), st.floats(0.0, 1.0)), max_size=40))
-def test_does_not_crash_on_random_messages_and_stores_only_whole_checked_missions(script):
+def test_does_not_crash_on_random_messages_and_stores_only_checked_items(script):
     mission_server = server()
     now = 0.0
     for msg, other, advance in script:

@@ -103,7 +103,7 @@ class ScriptedGcs:
 
     def send(self, msg):
         self.received.append(msg)
-        if msg.get_type() == "MISSION_REQUEST_INT":
+        if msg.get_type() == "MISSION_REQUEST":  # ArduPilot asks with the legacy request
             self.pending.append(item_message(self.mission[msg.seq], msg.seq))
 
     def flush(self):
