@@ -24,7 +24,8 @@ HEARTBEAT_LOST_AFTER_S (NO_HEARTBEAT). ``timeout_s`` on any operation bounds the
 names ArduPilot (items.with_home_placeholder), at the vessel's last known position. Success is
 the vessel's MISSION_ACK ACCEPTED after every item went out. When every item went out but no ACK
 surely answers the upload (none came: ArduPilot does not repeat a lost one; or ACCEPTED came only
-after the last item was resent unasked, which a rebooted vessel may answer), the client downloads
+after the last item was resent unasked, which a rebooted vessel may answer; or ERROR did, ArduPilot's
+answer to an item after the upload it completed), the client downloads
 the mission and compares: only a vessel that holds it makes the upload a success. With
 ``verify=True`` it downloads and compares in any case (MISMATCH names the first difference;
 ArduPilot's item 0, which it overwrites with home, is left out of the comparison).

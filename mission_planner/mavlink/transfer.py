@@ -34,8 +34,16 @@ MISSION_ITEM_INT all the same) are answered in whatever order and as often as th
 beyond the mission is a protocol error; MISSION_ACK ACCEPTED is success only once every item went
 out at least once; MAV_MISSION_INVALID_SEQUENCE after items went out is what ArduPilot answers to a
 duplicated item while it stays in the transfer (the spec: out-of-sequence items are recoverable),
-so it does not end it; any other MISSION_ACK ends it with its result. Messages of another
-mission_type belong to another transfer and are ignored.
+so it does not end it; MAV_MISSION_ERROR to the last item resent unasked is ArduPilot's answer to
+an item after its upload ended, so the end stays uncertain (``ack_uncertain``); any other
+MISSION_ACK ends it with its result. Messages of another mission_type belong to another transfer
+and are ignored.
+
+A cancel sends MISSION_ACK OPERATION_CANCELLED, as the spec has it; ArduPilot ignores it: the
+items it got stay written over its old mission (cut to the new count at MISSION_COUNT), and it
+keeps asking for the next one until 8 s without an item, refusing downloads meanwhile. A new
+MISSION_COUNT from the same ground station starts its upload again (PARTIAL_MISSION says so in
+the outcome).
 
 References
 ----------
@@ -68,6 +76,7 @@ __all__ = [
     "MAX_ANSWERS_WITHOUT_PROGRESS",
     "MAX_ITEMS",
     "MISSION_TYPES",
+    "PARTIAL_MISSION",
     "ClearStep",
     "ClearTransfer",
     "DownloadStep",
@@ -87,6 +96,12 @@ DEFAULT_ITEM_TIMEOUT_S = 0.25
 DEFAULT_RETRIES = 5
 MAX_ANSWERS_WITHOUT_PROGRESS = 40  # 10 s of answers at the 250 ms item timeout
 MAX_ITEMS = 65535  # MISSION_COUNT.count is a uint16
+PARTIAL_MISSION = (
+    "the vessel may hold part of the new mission (ArduPilot cuts its mission to the new count "
+    "and writes each item as it comes; a cancel does not stop it: it waits 8 s for the next item "
+    "and refuses downloads meanwhile)"
+)
+"""What an upload that ended early may have left on the vessel."""
 MISSION_TYPES = {
     mavlink.MAV_MISSION_TYPE_MISSION: "MISSION",
     mavlink.MAV_MISSION_TYPE_FENCE: "FENCE",
@@ -219,7 +234,7 @@ class Transfer(ABC, Generic[R, S]):
         """End the transfer as CANCELLED; returns what tells the vessel, if anything."""
         if self.outcome is not None:
             return []
-        self._finish(self.results.CANCELLED, "cancelled by the caller")
+        self._finish(self.results.CANCELLED, self._cancelled_detail())
         return self._cancel_messages()
 
     @abstractmethod
@@ -235,6 +250,9 @@ class Transfer(ABC, Generic[R, S]):
 
     def _cancel_messages(self) -> list[Message]:
         return []
+
+    def _cancelled_detail(self) -> str:
+        return "cancelled by the caller"
 
     def _expect(
         self,
@@ -353,6 +371,12 @@ class UploadTransfer(MissionTypeTransfer[UploadStep]):
     def progress(self) -> tuple[int, int]:
         return (len(self._sent), len(self._items))
 
+    def _cancelled_detail(self) -> str:
+        return (
+            f"cancelled by the caller after {len(self._sent)} of {len(self._items)} items went "
+            f"out: {PARTIAL_MISSION}"
+        )
+
     def _first_messages(self) -> list[Message]:
         count = mavlink.MAVLink_mission_count_message(
             self.target_system, self.target_component, len(self._items), self.mission_type
@@ -426,6 +450,14 @@ class UploadTransfer(MissionTypeTransfer[UploadStep]):
                     f"MISSION_ACK ACCEPTED after {sent} of {total} items went out",
                     self._items,
                 )
+        elif result is MissionResult.ERROR and self._resent_last:
+            # ArduPilot answers an item that comes after its upload ended with ERROR: the ACK
+            # of an upload it completed may have been lost (ack_uncertain).
+            self._finish(
+                result,
+                f"vessel answered {result.value} to the last of {total} items, resent unasked",
+                self._items,
+            )
         elif result is MissionResult.INVALID_SEQUENCE and self.step is not UploadStep.SEND_COUNT:
             # The vessel got an item it did not ask for (a duplicate) and is still in the transfer.
             self._nacked_sequence = True
@@ -442,11 +474,13 @@ class UploadTransfer(MissionTypeTransfer[UploadStep]):
     def ack_uncertain(self) -> bool:
         """True if every item went out but no ACK surely answers the upload: none came, or
         ACCEPTED came after the last item was resent unasked (a vessel that rebooted may answer
-        the stray item). Only downloading the mission can tell whether the vessel holds it."""
+        the stray item), or ERROR did (ArduPilot's answer to an item after its upload ended).
+        Only downloading the mission can tell whether the vessel holds it."""
         if self.outcome is None or self.step is not UploadStep.AWAIT_ACK:
             return False
-        return self.outcome.result is MissionResult.TIMEOUT or (
-            self.outcome.ok and self._resent_last
+        result = self.outcome.result
+        return result is MissionResult.TIMEOUT or (
+            self._resent_last and result in (MissionResult.SUCCESS, MissionResult.ERROR)
         )
 
     def _resend_messages(self) -> list[Message]:
