@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from mission_planner.mavlink import MissionClient, MissionResult, Outcome, Signing, open_transport
-from mission_planner.mavlink.transfer import check_items
+from mission_planner.mavlink.transfer import UploadStep, check_items
 from mission_planner.mavlink.transport import Transport
 from protocol.connections import ConnectionStringError
 from protocol.console import BAD_INPUT, FAILED, progress_console
@@ -95,7 +95,10 @@ def upload_mission_file(
             problem = transport.signing_problem(sysid)
             if problem is None and outcome.result is MissionResult.NO_HEARTBEAT:
                 problem = _silence(transport, sysid)
-            raise UploadError(f"{outcome}" + ("" if problem is None else f" ({problem})"), FAILED)
+            line = f"{outcome}" + ("" if problem is None else f" ({problem})")
+            if _may_have_changed(outcome):
+                line += f"; {PARTIAL_UPLOAD}"
+            raise UploadError(line, FAILED)
         summary = _summary(sysid, items, outcome, verify)
         if start:
             armed = client.state.armed  # as its latest HEARTBEAT says
@@ -111,6 +114,25 @@ def upload_mission_file(
             if not armed:
                 summary += " (the vessel is disarmed: it will not move until armed; --arm)"
     return summary
+
+
+PARTIAL_UPLOAD = (
+    "the vessel may now hold part of the new mission, the rest of its old one after it "
+    "(ArduPilot writes each item as it arrives): upload again before you start it"
+)
+
+
+def _may_have_changed(outcome: Outcome) -> bool:
+    """Whether a failed upload may have rewritten part of the vessel's mission: ArduPilot cuts it
+    to the new count on MISSION_COUNT and writes each item as it comes, unless it refused the
+    count (its answer at SEND_COUNT) or nothing was sent (no step); a MISMATCH is a whole
+    upload that reads back otherwise."""
+    if outcome.step is None or outcome.result is MissionResult.MISMATCH:
+        return False
+    refused_count = outcome.step is UploadStep.SEND_COUNT and outcome.result.value.startswith(
+        "MAV_MISSION_"
+    )
+    return not refused_count
 
 
 def _silence(transport: Transport, sysid: int) -> str | None:

@@ -193,6 +193,25 @@ def test_a_refusal_names_the_mission_result(plan_file):
     )
 
 
+class StopsAskingAfterTwoItems(ScriptedVessel):
+    def on_item(self, gcs, msg, now):
+        out = super().on_item(gcs, msg, now)
+        return out if msg.seq < 1 else []
+
+
+@pytest.mark.io
+def test_an_upload_that_fails_midway_warns_that_the_vessel_may_hold_part_of_it(plan_file):
+    with UdpVessel(StopsAskingAfterTwoItems(request_timeout_s=60.0)) as host:
+        result = invoke("--to", f"udpout:127.0.0.1:{host.port}", "--plan", plan_file)
+
+    assert result.exit_code == 1
+    assert result.stderr == (
+        "timeout: no request for 9 s after item 1 (2 of 11 items sent) [step SEND_ITEMS]; "
+        "the vessel may now hold part of the new mission, the rest of its old one after it "
+        "(ArduPilot writes each item as it arrives): upload again before you start it\n"
+    )
+
+
 @pytest.mark.io
 def test_a_refused_start_names_the_command_result(plan_file):
     vessel = ScriptedVessel(
