@@ -72,13 +72,15 @@ class VesselPort(Protocol):
 
     def upload_mission(self, items: list[MissionItem], *, timeout_s: float) -> None:
         """Replace the vessel's mission with ``items`` (slot items, without any home
-        placeholder); raise VesselError naming the cause."""
+        placeholder); raise VesselError naming the cause (the vessel may then hold part of
+        ``items`` over its old mission: ArduPilot writes each item as it comes)."""
         ...
 
     def cancel_upload(self) -> None:
         """Stop the mission upload in flight, if one is: it raises VesselError
         UPLOAD_CANCELLED soon, and the vessel is told (MISSION_ACK OPERATION_CANCELLED). Never
-        blocks."""
+        blocks. ArduPilot ignores the cancel: it keeps the items it got over its old mission and
+        waits 8 s for the next, denying downloads; the next upload of ours starts it again."""
         ...
 
     def download_mission(self, *, timeout_s: float) -> list[MissionItem]:

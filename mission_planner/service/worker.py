@@ -44,6 +44,11 @@ _FAULT_PAUSE_S = 1.0  # after an unexpected fault, wait this before retrying
 _LINK_POLL_S = 0.2  # how often to look at a link that is not online
 _MONITOR_INTERVAL_S = 1.0
 _SETTLE_S = 3.0  # after a transfer: MISSION_CURRENT from before it may still be in the state
+_DENIED_RETRY_S = 1.0  # between downloads the vessel refused while an upload was open on it
+_UPLOAD_OPEN_S = 10.0
+"""How long a vessel may refuse downloads (DENIED) for an upload left open on it: ArduPilot keeps
+one open 8 s after its last item came (a cancel does not close it), with a margin."""
+_DENIED = "MAV_MISSION_DENIED"
 
 
 class WorkerState(StrEnum):
@@ -406,12 +411,24 @@ class VesselWorker(VesselExecutor[VesselPort]):
 
     def _holds(self, items: list[MissionItem]) -> bool | None:
         """Whether the vessel holds ``items`` (None: the download failed). Items compare by what
-        drives the boat (command and position): ArduPilot keeps only some params of an item."""
-        try:
-            held = self.port.download_mission(timeout_s=self._upload_timeout_s)
-        except VesselError as exc:
-            log.info("%s: could not download its mission (%s)", self.port.vessel_id, exc)
-            return None
+        drives the boat (command and position): ArduPilot keeps only some params of an item.
+
+        A download DENIED because an upload is open on the vessel (ours cancelled, or another
+        ground station's) is tried again each second until such an upload must have ended."""
+        give_up_at = time.monotonic() + _UPLOAD_OPEN_S
+        while True:
+            try:
+                held = self.port.download_mission(timeout_s=self._upload_timeout_s)
+                break
+            except VesselError as exc:
+                if exc.cause == _DENIED and time.monotonic() < give_up_at:
+                    with self._wake:
+                        if not self._stopping:
+                            self._wake.wait(_DENIED_RETRY_S)
+                    if not self._stopping:
+                        continue
+                log.info("%s: could not download its mission (%s)", self.port.vessel_id, exc)
+                return None
         return len(held) == len(items) and all(
             (a.command, a.x, a.y) == (b.command, b.x, b.y) for a, b in zip(held, items, strict=True)
         )

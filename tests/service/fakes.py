@@ -53,7 +53,8 @@ def make_config(**overrides):
 
 
 class FakeVessel:
-    """A vessel that holds what it is sent; ``failures`` uploads fail first with ``cause``."""
+    """A vessel that holds what it is sent; ``failures`` uploads fail first with ``cause``;
+    ``downloads_denied`` downloads are DENIED first (an upload open on it)."""
 
     def __init__(
         self, vessel_id: str, east: float, north: float, *, heading_deg: float = 45.0
@@ -66,6 +67,7 @@ class FakeVessel:
         self.mission: list[MissionItem] = []
         self.uploads: list[list[MissionItem]] = []
         self.downloads = 0
+        self.downloads_denied = 0
         self.starts = 0
         self.failures = 0
         self.cause = "MAV_MISSION_DENIED"
@@ -118,6 +120,9 @@ class FakeVessel:
     def download_mission(self, *, timeout_s):
         with self._lock:
             self.downloads += 1
+            if self.downloads_denied > 0:  # an upload is open on it (ArduPilot: up to 8 s)
+                self.downloads_denied -= 1
+                raise VesselError("MAV_MISSION_DENIED", "vessel answered MAV_MISSION_DENIED")
             return list(self.mission)
 
     def start_mission(self, *, timeout_s):

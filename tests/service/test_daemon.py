@@ -244,6 +244,23 @@ def test_restart_resumes_without_uploading_again(running, tmp_path):
     assert current_plan(again).plan_id == plan.plan_id
 
 
+def test_restart_waits_out_a_denied_download_and_does_not_upload_a_held_mission(running, tmp_path):
+    # An upload open on the vessel (ArduPilot keeps one 8 s after its last item, whatever a
+    # cancel says) makes it deny downloads: the check is tried again, not taken as "not held".
+    plan, vessels = placed_then_stopped(running, tmp_path / "a.sqlite")
+    vessels["asv2"].downloads_denied = 2
+    _, same_vessels, again_log = running(vessels=vessels, log_path=tmp_path / "a.sqlite")
+    assert wait_for(
+        lambda: (
+            sorted(u.vessel for u in again_log.uploads(plan.plan_id) if u.result == "already_held")
+            == ["asv1", "asv2", "asv3"]
+        ),
+        timeout_s=10.0,
+    )
+    assert same_vessels["asv2"].downloads == 3
+    assert all(len(v.uploads) == 1 for v in same_vessels.values())
+
+
 def other_targets(data):
     data["targets"] = data["targets"][:1]
 
