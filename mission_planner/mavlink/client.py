@@ -24,7 +24,7 @@ HEARTBEAT_LOST_AFTER_S (NO_HEARTBEAT). ``timeout_s`` on any operation bounds the
 names ArduPilot (items.with_home_placeholder), at the vessel's last known position. Success is
 the vessel's MISSION_ACK ACCEPTED after every item went out. When every item went out but no ACK
 surely answers the upload (none came: ArduPilot does not repeat a lost one; or ACCEPTED came only
-after the last item was resent unasked, which a rebooted vessel may answer; or ERROR did, ArduPilot's
+after the last item was resent unasked, which a rebooted vessel may answer; or ERROR came, ArduPilot's
 answer to an item after the upload it completed), the client downloads
 the mission and compares: only a vessel that holds it makes the upload a success. With
 ``verify=True`` it downloads and compares in any case (MISMATCH names the first difference;
@@ -72,6 +72,7 @@ from mission_planner.mavlink.results import CommandResult, MissionResult, Outcom
 from mission_planner.mavlink.state import HEARTBEAT_LOST_AFTER_S, VesselTelemetry, apply_message
 from mission_planner.mavlink.transfer import (
     DEFAULT_TIMEOUTS,
+    UPLOAD_LEFT_OPEN_S,
     ClearTransfer,
     DownloadTransfer,
     SetCurrentTransfer,
@@ -140,6 +141,8 @@ class MissionClient:
         self._timeout_s: float | None = None
         self.round_trip = RoundTripEstimator()
         """The link's measured round trip, kept across transfers: their retransmission timers."""
+        self._upload_open_until = -math.inf
+        """Until when an upload of ours that ended early may still be open on the vessel."""
         self._mission: tuple[MissionItem, ...] | None = None
         """The vessel's mission as this client last uploaded or downloaded it (home placeholder
         included): which item its MISSION_CURRENT names when an item is made current."""
@@ -181,11 +184,7 @@ class MissionClient:
         if not self._begin():
             return self._state
         try:
-            end = self._clock.now() + duration_s
-            while (remaining := end - self._clock.now()) > 0:
-                msg = self._recv(remaining)
-                if msg is not None:
-                    self._observe(msg, self._clock.now())
+            self._settle(duration_s)
         finally:
             self._end()
         return self._state
@@ -217,10 +216,24 @@ class MissionClient:
             wire = with_home_placeholder(
                 items, autopilot=state.autopilot, mission_type=mission_type, home_e7=home
             )
-            transfer = UploadTransfer(wire, mission_type=mission_type, **self._mission_target())
+            transfer = UploadTransfer(
+                wire,
+                mission_type=mission_type,
+                after_open_upload=self._clock.now() < self._upload_open_until,
+                **self._mission_target(),
+            )
             uploaded = self._run(transfer, progress)
+            ended = transfer.outcome
+            completed = ended is not None and ended.ok and not transfer.ack_uncertain
+            self._upload_open_until = (
+                -math.inf if completed else self._clock.now() + UPLOAD_LEFT_OPEN_S
+            )
             if not (transfer.ack_uncertain or (uploaded.ok and verify)):
                 return uploaded
+            if transfer.ack_uncertain:
+                # The vessel's answers to the last item resent unasked may still be coming
+                # (ArduPilot answers each with ERROR): not the download's to take.
+                self._settle(self.round_trip.timeout_s(self.timeouts.item_timeout_s, 0))
             checked = self._compare_with_vessel(uploaded, mission_type, state.autopilot)
             if checked.result is MissionResult.CANCELLED:  # by our caller, not the vessel's fault
                 detail = f"{uploaded.detail}, and {checked.detail}"
@@ -440,6 +453,15 @@ class MissionClient:
             0,
             self._link.source_component,
         )
+
+    def _settle(self, duration_s: float) -> None:
+        """Fold in what the vessel sends for ``duration_s``; its mission-protocol messages,
+        answers to a transfer that has ended, are dropped."""
+        end = self._clock.now() + duration_s
+        while (remaining := end - self._clock.now()) > 0:
+            msg = self._recv(remaining)
+            if msg is not None:
+                self._observe(msg, self._clock.now())
 
     def _drain(self) -> None:
         for _ in range(_DRAIN_LIMIT):

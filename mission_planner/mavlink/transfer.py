@@ -34,8 +34,9 @@ MISSION_ITEM_INT all the same) are answered in whatever order and as often as th
 beyond the mission is a protocol error; MISSION_ACK ACCEPTED is success only once every item went
 out at least once; MAV_MISSION_INVALID_SEQUENCE after items went out is what ArduPilot answers to a
 duplicated item while it stays in the transfer (the spec: out-of-sequence items are recoverable),
-so it does not end it; MAV_MISSION_ERROR to the last item resent unasked is ArduPilot's answer to
-an item after its upload ended, so the end stays uncertain (``ack_uncertain``); any other
+so it does not end it; MAV_MISSION_ERROR once every item went out may be ArduPilot's answer to an
+item after its upload ended (the last one resent, or duplicated by the link), so the end stays
+uncertain (``ack_uncertain``); any other
 MISSION_ACK ends it with its result. Messages of another mission_type belong to another transfer
 and are ignored.
 
@@ -77,6 +78,7 @@ __all__ = [
     "MAX_ITEMS",
     "MISSION_TYPES",
     "PARTIAL_MISSION",
+    "UPLOAD_LEFT_OPEN_S",
     "ClearStep",
     "ClearTransfer",
     "DownloadStep",
@@ -102,6 +104,10 @@ PARTIAL_MISSION = (
     "and refuses downloads meanwhile)"
 )
 """What an upload that ended early may have left on the vessel."""
+UPLOAD_LEFT_OPEN_S = 10.0
+"""How long after an upload of ours ended early the vessel may still hold it open: ArduPilot
+gives one up 8 s after its last item came (upload_timeout_ms), whatever we said; a margin for
+what is still on its way."""
 MISSION_TYPES = {
     mavlink.MAV_MISSION_TYPE_MISSION: "MISSION",
     mavlink.MAV_MISSION_TYPE_FENCE: "FENCE",
@@ -338,7 +344,10 @@ class UploadTransfer(MissionTypeTransfer[UploadStep]):
 
     ``items`` go out as they are, numbered from 0: the ArduPilot home placeholder, if wanted, is
     already among them (items.with_home_placeholder). Bad input ends the transfer at once with
-    INVALID_INPUT, before anything is sent.
+    INVALID_INPUT, before anything is sent. ``after_open_upload``: an earlier upload of ours may
+    still be open on the vessel (it ended early less than UPLOAD_LEFT_OPEN_S ago, and ArduPilot
+    ignores a cancel); until the vessel asks for item 0, its requests for other items and its
+    INVALID_SEQUENCE answers belong to that upload and are ignored.
     """
 
     cancel_with_ack = True
@@ -352,10 +361,12 @@ class UploadTransfer(MissionTypeTransfer[UploadStep]):
         target_component: int,
         timeouts: Timeouts = DEFAULT_TIMEOUTS,
         rtt: RoundTripEstimator | None = None,
+        after_open_upload: bool = False,
     ) -> None:
         super().__init__(
             UploadStep.SEND_COUNT, mission_type, target_system, target_component, timeouts, rtt
         )
+        self.after_open_upload = after_open_upload
         self._items = tuple(items)
         self._sent: set[int] = set()
         self._item_sends: dict[int, int] = {}
@@ -395,6 +406,11 @@ class UploadTransfer(MissionTypeTransfer[UploadStep]):
 
     def _on_request(self, seq: int, now: float) -> list[Message]:
         total = len(self._items)
+        if self.after_open_upload and self.step is UploadStep.SEND_COUNT and seq != 0:
+            # ArduPilot starts an upload at item 0: this asks for an item of the earlier upload
+            # still open on it, which our MISSION_COUNT has not reached yet. Answered, it would
+            # write our items into that upload.
+            return []
         if seq >= total:
             self._finish(
                 MissionResult.PROTOCOL_ERROR,
@@ -450,14 +466,21 @@ class UploadTransfer(MissionTypeTransfer[UploadStep]):
                     f"MISSION_ACK ACCEPTED after {sent} of {total} items went out",
                     self._items,
                 )
-        elif result is MissionResult.ERROR and self._resent_last:
-            # ArduPilot answers an item that comes after its upload ended with ERROR: the ACK
-            # of an upload it completed may have been lost (ack_uncertain).
+        elif result is MissionResult.ERROR and self.step is UploadStep.AWAIT_ACK:
+            # ArduPilot answers an item that comes after its upload ended (ours resent, or the
+            # link's duplicate) with ERROR: the ACK of an upload it completed may have been lost
+            # (ack_uncertain).
             self._finish(
                 result,
-                f"vessel answered {result.value} to the last of {total} items, resent unasked",
+                f"vessel answered {result.value} after all {total} items went out",
                 self._items,
             )
+        elif (
+            result is MissionResult.INVALID_SEQUENCE
+            and self.step is UploadStep.SEND_COUNT
+            and self.after_open_upload
+        ):
+            pass  # no item of ours went out yet: it answers one of the earlier upload
         elif result is MissionResult.INVALID_SEQUENCE and self.step is not UploadStep.SEND_COUNT:
             # The vessel got an item it did not ask for (a duplicate) and is still in the transfer.
             self._nacked_sequence = True
@@ -474,13 +497,14 @@ class UploadTransfer(MissionTypeTransfer[UploadStep]):
     def ack_uncertain(self) -> bool:
         """True if every item went out but no ACK surely answers the upload: none came, or
         ACCEPTED came after the last item was resent unasked (a vessel that rebooted may answer
-        the stray item), or ERROR did (ArduPilot's answer to an item after its upload ended).
+        the stray item), or ERROR came once every item went out (ArduPilot's answer to an item
+        after its upload ended).
         Only downloading the mission can tell whether the vessel holds it."""
         if self.outcome is None or self.step is not UploadStep.AWAIT_ACK:
             return False
         result = self.outcome.result
-        return result is MissionResult.TIMEOUT or (
-            self._resent_last and result in (MissionResult.SUCCESS, MissionResult.ERROR)
+        return result in (MissionResult.TIMEOUT, MissionResult.ERROR) or (
+            self.outcome.ok and self._resent_last
         )
 
     def _resend_messages(self) -> list[Message]:

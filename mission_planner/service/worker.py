@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Generic, TypeVar
 
+from mission_planner.mavlink.transfer import UPLOAD_LEFT_OPEN_S
 from mission_planner.service.health import ThreadHealth
 from mission_planner.service.planlog import PlanLog
 from mission_planner.service.vessels import (
@@ -45,9 +46,6 @@ _LINK_POLL_S = 0.2  # how often to look at a link that is not online
 _MONITOR_INTERVAL_S = 1.0
 _SETTLE_S = 3.0  # after a transfer: MISSION_CURRENT from before it may still be in the state
 _DENIED_RETRY_S = 1.0  # between downloads the vessel refused while an upload was open on it
-_UPLOAD_OPEN_S = 10.0
-"""How long a vessel may refuse downloads (DENIED) for an upload left open on it: ArduPilot keeps
-one open 8 s after its last item came (a cancel does not close it), with a margin."""
 _DENIED = "MAV_MISSION_DENIED"
 
 
@@ -415,7 +413,7 @@ class VesselWorker(VesselExecutor[VesselPort]):
 
         A download DENIED because an upload is open on the vessel (ours cancelled, or another
         ground station's) is tried again each second until such an upload must have ended."""
-        give_up_at = time.monotonic() + _UPLOAD_OPEN_S
+        give_up_at = time.monotonic() + UPLOAD_LEFT_OPEN_S
         while True:
             try:
                 held = self.port.download_mission(timeout_s=self._upload_timeout_s)
