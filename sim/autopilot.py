@@ -57,10 +57,11 @@ What it does, as ArduPilot Rover 4.5 does for a boat (FRAME_CLASS = boat):
   Servo, relay, camera and gripper commands are accepted without effect; any other command is
   skipped ("Skipping invalid cmd #N" for a do command). MISSION_ITEM_REACHED when a command the
   boat verifies is done. After the last item the boat stops (MIS_DONE_BEHAVE = HOLD).
-- A mission uploaded in AUTO is written in place; if the boat is driving to its item (not keeping
-  station) and that item or the next changed, the item now at the current index is started again
-  (Rover's mission change detection): it does not go back to item 1. A planner restarts the
-  mission with DO_SET_MISSION_CURRENT.
+- A mission uploaded in AUTO is written in place, item by item as it arrives (sim.mission_server);
+  each time the boat is driving to its item (not keeping station) and that item or the next
+  changed, the item now at the current index is started again (Rover's mission change
+  detection): it does not go back to item 1, and an upload cut off midway leaves it running what
+  was written. A planner restarts the mission with DO_SET_MISSION_CURRENT.
 - A disarmed boat runs its logic but does not drive.
 
 References
