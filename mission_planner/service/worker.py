@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Generic, TypeVar
 
+from mission_planner.mavlink.transfer import UPLOAD_LEFT_OPEN_S
 from mission_planner.service.health import ThreadHealth
 from mission_planner.service.planlog import PlanLog
 from mission_planner.service.vessels import (
@@ -44,6 +45,8 @@ _FAULT_PAUSE_S = 1.0  # after an unexpected fault, wait this before retrying
 _LINK_POLL_S = 0.2  # how often to look at a link that is not online
 _MONITOR_INTERVAL_S = 1.0
 _SETTLE_S = 3.0  # after a transfer: MISSION_CURRENT from before it may still be in the state
+_DENIED_RETRY_S = 1.0  # between downloads the vessel refused while an upload was open on it
+_DENIED = "MAV_MISSION_DENIED"
 
 
 class WorkerState(StrEnum):
@@ -409,12 +412,24 @@ class VesselWorker(VesselExecutor[VesselPort]):
         what ArduPilot keeps of it (protocol.missions.item_held): a leg's other speed or hold time
         is another mission, which command and position alone did not see. The daemon's vessels
         are ArduPilot Rovers (README, "Real ArduPilot boats"); one that keeps every field
-        matches as sent."""
-        try:
-            held = self.port.download_mission(timeout_s=self._upload_timeout_s)
-        except VesselError as exc:
-            log.info("%s: could not download its mission (%s)", self.port.vessel_id, exc)
-            return None
+        matches as sent.
+
+        A download DENIED because an upload is open on the vessel (ours cancelled, or another
+        ground station's) is tried again each second until such an upload must have ended."""
+        give_up_at = time.monotonic() + UPLOAD_LEFT_OPEN_S
+        while True:
+            try:
+                held = self.port.download_mission(timeout_s=self._upload_timeout_s)
+                break
+            except VesselError as exc:
+                if exc.cause == _DENIED and time.monotonic() < give_up_at:
+                    with self._wake:
+                        if not self._stopping:
+                            self._wake.wait(_DENIED_RETRY_S)
+                    if not self._stopping:
+                        continue
+                log.info("%s: could not download its mission (%s)", self.port.vessel_id, exc)
+                return None
         return len(held) == len(items) and all(
             item_held(sent, kept, ardupilot=True) for sent, kept in zip(items, held, strict=True)
         )
