@@ -21,7 +21,8 @@ import typer
 
 if TYPE_CHECKING:
     from rich.console import Console
-    from rich.progress import Progress
+
+    from protocol.progress import Progress
 
 __all__ = [
     "BAD_INPUT",
@@ -109,10 +110,11 @@ def task_progress() -> Progress:
     from rich.progress import (  # deferred: only the long-running commands show one
         BarColumn,
         MofNCompleteColumn,
-        Progress,
         TextColumn,
         TimeRemainingColumn,
     )
+
+    from protocol.progress import Progress
 
     console = progress_console()
     return Progress(

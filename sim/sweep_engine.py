@@ -39,12 +39,12 @@ from rich.console import Console
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
-    Progress,
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
 
+from protocol.progress import Progress
 from sim.sweep import Cell, CellResult, StudyTable, Sweep, run_cell
 from sim.sweep_store import ResultStore
 
