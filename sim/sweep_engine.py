@@ -172,7 +172,10 @@ def _workers_watched(client: Client, say: Callable[[str], None]) -> Iterator[Non
         before: int | None = None
         while not stop.is_set():
             try:
-                now = int(client.scheduler_info(n_workers=0)["n_workers"])
+                # One number a worker. scheduler_info(n_workers=0)["n_workers"] came in 2025
+                # (distributed pull request 9045); 2024.8, which pyproject allows, ignores the
+                # argument and has no such key, and the KeyError kept the watch silent.
+                now = len(client.nthreads())
             except Exception:  # a scheduler gone is the sweep's to report (its cells lost)
                 now = -1
             if now >= 0 and says_no_workers(before, now) and not stop.is_set():
