@@ -44,6 +44,7 @@ from mission_planner.console.model import ConsoleModel
 from mission_planner.service.bus import CONTROLS, BusError
 from mission_planner.service.rejections import RejectionCounter
 from protocol.messages import ControlReply, ControlRequest, FormationPlan, ReplanRequest
+from protocol.scenario import validation_problems
 
 __all__ = ["LOOPBACK_HOSTS", "Access", "Operator", "console_app", "is_loopback"]
 
@@ -182,9 +183,8 @@ def console_app(
             log.warning("%s: %s", name, exc)
             return JSONResponse({"error": str(exc)}, status_code=503)
         except ValidationError as exc:
-            first = exc.errors()[0]
-            where = ".".join(str(part) for part in first["loc"])
-            return JSONResponse({"error": f"{where}: {first['msg']}"}, status_code=400)
+            key, message = validation_problems(exc)[0]
+            return JSONResponse({"error": f"{key}: {message}"}, status_code=400)
         except ValueError as exc:
             return JSONResponse({"error": str(exc)}, status_code=400)
         log.info("operator %s from the console: %s", name, _summary(name, answer))
